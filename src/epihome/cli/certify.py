@@ -1,0 +1,58 @@
+"""``epihome certify``: the stability certificates of a gain triple."""
+
+from __future__ import annotations
+
+import json
+
+import click
+from rich.console import Console
+from rich.table import Table
+
+from epihome.cli.app import app, fail
+from epihome.control.law import Gains
+from epihome.control.stability import certify as certify_gains
+from epihome.errors import InvalidParameterError
+from epihome.io import to_jsonable
+
+
+@app.command()
+@click.option("--k-rho", default=0.03, show_default=True, help="Gain on rho (1/s).")
+@click.option("--k-phi", default=0.1, show_default=True, help="Gain on phi (1/s).")
+@click.option("--k-alpha", default=0.2, show_default=True, help="Gain on alpha (1/s).")
+@click.option(
+    "--rho0", type=float, default=None, help="Evaluate the scaled certificate at this rho0."
+)
+@click.option("--json", "as_json", is_flag=True, help="Print JSON instead of a table.")
+def certify(k_rho: float, k_phi: float, k_alpha: float, rho0: float | None, as_json: bool) -> None:
+    """Local, global and unknown-scale stability certificates (method.md section 4).
+
+    JSON keys: local, global, scaled (each with holds, margin), lambda_max_P, P, eigenvalues,
+    rho0_interval ([low, high], high null when unbounded; null when empty). The certificates
+    are sufficient conditions: "not certified" is not "unstable".
+    """
+    try:
+        report = certify_gains(Gains(k_rho, k_phi, k_alpha), rho0=rho0)
+    except InvalidParameterError as exc:
+        fail(str(exc))
+    if as_json:
+        click.echo(json.dumps(to_jsonable(report.as_dict()), indent=2))
+        return
+    console = Console()
+    table = Table(title=f"k_rho={k_rho:g}, k_phi={k_phi:g}, k_alpha={k_alpha:g}")
+    for col in ("certificate", "holds", "margin", "condition"):
+        table.add_column(col, justify="right" if col == "margin" else "left")
+    for cert in (report.local, report.global_, report.scaled):
+        margin = "n/a" if cert.margin != cert.margin else f"{cert.margin:.4g}"
+        table.add_row(cert.name, "yes" if cert.holds else "not certified", margin, cert.condition)
+    console.print(table)
+    eig = ", ".join(f"{z.real:.4g}{z.imag:+.4g}j" for z in report.eigenvalues)
+    console.print(f"eigenvalues of A: {eig}")
+    if report.lambda_max_P is not None:
+        console.print(f"lambda_max(P) = {report.lambda_max_P:.6g}")
+    if report.rho0_interval is None:
+        console.print("scaled certificate holds for no rho0")
+    else:
+        lo, hi = report.rho0_interval
+        console.print(f"scaled certificate holds for rho0 in ({lo:.4g}, {hi:.4g})")
+    for note in report.notes:
+        console.print(f"note: {note}")

@@ -1,0 +1,80 @@
+"""The "law only" experiment (method.md section 10): true state, no vision.
+
+Starts on a grid around the target with ``phi(0) = 0`` and with ``phi(0) = pi/2``; once with
+``alpha* = 0`` forced and once with the section-3 rule; top views of the paths.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from matplotlib.figure import Figure
+
+from epihome.control.law import PolarLaw
+from epihome.plotting.trajectory import plot_top_view
+from epihome.sim.truth import SimConfig, simulate_batch
+
+
+def grid_starts(half_width_m: float = 4.0, n_per_side: int = 5, phi0: float = 0.0) -> np.ndarray:
+    """A square grid of start positions (origin excluded), all with heading ``phi0`` (rad)."""
+    g = np.linspace(-half_width_m, half_width_m, n_per_side)
+    xx, zz = np.meshgrid(g, g)
+    keep = np.hypot(xx, zz) > 1e-9
+    return np.column_stack([xx[keep], zz[keep], np.full(keep.sum(), phi0)])
+
+
+@dataclass
+class LawGridCase:
+    phi0_deg: float
+    alpha_star: str
+    n_starts: int
+    n_converged: int
+    max_cusps: int
+    median_converge_time_s: float
+    max_final_position_error_m: float
+    figure: Path
+
+
+def run_law_grid(
+    out_dir: str | Path,
+    law: PolarLaw | None = None,
+    config: SimConfig | None = None,
+    n_per_side: int = 5,
+    half_width_m: float = 4.0,
+) -> list[LawGridCase]:
+    """Run the four cases, write one PNG each into ``out_dir``, return their summaries."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    law = law or PolarLaw()
+    base = config or SimConfig()
+    cases = []
+    for phi0_deg in (0.0, 90.0):
+        starts = grid_starts(half_width_m, n_per_side, np.radians(phi0_deg))
+        for choice, tag in (("0", "alpha0"), ("auto", "rule")):
+            cfg = SimConfig(base.dt, base.duration, base.position_tol_m, base.heading_tol_deg,
+                            choice)  # fmt: skip
+            res = simulate_batch(starts, law, cfg, record=True)
+            trajs = [res.trajectory(i) for i in range(len(starts))]
+            fig = Figure(figsize=(6.5, 6.5), layout="constrained")
+            ax = fig.add_subplot()
+            plot_top_view(ax, trajs, robot_size=0.18)
+            name = "alpha* = 0 forced" if choice == "0" else "alpha* by the rule"
+            ax.set_title(f"law only, phi(0) = {phi0_deg:g} deg, {name}")
+            path = out / f"law_grid_phi{int(phi0_deg)}_{tag}.png"
+            fig.savefig(path, dpi=110)
+            conv_t = res.converge_step[res.converged] * res.dt
+            cases.append(
+                LawGridCase(
+                    phi0_deg=phi0_deg,
+                    alpha_star="0" if choice == "0" else "rule",
+                    n_starts=len(starts),
+                    n_converged=int(res.converged.sum()),
+                    max_cusps=int(res.cusps.max()),
+                    median_converge_time_s=float(np.median(conv_t)) if conv_t.size else np.nan,
+                    max_final_position_error_m=float(np.max(np.hypot(*res.final_pose[:, :2].T))),
+                    figure=path,
+                )
+            )
+    return cases

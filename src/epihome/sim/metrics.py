@@ -1,0 +1,55 @@
+"""Metrics of a run: errors at the end, convergence time, path length, cusps, peak velocities."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from epihome.robot.kinematics import wrap_angle
+
+
+def count_cusps(v: ArrayLike) -> int:
+    """Number of sign changes of the forward velocity ``v`` (zeros are skipped: a robot that
+    stops and goes on the same way makes no cusp)."""
+    sign = np.sign(np.asarray(v, dtype=float))
+    sign = sign[sign != 0]
+    return int(np.count_nonzero(sign[1:] != sign[:-1]))
+
+
+def path_length(v: ArrayLike, dt: float) -> float:
+    """Arc length (m) driven under zero-order hold: ``sum |v_k| dt`` over the commanded steps
+    (exact, since ``v`` is constant over each period; the last row's command is not driven)."""
+    v = np.asarray(v, dtype=float)
+    return float(np.sum(np.abs(v[:-1])) * dt)
+
+
+def run_metrics(
+    t: NDArray,
+    pose: NDArray,
+    v: NDArray,
+    omega: NDArray,
+    dt: float,
+    converge_time_s: float | None,
+    target: ArrayLike = (0.0, 0.0, 0.0),
+) -> dict[str, float | int | None]:
+    """Metrics of one run, with units in the key names (JSON-ready).
+
+    ``final_position_error_m`` is the distance of the final position to the target's,
+    ``final_heading_error_deg`` the absolute wrapped heading difference.
+    """
+    target = np.asarray(target, dtype=float)
+    final = pose[-1]
+    pos_err = float(math.hypot(final[0] - target[0], final[1] - target[1]))
+    head_err = float(abs(np.degrees(wrap_angle(final[2] - target[2]))))
+    return {
+        "final_position_error_m": pos_err,
+        "final_heading_error_deg": head_err,
+        "converge_time_s": converge_time_s,
+        "duration_s": float(t[-1] - t[0]),
+        "path_length_m": path_length(v, dt),
+        "cusps": count_cusps(v),
+        "peak_abs_v_m_s": float(np.max(np.abs(v), initial=0.0)),
+        "peak_abs_omega_rad_s": float(np.max(np.abs(omega), initial=0.0)),
+    }
