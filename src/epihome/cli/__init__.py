@@ -5,8 +5,6 @@ Commands live in one module each and register themselves on the :data:`app` grou
 
 from __future__ import annotations
 
-import sys
-
 import click
 
 from epihome.cli import certify as _certify  # noqa: F401  (registers the command)

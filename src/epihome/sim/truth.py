@@ -3,7 +3,8 @@
 One array program serves one robot and N robots: :func:`simulate_batch` advances every robot of
 the batch with the same vectorized step; :func:`simulate_truth` is the batch of one. Each control
 period ``dt`` the law reads the state at ``t_k``, its command is held over ``[t_k, t_k + dt)``
-(zero-order hold) and the pose is advanced by the exact arc (:class:`~epihome.robot.kinematics.UnicycleBatch`).
+(zero-order hold) and the pose is advanced by the exact arc
+(:class:`~epihome.robot.kinematics.UnicycleBatch`).
 
 A robot stops (zero command, pose frozen) at the first step where its position error
 ``rho < position_tol_m`` and its heading error ``|phi| < heading_tol_deg``; that step's time is
@@ -21,8 +22,8 @@ from numpy.typing import ArrayLike, NDArray
 
 from epihome.control.law import AlphaStarChoice, PolarLaw, choose_alpha_star
 from epihome.errors import InvalidParameterError
-from epihome.sim.metrics import run_metrics
 from epihome.robot.kinematics import TWO_PI, UnicycleBatch, cartesian_to_polar
+from epihome.sim.metrics import run_metrics
 
 DEFAULT_DT = 1.0 / 12.0  # s: the 12 Hz of the original real experiments
 
