@@ -48,7 +48,8 @@ def run_law_grid(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     law = law or PolarLaw()
-    base = config or SimConfig()
+    # from behind the target with alpha* = 0 forced, runs need up to ~800 s (measured)
+    base = config or SimConfig(duration=900.0)
     cases = []
     for phi0_deg in (0.0, 90.0):
         starts = grid_starts(half_width_m, n_per_side, np.radians(phi0_deg))
