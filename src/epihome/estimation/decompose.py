@@ -1,0 +1,150 @@
+r"""Relative pose from an essential matrix, and pose errors (method.md section 6).
+
+Convention: ``X2 = R X1 + t`` and ``E = [t]_x R`` (so ``x2^T E x1 = 0``).
+
+With ``E = U diag(1, 1, 0) V^T`` (``det U = det V = +1``, allowed because the sign of ``E`` is
+arbitrary) and ``W = [[0, -1, 0], [1, 0, 0], [0, 0, 1]]`` the four candidates are
+``R in {U W V^T, U W^T V^T}``, ``t = +-u3`` (third column of ``U``). For each candidate every
+correspondence is triangulated by the midpoint method: the depths ``(l1, l2)`` minimizing
+``|l1 R x1 - l2 x2 + t|^2`` are, with ``a = R x1``, ``b = x2``,
+``D = |a|^2 |b|^2 - (a.b)^2 >= 0``::
+
+    l1 = ((a.b)(b.t) - (a.t)|b|^2) / D,    l2 = (|a|^2 (b.t) - (a.b)(a.t)) / D
+
+(depths along ``x = (u, v, 1)``, i.e. the z coordinates in each camera). Only the signs of
+``D l1`` and ``D l2`` are needed (parallel rays give 0: not in front). Flipping ``t`` flips
+both depths, so two triangulations serve the four candidates. The candidate with the most
+points in front of both cameras (``l1 > 0`` and ``l2 > 0``) wins.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import ArrayLike
+from scipy.linalg import lapack
+
+from epihome.errors import DegenerateInputError, InvalidParameterError
+from epihome.estimation.base import BoolArray, FloatArray, as_homogeneous
+
+_W = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+_WS = np.stack((_W, _W.T))
+
+
+def skew(v: ArrayLike) -> FloatArray:
+    """``[v]_x`` with ``[v]_x w = v x w``, for ``(3,)`` or ``(..., 3)``."""
+    a = np.asarray(v, dtype=float)
+    S = np.zeros((*a.shape[:-1], 3, 3))
+    S[..., 0, 1] = -a[..., 2]
+    S[..., 0, 2] = a[..., 1]
+    S[..., 1, 0] = a[..., 2]
+    S[..., 1, 2] = -a[..., 0]
+    S[..., 2, 0] = -a[..., 1]
+    S[..., 2, 1] = a[..., 0]
+    return S
+
+
+def _det3(m: list[list[float]]) -> float:
+    (a, b, c), (d, e, f), (g, h, i) = m
+    return a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
+
+
+def essential_from_pose(R: ArrayLike, t: ArrayLike) -> FloatArray:
+    """``E = [t]_x R`` scaled to unit Frobenius norm (``X2 = R X1 + t``)."""
+    E = skew(t) @ np.asarray(R, dtype=float)
+    n = np.linalg.norm(E, axis=(-2, -1), keepdims=True)
+    if np.any(n == 0):
+        raise InvalidParameterError("t = 0 (pure rotation) has no essential matrix")
+    return E / n
+
+
+def decompose_essential(
+    E: ArrayLike, x1: ArrayLike, x2: ArrayLike
+) -> tuple[FloatArray, FloatArray, BoolArray]:
+    """The relative pose ``(R, t)`` encoded by ``E``, chosen by cheirality.
+
+    Args:
+        E: ``(3, 3)`` essential matrix (any scale and sign), ``x2^T E x1 = 0``.
+        x1, x2: ``(N, 2)`` or ``(N, 3)`` normalized matched points (use inliers).
+
+    Returns:
+        ``(R, t, in_front)``: rotation ``(3, 3)``, unit translation ``(3,)`` with
+        ``X2 = R X1 + t`` (scale unknown), and ``(N,)`` bool of the points triangulated in front
+        of both cameras by the chosen candidate.
+
+    Raises:
+        DegenerateInputError: bad points, ``E`` not of rank 2, or no point in front of both
+            cameras for any candidate.
+    """
+    Ea = np.asarray(E, dtype=float)
+    if Ea.shape != (3, 3) or not math.isfinite(float(np.abs(Ea).sum())):
+        raise InvalidParameterError(f"E must be a finite (3, 3) matrix, got shape {Ea.shape}")
+    h1 = as_homogeneous(x1, "x1")
+    h2 = as_homogeneous(x2, "x2")
+    if h1.shape[0] != h2.shape[0] or h1.shape[0] == 0:
+        raise InvalidParameterError(
+            f"x1 and x2 must hold the same number (>= 1) of points, got {h1.shape[0]} and "
+            f"{h2.shape[0]}"
+        )
+    U, s, Vt, info = lapack.dgesvd(Ea)
+    if info != 0 or s[1] <= 1e-8 * s[0]:
+        raise DegenerateInputError(
+            f"E has rank < 2 (singular values {s.tolist()}): no relative pose; re-estimate E"
+        )
+    # det(U), det(V) = +-1: flip to proper rotations
+    if _det3(U.tolist()) < 0:
+        U = -U
+    if _det3(Vt.tolist()) < 0:
+        Vt = -Vt
+    Rs = U @ _WS @ Vt  # (2, 3, 3): U W V^T, U W^T V^T
+    t = U[:, 2]
+    a = Rs @ h1.T  # (2, 3, N): R x1
+    aa = np.einsum("ni,ni->n", h1, h1)  # |R x1|^2 = |x1|^2
+    bb = np.einsum("ni,ni->n", h2, h2)
+    ab = np.einsum("kin,ni->kn", a, h2)
+    at = t @ a  # (2, N)
+    bt = h2 @ t  # (N,)
+    # depths times D = |a|^2 |b|^2 - (a.b)^2 >= 0 (both vanish for parallel rays)
+    l1 = ab * bt - at * bb
+    l2 = aa * bt - ab * at
+    pos = (l1 > 0) & (l2 > 0)  # in front of both cameras for +t
+    neg = (l1 < 0) & (l2 < 0)  # ... for -t
+    n_pos = pos.sum(axis=1).tolist()
+    n_neg = neg.sum(axis=1).tolist()
+    counts = [n_pos[0], n_pos[1], n_neg[0], n_neg[1]]
+    k = max(range(4), key=counts.__getitem__)
+    if counts[k] == 0:
+        raise DegenerateInputError(
+            f"no correspondence of {h1.shape[0]} triangulates in front of both cameras for any "
+            "(R, t) of E: E does not explain these points (wrong matches or wrong E)"
+        )
+    sign, rot = divmod(k, 2)
+    return Rs[rot], (t if sign == 0 else -t), (pos if sign == 0 else neg)[rot]
+
+
+def rotation_angle_deg(R: ArrayLike) -> float:
+    """Rotation angle (deg) of a rotation: ``atan2(|vee(R - R^T)| / 2, (tr R - 1) / 2)``."""
+    Ra = np.asarray(R, dtype=float)
+    v = np.array([Ra[2, 1] - Ra[1, 2], Ra[0, 2] - Ra[2, 0], Ra[1, 0] - Ra[0, 1]])
+    return float(np.degrees(np.arctan2(0.5 * np.linalg.norm(v), 0.5 * (np.trace(Ra) - 1.0))))
+
+
+def relative_pose_error(
+    R_est: ArrayLike, t_est: ArrayLike, R_true: ArrayLike, t_true: ArrayLike
+) -> tuple[float, float]:
+    """``(rotation error, translation-direction error)`` in degrees.
+
+    Rotation error: the angle of ``R_est R_true^T``. Translation error: the angle between the
+    directions of ``t_est`` and ``t_true`` (``atan2(|a x b|, a . b)``, in ``[0, 180]``; the sign
+    matters, it is fixed by cheirality).
+    """
+    Re = np.asarray(R_est, dtype=float)
+    Rt = np.asarray(R_true, dtype=float)
+    te = np.asarray(t_est, dtype=float).reshape(3)
+    tt = np.asarray(t_true, dtype=float).reshape(3)
+    if np.linalg.norm(te) == 0 or np.linalg.norm(tt) == 0:
+        raise InvalidParameterError("translation directions need non-zero t_est and t_true")
+    rot = rotation_angle_deg(Re @ Rt.T)
+    trans = float(np.degrees(np.arctan2(np.linalg.norm(np.cross(te, tt)), te @ tt)))
+    return rot, trans

@@ -1,0 +1,867 @@
+r"""Robust essential-matrix estimation: vectorized LO-MSAC and an OpenCV wrapper.
+
+:class:`RobustEstimator` (alias :class:`Ransac`) runs rounds; each round
+
+1. draws a batch of minimal samples with a seeded ``np.random.Generator`` (``batch_size`` in
+   the first round, twice that later);
+2. solves all of them in one vectorized call (upright 3-point, planar 2-point or the
+   normalized 8-point), giving a stack of ``H`` hypotheses;
+3. scores all hypotheses against all ``N`` points in one ``(H, N)`` array operation with the
+   squared Sampson distance ``d^2`` and the truncated-quadratic (MSAC) cost
+   ``C(E) = sum_i min(d_i^2, tau^2)`` (for ``N >= 144`` all hypotheses are first ranked on a
+   random subset of 24 points and only the best 12 scored on all points); the best is kept;
+4. if the samples drawn do not yet reach the bound of step 5, runs local optimization (LO) on
+   the new best right away (a tighter bound may end the sampling), otherwise once at the end:
+   a few iterations of the structured (or general) weighted least-squares refit on the
+   inliers, with Sampson weights ``w_i = 1 / |grad_i|`` (so the algebraic fit approximates the
+   Sampson error) and a threshold shrinking from ``lo_threshold_factor * tau`` to ``tau``; a
+   refit is kept only if it lowers the MSAC cost;
+5. updates the adaptive bound on the number of samples ``k = log(1 - p) / log(1 - w^m)``
+   (``w`` the inlier ratio of the best model, ``m`` the sample size) and stops as soon as the
+   samples drawn reach it.
+
+``tau`` (``threshold``) is in normalized image units, i.e. a pixel threshold divided by the
+focal length in pixels (``threshold_px`` / ``focal_px`` do the conversion). A correspondence
+is an inlier when its Sampson distance is at most ``tau``.
+
+Calibration errors (method.md section 11): with a wrong ``K`` the true ``E`` is no longer of
+the structured (upright/planar) form. The exact structured projection cannot zero
+``(E11, E13)`` unless the data say so (see :mod:`epihome.estimation.upright`), and with
+``structure_check=True`` (default) the structured result is checked against a general model
+(see :meth:`RobustEstimator._check_structure`): first an F-test between the 6- and the
+9-parameter weighted linear fits of the LO inliers (costs one 9x9 eigenvalue problem), then,
+only if that fails, the inlier counts of a general linear fit and of a general 8-point
+LO-MSAC. If the general essential model explains clearly more points (``structure_margin``)
+it is returned and ``method`` becomes ``"<solver>->8point"``; if not (a wrong focal length
+distorts every essential model alike) the structured estimate is kept. In both cases
+``structure_ok`` is False and ``warnings`` says why.
+
+An estimator instance keeps its random generator and scoring buffers between calls: it is
+not thread-safe (use one per thread).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike
+from scipy.linalg import lapack
+
+from epihome.errors import (
+    DegenerateInputError,
+    InvalidParameterError,
+    NoConsensusError,
+)
+from epihome.estimation.base import (
+    EssentialEstimate,
+    FloatArray,
+    as_correspondences,
+    hartley_normalization,
+    lsq_null_vector,
+    normalize_essential,
+    sampson_error_sq,
+)
+from epihome.estimation.linear import (
+    design_matrix_8point,
+    essential_8point_batch,
+    project_to_essential,
+)
+from epihome.estimation.planar import (
+    planar_design_matrix,
+    planar_rows,
+    project_planar,
+    solve_planar_rows,
+)
+from epihome.estimation.upright import (
+    _A9_TO_DESIGN,
+    project_upright_fast,
+    solve_upright_cm,
+    upright_params_to_matrix,
+    upright_prepare_cm,
+)
+
+# Raw LAPACK (a few microseconds less per call than numpy.linalg's wrappers; hot path only)
+_dsyev = lapack.dsyev  # symmetric eigenproblem, ascending eigenvalues
+_dgesv = lapack.dgesv  # general linear solve
+
+DEFAULT_FOCAL_PX = 640.0
+DEFAULT_THRESHOLD = 1.0 / DEFAULT_FOCAL_PX  # one pixel of the reference 640 px camera
+SOLVERS = ("upright", "planar", "8point")
+
+
+def resolve_threshold(
+    threshold: float | None, threshold_px: float | None, focal_px: float | None
+) -> float:
+    """Threshold in normalized units from either ``threshold`` or ``threshold_px / focal_px``."""
+    if threshold is not None and (threshold_px is not None or focal_px is not None):
+        raise InvalidParameterError(
+            "give either threshold (normalized units) or threshold_px with focal_px, not both"
+        )
+    if threshold is None:
+        if threshold_px is None:
+            return DEFAULT_THRESHOLD
+        if focal_px is None or not focal_px > 0:
+            raise InvalidParameterError(
+                f"threshold_px={threshold_px} needs focal_px > 0 (got {focal_px}) to convert "
+                "to normalized units"
+            )
+        threshold = float(threshold_px) / float(focal_px)
+    if not (math.isfinite(threshold) and threshold > 0):
+        raise InvalidParameterError(f"threshold must be finite and > 0, got {threshold}")
+    return float(threshold)
+
+
+# --------------------------------------------------------------------------------------------
+# per-solver strategies (private)
+# --------------------------------------------------------------------------------------------
+@dataclass
+class _Data:
+    h1: FloatArray
+    h2: FloatArray
+    x12t: FloatArray  # (6, N): x1 over x2, transposed
+    a9: FloatArray  # (N, 9): rows x2 (outer) x1
+    a9t: FloatArray  # (9, N): the same, transposed
+    x12t32: np.ndarray  # float32 copies for the batched scoring
+    a9t32: np.ndarray
+    rows: FloatArray | None = None
+    nodes: FloatArray | None = None
+    design: FloatArray | None = None
+    N9: FloatArray | None = None  # weighted normal matrix of the last structured LO fit
+    rank_ok: bool = True  # rank of that fit's structured system
+    lsq_struct: float = -1.0  # its smallest eigenvalue (residual of the structured fit)
+    n_fit: int = 0  # its number of points
+
+
+def _prepare_data(h1: FloatArray, h2: FloatArray) -> _Data:
+    x12t = np.concatenate((h1, h2), axis=1).T.copy()
+    a9 = (h2[:, :, None] * h1[:, None, :]).reshape(-1, 9)
+    a9t = a9.T.copy()
+    return _Data(h1, h2, x12t, a9, a9t, x12t.astype(np.float32), a9t.astype(np.float32))
+
+
+def _score1(E: FloatArray, d: _Data) -> tuple[FloatArray, FloatArray]:
+    """Squared Sampson distances and squared gradient norms ``(N,)`` of one ``(3, 3)`` E.
+
+    ``den = (E x1)_1^2 + (E x1)_2^2 + (E^T x2)_1^2 + (E^T x2)_2^2`` from one ``(4, 6) @ (6, N)``
+    product, ``d^2 = (x2^T E x1)^2 / den``.
+    """
+    W = np.zeros((4, 6))
+    W[:2, :3] = E[:2]
+    W[2:, 3:] = E[:, :2].T
+    G = W @ d.x12t
+    G *= G
+    den = G.sum(axis=0)
+    np.maximum(den, 1e-300, out=den)
+    num = E.reshape(9) @ d.a9t
+    return num * num / den, den
+
+
+_PREEMPT_POINTS = 24  # preemptive scoring subset (used when N >= 6 x this)
+_PREEMPT_KEEP = 12  # hypotheses kept for the full scoring
+
+
+class _Workspace:
+    """Buffers reused across rounds and calls for the batched ``(H, N)`` scoring.
+
+    Allocating (and page-faulting) fresh ``4 H x N`` temporaries every round costs more than
+    the arithmetic; the buffers grow as needed and are kept by the estimator instance (which,
+    like its random generator, is therefore not thread-safe).
+    """
+
+    def __init__(self) -> None:
+        self._buf: dict[str, FloatArray] = {}
+
+    def get(self, name: str, shape: tuple[int, ...]) -> np.ndarray:
+        """A float32 buffer of ``shape`` (contents undefined)."""
+        size = math.prod(shape)
+        b = self._buf.get(name)
+        if b is None or b.size < size:
+            b = np.empty(max(size, 2 * (b.size if b is not None else 0)), dtype=np.float32)
+            self._buf[name] = b
+        return b[:size].reshape(shape)
+
+
+def _score_batch(
+    E9: FloatArray, d: _Data, ws: _Workspace, thr2: float
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Squared Sampson distances, squared gradient norms ``(H, N)`` and MSAC costs ``(H,)``.
+
+    ``E9`` is ``(9, H)``: the row-major entries of ``H`` hypotheses as columns. The gradient
+    components ``(E x1)_1, (E x1)_2, (E^T x2)_1, (E^T x2)_2`` come from one stacked product
+    ``(4, H, 6) @ (6, N)``, the residuals ``x2^T E x1`` from one ``(H, 9) @ (9, N)``. Computed
+    in float32 (ranking hypotheses needs ~1e-4 relative accuracy; local optimization rescores
+    the winner in float64) with each hypothesis scaled to max-abs 1. The ``(H, N)`` arrays
+    live in the workspace (views): copy what must outlive the next call.
+    """
+    H = E9.shape[1]
+    n = d.x12t32.shape[1]
+    E9 = (E9 / np.abs(E9).max(axis=0)).astype(np.float32)
+    W = np.zeros((4, 6, H), dtype=np.float32)
+    W[0, :3] = E9[0:3]
+    W[1, :3] = E9[3:6]
+    W[2, 3:] = E9[0::3]
+    W[3, 3:] = E9[1::3]
+    G = ws.get("G", (4, H, n))
+    np.matmul(W.transpose(0, 2, 1), d.x12t32, out=G)
+    np.multiply(G, G, out=G)
+    den = ws.get("den", (H, n))
+    np.add(G[0], G[1], out=den)
+    den += G[2]
+    den += G[3]
+    np.maximum(den, 1e-30, out=den)
+    d2 = ws.get("d2", (H, n))
+    np.matmul(E9.T, d.a9t32, out=d2)
+    np.multiply(d2, d2, out=d2)
+    np.divide(d2, den, out=d2)
+    tmp = ws.get("tmp", (H, n))
+    np.minimum(d2, np.float32(thr2), out=tmp)
+    return d2, den, tmp.sum(axis=1, dtype=np.float64)
+
+
+class _Upright:
+    name = "upright"
+    m = 3
+    lsq_min = 5
+    rank = 5
+
+    def prepare(self, d: _Data) -> None:
+        d.rows, d.nodes = upright_prepare_cm(d.a9t)  # (3, 3, N), (3, 5, N)
+        d.design = None
+
+    def hypotheses(self, d: _Data, idx: np.ndarray) -> FloatArray:
+        return solve_upright_cm(d.rows, d.nodes, idx.T, polish=False)[0]
+
+    lazy_rank = True  # rank deficiency detected from the LO normal matrix (no upfront test)
+
+    def fit(self, d: _Data, mask: np.ndarray, w: FloatArray) -> FloatArray | None:
+        A = d.a9[mask] * w[:, None]
+        d.N9 = A.T @ A
+        # orthonormal basis of the 6-parameter subspace: |E|_F = |v|, residuals comparable
+        # with the general 9-parameter fit (structure check)
+        ev, V, info = _dsyev(_UPRIGHT_BASIS.T @ d.N9 @ _UPRIGHT_BASIS)
+        d.rank_ok = bool(info == 0 and ev[1] > _RANK_TOL2 * ev[-1])
+        d.lsq_struct = float(ev[0])  # weighted residual of the 6-parameter linear fit
+        d.n_fit = A.shape[0]
+        if not d.rank_ok:
+            return None
+        return project_upright_fast((_UPRIGHT_BASIS @ V[:, 0]).tolist())
+
+
+class _Planar:
+    name = "planar"
+    lazy_rank = False
+    m = 2
+    lsq_min = 3
+    rank = 3
+
+    def prepare(self, d: _Data) -> None:
+        d.rows = planar_rows(d.h1, d.h2)
+        d.design = planar_design_matrix(d.h1, d.h2)
+
+    def hypotheses(self, d: _Data, idx: np.ndarray) -> FloatArray:
+        return solve_planar_rows(d.rows[idx])[0].reshape(-1, 9).T
+
+    def fit(self, d: _Data, mask: np.ndarray, w: FloatArray) -> FloatArray | None:
+        A = d.design[mask] * w[:, None]
+        ev, V, info = _dsyev(A.T @ A)
+        if info != 0 or not ev[1] > _RANK_TOL2 * ev[-1]:
+            return None
+        b, dd, e, f = V[:, 0]
+        F = np.array([[0.0, b, 0.0], [dd, 0.0, e], [0.0, f, 0.0]])
+        try:
+            return project_planar(F)
+        except DegenerateInputError:
+            return None
+
+
+class _EightPoint:
+    name = "8point"
+    lazy_rank = False
+    m = 8
+    lsq_min = 8
+    rank = 8
+
+    def prepare(self, d: _Data) -> None:
+        d.rows = None
+        d.design = None
+
+    def hypotheses(self, d: _Data, idx: np.ndarray) -> FloatArray:
+        return essential_8point_batch(d.h1[idx], d.h2[idx]).reshape(-1, 9).T
+
+    def fit(self, d: _Data, mask: np.ndarray, w: FloatArray) -> FloatArray | None:
+        n1, T1 = hartley_normalization(d.h1[mask])
+        n2, T2 = hartley_normalization(d.h2[mask])
+        A = design_matrix_8point(n1, n2) * w[:, None]
+        f, sv = lsq_null_vector(A)
+        if not sv[7] > 1e-12 * sv[0]:
+            return None
+        return project_to_essential(T2.T @ f.reshape(3, 3) @ T1)
+
+    @staticmethod
+    def quick_fit(N9: FloatArray, E0: FloatArray) -> FloatArray | None:
+        """Unprojected weighted linear fit of a general 3x3 ``F`` from its normal matrix.
+
+        ``N9 = sum_i w_i^2 a_i a_i^T`` over the structured inliers (points already
+        normalized). Least squares with the entry of largest ``|E0|`` fixed to 1 (one 8x8
+        solve): only used to count the points a general model explains (structure check).
+        """
+        k = int(np.argmax(np.abs(E0)))
+        keep = _KEEP[k]
+        _, _, f, info = _dgesv(N9[np.ix_(keep, keep)], -N9[keep, k])
+        if info != 0:
+            return None
+        F = np.empty(9)
+        F[keep] = f
+        F[k] = 1.0
+        return F.reshape(3, 3)
+
+
+# orthonormal basis (9, 6) of the row-major entries of [[a, b, c], [d, 0, e], [-c, f, a]]
+_UPRIGHT_BASIS = np.linalg.qr(upright_params_to_matrix(np.eye(6)).reshape(6, 9).T)[0]
+_RANK_TOL2 = 1e-14  # relative eigenvalue of a rank-deficient normal matrix (rounding ~1e-16)
+_KEEP = [np.array([j for j in range(9) if j != k]) for k in range(9)]
+_STRATEGIES: dict[str, Any] = {"upright": _Upright, "planar": _Planar, "8point": _EightPoint}
+
+
+def _degenerate(name: str, n: int, which: str) -> DegenerateInputError:
+    return DegenerateInputError(
+        f"{name} RANSAC: {which} correspondences (of {n}) are rank deficient for the model "
+        "(collinear points, or points coplanar with a camera centre): E is not unique; use "
+        "better spread points"
+    )
+
+
+def _rank_deficient(strategy: Any, d: _Data) -> bool:
+    """True if all correspondences together leave more than one E of the model."""
+    if strategy.name == "8point":
+        n1, _ = hartley_normalization(d.h1)
+        n2, _ = hartley_normalization(d.h2)
+        A = design_matrix_8point(n1, n2)
+    elif d.design is None:  # upright: the design matrix is a linear map of the outer products
+        A = d.a9 @ _A9_TO_DESIGN
+    else:
+        A = d.design
+    ev = np.linalg.eigvalsh(A.T @ A)[::-1]  # squared singular values, descending
+    r = strategy.rank
+    return bool(A.shape[0] < r or not ev[r - 1] > _RANK_TOL2 * ev[0])
+
+
+# --------------------------------------------------------------------------------------------
+# the robust estimator
+# --------------------------------------------------------------------------------------------
+class RobustEstimator:
+    """Vectorized LO-MSAC over minimal samples of a chosen solver (see module docstring).
+
+    Args:
+        solver: ``"upright"`` (3-point, rotation about y), ``"planar"`` (2-point, planar
+            motion) or ``"8point"`` (general, normalized 8-point).
+        threshold: inlier threshold on the Sampson distance, normalized units (pixels /
+            focal length in pixels). Default: 1 px of the reference 640 px camera.
+        threshold_px, focal_px: alternatively the threshold in pixels and the focal length.
+        confidence: probability ``p`` of drawing at least one all-inlier sample.
+        max_iterations: cap on the minimal samples drawn.
+        min_iterations: minimal samples always drawn.
+        batch_size: samples in the first round (default 32 for the structured solvers, 16 for
+            8-point); later rounds draw twice as many.
+        local_optimization: run LO (on a new best while sampling goes on, else once at the
+            end; see the module docstring).
+        lo_iterations: maximal LO refits per LO run.
+        lo_threshold_factor: LO starts at this multiple of the threshold, shrinking to 1.
+        min_inliers: fewest inliers accepted. Default (None): significance-based, ``m + k``
+            with ``k >= 2`` the fewest extra agreeing points that chance explains with
+            probability below 5 % over all hypotheses tested (see :meth:`needed_inliers`).
+        min_inlier_ratio: fewest inliers as a fraction of ``N`` (default 0.1).
+        structure_check: structured solvers only: compare with the general model and fall back
+            (flagged) when the structure does not hold (calibration error).
+        structure_margin: the general model must have more than ``(1 + margin)`` times the
+            structured inliers (and at least 5 more) to win.
+        seed: seed or ``np.random.Generator``; the generator persists across calls, so two
+            estimators built with the same seed give the same sequence of results.
+
+    Calling it with ``(x1, x2)`` (``(N, 2)``/``(N, 3)`` normalized points, ``x2^T E x1 = 0``)
+    returns an :class:`EssentialEstimate`.
+
+    Raises (from ``__call__``):
+        TooFewPointsError: fewer points than the minimal sample.
+        DegenerateInputError: NaN/inf, identical points, or the points (upright: the consensus
+            set) rank-deficient for the model (collinear, ...).
+        NoConsensusError: the best model has fewer inliers than required.
+    """
+
+    def __init__(
+        self,
+        solver: str = "upright",
+        threshold: float | None = None,
+        *,
+        threshold_px: float | None = None,
+        focal_px: float | None = None,
+        confidence: float = 0.999,
+        max_iterations: int = 2000,
+        min_iterations: int = 0,
+        batch_size: int | None = None,
+        local_optimization: bool = True,
+        lo_iterations: int = 4,
+        lo_threshold_factor: float = 2.0,
+        min_inliers: int | None = None,
+        min_inlier_ratio: float = 0.1,
+        structure_check: bool = True,
+        structure_margin: float = 0.15,
+        seed: int | np.random.Generator | None = None,
+    ) -> None:
+        if solver not in _STRATEGIES:
+            raise InvalidParameterError(
+                f"unknown solver {solver!r}; choose one of {', '.join(SOLVERS)}"
+            )
+        self.solver = solver
+        self._strategy = _STRATEGIES[solver]()
+        self.threshold = resolve_threshold(threshold, threshold_px, focal_px)
+        if not 0.0 < confidence < 1.0:
+            raise InvalidParameterError(f"confidence must be in (0, 1), got {confidence}")
+        if max_iterations < 1 or min_iterations < 0 or min_iterations > max_iterations:
+            raise InvalidParameterError(
+                f"need 1 <= max_iterations and 0 <= min_iterations <= max_iterations, got "
+                f"max_iterations={max_iterations}, min_iterations={min_iterations}"
+            )
+        if batch_size is not None and batch_size < 1:
+            raise InvalidParameterError(f"batch_size must be >= 1, got {batch_size}")
+        if lo_iterations < 0 or lo_threshold_factor < 1.0:
+            raise InvalidParameterError(
+                f"need lo_iterations >= 0 and lo_threshold_factor >= 1, got {lo_iterations}, "
+                f"{lo_threshold_factor}"
+            )
+        if not 0.0 <= min_inlier_ratio <= 1.0:
+            raise InvalidParameterError(
+                f"min_inlier_ratio must be in [0, 1], got {min_inlier_ratio}"
+            )
+        self.confidence = float(confidence)
+        self.max_iterations = int(max_iterations)
+        self.min_iterations = int(min_iterations)
+        self.batch_size = int(batch_size or (16 if solver == "8point" else 32))
+        self.local_optimization = bool(local_optimization)
+        self.lo_iterations = int(lo_iterations)
+        self.lo_threshold_factor = float(lo_threshold_factor)
+        m = self._strategy.m
+        self.min_inliers = int(min_inliers) if min_inliers is not None else None
+        if self.min_inliers is not None and self.min_inliers < m:
+            raise InvalidParameterError(
+                f"min_inliers must be >= the sample size {m}, got {self.min_inliers}"
+            )
+        self.min_inlier_ratio = float(min_inlier_ratio)
+        self.structure_check = bool(structure_check)
+        self.structure_margin = float(structure_margin)
+        self._rng = np.random.default_rng(seed)
+        self._ws = _Workspace()
+        self._tested = 0  # hypotheses scored by the last call (consensus significance)
+
+    @property
+    def min_points(self) -> int:
+        """Sample size of the minimal solver."""
+        return int(self._strategy.m)
+
+    def reseed(self, seed: int | np.random.Generator | None) -> None:
+        """Replace the random generator (e.g. to rerun a call with the same samples)."""
+        self._rng = np.random.default_rng(seed)
+
+    def __repr__(self) -> str:
+        return (
+            f"RobustEstimator(solver={self.solver!r}, threshold={self.threshold:.3g}, "
+            f"confidence={self.confidence}, max_iterations={self.max_iterations})"
+        )
+
+    # -- helpers ---------------------------------------------------------------------------
+    def _samples(self, n: int, b: int, m: int) -> np.ndarray:
+        if n < 4 * m:
+            return np.argsort(self._rng.random((b, n)), axis=1)[:, :m]
+        idx = (self._rng.random((b, m)) * n).astype(np.intp)
+        if m == 2:
+            return idx[idx[:, 0] != idx[:, 1]]
+        if m == 3:
+            a, b_, c = idx.T
+            return idx[(a - b_) * (a - c) * (b_ - c) != 0]
+        s = np.sort(idx, axis=1)
+        return idx[np.all(s[:, 1:] != s[:, :-1], axis=1)]
+
+    def needed_inliers(self, n: int, hypotheses: int) -> int:
+        """Fewest inliers accepted for ``n`` points after testing ``hypotheses`` models.
+
+        With ``min_inliers`` unset: a random correspondence lies within the threshold ``tau``
+        (normalized units, image extent ~1) of a given model with probability about
+        ``p = 8 tau`` (measured: ~6.4 tau), so the chance support of one model beyond its own
+        ``m`` sample points is about Poisson(``lambda = (n - m) p``); the consensus must have
+        ``k`` extra points with ``H * P(Poisson(lambda) >= k) <= 0.05``, ``k >= 2``, ``H`` the
+        hypotheses tested (at most 4 per distinct sample). The result is at least
+        ``ceil(min_inlier_ratio * n)``.
+        """
+        m = self._strategy.m
+        if self.min_inliers is not None:
+            base = self.min_inliers
+        else:
+            lam = max(n - m, 0) * min(0.5, 8.0 * self.threshold)
+            distinct = 4 * math.comb(n, m)  # at most 4 solutions per distinct sample
+            target = 0.05 / max(1, min(hypotheses, distinct))
+            k, pmf = 0, math.exp(-lam)
+            tail = 1.0  # P(X >= k)
+            while k < 2 or tail > target:
+                tail -= pmf
+                k += 1
+                pmf *= lam / k
+                if k > n:
+                    break
+            base = m + k
+        return max(base, int(math.ceil(self.min_inlier_ratio * n)))
+
+    def _bound(self, n_inl: int, n: int, m: int) -> float:
+        w = n_inl / n
+        wm = w**m
+        if wm <= 0.0:
+            return math.inf
+        if wm >= 1.0 - 1e-12:
+            return 0.0
+        return math.log(1.0 - self.confidence) / math.log1p(-wm)
+
+    def _lo(
+        self, strategy: Any, d: _Data, E: FloatArray, d2: FloatArray, den: FloatArray, cost: float
+    ) -> tuple[FloatArray, FloatArray, FloatArray, float]:
+        """Iterated Sampson-weighted refits from ``E``; returns the best (E, d2, den, cost).
+
+        The inlier threshold shrinks geometrically from ``lo_threshold_factor * tau`` to
+        ``tau`` over the iterations; a refit replaces the current model only if it lowers the
+        MSAC cost; the loop stops early when the inlier set no longer changes.
+        """
+        thr2 = self.threshold**2
+        n_it = self.lo_iterations
+        prev = None
+        for it in range(n_it):
+            f = self.lo_threshold_factor ** (1.0 - it / max(1, n_it - 1))
+            mask = d2 <= thr2 * f * f
+            if np.count_nonzero(mask) < strategy.lsq_min:
+                break
+            if prev is not None and np.array_equal(mask, prev):
+                break
+            prev = mask
+            En = strategy.fit(d, mask, 1.0 / np.sqrt(den[mask]))
+            if En is None:
+                break
+            d2n, denn = _score1(En, d)
+            costn = float(np.minimum(d2n, thr2).sum())
+            if costn < cost:
+                E, d2, den, cost = En, d2n, denn, costn
+        return E, d2, den, cost
+
+    def _run(
+        self, strategy: Any, d: _Data
+    ) -> tuple[FloatArray, FloatArray, FloatArray, float, int]:
+        """The sampling loop; returns (E, d2, den, cost, samples drawn)."""
+        n = d.h1.shape[0]
+        m = strategy.m
+        thr2 = self.threshold**2
+        best_cost = math.inf
+        best: tuple[FloatArray, FloatArray, FloatArray] | None = None
+        optimized = True
+        best_minimal = None
+        bound = math.inf
+        drawn = 0
+        tested = 0
+        sub = None
+        if n >= 6 * _PREEMPT_POINTS:
+            pick = self._rng.choice(n, _PREEMPT_POINTS, replace=False)
+            sub = _Data(
+                d.h1, d.h2, d.x12t, d.a9, d.a9t, d.x12t32[:, pick].copy(), d.a9t32[:, pick].copy()
+            )
+        rounds = 0
+        while drawn < self.max_iterations and (drawn < bound or drawn < self.min_iterations):
+            # the first round is small (most easy cases end after it), later ones twice larger
+            b = min(self.batch_size * (1 if rounds == 0 else 2), self.max_iterations - drawn)
+            rounds += 1
+            idx = self._samples(n, b, m)
+            drawn += b
+            if idx.shape[0] == 0:
+                continue
+            E9 = strategy.hypotheses(d, idx)
+            tested += E9.shape[1]
+            if E9.shape[1] == 0:
+                continue
+            if sub is not None and E9.shape[1] > 2 * _PREEMPT_KEEP:
+                # preemptive scoring: rank all hypotheses on a random subset of the points,
+                # score only the best few on all of them
+                _, _, c_sub = _score_batch(E9, sub, self._ws, thr2)
+                E9 = E9[:, np.argpartition(c_sub, _PREEMPT_KEEP)[:_PREEMPT_KEEP]]
+            d2, den, costs = _score_batch(E9, d, self._ws, thr2)
+            k = int(np.argmin(costs))
+            if not costs[k] < best_cost:
+                continue
+            best_cost = float(costs[k])
+            best = (E9[:, k].reshape(3, 3), d2[k].astype(float), den[k].astype(float))
+            best_minimal = best[0]
+            optimized = False
+            bound = self._bound(int(np.count_nonzero(d2[k] <= thr2)), n, m)
+            if self.local_optimization and drawn < bound and drawn < self.max_iterations:
+                # LO now only if sampling goes on: a tighter bound may end it sooner
+                Eb, d2b, denb, best_cost = self._lo(strategy, d, *best, best_cost)
+                best = (Eb, d2b, denb)
+                optimized = True
+                bound = self._bound(int(np.count_nonzero(d2b <= thr2)), n, m)
+        self._tested = tested
+        if best is None:
+            raise NoConsensusError(
+                f"{strategy.name}: no hypothesis from {drawn} samples of {n} points (all "
+                "samples degenerate); check the correspondences"
+            )
+        if self.local_optimization and not optimized:
+            Eb, d2b, denb, best_cost = self._lo(strategy, d, *best, best_cost)
+            best = (Eb, d2b, denb)
+        E = best[0]
+        if E is best_minimal:
+            # the winner is still a minimal hypothesis scored in float32: rescore in float64
+            d2, den = _score1(E, d)
+            return E, d2, den, float(np.minimum(d2, thr2).sum()), drawn
+        return E, best[1], best[2], best_cost, drawn
+
+    def _check_structure(
+        self, strategy: Any, d: _Data, E: FloatArray, d2: FloatArray, den: FloatArray
+    ) -> tuple[FloatArray, FloatArray, float, str, list[str]] | None:
+        """General model against the structured one (calibration errors, method.md 11).
+
+        0. F-test on the last LO fit: if the general 9-parameter linear least squares on the
+           same weighted inliers lowers the residual of the 6-parameter structured one by no
+           more than chance (ratio <= 1 + 21 / (n - 8)), the structure holds (the usual case,
+           one 9x9 eigenvalue problem).
+        1. Otherwise an unconstrained weighted linear fit of a general ``3 x 3`` matrix on
+           the structured inliers is scored on all points. If even it does not explain clearly
+           more points (``> (1 + structure_margin)`` times and ``>= 5`` more), the structure
+           holds: None is returned.
+        2. Otherwise the data do not follow the structure: a general essential model is
+           estimated (a full 8-point LO-MSAC and an LO from the projected linear fit, the
+           better of the two). If it explains clearly more points it replaces the structured
+           estimate; if not (e.g. a wrong focal length breaks every essential model alike) the
+           structured estimate is kept. Either way ``structure_ok`` becomes False with a
+           warning.
+
+        Returns ``(E, d2, cost, method, warnings)`` or None.
+        """
+        thr2 = self.threshold**2
+        mask = d2 <= thr2
+        n = d2.shape[0]
+        n_s = int(np.count_nonzero(mask))
+        margin = 1.0 + self.structure_margin
+        g = _EightPoint()
+        cands = []
+        if n_s >= max(12, self.needed_inliers(n, self._tested)):
+            if d.N9 is not None and d.n_fit > 18 and d.lsq_struct >= 0.0:
+                # F-test: 3 more parameters lower the weighted residual by chi2_3-like amounts
+                # under the structure (ratio <= 1 + 3 F_crit / dof, F_crit ~ 7 at 1e-4)
+                lsq_general = float(_dsyev(d.N9, compute_v=0)[0][0])
+                if d.lsq_struct <= max(lsq_general, 0.0) * (1.0 + 21.0 / (d.n_fit - 8)):
+                    return None
+            if d.N9 is None:
+                A = d.a9[mask] * (1.0 / np.sqrt(den[mask]))[:, None]
+                d.N9 = A.T @ A
+            F = g.quick_fit(d.N9, E)
+            if F is None:
+                return None
+            d2f, _ = _score1(F, d)
+            n_f = int(np.count_nonzero(d2f <= thr2))
+            if not (n_f > margin * n_s and n_f >= n_s + 5):
+                return None
+            # the structure is violated: best general essential model
+            Ep = project_to_essential(F)
+            d2p, denp = _score1(Ep, d)
+            costp = float(np.minimum(d2p, thr2).sum())
+            cands.append(self._lo(g, d, Ep, d2p, denp, costp))
+            detail = f"a general 3x3 model explains {n_f} points against {n_s}"
+        else:
+            detail = f"only {n_s} of {n} points fit it"
+
+        general = RobustEstimator(
+            "8point",
+            self.threshold,
+            confidence=self.confidence,
+            max_iterations=self.max_iterations,
+            structure_check=False,
+            min_inliers=8,
+            min_inlier_ratio=0.0,
+            seed=self._rng,
+        )
+        try:
+            Er, d2r, _, costr, _ = general._run(general._strategy, d)
+            cands.append((Er, d2r, None, costr))
+        except NoConsensusError:
+            pass
+        if not cands:
+            return None
+        Eg, d2g, _, costg = min(cands, key=lambda c: c[3])
+        n_g = int(np.count_nonzero(d2g <= thr2))
+        name = strategy.name
+        if n_g > margin * n_s and n_g >= n_s + 5:
+            msg = (
+                f"{name} structure does not fit the data (calibration error or general "
+                f"motion?): {detail}; the general essential model has {n_g} inliers and "
+                "was returned"
+            )
+            return Eg, d2g, costg, f"{name}->8point", [msg]
+        if n_s < max(12, self.needed_inliers(n, self._tested)):
+            return None  # neither model has a consensus: NoConsensusError follows
+        msg = (
+            f"{name} structure does not fit the data (calibration error?): {detail}, but "
+            f"the general essential model only {n_g}; kept the {name} estimate"
+        )
+        return E, d2, float(np.minimum(d2, thr2).sum()), name, [msg]
+
+    def __call__(self, x1: ArrayLike, x2: ArrayLike) -> EssentialEstimate:
+        """Estimate ``E`` (``x2^T E x1 = 0``) robustly; see the class docstring."""
+        strategy = self._strategy
+        h1, h2 = as_correspondences(x1, x2, strategy.m, f"{strategy.name} RANSAC")
+        n = h1.shape[0]
+        d = _prepare_data(h1, h2)
+        with np.errstate(all="ignore"):
+            strategy.prepare(d)
+            lazy = strategy.lazy_rank and self.local_optimization
+            if not lazy and n >= strategy.rank + 1 and _rank_deficient(strategy, d):
+                raise _degenerate(strategy.name, n, "all")
+            E, d2, den, cost, drawn = self._run(strategy, d)
+            if lazy and (d.N9 is None or not d.rank_ok):
+                # the consensus set decides: is its structured system rank deficient?
+                inl = d2 <= self.threshold**2
+                if np.count_nonzero(inl) >= strategy.lsq_min:
+                    sub = _Data(d.h1[inl], d.h2[inl], d.x12t, d.a9[inl], d.a9t, d.x12t32, d.a9t32)
+                    if _rank_deficient(strategy, sub):
+                        raise _degenerate(strategy.name, n, f"the {sub.a9.shape[0]} inlier")
+            method = strategy.name
+            structure_ok = True
+            warnings: list[str] = []
+            if self.structure_check and strategy.name != "8point" and n >= 16:
+                verdict = self._check_structure(strategy, d, E, d2, den)
+                if verdict is not None:
+                    E, d2, cost, method, warnings = verdict
+                    structure_ok = False
+        thr2 = self.threshold**2
+        inliers = d2 <= thr2
+        n_in = int(np.count_nonzero(inliers))
+        need = self.needed_inliers(n, self._tested)
+        if n_in < need:
+            raise NoConsensusError(
+                f"{method} RANSAC: best model has {n_in} inliers of {n} (threshold "
+                f"{self.threshold:.3g} normalized = {self.threshold * DEFAULT_FOCAL_PX:.2f} px "
+                f"at 640 px), fewer than the {need} required; the correspondences may be "
+                "mostly wrong, or raise the threshold / lower min_inliers, min_inlier_ratio"
+            )
+        E = E / math.sqrt(float(np.sum(E * E)))
+        res = np.sqrt(d2)
+        for a in (E, inliers, res):  # fresh arrays: hand them over read-only, no copies
+            a.setflags(write=False)
+        return EssentialEstimate(
+            E=E,
+            inliers=inliers,
+            n_iterations=drawn,
+            method=method,
+            residuals=res,
+            score=cost,
+            structure_ok=structure_ok,
+            warnings=tuple(warnings),
+        )
+
+
+Ransac = RobustEstimator
+
+
+# --------------------------------------------------------------------------------------------
+# OpenCV
+# --------------------------------------------------------------------------------------------
+class OpenCVEstimator:
+    """``cv2.findEssentialMat`` on normalized points (``cameraMatrix = I``) behind the same call.
+
+    Args:
+        method: ``"ransac"`` (``cv2.RANSAC``, 5-point) or ``"magsac"`` (``cv2.USAC_MAGSAC``).
+        threshold / threshold_px, focal_px: as in :class:`RobustEstimator` (normalized units,
+            because ``K = I``).
+        prob: confidence.
+        max_iters: cap on RANSAC iterations.
+        seed: accepted for a uniform call shape and ignored (OpenCV seeds each call itself).
+
+    When OpenCV returns several stacked ``3 x 3`` candidates the one with the most Sampson
+    inliers is kept; no result raises :class:`NoConsensusError`. ``n_iterations`` is -1
+    (OpenCV does not report it).
+    """
+
+    min_points = 5
+
+    def __init__(
+        self,
+        method: str = "ransac",
+        threshold: float | None = None,
+        *,
+        threshold_px: float | None = None,
+        focal_px: float | None = None,
+        prob: float = 0.999,
+        max_iters: int = 1000,
+        seed: object = None,
+    ) -> None:
+        import cv2
+
+        flags = {"ransac": cv2.RANSAC, "magsac": cv2.USAC_MAGSAC}
+        if method not in flags:
+            raise InvalidParameterError(f"method must be 'ransac' or 'magsac', got {method!r}")
+        if not 0.0 < prob < 1.0 or max_iters < 1:
+            raise InvalidParameterError(
+                f"need 0 < prob < 1 and max_iters >= 1, got {prob}, {max_iters}"
+            )
+        self.method = method
+        self._flag = flags[method]
+        self.threshold = resolve_threshold(threshold, threshold_px, focal_px)
+        self.prob = float(prob)
+        self.max_iters = int(max_iters)
+
+    def __call__(self, x1: ArrayLike, x2: ArrayLike) -> EssentialEstimate:
+        """Estimate ``E`` with OpenCV; see the class docstring."""
+        import cv2
+
+        h1, h2 = as_correspondences(x1, x2, self.min_points, f"OpenCV {self.method}")
+        p1 = np.ascontiguousarray(h1[:, :2])
+        p2 = np.ascontiguousarray(h2[:, :2])
+        name = "opencv" if self.method == "ransac" else "opencv_magsac"
+        try:
+            E, mask = cv2.findEssentialMat(
+                p1, p2, np.eye(3), self._flag, self.prob, self.threshold, self.max_iters
+            )
+        except cv2.error as exc:  # pragma: no cover - depends on OpenCV internals
+            raise NoConsensusError(f"{name}: cv2.findEssentialMat failed: {exc}") from exc
+        if E is None or E.size == 0 or E.shape[0] % 3 != 0 or not np.all(np.isfinite(E)):
+            raise NoConsensusError(
+                f"{name}: cv2.findEssentialMat found no essential matrix for {h1.shape[0]} "
+                "points; the correspondences may be mostly wrong or degenerate, or raise "
+                "the threshold"
+            )
+        cands = normalize_essential(np.asarray(E, dtype=float).reshape(-1, 3, 3))
+        d2 = sampson_error_sq(cands, h1, h2)
+        thr2 = self.threshold**2
+        if cands.shape[0] == 1 and mask is not None:
+            k = 0
+            inliers = np.asarray(mask).ravel().astype(bool)
+        else:
+            k = int(np.argmax(np.count_nonzero(d2 <= thr2, axis=1)))
+            inliers = d2[k] <= thr2
+        return EssentialEstimate(
+            E=cands[k],
+            inliers=inliers,
+            n_iterations=-1,
+            method=name,
+            residuals=np.sqrt(d2[k]),
+            score=float(np.minimum(d2[k], thr2).sum()),
+        )
+
+
+def make_estimator(name: str, **kwargs: Any) -> RobustEstimator | OpenCVEstimator:
+    """Estimator by name: ``"upright"``, ``"8point"``, ``"planar"`` (:class:`RobustEstimator`),
+    ``"opencv"`` (= OpenCV RANSAC) or ``"opencv_magsac"``; ``kwargs`` go to the constructor."""
+    if name in _STRATEGIES:
+        return RobustEstimator(name, **kwargs)
+    if name in ("opencv", "opencv_ransac"):
+        return OpenCVEstimator("ransac", **kwargs)
+    if name == "opencv_magsac":
+        return OpenCVEstimator("magsac", **kwargs)
+    raise InvalidParameterError(
+        f"unknown estimator {name!r}; choose one of upright, 8point, planar, opencv, opencv_magsac"
+    )

@@ -1,0 +1,204 @@
+"""Feature detection and matching between two real images (OpenCV SIFT or ORB).
+
+Pixel coordinates are OpenCV's: origin at the *centre of the top-left pixel*, ``u`` to the
+right, ``v`` down. They are therefore not the method's centred coordinates of
+:class:`~epihome.perception.camera.PinholeCamera` (whose default image is centred on the
+principal point): build the camera with ``origin_px=(0, 0)`` and a principal point in these
+corner-origin pixels before normalizing.
+
+Matching is brute force (``cv2.BFMatcher``, L2 for SIFT, Hamming for ORB) with the two nearest
+neighbours of every descriptor in both directions. A match ``i -> j`` is kept when
+
+- Lowe's ratio test passes forward: ``d1(i) < ratio * d2(i)`` (nearest and second-nearest
+  distance of descriptor ``i`` of image 1 among those of image 2), and, with ``mutual=True``,
+- the ratio test passes backward for ``j`` and ``i`` is the nearest neighbour of ``j``
+  (mutual / cross check).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from epihome.errors import InvalidParameterError
+
+FloatArray = NDArray[np.float64]
+FeatureMethod = Literal["sift", "orb"]
+
+#: Feature methods understood by :func:`detect_and_match`.
+METHODS: tuple[str, ...] = ("sift", "orb")
+#: Default cap on the keypoints detected per image.
+DEFAULT_MAX_FEATURES = 4000
+
+
+@dataclass(frozen=True, eq=False)
+class Matches:
+    """Putative correspondences between two images.
+
+    Attributes:
+        uv1, uv2: ``(N, 2)`` float pixel coordinates (OpenCV convention: origin at the centre
+            of the top-left pixel, ``v`` down) of the matched keypoints; row ``k`` of ``uv1``
+            matches row ``k`` of ``uv2``.
+        n_keypoints1, n_keypoints2: keypoints detected in each image.
+        method: ``"sift"`` or ``"orb"``.
+    """
+
+    uv1: FloatArray
+    uv2: FloatArray
+    n_keypoints1: int
+    n_keypoints2: int
+    method: str
+
+    def __len__(self) -> int:
+        return int(self.uv1.shape[0])
+
+
+def load_gray(path: str | Path) -> NDArray[np.uint8]:
+    """Read an image file as an 8-bit grayscale ``(H, W)`` array.
+
+    Raises:
+        InvalidParameterError: the file is missing, cannot be read, or is not an image OpenCV
+            can decode; the one-line message names the file.
+    """
+    p = Path(path)
+    if not p.exists():
+        raise InvalidParameterError(f"image file not found: {str(p)!r}")
+    try:
+        data = p.read_bytes()
+    except OSError as exc:
+        reason = exc.strerror or type(exc).__name__
+        raise InvalidParameterError(f"cannot read image file {str(p)!r}: {reason}") from None
+    if not data:
+        raise InvalidParameterError(f"cannot read image file {str(p)!r}: the file is empty")
+    try:
+        img = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_GRAYSCALE)
+    except cv2.error:
+        img = None
+    if img is None or img.size == 0:
+        raise InvalidParameterError(
+            f"cannot read image file {str(p)!r}: not an image format OpenCV can decode"
+        )
+    return img
+
+
+def _as_gray_u8(img: NDArray, name: str) -> NDArray[np.uint8]:
+    a = np.asarray(img)
+    if a.dtype != np.uint8:
+        raise InvalidParameterError(
+            f"{name} must be an 8-bit image (dtype uint8), got dtype {a.dtype}; convert it "
+            "first, e.g. np.clip(img * 255, 0, 255).astype(np.uint8)"
+        )
+    if a.ndim == 3 and a.shape[2] == 1:
+        a = a[:, :, 0]
+    elif a.ndim == 3 and a.shape[2] in (3, 4):
+        code = cv2.COLOR_BGR2GRAY if a.shape[2] == 3 else cv2.COLOR_BGRA2GRAY
+        a = cv2.cvtColor(a, code)
+    if a.ndim != 2 or min(a.shape) == 0:
+        raise InvalidParameterError(
+            f"{name} must be a non-empty (H, W) grayscale or (H, W, 3|4) BGR(A) image, got shape "
+            f"{np.shape(img)}"
+        )
+    return np.ascontiguousarray(a)
+
+
+def _knn_ratio(
+    matcher: cv2.DescriptorMatcher, query: NDArray, train: NDArray, ratio: float
+) -> tuple[NDArray[np.intp], NDArray[np.bool_]]:
+    """Nearest neighbour in ``train`` of every ``query`` descriptor and its ratio-test mask."""
+    knn = matcher.knnMatch(query, train, k=2)
+    # The DMatch objects are the only way out of knnMatch: one pass turns them into arrays.
+    rows = np.array(
+        [
+            (m[0].trainIdx, m[0].distance, m[1].distance) if len(m) == 2 else (-1, np.inf, np.inf)
+            for m in knn
+        ],
+        dtype=float,
+    ).reshape(-1, 3)
+    nearest = rows[:, 0].astype(np.intp)
+    ok = (nearest >= 0) & (rows[:, 1] < ratio * rows[:, 2])
+    return nearest, ok
+
+
+def detect_and_match(
+    img1: NDArray,
+    img2: NDArray,
+    method: FeatureMethod = "sift",
+    ratio: float = 0.75,
+    mutual: bool = True,
+    max_features: int = DEFAULT_MAX_FEATURES,
+) -> Matches:
+    """Detect keypoints in both images and match their descriptors.
+
+    Args:
+        img1, img2: 8-bit images, ``(H, W)`` grayscale or ``(H, W, 3|4)`` BGR(A) (e.g. from
+            :func:`load_gray`).
+        method: ``"sift"`` (``cv2.SIFT_create``, L2 distance) or ``"orb"``
+            (``cv2.ORB_create``, Hamming distance).
+        ratio: Lowe's ratio in ``(0, 1]``: a match is kept when its nearest descriptor
+            distance is below ``ratio`` times the second-nearest one.
+        mutual: also require the ratio test backward (image 2 to image 1) and that the two
+            descriptors are each other's nearest neighbour. With ``False`` only the forward
+            ratio test is applied (several matches may then share a keypoint of image 2).
+        max_features: most keypoints kept per image (the strongest ones), ``>= 1``.
+
+    Returns:
+        :class:`Matches` in OpenCV pixel coordinates (origin at the top-left pixel centre).
+        Images without keypoints (e.g. uniform) give zero matches, not an error.
+
+    Raises:
+        InvalidParameterError: unknown method, ratio outside ``(0, 1]``, ``max_features < 1``
+            or an image that is not 8-bit 2-D/BGR.
+    """
+    if method not in METHODS:
+        raise InvalidParameterError(
+            f"unknown feature method {method!r}; choose one of {', '.join(METHODS)}"
+        )
+    r = float(ratio)
+    if not 0.0 < r <= 1.0:
+        raise InvalidParameterError(f"ratio must be in (0, 1], got {ratio!r}")
+    if isinstance(max_features, bool) or not isinstance(max_features, (int, np.integer)):
+        raise InvalidParameterError(f"max_features must be an integer, got {max_features!r}")
+    if max_features < 1:
+        raise InvalidParameterError(f"max_features must be >= 1, got {max_features}")
+    g1 = _as_gray_u8(img1, "img1")
+    g2 = _as_gray_u8(img2, "img2")
+
+    if method == "sift":
+        detector = cv2.SIFT_create(nfeatures=int(max_features))
+        norm = cv2.NORM_L2
+    else:
+        detector = cv2.ORB_create(nfeatures=int(max_features))
+        norm = cv2.NORM_HAMMING
+    kp1, d1 = detector.detectAndCompute(g1, None)
+    kp2, d2 = detector.detectAndCompute(g2, None)
+    n1, n2 = len(kp1), len(kp2)
+    empty = np.empty((0, 2))
+    # A ratio test needs two neighbours on each side.
+    if d1 is None or d2 is None or n1 < 2 or n2 < 2:
+        return Matches(empty, empty.copy(), n1, n2, method)
+
+    matcher = cv2.BFMatcher(norm, crossCheck=False)
+    fwd, keep = _knn_ratio(matcher, d1, d2, r)
+    if mutual:
+        bwd, bwd_ok = _knn_ratio(matcher, d2, d1, r)
+        j = np.where(keep, fwd, 0)
+        keep &= bwd_ok[j] & (bwd[j] == np.arange(n1))
+    i1 = np.flatnonzero(keep)
+    uv1 = cv2.KeyPoint_convert(kp1).astype(float).reshape(-1, 2)[i1]
+    uv2 = cv2.KeyPoint_convert(kp2).astype(float).reshape(-1, 2)[fwd[i1]]
+    return Matches(uv1, uv2, n1, n2, method)
+
+
+__all__ = [
+    "DEFAULT_MAX_FEATURES",
+    "METHODS",
+    "FeatureMethod",
+    "Matches",
+    "detect_and_match",
+    "load_gray",
+]
