@@ -6,19 +6,24 @@ import math
 from pathlib import Path
 
 import click
+import numpy as np
 from rich.console import Console
 from rich.table import Table
 
 from epihome.cli.app import app, default_out_dir, fail, parse_triple
 from epihome.control.law import Gains, PolarLaw, Saturation
-from epihome.errors import InvalidParameterError
+from epihome.errors import EpihomeError, InvalidParameterError
 from epihome.experiments.report import write_run
+from epihome.perception.camera import PinholeCamera
+from epihome.perception.scene import reference_scene
+from epihome.pipeline.homing import HomingConfig
 from epihome.sim.truth import DEFAULT_DT, SimConfig, simulate_truth
+from epihome.sim.vision import VisionConfig, simulate_vision
 
 SUMMARY_KEYS = (
     "stop_reason", "converge_time_s", "final_position_error_m", "final_heading_error_deg",
     "final_x_m", "final_z_m", "final_phi_deg", "path_length_m", "cusps", "peak_abs_v_m_s",
-    "peak_abs_omega_rad_s",
+    "peak_abs_omega_rad_s", "step_ms_median", "step_ms_max",
 )  # fmt: skip
 
 
@@ -27,6 +32,82 @@ SUMMARY_KEYS = (
     "--start", required=True, help="Start pose X,Z,PHI_DEG (m, m, deg): --start=-4,-6,-50"
 )
 @click.option("--truth", is_flag=True, help="Feed the law the true state (no vision).")
+@click.option(
+    "--vision",
+    type=click.Choice(["points"]),
+    default="points",
+    show_default=True,
+    help="Perception: synthetic point cloud through the pinhole camera.",
+)
+@click.option(
+    "--fov",
+    type=click.Choice(["unbounded", "image"]),
+    default="unbounded",
+    show_default=True,
+    help="Visibility: in front of the camera, or also in the image.",
+)
+@click.option(
+    "--noise-px",
+    type=click.FloatRange(min=0),
+    default=0.0,
+    show_default=True,
+    help="Gaussian image noise (px).",
+)
+@click.option(
+    "--outliers",
+    type=click.FloatRange(0, 1, max_open=True),
+    default=0.0,
+    show_default=True,
+    help="Fraction of wrong matches per frame.",
+)
+@click.option(
+    "--points",
+    "n_points",
+    type=click.IntRange(min=8),
+    default=150,
+    show_default=True,
+    help="Points in the scene.",
+)
+@click.option("--seed", type=int, default=0, show_default=True, help="Scene and noise seed.")
+@click.option(
+    "--observer",
+    type=click.Choice(["lsq", "paper", "none"]),
+    default=None,
+    help="Scale of rho: lsq (ours: integral least squares, no numeric differentiation), paper "
+    "(the published observer; diverges under image noise), none (the law runs on rho/rho0). "
+    "[default: lsq; paper with --published]",
+)
+@click.option(
+    "--l-rho",
+    type=float,
+    default=0.5,
+    show_default=True,
+    help="Gain of the paper's observer (1/s).",
+)
+@click.option(
+    "--published",
+    is_flag=True,
+    help="Exactly the published scheme: paper observer (unless --observer), no state filter, "
+    "no terminal phase.",
+)
+@click.option(
+    "--threshold-px",
+    type=click.FloatRange(min=0, min_open=True),
+    default=None,
+    help="RANSAC inlier threshold (px) [max(1, 3 x noise-px)].",
+)
+@click.option(
+    "--solver",
+    type=click.Choice(["upright", "8point", "opencv"]),
+    default="upright",
+    show_default=True,
+    help="Estimator of E_cv (robust).",
+)
+@click.option(
+    "--ctrl-focal-mm", type=float, default=None, help="Controller's focal length (mm; true 6)."
+)
+@click.option("--ctrl-x0", type=float, default=None, help="Controller's x0 (px; true 0).")
+@click.option("--ctrl-y0", type=float, default=None, help="Controller's y0 (px; true 0).")
 @click.option(
     "--alpha-star",
     type=click.Choice(["auto", "0", "pi"]),
@@ -62,7 +143,11 @@ SUMMARY_KEYS = (
 )
 @click.option("--out", type=click.Path(path_type=Path), help="Output folder [runs/<timestamp>].")
 def simulate(
-    start: str, truth: bool, alpha_star: str, duration: float, dt: float, k_rho: float,
+    start: str, truth: bool, vision: str, fov: str, noise_px: float, outliers: float,
+    n_points: int, seed: int, observer: str | None, l_rho: float, published: bool,
+    threshold_px: float | None, solver: str,
+    ctrl_focal_mm: float | None, ctrl_x0: float | None, ctrl_y0: float | None, alpha_star: str,
+    duration: float, dt: float, k_rho: float,
     k_phi: float, k_alpha: float, saturation: str, position_tol: float, heading_tol: float,
     out: Path | None,
 ) -> None:  # fmt: skip
@@ -77,16 +162,39 @@ def simulate(
     except InvalidParameterError as exc:
         fail(str(exc))
     out_dir = out or default_out_dir()
-    traj = simulate_truth((x, z, math.radians(phi_deg)), law, config)
-    summary = write_run(
-        traj,
-        out_dir,
-        title=f"ground truth from ({x:g}, {z:g}, {phi_deg:g} deg)",
-        mode="truth",
-        k_rho=k_rho,
-        k_phi=k_phi,
-        k_alpha=k_alpha,
-    )
+    start_pose = np.array([x, z, math.radians(phi_deg)])
+    gains = {"k_rho": k_rho, "k_phi": k_phi, "k_alpha": k_alpha}
+    where = f"from ({x:g}, {z:g}, {phi_deg:g} deg)"
+    if truth:
+        traj = simulate_truth(start_pose, law, config)
+        summary = write_run(traj, out_dir, f"ground truth {where}", mode="truth", **gains)
+    else:
+        try:
+            cam = PinholeCamera.reference()
+            ctrl = cam.with_errors(focal_mm=ctrl_focal_mm, x0=ctrl_x0, y0=ctrl_y0)
+            scheme = HomingConfig.published if published else HomingConfig.ours
+            observer = observer or ("paper" if published else "lsq")
+            threshold_px = threshold_px or max(1.0, 3.0 * noise_px)
+            homing = scheme(
+                gains=law.gains, saturation=law.saturation, solver=solver, observer=observer,
+                L_rho=l_rho, alpha_star=alpha_star, seed=seed, focal_px=cam.fx,
+                threshold_px=threshold_px,
+            )  # fmt: skip
+            vis = VisionConfig(camera=cam, ctrl_camera=ctrl, noise_px=noise_px,
+                               outliers=outliers, fov=fov, seed=seed)  # fmt: skip
+            scene = reference_scene(seed, n_points=n_points)
+            run = simulate_vision(start_pose, scene.points, homing, vis, config)
+        except EpihomeError as exc:
+            fail(str(exc))
+        context = {
+            "mode": f"vision:{vision}", "published": published, "state_filter":
+            homing.state_filter, "terminal_phase": homing.terminal_phase,
+            "threshold_px": threshold_px, "fov": fov, "noise_px": noise_px,
+            "outliers": outliers, "points": n_points, "seed": seed, "observer": observer,
+            "solver": solver, "ctrl_focal_mm": ctrl.focal_mm, "ctrl_x0_px": ctrl.cx,
+            "ctrl_y0_px": ctrl.cy, **gains, **run.summary(),
+        }  # fmt: skip
+        summary = write_run(run.trajectory, out_dir, f"vision in the loop {where}", **context)
     print_summary(summary)
     click.echo(f"report: {out_dir}")
 

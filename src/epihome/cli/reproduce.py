@@ -1,0 +1,40 @@
+"""``epihome reproduce``: every published experiment, figures and ``report.md``."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import click
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+from epihome.cli.app import app, default_out_dir
+
+
+@app.command()
+@click.option("--out", type=click.Path(path_type=Path), help="Output folder [runs/<timestamp>].")
+@click.option(
+    "--quick",
+    is_flag=True,
+    help="Reduced setting: one start per experiment, 20 s runs (a smoke check).",
+)
+@click.option(
+    "--workers", type=click.IntRange(min=1), default=None, help="Worker processes [min(2, cores)]."
+)
+def reproduce(out: Path | None, quick: bool, workers: int | None) -> None:
+    """Run the experiments of method.md section 10; write one PNG per figure and report.md."""
+    from epihome.experiments.published import reproduce as run_all
+
+    out_dir = out or default_out_dir()
+    t0 = time.perf_counter()
+    with Progress(
+        TextColumn("[progress.description]{task.description}"), BarColumn(),
+        MofNCompleteColumn(), TimeElapsedColumn(), transient=False,
+    ) as bar:  # fmt: skip
+        task = bar.add_task("experiments", total=None)
+
+        def progress(done: int, total: int, name: str) -> None:
+            bar.update(task, completed=done, total=total, description=name[:40])
+
+        report = run_all(out_dir, quick=quick, workers=workers, progress=progress)
+    click.echo(f"report: {report} ({time.perf_counter() - t0:.0f} s)")

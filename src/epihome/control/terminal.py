@@ -1,0 +1,72 @@
+"""Terminal phase (beyond the published scheme): stop translating, align the heading.
+
+Near the target ``alpha = phi - psi`` is unobservable (``psi`` is the bearing of a position
+that is inside its own uncertainty), so ``omega = -k_alpha (alpha - alpha*) + ...`` turns image
+noise into heading wander (method.md section 11). ``phi`` itself stays accurate. The terminal
+phase therefore replaces the law, once the robot is *confidently* at the target, by::
+
+    v = 0,    omega = -k_align * phi
+
+Entry: ``rho_hat < r_enter = max(min_radius_m, n_sigma * sigma_pos_m)`` for ``confirm_steps``
+consecutive steps (a single noisy sample cannot trigger it). Exit (hysteresis): ``rho_hat >
+exit_factor * r_enter`` (the estimate moved away: resume the law). Arrival: in the terminal
+phase with ``|phi| < arrive_heading_rad`` for ``confirm_steps`` steps; the command is then zero.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from epihome.errors import InvalidParameterError
+
+APPROACH = "approach"
+ALIGN = "align"
+ARRIVED = "arrived"
+
+
+@dataclass
+class TerminalPhase:
+    """State machine of the terminal phase (see module docstring); distances in metres."""
+
+    n_sigma: float = 1.0
+    min_radius_m: float = 5e-4
+    confirm_steps: int = 12
+    exit_factor: float = 3.0
+    k_align: float = 0.3  # 1/s
+    arrive_heading_rad: float = math.radians(0.05)
+    mode: str = field(default=APPROACH, init=False)
+    _count: int = field(default=0, init=False)
+    _r_enter: float = field(default=0.0, init=False)
+
+    def __post_init__(self) -> None:
+        for name in ("n_sigma", "min_radius_m", "k_align", "arrive_heading_rad"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise InvalidParameterError(f"TerminalPhase.{name} must be positive, got {value!r}")
+        if self.confirm_steps < 1 or self.exit_factor < 1:
+            raise InvalidParameterError("confirm_steps must be >= 1 and exit_factor >= 1")
+
+    def reset(self) -> None:
+        self.mode, self._count, self._r_enter = APPROACH, 0, 0.0
+
+    def __call__(
+        self, rho_hat: float, sigma_pos_m: float, phi: float, v: float, omega: float
+    ) -> tuple[float, float, str]:
+        """Return the command to send and the mode, given the law's ``(v, omega)``."""
+        r_enter = max(self.min_radius_m, self.n_sigma * sigma_pos_m)
+        if self.mode == APPROACH:
+            self._count = self._count + 1 if rho_hat < r_enter else 0
+            if self._count >= self.confirm_steps:
+                self.mode, self._count, self._r_enter = ALIGN, 0, r_enter
+        elif rho_hat > self.exit_factor * self._r_enter:
+            self.mode, self._count = APPROACH, 0
+        if self.mode == APPROACH:
+            return v, omega, self.mode
+        if self.mode == ALIGN:
+            self._count = self._count + 1 if abs(phi) < self.arrive_heading_rad else 0
+            if self._count >= self.confirm_steps:
+                self.mode = ARRIVED
+        if self.mode == ARRIVED:
+            return 0.0, 0.0, self.mode
+        return 0.0, -self.k_align * phi, self.mode

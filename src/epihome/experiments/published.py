@@ -1,0 +1,293 @@
+"""Every published experiment of method.md section 10, run by ``epihome reproduce``.
+
+The experiments are a list of independent jobs (one closed-loop run each) executed in worker
+processes; this module only defines them, collects the results, draws the figures and writes
+``report.md``. The math lives in the stages and in :mod:`epihome.sim`.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from epihome.experiments.law_grid import run_law_grid
+from epihome.observer import NoObserver
+from epihome.perception.camera import PinholeCamera
+from epihome.perception.scene import reference_scene
+from epihome.pipeline.homing import HomingConfig
+from epihome.plotting.experiments import (
+    plot_E_entries,
+    plot_noise_errors,
+    plot_observer,
+    plot_sweep,
+)
+from epihome.plotting.trajectory import plot_runs
+from epihome.sim.truth import SimConfig
+from epihome.sim.vision import VisionConfig, VisionRun, simulate_vision
+
+FULL_STARTS_DEG = ((-4.0, -6.0, -50.0), (-2.0, -10.0, 0.0), (3.0, -8.0, 40.0))
+OBSERVER_STARTS_DEG = ((-2.0, 5.0, 45.0), (-0.2, 0.3, 45.0))
+FOCAL_MM = (3.0, 4.5, 6.0, 7.5, 9.0)
+OFFSETS_PX = (-10.0, -5.0, 0.0, 5.0, 10.0)
+NOISE_PX = (0.0, 0.5, 1.0, 2.0)
+NOISE_SEEDS = (1, 2, 3)
+
+
+@dataclass(frozen=True)
+class Job:
+    """One run: which experiment, its label, the start (deg), and config overrides."""
+
+    group: str
+    label: str
+    start_deg: tuple[float, float, float]
+    homing: dict[str, Any] = field(default_factory=dict)
+    vision: dict[str, Any] = field(default_factory=dict)
+    duration_s: float = 600.0
+    true_scale: bool = False
+    ctrl_camera: dict[str, float] | None = None  # PinholeCamera.with_errors(**...)
+    scene_seed: int = 0
+    scheme: str = "published"  # or "ours" (state filter, terminal phase, lsq observer)
+
+
+def run_job(job: Job) -> tuple[Job, VisionRun]:
+    """Execute one job (top level, so worker processes can run it)."""
+    scene = reference_scene(job.scene_seed)
+    x, z, phi_deg = job.start_deg
+    start = np.array([x, z, math.radians(phi_deg)])
+    homing = dict(job.homing)
+    if job.true_scale:
+        homing["observer"] = NoObserver(y_prior=math.hypot(x, z))
+    vision = dict(job.vision)
+    cam = PinholeCamera.reference()
+    if job.ctrl_camera:
+        vision["ctrl_camera"] = cam.with_errors(**job.ctrl_camera)
+    noise = float(vision.get("noise_px", 0.0))
+    homing.setdefault("threshold_px", max(1.0, 3.0 * noise))  # RANSAC threshold for the noise
+    make = HomingConfig.ours if job.scheme == "ours" else HomingConfig.published
+    run = simulate_vision(
+        start,
+        scene.points,
+        make(**homing),
+        VisionConfig(camera=cam, **vision),
+        SimConfig(duration=job.duration_s),
+    )
+    return job, run
+
+
+def published_jobs(quick: bool = False) -> list[Job]:
+    """The runs of every experiment. ``quick``: one start per experiment, short runs, a
+    reduced sweep (for tests; the figures then show the beginning of each run)."""
+    dur = 20.0 if quick else 600.0
+    full = FULL_STARTS_DEG[:1] if quick else FULL_STARTS_DEG
+    obs_starts = OBSERVER_STARTS_DEG[1:] if quick else OBSERVER_STARTS_DEG
+    focal = FOCAL_MM[::2] if quick else FOCAL_MM
+    offsets = OFFSETS_PX[::2] if quick else OFFSETS_PX
+    noise = NOISE_PX[:2] if quick else NOISE_PX
+    jobs = [Job("degeneracy", "E entries", FULL_STARTS_DEG[0], vision={"noise_px": 0.5,
+                "diagnostics": True}, duration_s=dur)]  # fmt: skip
+    for s in obs_starts:
+        for obs in ("paper", "none", "lsq"):
+            jobs.append(Job("observer", obs, s, homing={"observer": obs}, duration_s=dur))
+    for s in full:
+        jobs.append(Job("full", "noise-free", s, duration_s=dur))
+    calib = FULL_STARTS_DEG[2]
+    for f in focal:
+        jobs.append(Job("calib_focal", f"f = {f:g} mm", calib, duration_s=dur,
+                        ctrl_camera={"focal_mm": f}))  # fmt: skip
+    for key in ("x0", "y0"):
+        for o in offsets:
+            jobs.append(Job(f"calib_{key}", f"{key} = {o:+g} px", calib, duration_s=dur,
+                            ctrl_camera={key: o}))  # fmt: skip
+    for s in full:
+        for n in noise:
+            jobs.append(Job("noise", f"{n:g} px", s, duration_s=dur,
+                            vision={"noise_px": n, "outliers": 0.1, "seed": 1}))  # fmt: skip
+    for s in full:
+        for n in noise:
+            for seed in NOISE_SEEDS[: 1 if quick else None]:
+                jobs.append(Job("noise_ours", f"{n:g} px", s, duration_s=dur, scheme="ours",
+                                vision={"noise_px": n, "outliers": 0.1, "seed": seed}))  # fmt: skip
+    return jobs
+
+
+def _outcome(run: VisionRun) -> dict[str, Any]:
+    tr = run.trajectory
+    m = tr.metrics()
+    return {
+        "final_position_error_m": m["final_position_error_m"],
+        "final_heading_error_deg": m["final_heading_error_deg"],
+        "converge_time_s": m["converge_time_s"],
+        "stop_reason": tr.stop_reason,
+    }
+
+
+def _fmt(x: Any, digits: int = 4) -> str:
+    if x is None:
+        return "-"
+    if isinstance(x, float):
+        return f"{x:.{digits}g}"
+    return str(x)
+
+
+def _table(rows: list[tuple[str, str, VisionRun]]) -> list[str]:
+    out = [
+        "| start (x m, z m, phi deg) | case | final position error (m) | final heading error "
+        "(deg) | converge time (s) | stop reason |",
+        "|---|---|---|---|---|---|",
+    ]
+    for start, label, run in rows:
+        o = _outcome(run)
+        reason = o["stop_reason"].split(":")[0]
+        out.append(
+            f"| {start} | {label} | {_fmt(o['final_position_error_m'])} | "
+            f"{_fmt(o['final_heading_error_deg'])} | {_fmt(o['converge_time_s'])} | {reason} |"
+        )
+    return out
+
+
+def reproduce(
+    out_dir: str | Path,
+    quick: bool = False,
+    workers: int | None = None,
+    progress: Callable[[int, int, str], None] | None = None,
+) -> Path:
+    """Run every experiment, write one PNG per figure and ``report.md``; return its path."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    jobs = published_jobs(quick)
+    total = len(jobs) + 1
+    done = 0
+
+    def tick(name: str) -> None:
+        nonlocal done
+        done += 1
+        if progress:
+            progress(done, total, name)
+
+    law_cfg = SimConfig(duration=60.0 if quick else 900.0)
+    law_cases = run_law_grid(out, config=law_cfg, n_per_side=3 if quick else 5)
+    tick("law grid")
+    workers = workers or min(2, os.cpu_count() or 1)
+    results: list[tuple[Job, VisionRun]] = []
+    if workers > 1:
+        with ProcessPoolExecutor(max_workers=workers) as pool:
+            for res in pool.map(run_job, jobs):
+                results.append(res)
+                tick(f"{res[0].group}: {res[0].label}")
+    else:
+        for job in jobs:
+            results.append(run_job(job))
+            tick(f"{job.group}: {job.label}")
+
+    def group(name: str) -> list[tuple[Job, VisionRun]]:
+        return [r for r in results if r[0].group == name]
+
+    def start_text(job: Job) -> str:
+        return "({:g}, {:g}, {:g})".format(*job.start_deg)
+
+    lines = ["# epihome: the published experiments (method.md section 10)", ""]
+    lines += [
+        "Reference camera 640 x 480 (f mx = 640, f my = 480 px, principal point 0), reference",
+        "scene (150 points, seed 0), gains k_rho = 0.03, k_phi = 0.1, k_alpha = 0.2, 12 Hz,",
+        "field of view unbounded (as published), upright robust solver for E_cv, planar for",
+        f"E_ct0, 1 px threshold. Runs limited to {jobs[0].duration_s:g} s (law grid "
+        f"{law_cfg.duration:g} s); converged = within 1 mm and 0.1 deg.",
+        "",
+    ]
+    # law grid
+    lines += ["## Law only (true state, no vision)", ""]
+    lines += ["| phi(0) (deg) | alpha* | converged | max cusps | median converge time (s) | "
+              "figure |", "|---|---|---|---|---|---|"]  # fmt: skip
+    for c in law_cases:
+        lines.append(f"| {c.phi0_deg:g} | {c.alpha_star} | {c.n_converged}/{c.n_starts} | "
+                     f"{c.max_cusps} | {_fmt(c.median_converge_time_s)} | "
+                     f"![]({c.figure.name}) |")  # fmt: skip
+    # degeneracy
+    (job, run) = group("degeneracy")[0]
+    title = f"E entries along the run from {start_text(job)}, 0.5 px noise"
+    fig = plot_E_entries(run.trajectory.t, run.E_ct_true, run.E_ct_hat, run.E_cv_hat, title)
+    fig.savefig(out / "E_entries.png", dpi=100)
+    ct0 = np.linalg.norm(run.E_ct_true[0])
+    ctT = np.linalg.norm(run.E_ct_true[-1])
+    cv_s = np.hypot(run.E_cv_hat[:, 0, 0], run.E_cv_hat[:, 0, 2])
+    lines += ["", "## Degeneracy of E_ct, well-posedness of E_cv", "",
+              f"Run from {start_text(job)} with 0.5 px noise. ||E_ct|| (metric, true state) "
+              f"goes from {ct0:.3g} m to {ctT:.3g} m ({ctT / ct0:.2e} of its initial size); "
+              f"the estimated E_cv keeps sqrt(E11^2 + E13^2) = 1 (min over the run "
+              f"{np.nanmin(cv_s):.3g}) and its other entries bounded.", "",
+              "![](E_entries.png)", ""]  # fmt: skip
+    lines += _table([(start_text(job), "0.5 px", run)])
+    # observer
+    lines += ["", "## The rho observer", ""]
+    rows = []
+    for s in {j.start_deg for j, _ in group("observer")}:
+        runs = [(j, r) for j, r in group("observer") if j.start_deg == s]
+        tag = "far" if abs(s[1]) > 1 else "near"
+        fig = plot_observer([r.trajectory for _, r in runs],
+                            [{"paper": "paper observer", "none": "no observer (rho/rho0)",
+                              "lsq": "integral LSQ (ours)"}[j.label] for j, _ in runs],
+                            title=f"observer, start {start_text(runs[0][0])}")  # fmt: skip
+        fig.savefig(out / f"observer_{tag}.png", dpi=100)
+        lines.append(f"![](observer_{tag}.png)")
+        rows += [(start_text(j), j.label, r) for j, r in runs]
+    lines += [""] + _table(rows)
+    # full scheme
+    full = group("full")
+    fig = plot_runs([r.trajectory for _, r in full], [start_text(j) for j, _ in full],
+                    title="full scheme (vision in the loop, noise-free)")  # fmt: skip
+    fig.savefig(out / "full_scheme.png", dpi=100)
+    lines += ["", "## Full scheme (noise-free)", "", "![](full_scheme.png)", ""]
+    lines += _table([(start_text(j), j.label, r) for j, r in full])
+    med = [float(np.median(r.step_ms)) for _, r in full]
+    lines += ["", f"Median wall time per step (perception + estimation + control): "
+              f"{', '.join(f'{m:.2f}' for m in med)} ms."]  # fmt: skip
+    # calibration
+    for key, what in (("calib_focal", "focal length (true 6 mm)"),
+                      ("calib_x0", "principal point x0 (true 0 px)"),
+                      ("calib_y0", "principal point y0 (true 0 px)")):  # fmt: skip
+        runs = group(key)
+        fig = plot_sweep([r.trajectory for _, r in runs], [j.label for j, _ in runs],
+                         title=f"controller's {what}, from {start_text(runs[0][0])}")  # fmt: skip
+        fig.savefig(out / f"{key}.png", dpi=100)
+        lines += ["", f"## Calibration error: {what}", "", f"![]({key}.png)", ""]
+        lines += _table([(start_text(j), j.label, r) for j, r in runs])
+    # noise tables
+    lines += ["", "## Image noise (10% outliers), published scheme (seed 1)", ""]
+    lines += _table([(start_text(j), j.label, r) for j, r in group("noise")])
+    lines += ["", "The published scheme is not expected to settle under noise (method.md "
+              "section 11): alpha is unobservable near the target, the transfer turns image "
+              "noise into a fixed position bias and the paper's observer differentiates "
+              "noise. RANSAC threshold max(1, 3 x noise) px for both schemes.", ""]  # fmt: skip
+    ours = group("noise_ours")
+    n_seeds = len({j.vision["seed"] for j, _ in ours})
+    lines += [f"## Image noise (10% outliers), epihome's scheme ({n_seeds} seeds per start)",
+              "", "State filter, terminal phase and the integral scale estimator (`lsq`). "
+              "Median and worst over the seeds.", "",
+              "| start (x m, z m, phi deg) | noise (px) | position error median / worst (m) | "
+              "heading error median / worst (deg) | stop reasons |",
+              "|---|---|---|---|---|"]  # fmt: skip
+    for s in FULL_STARTS_DEG[: len({j.start_deg for j, _ in ours})]:
+        for n in sorted({j.vision["noise_px"] for j, _ in ours}):
+            rs = [r for j, r in ours if j.start_deg == s and j.vision["noise_px"] == n]
+            pos = [_outcome(r)["final_position_error_m"] for r in rs]
+            head = [_outcome(r)["final_heading_error_deg"] for r in rs]
+            reasons = sorted({_outcome(r)["stop_reason"].split(":")[0] for r in rs})
+            lines.append(f"| ({s[0]:g}, {s[1]:g}, {s[2]:g}) | {n:g} | {np.median(pos):.4f} / "
+                         f"{max(pos):.4f} | {np.median(head):.3f} / {max(head):.3f} | "
+                         f"{', '.join(reasons)} |")  # fmt: skip
+    fig = plot_noise_errors(
+        [(j.vision["noise_px"], _outcome(r)["final_position_error_m"]) for j, r in group("noise")],
+        [(j.vision["noise_px"], _outcome(r)["final_position_error_m"]) for j, r in ours],
+    )
+    fig.savefig(out / "noise_errors.png", dpi=100)
+    lines += ["", "![](noise_errors.png)", ""]
+    report = out / "report.md"
+    report.write_text("\n".join(lines) + "\n")
+    return report

@@ -1,0 +1,1 @@
+"""Pipelines a robot runs: correspondences or images in, velocities out."""

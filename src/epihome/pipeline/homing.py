@@ -1,0 +1,285 @@
+"""The visual homing controller: correspondences in, ``(v, omega)`` and a status out.
+
+This is the code a robot runs; it knows nothing of simulation. It wires the stages::
+
+    initialize(x_c0, x_t, ids):  E_ct0 (robust) -> virtual target (transfer) -> E_cv0, alpha*
+    step(x_c, ids, t):           E_cv (robust) -> state (rho_bar, alpha, phi) -> observer
+                                 (rho_hat) -> polar law (v, omega)
+
+Points are normalized homogeneous image points ``K^-1 (u, v, 1)`` of the controller's camera
+model, identified by integer ids (tracked features or, in simulation, scene point indices).
+:meth:`VisualHomingController.step` never raises: any failure (too few correspondences, no
+consensus, a state that cannot be read, bad input) returns ``v = omega = 0`` with a status that
+says why, so a robot driver can forward the command unconditionally.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from epihome.control.law import Gains, PolarLaw, Saturation, choose_alpha_star
+from epihome.control.terminal import APPROACH, ARRIVED, TerminalPhase
+from epihome.errors import EpihomeError, InvalidParameterError, TooFewPointsError
+from epihome.estimation import make_estimator
+from epihome.observer.scale import ScaleObserver, make_observer
+from epihome.state.filter import StateFilter
+from epihome.state.reading import CvState, state_from_E_cv
+from epihome.state.virtual_target import VirtualTarget, build_virtual_target
+
+#: E_cv solver -> the solver used once for E_ct0 (planar motion has its own minimal solver).
+_E_CT_SOLVER = {"upright": "planar", "8point": "8point", "opencv": "opencv"}
+
+OK = "ok"
+TOO_FEW = "too few correspondences"
+ESTIMATE_FAILED = "estimate failed"
+BAD_INPUT = "bad input"
+NOT_INITIALIZED = "not initialized"
+
+
+@dataclass(frozen=True)
+class HomingConfig:
+    """Settings of the controller.
+
+    ``solver``: E_cv estimator, ``"upright"`` (3-point, structure-aware), ``"8point"`` or
+    ``"opencv"`` (five-point RANSAC); E_ct0 uses the planar 2-point solver with ``upright``.
+    ``threshold_px`` and ``focal_px`` give the RANSAC inlier threshold (Sampson distance, px).
+    ``observer``: ``"paper"``, ``"lsq"`` or ``"none"`` (or an instance); ``L_rho`` its gain.
+    ``min_angle_deg``: conditioning filter of the transfer. ``seed`` makes RANSAC repeatable.
+    """
+
+    gains: Gains = field(default_factory=Gains)
+    saturation: Saturation | None = None
+    solver: str = "upright"
+    threshold_px: float = 1.0
+    focal_px: float = 640.0
+    observer: str | ScaleObserver = "lsq"
+    L_rho: float = 0.5
+    min_angle_deg: float = 2.0
+    alpha_star: str = "auto"
+    seed: int | None = 0
+    # Beyond the published scheme (each switchable; all off = exactly as published):
+    state_filter: bool = False  # EKF on (x/Y, z/Y, phi) with the commanded velocities
+    terminal_phase: bool = False  # stop translating and align phi inside the uncertainty
+
+    @classmethod
+    def published(cls, **kw: Any) -> HomingConfig:
+        """Exactly the published scheme: paper observer, no filter, no terminal phase."""
+        kw.setdefault("observer", "paper")
+        return cls(state_filter=False, terminal_phase=False, **kw)
+
+    @classmethod
+    def ours(cls, **kw: Any) -> HomingConfig:
+        """epihome's scheme: integral scale estimator, state filter, terminal phase."""
+        kw.setdefault("observer", "lsq")
+        return cls(state_filter=True, terminal_phase=True, **kw)
+
+    def __post_init__(self) -> None:
+        if self.solver not in _E_CT_SOLVER:
+            raise InvalidParameterError(
+                f"solver must be one of {', '.join(_E_CT_SOLVER)}, got {self.solver!r}"
+            )
+        for name in ("threshold_px", "focal_px", "L_rho"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise InvalidParameterError(f"{name} must be positive, got {value!r}")
+        choose_alpha_star(0.0, self.alpha_star)
+
+
+@dataclass(frozen=True)
+class Command:
+    """What :meth:`VisualHomingController.step` returns (SI units; NaN where not measured)."""
+
+    v: float  # m/s
+    omega: float  # rad/s
+    status: str
+    message: str = ""
+    rho_bar: float = math.nan
+    alpha: float = math.nan
+    phi: float = math.nan
+    psi: float = math.nan
+    rho_hat: float = math.nan  # m
+    n_correspondences: int = 0
+    n_inliers: int = 0
+    E_cv: NDArray | None = None
+    sigma_pos_m: float = math.nan  # 1-sigma of the position estimate (state filter)
+    sigma_phi: float = math.nan  # 1-sigma of the heading estimate, rad
+    mode: str = APPROACH
+
+    @property
+    def ok(self) -> bool:
+        """The robot may execute the command (moving, aligning, or arrived and holding)."""
+        return self.status in (OK, ARRIVED)
+
+
+@dataclass(frozen=True)
+class Initialization:
+    """Outcome of :meth:`VisualHomingController.initialize`."""
+
+    virtual: VirtualTarget
+    E_ct0: NDArray
+    n_matches: int
+    n_inliers: int
+    alpha_star: float
+    state0: CvState
+
+
+class VisualHomingController:
+    """Drives the robot to the pose of the target image (see the module docstring)."""
+
+    def __init__(self, config: HomingConfig | None = None) -> None:
+        self.config = config or HomingConfig()
+        cfg = self.config
+        kw: dict[str, Any] = {"threshold": cfg.threshold_px / cfg.focal_px}
+        seeded = cfg.solver != "opencv"
+        if seeded:
+            kw["seed"] = cfg.seed
+        self.estimator = make_estimator(cfg.solver, **kw)
+        self.ct_estimator = make_estimator(_E_CT_SOLVER[cfg.solver], **kw)
+        self.law = PolarLaw(cfg.gains, cfg.saturation)
+        if isinstance(cfg.observer, str):
+            kwargs = {"L_rho": cfg.L_rho} if cfg.observer == "paper" else {}
+            self.observer: ScaleObserver = make_observer(cfg.observer, **kwargs)
+        else:
+            self.observer = cfg.observer
+        self.filter = StateFilter() if cfg.state_filter else None
+        self.last_filtered = None
+        self.terminal = TerminalPhase() if cfg.terminal_phase else None
+        self.init: Initialization | None = None
+        self._virtual_ids: NDArray | None = None
+        self._virtual_pts: NDArray | None = None
+        self._prev: CvState | None = None
+        self._last_t: float | None = None
+        self._last_cmd = (0.0, 0.0)
+
+    # ------------------------------------------------------------------ initialization
+    def initialize(
+        self, x_c: ArrayLike, x_t: ArrayLike, ids: ArrayLike, t: float = 0.0
+    ) -> Initialization:
+        """Build the virtual target from the first current/target matches (row i of ``x_c``
+        matches row i of ``x_t``; ``ids`` names them). Raises on failure: without a virtual
+        target there is nothing to servo to, and the robot has not moved yet."""
+        x_c = np.asarray(x_c, dtype=float)
+        x_t = np.asarray(x_t, dtype=float)
+        ids = np.asarray(ids)
+        if not (len(x_c) == len(x_t) == len(ids)):
+            raise InvalidParameterError(
+                f"x_c, x_t and ids must have one length, got {len(x_c)}, {len(x_t)}, {len(ids)}"
+            )
+        est = self.ct_estimator(x_c, x_t)
+        inl = est.inliers
+        vt = build_virtual_target(
+            est.E, x_c[inl], x_t[inl], min_angle_deg=self.config.min_angle_deg
+        )
+        assert vt.initial is not None
+        alpha_star = float(choose_alpha_star(vt.initial.psi0, self.config.alpha_star))
+        order = np.argsort(ids[inl][vt.indices])
+        self._virtual_ids = ids[inl][vt.indices][order]
+        self._virtual_pts = vt.points[order]
+        self._alpha_star = alpha_star
+        # E_cv0 is known exactly (rho_bar = 1 by construction): the first reference state.
+        state0 = state_from_E_cv(vt.E_cv0, sign_hint=1.0, alpha_star=alpha_star)
+        self._prev = state0
+        self.observer.reset(state0)
+        if self.filter is not None:
+            self.filter.reset(state0.rho_bar, state0.phi, state0.psi)
+        if self.terminal is not None:
+            self.terminal.reset()
+        self._last_t = float(t)
+        self._last_cmd = (0.0, 0.0)
+        self.init = Initialization(vt, est.E, len(ids), est.n_inliers, alpha_star, state0)
+        return self.init
+
+    @property
+    def alpha_star(self) -> float:
+        return self._alpha_star
+
+    @property
+    def virtual_ids(self) -> NDArray:
+        if self._virtual_ids is None:
+            raise InvalidParameterError("call initialize() first")
+        return self._virtual_ids
+
+    # ------------------------------------------------------------------ the control step
+    def correspondences(self, x_c: NDArray, ids: ArrayLike) -> tuple[NDArray, NDArray]:
+        """Current points and their virtual partners, by id (vectorized lookup)."""
+        assert self._virtual_ids is not None and self._virtual_pts is not None
+        ids = np.asarray(ids)
+        pos = np.searchsorted(self._virtual_ids, ids)
+        pos = np.clip(pos, 0, len(self._virtual_ids) - 1)
+        found = self._virtual_ids[pos] == ids
+        return x_c[found], self._virtual_pts[pos[found]]
+
+    def step(self, x_c: ArrayLike, ids: ArrayLike, t: float) -> Command:
+        """One control period: current points (normalized, with ids) at time ``t`` (s) ->
+        command. Never raises; ``status != "ok"`` means stop (the command is zero)."""
+        try:
+            return self._step(x_c, ids, t)
+        except EpihomeError as exc:
+            status = TOO_FEW if isinstance(exc, TooFewPointsError) else ESTIMATE_FAILED
+            return self._stop(status, f"{type(exc).__name__}: {exc}")
+        except Exception as exc:  # noqa: BLE001 (the robot must get a stop, not a traceback)
+            return self._stop(ESTIMATE_FAILED, f"unexpected {type(exc).__name__}: {exc}")
+
+    def _stop(self, status: str, message: str, **kw: Any) -> Command:
+        self._last_cmd = (0.0, 0.0)
+        return Command(0.0, 0.0, status, message, **kw)
+
+    def _step(self, x_c: ArrayLike, ids: ArrayLike, t: float) -> Command:
+        if self.init is None:
+            return self._stop(NOT_INITIALIZED, "call initialize() with the first images")
+        x_c = np.asarray(x_c, dtype=float)
+        if x_c.ndim != 2 or x_c.shape[1] not in (2, 3) or not np.all(np.isfinite(x_c)):
+            return self._stop(BAD_INPUT, f"x_c must be finite (N, 2|3) points, got {x_c.shape}")
+        if x_c.shape[1] == 2:
+            x_c = np.column_stack([x_c, np.ones(len(x_c))])
+        xc, xv = self.correspondences(x_c, ids)
+        need = self.estimator.min_points
+        if len(xc) < need:
+            return self._stop(
+                TOO_FEW, f"{len(xc)} current/virtual correspondences, the solver needs {need}",
+                n_correspondences=len(xc),
+            )  # fmt: skip
+        est = self.estimator(xc, xv)
+        inl = est.inliers
+        state = state_from_E_cv(
+            est.E, previous=self._prev, x_c=xc[inl], x_v=xv[inl], alpha_star=self._alpha_star
+        )
+        dt = float(t) - float(self._last_t if self._last_t is not None else t)
+        if dt > 0:
+            rho_hat = self.observer.update(state, *self._last_cmd, dt)
+        else:
+            rho_hat = self.observer.reset(state)
+        rho_bar, alpha, phi, psi = state.rho_bar, state.alpha, state.phi, state.psi
+        sigma_pos = sigma_phi = math.nan
+        if self.filter is not None:
+            # the observer's scale turns the filtered rho/Y into metres
+            y_scale = rho_hat / rho_bar if rho_bar > 0 and rho_hat > 0 else 1.0
+            w = 1.0 / y_scale
+            if dt > 0:
+                self.filter.predict(*self._last_cmd, dt, w)
+            f = self.filter.update(rho_bar, phi, psi, w)
+            rho_bar, alpha, phi, psi = f.rho_bar, f.alpha, f.phi, f.psi
+            rho_hat, sigma_pos, sigma_phi = rho_bar * y_scale, f.sigma_pos_m, f.sigma_phi
+            self.last_filtered = f
+        v, omega = self.law(rho_hat, alpha, phi, self._alpha_star)
+        v, omega = float(v), float(omega)
+        mode, status = APPROACH, OK
+        if self.terminal is not None:
+            # "inside its own uncertainty": the online per-frame position noise (which bounds
+            # the heading-coupled bias of the transfer), not the filter's smaller sigma
+            f = self.last_filtered
+            sigma = f.sigma_meas_m if f is not None and f.sigma_meas_m == f.sigma_meas_m else 0.0
+            v, omega, mode = self.terminal(rho_hat, sigma, phi, v, omega)
+            status = ARRIVED if mode == ARRIVED else OK
+        self._prev = state
+        self._last_t = float(t)
+        self._last_cmd = (v, omega)
+        return Command(
+            v, omega, status, "", float(rho_bar), float(alpha), float(phi), float(psi),
+            float(rho_hat), len(xc), est.n_inliers, state.E, sigma_pos, sigma_phi, mode,
+        )  # fmt: skip

@@ -1,0 +1,105 @@
+"""Figures of the published experiments: E entries, observer, calibration sweeps."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+from matplotlib.figure import Figure
+from numpy.typing import NDArray
+
+from epihome.sim.truth import Trajectory
+
+_ENTRY_NAMES = [f"E{i + 1}{j + 1}" for i in range(3) for j in range(3)]
+
+
+def plot_E_entries(
+    t: NDArray, E_ct_true: NDArray, E_ct_hat: NDArray, E_cv_hat: NDArray, title: str = ""
+) -> Figure:
+    """Entries over time of ``E_ct`` (metric, from the true state; and as estimated, unit
+    norm) and of the estimated ``E_cv`` normalized by ``sqrt(E11^2 + E13^2)``."""
+    fig = Figure(figsize=(11, 8), layout="constrained")
+    axes = fig.subplots(3, 1, sharex=True)
+    panels = [
+        (E_ct_true, "E_ct from the true state (m): collapses with the baseline"),
+        (E_ct_hat, "E_ct estimated (unit norm): noise once the baseline vanishes"),
+        (E_cv_hat, "E_cv estimated, / sqrt(E11^2 + E13^2): stays well defined"),
+    ]
+    for ax, (E, name) in zip(axes, panels, strict=True):
+        flat = E.reshape(len(E), 9)
+        for j in range(9):
+            if np.nanmax(np.abs(flat[:, j]), initial=0.0) > 1e-12:
+                ax.plot(t[: len(flat)], flat[:, j], lw=0.9, label=_ENTRY_NAMES[j])
+        ax.set_title(name, fontsize=9)
+        ax.grid(True, lw=0.3)
+        ax.legend(fontsize=6, ncol=9, loc="upper right")
+    axes[-1].set_xlabel("t (s)")
+    if title:
+        fig.suptitle(title)
+    return fig
+
+
+def plot_observer(runs: Sequence[Trajectory], labels: Sequence[str], title: str = "") -> Figure:
+    """True ``rho`` against the ``rho`` the law used (``rho_hat_m``), and ``phi``, over time."""
+    fig = Figure(figsize=(10, 6), layout="constrained")
+    ax_rho, ax_phi = fig.subplots(2, 1, sharex=True)
+    for tr, label in zip(runs, labels, strict=True):
+        (line,) = ax_rho.plot(tr.t, tr.state[:, 0], lw=1.2, label=f"{label}: true rho")
+        if "rho_hat_m" in tr.extra:
+            ax_rho.plot(tr.t, tr.extra["rho_hat_m"], "--", color=line.get_color(), lw=1.0,
+                        label=f"{label}: rho used by the law")  # fmt: skip
+        ax_phi.plot(tr.t, np.degrees(tr.state[:, 2]), color=line.get_color(), lw=1.0,
+                    label=label)  # fmt: skip
+    ax_rho.set_ylabel("rho (m)")
+    ax_phi.set_ylabel("phi (deg)")
+    ax_phi.set_xlabel("t (s)")
+    for ax in (ax_rho, ax_phi):
+        ax.grid(True, lw=0.3)
+        ax.legend(fontsize=7)
+    if title:
+        fig.suptitle(title)
+    return fig
+
+
+def plot_sweep(runs: Sequence[Trajectory], labels: Sequence[str], title: str = "") -> Figure:
+    """``rho(t)`` and ``phi(t)`` for each value of a swept parameter."""
+    fig = Figure(figsize=(10, 6), layout="constrained")
+    ax_rho, ax_phi = fig.subplots(2, 1, sharex=True)
+    for tr, label in zip(runs, labels, strict=True):
+        ax_rho.plot(tr.t, tr.state[:, 0], lw=1.0, label=label)
+        ax_phi.plot(tr.t, np.degrees(tr.state[:, 2]), lw=1.0, label=label)
+    ax_rho.set_ylabel("rho (m)")
+    ax_rho.set_yscale("log")
+    ax_phi.set_ylabel("phi (deg)")
+    ax_phi.set_xlabel("t (s)")
+    for ax in (ax_rho, ax_phi):
+        ax.grid(True, lw=0.3)
+        ax.legend(fontsize=7, ncol=2)
+    if title:
+        fig.suptitle(title)
+    return fig
+
+
+def plot_noise_errors(
+    published: Sequence[tuple[float, float]], ours: Sequence[tuple[float, float]]
+) -> Figure:
+    """Final position error (m, log scale) against image noise (px): every run as a dot, the
+    median as a line, for the published scheme and for epihome's."""
+    fig = Figure(figsize=(7, 4.5), layout="constrained")
+    ax = fig.add_subplot()
+    for data, label, marker in ((published, "published", "o"), (ours, "epihome", "s")):
+        if not data:
+            continue
+        arr = np.array(data, dtype=float)
+        (line,) = ax.plot(arr[:, 0], np.maximum(arr[:, 1], 1e-5), marker, alpha=0.5,
+                          label=f"{label}: runs")  # fmt: skip
+        levels = np.unique(arr[:, 0])
+        med = [np.median(arr[arr[:, 0] == n, 1]) for n in levels]
+        ax.plot(levels, np.maximum(med, 1e-5), "-", color=line.get_color(),
+                label=f"{label}: median")  # fmt: skip
+    ax.set_yscale("log")
+    ax.set_xlabel("image noise (px), 10% outliers")
+    ax.set_ylabel("final position error (m)")
+    ax.grid(True, which="both", lw=0.3)
+    ax.legend(fontsize=8)
+    return fig

@@ -1,0 +1,221 @@
+"""Perception in the loop: a synthetic point cloud imaged by the pinhole camera every period.
+
+Each control step the simulator images the scene from the true pose with the *true* camera
+(noise, outliers, visibility), normalizes the pixels with the *controller's* camera model
+(which may be wrong: calibration-error experiments), and hands the points, identified by their
+scene index (no image processing in this mode), to the
+:class:`~epihome.pipeline.homing.VisualHomingController`. Its command moves the robot by the
+exact kinematics. The run ends when the true pose is within tolerance of the target
+("converged"), at the time limit, or when the controller reports a failure (the robot stops and
+the reason is the run's ``stop_reason``).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from epihome.control.terminal import ALIGN, APPROACH, ARRIVED
+from epihome.errors import InvalidParameterError
+from epihome.estimation import make_estimator
+from epihome.perception.camera import PinholeCamera
+from epihome.pipeline.homing import HomingConfig, VisualHomingController
+from epihome.robot.kinematics import UnicycleBatch, cartesian_to_polar, wrap_angle
+from epihome.sim.truth import SimConfig, Trajectory
+from epihome.state.essential import essential_ct, essential_cv
+
+_MODES = {APPROACH: 0, ALIGN: 1, ARRIVED: 2}  # terminal_mode column codes
+
+
+@dataclass(frozen=True)
+class VisionConfig:
+    """How the scene is imaged. Noise in px (Gaussian), ``outliers`` the fraction of observed
+    points replaced by uniform random image positions each frame (wrong matches), ``fov``
+    ``"unbounded"`` (in front of the camera, as published) or ``"image"`` (also inside it)."""
+
+    camera: PinholeCamera = field(default_factory=PinholeCamera.reference)
+    ctrl_camera: PinholeCamera | None = None
+    noise_px: float = 0.0
+    outliers: float = 0.0
+    fov: str = "unbounded"
+    seed: int = 0
+    diagnostics: bool = False  # also estimate E_ct each step and record analytic E entries
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.noise_px) and self.noise_px >= 0):
+            raise InvalidParameterError(f"noise_px must be >= 0 px, got {self.noise_px!r}")
+        if not (0.0 <= self.outliers < 1.0):
+            raise InvalidParameterError(f"outliers must be in [0, 1), got {self.outliers!r}")
+        if self.fov not in ("unbounded", "image"):
+            raise InvalidParameterError(f"fov must be 'unbounded' or 'image', got {self.fov!r}")
+
+
+@dataclass
+class VisionRun:
+    """A perception-in-the-loop run: the trajectory (with per-step extras) and its context."""
+
+    trajectory: Trajectory
+    Y: float  # m, the virtual target's height (= rho0)
+    n_virtual: int
+    n_dropped: int
+    step_ms: NDArray  # perception + estimation + control wall time per step
+    E_ct_hat: NDArray | None = None  # (T, 3, 3) unit-norm estimates (diagnostics)
+    E_ct_true: NDArray | None = None  # (T, 3, 3) metric, from the true state
+    E_cv_hat: NDArray | None = None  # (T, 3, 3) normalized by sqrt(E11^2 + E13^2)
+    E_cv_true: NDArray | None = None  # (T, 3, 3) metric (Y = rho0)
+
+    def summary(self) -> dict:
+        s = {
+            "Y_m": self.Y,
+            "virtual_points": self.n_virtual,
+            "transfer_dropped": self.n_dropped,
+            "step_ms_median": float(np.median(self.step_ms)) if self.step_ms.size else None,
+            "step_ms_max": float(np.max(self.step_ms)) if self.step_ms.size else None,
+        }
+        return s
+
+
+def _observe(
+    cam: PinholeCamera,
+    points: NDArray,
+    position: NDArray,
+    phi: float,
+    cfg: VisionConfig,
+    rng: np.random.Generator,
+) -> tuple[NDArray, NDArray]:
+    """Pixels and ids of the points the camera observes (noise and outliers applied)."""
+    uv, depth = cam.project(points, position, phi)
+    seen = cam.visible(uv, depth, cfg.fov)
+    ids = np.flatnonzero(seen)
+    uv = uv[seen]
+    if cfg.noise_px > 0:
+        uv = cam.add_noise(uv, cfg.noise_px, rng)
+    if cfg.outliers > 0 and len(uv):
+        uv, _ = cam.add_outliers(uv, cfg.outliers, rng)
+    return uv, ids
+
+
+def simulate_vision(
+    start: ArrayLike,
+    points: ArrayLike,
+    homing: HomingConfig | None = None,
+    vision: VisionConfig | None = None,
+    sim: SimConfig | None = None,
+    controller: VisualHomingController | None = None,
+    drop_points_at_s: float | None = None,
+) -> VisionRun:
+    """One run from ``start = (x m, z m, phi rad)`` in the scene ``points`` (N, 3) metres.
+
+    ``controller`` may be given pre-built (e.g. with a custom observer); ``drop_points_at_s``
+    makes every point vanish from that time on (a loss-of-sight test).
+    """
+    homing = homing or HomingConfig()
+    vision = vision or VisionConfig()
+    sim = sim or SimConfig()
+    pts = np.asarray(points, dtype=float)
+    start = np.asarray(start, dtype=float)
+    if start.shape != (3,) or not np.all(np.isfinite(start)):
+        raise InvalidParameterError(f"start must be finite (x m, z m, phi rad), got {start!r}")
+    cam = vision.camera
+    ctrl_cam = vision.ctrl_camera or cam
+    rng = np.random.default_rng(vision.seed)
+    ctl = controller or VisualHomingController(homing)
+
+    # t = 0: the target image and the first current image; matches by scene index.
+    uv_t, ids_t = _observe(cam, pts, np.zeros(3), 0.0, vision, rng)
+    robot = UnicycleBatch([start[0]], [start[1]], [start[2]], wrap=True)
+    uv_c, ids_c = _observe(cam, pts, np.array([start[0], 0.0, start[1]]), start[2], vision, rng)
+    common, ic, it = np.intersect1d(ids_c, ids_t, return_indices=True)
+    init = ctl.initialize(ctrl_cam.normalize(uv_c[ic]), ctrl_cam.normalize(uv_t[it]), common)
+    Y = float(math.hypot(start[0], start[1]))  # Y / rho0 = 1 by construction
+    alpha_star = init.alpha_star
+    diag_est = make_estimator("8point", threshold=homing.threshold_px / homing.focal_px, seed=0)
+
+    steps = sim.n_steps
+    tol_rho = sim.position_tol_m
+    tol_phi = math.radians(sim.heading_tol_deg)
+    rows_pose, rows_v, rows_w, step_ms = [], [], [], []
+    ex: dict[str, list] = {k: [] for k in (
+        "rho_hat_m", "rho_bar", "alpha_meas_rad", "phi_meas_rad", "n_corr", "n_inliers",
+        "sigma_pos_m", "sigma_phi_rad", "terminal_mode",
+    )}  # fmt: skip
+    E_ct_hat, E_ct_true, E_cv_hat, E_cv_true = [], [], [], []
+    stop_reason, converged, converge_time = "time limit", False, None
+    dt = sim.dt
+    for k in range(steps + 1):
+        t = k * dt
+        x, z, phi = float(robot.x[0]), float(robot.z[0]), float(robot.phi[0])
+        pose = np.array([x, z, phi])
+        done = math.hypot(x, z) < tol_rho and abs(phi) < tol_phi
+        tic = time.perf_counter()
+        if drop_points_at_s is not None and t >= drop_points_at_s:
+            uv_c, ids_c = np.empty((0, 2)), np.empty(0, dtype=np.int64)
+        else:
+            uv_c, ids_c = _observe(cam, pts, np.array([x, 0.0, z]), phi, vision, rng)
+        x_c = ctrl_cam.normalize(uv_c)
+        cmd = ctl.step(x_c, ids_c, t)
+        step_ms.append(1e3 * (time.perf_counter() - tic))
+        v, w = (0.0, 0.0) if done else (cmd.v, cmd.omega)
+        rows_pose.append(pose)
+        rows_v.append(v)
+        rows_w.append(w)
+        for key, val in zip(
+            ex, (cmd.rho_hat, cmd.rho_bar, cmd.alpha, cmd.phi, cmd.n_correspondences,
+                 cmd.n_inliers, cmd.sigma_pos_m, cmd.sigma_phi, _MODES[cmd.mode]), strict=True,
+        ):  # fmt: skip
+            ex[key].append(val)
+        if vision.diagnostics:
+            st = cartesian_to_polar(pose, alpha_star)
+            E_ct_true.append(essential_ct(st[0], st[1], st[2]))
+            E_cv_true.append(essential_cv(st[0], st[1], st[2], Y))
+            E_cv_hat.append(cmd.E_cv if cmd.E_cv is not None else np.full((3, 3), np.nan))
+            common, ic, it = np.intersect1d(ids_c, ids_t, return_indices=True)
+            try:
+                E_ct_hat.append(diag_est(ctrl_cam.normalize(uv_c[ic]),
+                                         ctrl_cam.normalize(uv_t[it])).E)  # fmt: skip
+            except Exception:  # noqa: BLE001 (a diagnostic, not the control path)
+                E_ct_hat.append(np.full((3, 3), np.nan))
+        if done:
+            stop_reason, converged, converge_time = "converged", True, t
+            break
+        if cmd.status == ARRIVED:
+            stop_reason = "arrived"  # the controller holds: it is inside its own uncertainty
+            break
+        if not cmd.ok:
+            stop_reason = f"{cmd.status}: {cmd.message}"
+            break
+        if k == steps:
+            break
+        robot.step(np.array([v]), np.array([w]), dt)
+
+    pose_arr = np.array(rows_pose)
+    pose_arr[:, 2] = wrap_angle(pose_arr[:, 2])
+    traj = Trajectory(
+        t=np.arange(len(rows_pose)) * dt,
+        pose=pose_arr,
+        state=cartesian_to_polar(pose_arr, alpha_star),
+        v=np.array(rows_v),
+        omega=np.array(rows_w),
+        alpha_star=alpha_star,
+        converged=converged,
+        converge_time_s=converge_time,
+        stop_reason=stop_reason,
+        dt=dt,
+        extra={k: np.asarray(v, dtype=float) for k, v in ex.items()},
+    )
+    arr = lambda lst: np.array(lst) if vision.diagnostics else None  # noqa: E731
+    return VisionRun(
+        trajectory=traj,
+        Y=Y,
+        n_virtual=init.virtual.n_points,
+        n_dropped=init.virtual.n_dropped,
+        step_ms=np.array(step_ms),
+        E_ct_hat=arr(E_ct_hat),
+        E_ct_true=arr(E_ct_true),
+        E_cv_hat=arr(E_cv_hat),
+        E_cv_true=arr(E_cv_true),
+    )

@@ -1,0 +1,161 @@
+r"""Temporal filter of the state read from ``E_cv`` (beyond the published scheme).
+
+``E_cv`` normalized by ``Y`` gives the position *linearly*: ``q = (x/Y, z/Y) = (E32, -E12)``,
+and the heading ``phi = atan2(-E11, -E13)``. Between frames the robot moves by the commanded
+velocities held over the period (exact arc, as :func:`~epihome.robot.integrate_exact`)::
+
+    q_{k+1}   = q_k + w d(phi_k),     phi_{k+1} = phi_k + 2 h,
+    d = v dt sinc(h) (-sin(phi_k + h), cos(phi_k + h)),     h = omega dt / 2
+
+with ``w = 1/Y`` (1/m) from the scale observer. :class:`StateFilter` is the extended Kalman
+filter of this model on ``s = (q_x, q_z, phi)`` with measurement ``z = s + noise``.
+
+The measurement noise is not modelled from the pixels: it is *estimated online* from the
+first differences of the measurements corrected for the predicted motion (``r_k = z_k -
+z_{k-1} - (s_pred_k - s_{k-1})`` has covariance ``~2 R``), an exponential average over
+``noise_window`` steps. Innovations beyond ``gate_sigma`` (Mahalanobis) are rejected as failed
+estimates (a sign flip or a wrong consensus), not taken as a new state; after ``max_rejects``
+consecutive rejections the filter re-initializes on the measurement.
+
+The output carries the standard deviations of the position (m) and heading (rad), so a user
+sees when the estimate is good.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from epihome.errors import InvalidParameterError
+from epihome.robot.kinematics import wrap_angle
+
+
+@dataclass(frozen=True)
+class FilteredState:
+    """Filtered state (``rho_bar`` in units of ``Y``; angles rad; sigmas in m and rad)."""
+
+    rho_bar: float
+    alpha: float
+    phi: float
+    psi: float
+    sigma_pos_m: float  # 1-sigma of the position (largest axis), metres at the current scale
+    sigma_phi: float  # 1-sigma of the heading, rad
+    accepted: bool  # the measurement passed the gate
+    sigma_meas_m: float = math.nan  # 1-sigma of one frame's position measurement, metres
+
+
+@dataclass
+class StateFilter:
+    """EKF on ``(x/Y, z/Y, phi)`` driven by the commanded velocities (see module docstring).
+
+    ``speed_noise`` (relative, of the chord driven per step) and ``turn_noise`` (rad/s) are the
+    process noise; ``scale_rel_sigma`` the relative uncertainty of ``w`` supplied by the
+    observer (a wrong scale shows as motion noise). ``r_init`` is the measurement variance of
+    ``(q_x, q_z, phi)`` assumed before it is estimated.
+    """
+
+    speed_noise: float = 0.02
+    turn_noise: float = 0.002
+    scale_rel_sigma: float = 0.05
+    noise_window: int = 60
+    gate_sigma: float = 6.0
+    max_rejects: int = 6
+    r_init: tuple[float, float, float] = (1e-6, 1e-6, 1e-6)
+    r_floor: float = 1e-14
+    s: np.ndarray = field(default_factory=lambda: np.zeros(3), init=False)
+    P: np.ndarray = field(default_factory=lambda: np.eye(3), init=False)
+    R: np.ndarray = field(default_factory=lambda: np.eye(3), init=False)
+    _z_prev: np.ndarray | None = field(default=None, init=False)
+    _pred_step: np.ndarray = field(default_factory=lambda: np.zeros(3), init=False)
+    rejects: int = field(default=0, init=False)
+    n_rejected: int = field(default=0, init=False)
+
+    def __post_init__(self) -> None:
+        for name in ("speed_noise", "turn_noise", "scale_rel_sigma", "gate_sigma"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise InvalidParameterError(f"{name} must be >= 0, got {value!r}")
+        if self.noise_window < 2 or self.max_rejects < 1:
+            raise InvalidParameterError("noise_window must be >= 2 and max_rejects >= 1")
+
+    @staticmethod
+    def measurement(rho_bar: float, phi: float, psi: float) -> np.ndarray:
+        """``(x/Y, z/Y, phi)`` from the state read from E."""
+        return np.array([-rho_bar * math.sin(psi), rho_bar * math.cos(psi), phi])
+
+    def reset(self, rho_bar: float, phi: float, psi: float) -> None:
+        z = self.measurement(rho_bar, phi, psi)
+        self.s = z.copy()
+        self.R = np.diag(np.asarray(self.r_init, dtype=float))
+        self.P = self.R.copy()
+        self._z_prev = z
+        self._pred_step = np.zeros(3)
+        self.rejects = 0
+        self.n_rejected = 0
+
+    def predict(self, v: float, omega: float, dt: float, w: float) -> None:
+        """Propagate over ``dt`` s with the command ``(v, omega)`` and scale ``w = 1/Y``."""
+        h = 0.5 * omega * dt
+        sinc = 1.0 if abs(h) < 1e-9 else math.sin(h) / h
+        chord = v * dt * sinc
+        m = self.s[2] + h
+        dx, dz = -chord * math.sin(m), chord * math.cos(m)
+        step = np.array([w * dx, w * dz, 2.0 * h])
+        F = np.eye(3)
+        F[0, 2] = -w * dz  # d(w dx)/dphi
+        F[1, 2] = w * dx
+        var_d = (self.speed_noise**2 + self.scale_rel_sigma**2) * (w * chord) ** 2
+        Q = np.diag([var_d + 1e-16, var_d + 1e-16, (self.turn_noise * dt) ** 2 + 1e-16])
+        self.s = self.s + step
+        self.P = F @ self.P @ F.T + Q
+        self._pred_step = step
+
+    def update(self, rho_bar: float, phi: float, psi: float, w: float) -> FilteredState:
+        """Fuse one measurement; return the filtered state and its uncertainty."""
+        z = self.measurement(rho_bar, phi, psi)
+        y = z - self.s
+        y[2] = wrap_angle(y[2])
+        S = self.P + self.R
+        accepted = float(y @ np.linalg.solve(S, y)) <= 3.0 * self.gate_sigma**2
+        if accepted:
+            if self._z_prev is not None:  # two consecutive accepted frames: update R
+                r = z - self._z_prev - self._pred_step
+                r[2] = wrap_angle(r[2])
+                a = 2.0 / (self.noise_window + 1)
+                self.R = (1 - a) * self.R + a * 0.5 * np.outer(r, r)
+                self.R[np.diag_indices(3)] = np.maximum(np.diag(self.R), self.r_floor)
+            K = self.P @ np.linalg.inv(S)
+            self.s = self.s + K @ y
+            self.P = (np.eye(3) - K) @ self.P
+            self.rejects = 0
+            self._z_prev = z
+        else:
+            self.rejects += 1
+            self.n_rejected += 1
+            self._z_prev = None
+            if self.rejects >= self.max_rejects:  # lost: restart on the measurement
+                self.s = z.copy()
+                self.P = self.R.copy()
+                self.rejects = 0
+                self._z_prev = z
+        self.s[2] = float(wrap_angle(self.s[2]))
+        return self.output(w, accepted)
+
+    def output(self, w: float, accepted: bool = True) -> FilteredState:
+        qx, qz, phi = self.s
+        rho_bar = math.hypot(qx, qz)
+        psi = math.atan2(-qx, qz)
+        sig_q = math.sqrt(max(np.linalg.eigvalsh(self.P[:2, :2]).max(), 0.0))
+        return FilteredState(
+            rho_bar=rho_bar,
+            alpha=float(wrap_angle(phi - psi)),
+            phi=float(phi),
+            psi=psi,
+            sigma_pos_m=sig_q / max(w, 1e-12),
+            sigma_phi=math.sqrt(max(self.P[2, 2], 0.0)),
+            accepted=bool(accepted),
+            sigma_meas_m=math.sqrt(max(np.linalg.eigvalsh(self.R[:2, :2]).max(), 0.0))
+            / max(w, 1e-12),
+        )

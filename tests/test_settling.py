@@ -1,0 +1,114 @@
+"""Settling under noise and outliers: epihome's scheme beyond the published one."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from epihome.control.terminal import ALIGN, APPROACH, ARRIVED, TerminalPhase
+from epihome.perception.scene import reference_scene
+from epihome.pipeline.homing import HomingConfig
+from epihome.robot import integrate_exact
+from epihome.sim.vision import VisionConfig, simulate_vision
+from epihome.state.filter import StateFilter
+
+SCENE = reference_scene(0)
+STARTS = [tuple(s) for s in SCENE.starts]
+IDS = ["(-4,-6,-50)", "(-2,-10,0)", "(3,-8,40)"]
+
+
+@pytest.mark.parametrize("start", STARTS, ids=IDS)
+@pytest.mark.parametrize(
+    ("noise_px", "pos_tol_m", "head_tol_deg"), [(0.5, 0.02, 1.0), (1.0, 0.04, 2.0)]
+)
+def test_ours_settles_under_noise(start, noise_px, pos_tol_m, head_tol_deg):
+    for seed in (11, 12, 13):
+        vis = VisionConfig(noise_px=noise_px, outliers=0.1, seed=seed)
+        homing = HomingConfig.ours(threshold_px=3.0 * noise_px, seed=seed)
+        run = simulate_vision(np.array(start), SCENE.points, homing, vis)
+        m = run.trajectory.metrics()
+        assert run.trajectory.stop_reason == "arrived", (seed, run.trajectory.stop_reason)
+        assert m["final_position_error_m"] < pos_tol_m, (seed, m)
+        assert m["final_heading_error_deg"] < head_tol_deg, (seed, m)
+
+
+@pytest.mark.parametrize("start", STARTS, ids=IDS)
+def test_ours_noise_free_still_converges(start):
+    run = simulate_vision(np.array(start), SCENE.points, HomingConfig.ours())
+    m = run.trajectory.metrics()
+    assert run.trajectory.converged, run.trajectory.stop_reason
+    assert m["final_position_error_m"] < 1e-3 and m["final_heading_error_deg"] < 0.1
+
+
+def test_uncertainty_is_part_of_the_output():
+    vis = VisionConfig(noise_px=0.5, outliers=0.1, seed=1)
+    run = simulate_vision(np.array(STARTS[0]), SCENE.points, HomingConfig.ours(), vis)
+    ex = run.trajectory.extra
+    assert {"sigma_pos_m", "sigma_phi_rad", "terminal_mode"} <= set(ex)
+    sig = ex["sigma_pos_m"][1:]
+    assert np.all(np.isfinite(sig)) and np.all(sig > 0)
+    # the true position error at the end is a few sigmas of the estimate at most
+    assert np.all(ex["sigma_phi_rad"][1:] < math.radians(1.0))
+    assert ex["terminal_mode"][-1] == 2  # arrived
+
+
+def test_terminal_phase_ignores_a_single_noisy_sample():
+    tp = TerminalPhase(confirm_steps=12, min_radius_m=0.005)
+    rhos = [0.2] * 30 + [0.001] + [0.2] * 30  # one sample inside the radius
+    modes = [tp(r, 0.0, 0.1, -0.01, 0.02)[2] for r in rhos]
+    assert set(modes) == {APPROACH}
+    v, w, mode = tp(0.2, 0.0, 0.1, -0.01, 0.02)
+    assert (v, w) == (-0.01, 0.02)  # the law's command passes through
+    # twelve consecutive samples inside do trigger it; the command then only turns
+    for _ in range(12):
+        v, w, mode = tp(0.001, 0.0, 0.1, -0.01, 0.02)
+    assert mode == ALIGN and v == 0.0 and w == pytest.approx(-tp.k_align * 0.1)
+    # hysteresis: a sample just outside the entry radius does not leave it, far outside does
+    assert tp(0.006, 0.0, 0.1, -0.01, 0.02)[2] == ALIGN
+    assert tp(0.1, 0.0, 0.1, -0.01, 0.02)[2] == APPROACH
+
+
+def test_terminal_phase_arrives_once_aligned():
+    tp = TerminalPhase(confirm_steps=3, min_radius_m=0.01)
+    for _ in range(3):
+        tp(0.001, 0.0, 0.2, 0.0, 0.0)
+    assert tp.mode == ALIGN
+    for _ in range(3):
+        out = tp(0.001, 0.0, 1e-4, 0.0, 0.0)
+    assert out == (0.0, 0.0, ARRIVED)
+
+
+def test_state_filter_reduces_noise_and_rejects_a_sign_flip():
+    rng = np.random.default_rng(0)
+    Y, dt = 5.0, 1 / 12
+    pose = np.array([-2.0, -3.0, 0.3])
+    f = StateFilter()
+
+    def meas(p, sigma=2e-3):
+        x, z = p[0] / Y, p[1] / Y
+        x, z = x + sigma * rng.standard_normal(), z + sigma * rng.standard_normal()
+        return math.hypot(x, z), p[2] + sigma * rng.standard_normal(), math.atan2(-x, z)
+
+    f.reset(*meas(pose, 0.0))
+    raw, filt = [], []
+    for k in range(600):
+        v, w = 0.1, 0.02 * math.sin(0.01 * k)
+        f.predict(v, w, dt, 1.0 / Y)
+        pose = integrate_exact(pose, v, w, dt)
+        rb, phi, psi = meas(pose)
+        if k == 400:  # a wrong-sign estimate: the whole state jumps by pi
+            out = f.update(rb, phi + math.pi, psi + math.pi, 1.0 / Y)
+            assert not out.accepted
+            continue
+        out = f.update(rb, phi, psi, 1.0 / Y)
+        true_q = pose[:2] / Y
+        raw.append(np.hypot(-rb * math.sin(psi) - true_q[0], rb * math.cos(psi) - true_q[1]))
+        est_q = np.array([-out.rho_bar * math.sin(out.psi), out.rho_bar * math.cos(out.psi)])
+        filt.append(np.linalg.norm(est_q - true_q))
+    late = slice(200, None)
+    assert np.median(filt[late]) < 0.3 * np.median(raw[late])
+    assert f.n_rejected == 1
+    # the reported per-frame noise matches the injected one (2e-3 in units of Y)
+    assert out.sigma_meas_m == pytest.approx(2e-3 * Y, rel=0.35)

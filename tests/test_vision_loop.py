@@ -1,0 +1,141 @@
+"""Perception in the loop (issue: the full scheme as published)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from epihome.observer import NoObserver
+from epihome.perception.camera import PinholeCamera
+from epihome.perception.scene import reference_scene
+from epihome.pipeline.homing import (
+    BAD_INPUT,
+    NOT_INITIALIZED,
+    TOO_FEW,
+    HomingConfig,
+    VisualHomingController,
+)
+from epihome.sim.truth import SimConfig, simulate_truth
+from epihome.sim.vision import VisionConfig, simulate_vision
+
+SCENE = reference_scene(0)
+STARTS = [tuple(s) for s in SCENE.starts]
+IDS = ["(-4,-6,-50)", "(-2,-10,0)", "(3,-8,40)"]
+
+
+def _true_scale(start) -> NoObserver:
+    return NoObserver(y_prior=math.hypot(start[0], start[1]))
+
+
+def test_noise_free_vision_equals_ground_truth_with_true_scale():
+    start = np.array(STARTS[0])
+    run = simulate_vision(start, SCENE.points, HomingConfig(observer=_true_scale(start)))
+    gt = simulate_truth(start, config=SimConfig())
+    tr = run.trajectory
+    assert tr.converged and gt.converged
+    assert len(tr.t) == len(gt.t)
+    assert np.max(np.abs(tr.pose - gt.pose)) < 1e-6
+    assert np.max(np.abs(tr.v - gt.v)) < 1e-8
+
+
+@pytest.mark.parametrize("start", STARTS, ids=IDS)
+def test_published_start_noise_free_converges(start):
+    run = simulate_vision(np.array(start), SCENE.points, HomingConfig(observer="paper"))
+    tr = run.trajectory
+    m = tr.metrics()
+    assert tr.converged, tr.stop_reason
+    assert m["final_position_error_m"] < 1e-3
+    assert m["final_heading_error_deg"] < 0.1
+    assert run.n_virtual > 100  # the conditioning filter keeps most points
+
+
+@pytest.mark.parametrize("start", STARTS, ids=IDS)
+def test_published_start_with_noise_ends_near_target(start):
+    vis = VisionConfig(noise_px=0.5, outliers=0.1, seed=3)
+    run = simulate_vision(np.array(start), SCENE.points, HomingConfig(), vis)
+    tr = run.trajectory
+    err = tr.metrics()["final_position_error_m"]
+    assert err < 0.10, f"ended {err:.3f} m from the target ({tr.stop_reason})"
+    # the summary says how far, in metres
+    assert run.trajectory.metrics()["final_position_error_m"] == pytest.approx(
+        math.hypot(*tr.pose[-1, :2])
+    )
+
+
+def test_losing_all_points_stops_the_robot_and_says_why():
+    start = np.array(STARTS[0])
+    run = simulate_vision(start, SCENE.points, drop_points_at_s=5.0)
+    tr = run.trajectory
+    assert not tr.converged
+    assert tr.stop_reason.startswith(TOO_FEW)
+    assert tr.t[-1] == pytest.approx(5.0)
+    assert tr.v[-1] == 0.0 and tr.omega[-1] == 0.0
+    assert np.all(tr.v[:-1] != 0.0)  # it was moving before
+
+
+def test_controller_never_raises_and_stops():
+    ctl = VisualHomingController()
+    cmd = ctl.step(np.zeros((10, 3)), np.arange(10), 0.0)
+    assert cmd.status == NOT_INITIALIZED and (cmd.v, cmd.omega) == (0.0, 0.0)
+    cam = PinholeCamera.reference()
+    uv_t, d_t = cam.project(SCENE.points, np.zeros(3), 0.0)
+    pose = SCENE.starts[0]
+    uv_c, d_c = cam.project_pose(SCENE.points, pose)
+    ids = np.arange(len(SCENE.points))
+    ctl.initialize(cam.normalize(uv_c), cam.normalize(uv_t), ids)
+    bad = cam.normalize(uv_c)
+    bad[3, 0] = np.nan
+    cmd = ctl.step(bad, ids, 1 / 12)
+    assert cmd.status == BAD_INPUT and cmd.v == 0.0
+    cmd = ctl.step(cam.normalize(uv_c)[:2], ids[:2], 2 / 12)
+    assert cmd.status == TOO_FEW and cmd.omega == 0.0
+    # random garbage: no consensus -> stop with a reason, no exception
+    rng = np.random.default_rng(0)
+    cmd = ctl.step(rng.normal(size=(100, 3)), ids[:100], 3 / 12)
+    assert not cmd.ok and cmd.v == 0.0 and cmd.message
+    cmd = ctl.step(cam.normalize(uv_c), ids, 4 / 12)
+    assert cmd.ok and cmd.v != 0.0
+
+
+def test_initial_state_and_scale_match_the_true_pose():
+    cam = PinholeCamera.reference()
+    pose = SCENE.starts[2]
+    uv_t, _ = cam.project(SCENE.points, np.zeros(3), 0.0)
+    uv_c, _ = cam.project_pose(SCENE.points, pose)
+    ctl = VisualHomingController()
+    init = ctl.initialize(cam.normalize(uv_c), cam.normalize(uv_t), np.arange(len(uv_c)))
+    psi = math.atan2(-pose[0], pose[1])
+    assert init.virtual.initial.phi0 == pytest.approx(pose[2], abs=1e-9)
+    assert math.cos(init.virtual.initial.psi0 - psi) == pytest.approx(1.0, abs=1e-12)
+    assert init.alpha_star == pytest.approx(math.pi)  # behind the target: the rule picks pi
+    cmd = ctl.step(cam.normalize(uv_c), np.arange(len(uv_c)), 1 / 12)
+    assert cmd.rho_bar == pytest.approx(1.0, abs=1e-9)
+    assert cmd.phi == pytest.approx(pose[2], abs=1e-9)
+
+
+def test_e_ct_collapses_while_e_cv_stays_well_defined():
+    start = np.array(STARTS[0])
+    vis = VisionConfig(noise_px=0.5, diagnostics=True, seed=2)
+    run = simulate_vision(start, SCENE.points, HomingConfig(), vis)
+    n0 = np.linalg.norm(run.E_ct_true[0])
+    n_end = np.linalg.norm(run.E_ct_true[-1])
+    assert n_end / n0 < 0.02
+    ok = np.all(np.isfinite(run.E_cv_hat), axis=(1, 2))
+    assert ok[:-1].all()  # only a final failed step (if the run ended on one) has no estimate
+    assert run.trajectory.state[ok, 0].min() < 0.01  # estimates all the way to rho < 1 cm
+    s = np.hypot(run.E_cv_hat[ok, 0, 0], run.E_cv_hat[ok, 0, 2])
+    assert np.allclose(s, 1.0)
+    # the metric E_cv keeps its vertical-baseline entries (|Y| = rho0) to the end
+    assert np.hypot(run.E_cv_true[-1, 0, 0], run.E_cv_true[-1, 0, 2]) == pytest.approx(run.Y)
+
+
+def test_calibration_error_runs_converge_close():
+    cam = PinholeCamera.reference()
+    start = np.array(STARTS[2])
+    for ctrl in (cam.with_errors(x0=10.0), cam.with_errors(focal_mm=9.0)):
+        run = simulate_vision(start, SCENE.points, vision=VisionConfig(camera=cam,
+                              ctrl_camera=ctrl))  # fmt: skip
+        m = run.trajectory.metrics()
+        assert m["final_position_error_m"] < 0.05, (ctrl, run.trajectory.stop_reason)
