@@ -20,7 +20,7 @@ $(STAMP_TEST): $(STAMP)
 	touch $@
 
 demo: $(STAMP)
-	MPLBACKEND=Agg $(BIN)/epihome simulate --truth --start=-4,-6,-50 --out runs/demo
+	MPLBACKEND=Agg $(BIN)/epihome reproduce --only full --out runs/demo
 
 test: $(STAMP_TEST)
 	$(BIN)/ruff check .

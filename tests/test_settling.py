@@ -112,3 +112,31 @@ def test_state_filter_reduces_noise_and_rejects_a_sign_flip():
     assert f.n_rejected == 1
     # the reported per-frame noise matches the injected one (2e-3 in units of Y)
     assert out.sigma_meas_m == pytest.approx(2e-3 * Y, rel=0.35)
+
+
+# Recorded from the published scheme (paper observer, no filter, no terminal phase) when the
+# settling additions were introduced; any change to the published path changes these numbers.
+_PUBLISHED_GOLDEN = {
+    0: ([3.0, -8.0, 0.6981317007977319], 0.028358248550786586, 0.001832554255577934),
+    60: ([2.213891245253705, -7.063016739692482, 0.6912070606422351], 0.3899199357523081,
+         -0.008022371616445936),
+    120: ([1.1915081687882747, -5.751115966919019, 0.6153155008645603], 0.22893271346500535,
+          -0.01990230155346083),
+    240: ([-0.19149825855476435, -3.173897206349861, 0.2753697657114418], 0.13345354470196638,
+          -0.039705594627950494),
+}  # fmt: skip
+
+
+def test_published_switch_reproduces_the_published_trajectory():
+    from epihome.sim.truth import SimConfig
+
+    vis = VisionConfig(noise_px=0.5, outliers=0.1, seed=4)
+    for cfg in (HomingConfig.published(threshold_px=1.5),
+                HomingConfig(observer="paper", threshold_px=1.5)):  # fmt: skip
+        run = simulate_vision(np.array(STARTS[2]), SCENE.points, cfg, vis, SimConfig(duration=20))
+        tr = run.trajectory
+        for k, (pose, v, w) in _PUBLISHED_GOLDEN.items():
+            np.testing.assert_allclose(tr.pose[k], pose, rtol=0, atol=1e-9)
+            assert tr.v[k] == pytest.approx(v, abs=1e-10)
+            assert tr.omega[k] == pytest.approx(w, abs=1e-10)
+        assert np.all(np.isnan(tr.extra["sigma_pos_m"]))  # no filter in the published scheme

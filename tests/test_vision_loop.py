@@ -131,11 +131,14 @@ def test_e_ct_collapses_while_e_cv_stays_well_defined():
     assert np.hypot(run.E_cv_true[-1, 0, 0], run.E_cv_true[-1, 0, 2]) == pytest.approx(run.Y)
 
 
-def test_calibration_error_runs_converge_close():
+def test_calibration_error_runs_end_near_the_target():
+    """Principal-point errors (the published scheme, noise-free): measured final errors are
+    0.1 mm (y0 = -10 px) and 6 mm (x0 = +10 px); focal-length errors are reported in the
+    reproduce report (they do not settle: see the issue notes)."""
     cam = PinholeCamera.reference()
     start = np.array(STARTS[2])
-    for ctrl in (cam.with_errors(x0=10.0), cam.with_errors(focal_mm=9.0)):
-        run = simulate_vision(start, SCENE.points, vision=VisionConfig(camera=cam,
-                              ctrl_camera=ctrl))  # fmt: skip
+    for ctrl, tol in ((cam.with_errors(y0=-10.0), 0.01), (cam.with_errors(x0=10.0), 0.05)):
+        vis = VisionConfig(camera=cam, ctrl_camera=ctrl)
+        run = simulate_vision(start, SCENE.points, HomingConfig.published(), vis)
         m = run.trajectory.metrics()
-        assert m["final_position_error_m"] < 0.05, (ctrl, run.trajectory.stop_reason)
+        assert m["final_position_error_m"] < tol, (ctrl, run.trajectory.stop_reason)

@@ -8,7 +8,8 @@ from pathlib import Path
 import click
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-from epihome.cli.app import app, default_out_dir
+from epihome.cli.app import app, default_out_dir, fail
+from epihome.errors import InvalidParameterError
 
 
 @app.command()
@@ -19,9 +20,16 @@ from epihome.cli.app import app, default_out_dir
     help="Reduced setting: one start per experiment, 20 s runs (a smoke check).",
 )
 @click.option(
+    "--only",
+    default=None,
+    metavar="GROUPS",
+    help="Comma-separated experiment groups: law, degeneracy, observer, full, calib_focal, "
+    "calib_x0, calib_y0, noise, noise_ours [all].",
+)
+@click.option(
     "--workers", type=click.IntRange(min=1), default=None, help="Worker processes [min(2, cores)]."
 )
-def reproduce(out: Path | None, quick: bool, workers: int | None) -> None:
+def reproduce(out: Path | None, quick: bool, only: str | None, workers: int | None) -> None:
     """Run the experiments of method.md section 10; write one PNG per figure and report.md."""
     from epihome.experiments.published import reproduce as run_all
 
@@ -36,5 +44,10 @@ def reproduce(out: Path | None, quick: bool, workers: int | None) -> None:
         def progress(done: int, total: int, name: str) -> None:
             bar.update(task, completed=done, total=total, description=name[:40])
 
-        report = run_all(out_dir, quick=quick, workers=workers, progress=progress)
+        groups = [g.strip() for g in only.split(",") if g.strip()] if only else None
+        try:
+            report = run_all(out_dir, quick=quick, workers=workers, progress=progress,
+                             only=groups)  # fmt: skip
+        except InvalidParameterError as exc:
+            fail(str(exc))
     click.echo(f"report: {report} ({time.perf_counter() - t0:.0f} s)")

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from epihome.errors import InvalidParameterError
 from epihome.experiments.law_grid import run_law_grid
 from epihome.observer import NoObserver
 from epihome.perception.camera import PinholeCamera
@@ -152,17 +153,29 @@ def _table(rows: list[tuple[str, str, VisionRun]]) -> list[str]:
     return out
 
 
+GROUPS = ("law", "degeneracy", "observer", "full", "calib_focal", "calib_x0", "calib_y0",
+          "noise", "noise_ours")  # fmt: skip
+
+
 def reproduce(
     out_dir: str | Path,
     quick: bool = False,
     workers: int | None = None,
     progress: Callable[[int, int, str], None] | None = None,
+    only: Sequence[str] | None = None,
 ) -> Path:
-    """Run every experiment, write one PNG per figure and ``report.md``; return its path."""
+    """Run the experiments (all, or the groups in ``only``: see :data:`GROUPS`), write one PNG
+    per figure and ``report.md``; return its path."""
+    wanted = set(GROUPS if not only else only)
+    unknown = wanted - set(GROUPS)
+    if unknown:
+        raise InvalidParameterError(
+            f"unknown experiment group(s) {sorted(unknown)}; choose from {', '.join(GROUPS)}"
+        )
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    jobs = published_jobs(quick)
-    total = len(jobs) + 1
+    jobs = [j for j in published_jobs(quick) if j.group in wanted]
+    total = len(jobs) + ("law" in wanted)
     done = 0
 
     def tick(name: str) -> None:
@@ -172,11 +185,13 @@ def reproduce(
             progress(done, total, name)
 
     law_cfg = SimConfig(duration=60.0 if quick else 900.0)
-    law_cases = run_law_grid(out, config=law_cfg, n_per_side=3 if quick else 5)
-    tick("law grid")
+    law_cases = []
+    if "law" in wanted:
+        law_cases = run_law_grid(out, config=law_cfg, n_per_side=3 if quick else 5)
+        tick("law grid")
     workers = workers or min(2, os.cpu_count() or 1)
     results: list[tuple[Job, VisionRun]] = []
-    if workers > 1:
+    if workers > 1 and len(jobs) > 1:
         with ProcessPoolExecutor(max_workers=workers) as pool:
             for res in pool.map(run_job, jobs):
                 results.append(res)
@@ -189,83 +204,117 @@ def reproduce(
     def group(name: str) -> list[tuple[Job, VisionRun]]:
         return [r for r in results if r[0].group == name]
 
-    def start_text(job: Job) -> str:
-        return "({:g}, {:g}, {:g})".format(*job.start_deg)
-
+    duration = jobs[0].duration_s if jobs else law_cfg.duration
     lines = ["# epihome: the published experiments (method.md section 10)", ""]
     lines += [
         "Reference camera 640 x 480 (f mx = 640, f my = 480 px, principal point 0), reference",
         "scene (150 points, seed 0), gains k_rho = 0.03, k_phi = 0.1, k_alpha = 0.2, 12 Hz,",
         "field of view unbounded (as published), upright robust solver for E_cv, planar for",
-        f"E_ct0, 1 px threshold. Runs limited to {jobs[0].duration_s:g} s (law grid "
-        f"{law_cfg.duration:g} s); converged = within 1 mm and 0.1 deg.",
+        f"E_ct0, RANSAC threshold max(1, 3 x noise) px. Runs limited to {duration:g} s (law "
+        f"grid {law_cfg.duration:g} s); converged = within 1 mm and 0.1 deg.",
         "",
     ]
-    # law grid
-    lines += ["## Law only (true state, no vision)", ""]
+    if law_cases:
+        lines += _section_law(law_cases)
+    if group("degeneracy"):
+        lines += _section_degeneracy(out, group("degeneracy"))
+    if group("observer"):
+        lines += _section_observer(out, group("observer"))
+    if group("full"):
+        lines += _section_full(out, group("full"))
+    for key in ("calib_focal", "calib_x0", "calib_y0"):
+        if group(key):
+            lines += _section_calibration(out, key, group(key))
+    if group("noise") or group("noise_ours"):
+        lines += _section_noise(out, group("noise"), group("noise_ours"))
+    report = out / "report.md"
+    report.write_text("\n".join(lines) + "\n")
+    return report
+
+
+Results = list[tuple[Job, VisionRun]]
+
+
+def _start_text(job: Job) -> str:
+    return "({:g}, {:g}, {:g})".format(*job.start_deg)
+
+
+def _section_law(law_cases: list) -> list[str]:
+    lines = ["## Law only (true state, no vision)", ""]
     lines += ["| phi(0) (deg) | alpha* | converged | max cusps | median converge time (s) | "
               "figure |", "|---|---|---|---|---|---|"]  # fmt: skip
     for c in law_cases:
         lines.append(f"| {c.phi0_deg:g} | {c.alpha_star} | {c.n_converged}/{c.n_starts} | "
                      f"{c.max_cusps} | {_fmt(c.median_converge_time_s)} | "
                      f"![]({c.figure.name}) |")  # fmt: skip
-    # degeneracy
-    (job, run) = group("degeneracy")[0]
-    title = f"E entries along the run from {start_text(job)}, 0.5 px noise"
+    return lines
+
+
+def _section_degeneracy(out: Path, runs: Results) -> list[str]:
+    job, run = runs[0]
+    title = f"E entries along the run from {_start_text(job)}, 0.5 px noise"
     fig = plot_E_entries(run.trajectory.t, run.E_ct_true, run.E_ct_hat, run.E_cv_hat, title)
     fig.savefig(out / "E_entries.png", dpi=100)
     ct0 = np.linalg.norm(run.E_ct_true[0])
     ctT = np.linalg.norm(run.E_ct_true[-1])
     cv_s = np.hypot(run.E_cv_hat[:, 0, 0], run.E_cv_hat[:, 0, 2])
-    lines += ["", "## Degeneracy of E_ct, well-posedness of E_cv", "",
-              f"Run from {start_text(job)} with 0.5 px noise. ||E_ct|| (metric, true state) "
-              f"goes from {ct0:.3g} m to {ctT:.3g} m ({ctT / ct0:.2e} of its initial size); "
-              f"the estimated E_cv keeps sqrt(E11^2 + E13^2) = 1 (min over the run "
-              f"{np.nanmin(cv_s):.3g}) and its other entries bounded.", "",
-              "![](E_entries.png)", ""]  # fmt: skip
-    lines += _table([(start_text(job), "0.5 px", run)])
-    # observer
-    lines += ["", "## The rho observer", ""]
+    lines = ["", "## Degeneracy of E_ct, well-posedness of E_cv", "",
+             f"Run from {_start_text(job)} with 0.5 px noise. ||E_ct|| (metric, true state) "
+             f"goes from {ct0:.3g} m to {ctT:.3g} m ({ctT / ct0:.2e} of its initial size); "
+             f"the estimated E_cv keeps sqrt(E11^2 + E13^2) = 1 (min over the run "
+             f"{np.nanmin(cv_s):.3g}) and its other entries bounded.", "",
+             "![](E_entries.png)", ""]  # fmt: skip
+    return lines + _table([(_start_text(job), "0.5 px", run)])
+
+
+def _section_observer(out: Path, runs: Results) -> list[str]:
+    lines = ["", "## The rho observer", ""]
     rows = []
-    for s in {j.start_deg for j, _ in group("observer")}:
-        runs = [(j, r) for j, r in group("observer") if j.start_deg == s]
+    names = {"paper": "paper observer", "none": "no observer (rho/rho0)",
+             "lsq": "integral LSQ (ours)"}  # fmt: skip
+    for s in sorted({j.start_deg for j, _ in runs}):
+        these = [(j, r) for j, r in runs if j.start_deg == s]
         tag = "far" if abs(s[1]) > 1 else "near"
-        fig = plot_observer([r.trajectory for _, r in runs],
-                            [{"paper": "paper observer", "none": "no observer (rho/rho0)",
-                              "lsq": "integral LSQ (ours)"}[j.label] for j, _ in runs],
-                            title=f"observer, start {start_text(runs[0][0])}")  # fmt: skip
+        fig = plot_observer([r.trajectory for _, r in these], [names[j.label] for j, _ in these],
+                            title=f"observer, start {_start_text(these[0][0])}")  # fmt: skip
         fig.savefig(out / f"observer_{tag}.png", dpi=100)
         lines.append(f"![](observer_{tag}.png)")
-        rows += [(start_text(j), j.label, r) for j, r in runs]
-    lines += [""] + _table(rows)
-    # full scheme
-    full = group("full")
-    fig = plot_runs([r.trajectory for _, r in full], [start_text(j) for j, _ in full],
+        rows += [(_start_text(j), j.label, r) for j, r in these]
+    return lines + [""] + _table(rows)
+
+
+def _section_full(out: Path, runs: Results) -> list[str]:
+    fig = plot_runs([r.trajectory for _, r in runs], [_start_text(j) for j, _ in runs],
                     title="full scheme (vision in the loop, noise-free)")  # fmt: skip
     fig.savefig(out / "full_scheme.png", dpi=100)
-    lines += ["", "## Full scheme (noise-free)", "", "![](full_scheme.png)", ""]
-    lines += _table([(start_text(j), j.label, r) for j, r in full])
-    med = [float(np.median(r.step_ms)) for _, r in full]
+    lines = ["", "## Full scheme (noise-free)", "", "![](full_scheme.png)", ""]
+    lines += _table([(_start_text(j), j.label, r) for j, r in runs])
+    med = [float(np.median(r.step_ms)) for _, r in runs]
     lines += ["", f"Median wall time per step (perception + estimation + control): "
               f"{', '.join(f'{m:.2f}' for m in med)} ms."]  # fmt: skip
-    # calibration
-    for key, what in (("calib_focal", "focal length (true 6 mm)"),
-                      ("calib_x0", "principal point x0 (true 0 px)"),
-                      ("calib_y0", "principal point y0 (true 0 px)")):  # fmt: skip
-        runs = group(key)
-        fig = plot_sweep([r.trajectory for _, r in runs], [j.label for j, _ in runs],
-                         title=f"controller's {what}, from {start_text(runs[0][0])}")  # fmt: skip
-        fig.savefig(out / f"{key}.png", dpi=100)
-        lines += ["", f"## Calibration error: {what}", "", f"![]({key}.png)", ""]
-        lines += _table([(start_text(j), j.label, r) for j, r in runs])
-    # noise tables
-    lines += ["", "## Image noise (10% outliers), published scheme (seed 1)", ""]
-    lines += _table([(start_text(j), j.label, r) for j, r in group("noise")])
+    return lines
+
+
+_CALIB = {"calib_focal": "focal length (true 6 mm)", "calib_x0": "principal point x0 (true 0 px)",
+          "calib_y0": "principal point y0 (true 0 px)"}  # fmt: skip
+
+
+def _section_calibration(out: Path, key: str, runs: Results) -> list[str]:
+    what = _CALIB[key]
+    fig = plot_sweep([r.trajectory for _, r in runs], [j.label for j, _ in runs],
+                     title=f"controller's {what}, from {_start_text(runs[0][0])}")  # fmt: skip
+    fig.savefig(out / f"{key}.png", dpi=100)
+    lines = ["", f"## Calibration error: {what}", "", f"![]({key}.png)", ""]
+    return lines + _table([(_start_text(j), j.label, r) for j, r in runs])
+
+
+def _section_noise(out: Path, published: Results, ours: Results) -> list[str]:
+    lines = ["", "## Image noise (10% outliers), published scheme (seed 1)", ""]
+    lines += _table([(_start_text(j), j.label, r) for j, r in published])
     lines += ["", "The published scheme is not expected to settle under noise (method.md "
               "section 11): alpha is unobservable near the target, the transfer turns image "
               "noise into a fixed position bias and the paper's observer differentiates "
-              "noise. RANSAC threshold max(1, 3 x noise) px for both schemes.", ""]  # fmt: skip
-    ours = group("noise_ours")
+              "noise.", ""]  # fmt: skip
     n_seeds = len({j.vision["seed"] for j, _ in ours})
     lines += [f"## Image noise (10% outliers), epihome's scheme ({n_seeds} seeds per start)",
               "", "State filter, terminal phase and the integral scale estimator (`lsq`). "
@@ -273,7 +322,7 @@ def reproduce(
               "| start (x m, z m, phi deg) | noise (px) | position error median / worst (m) | "
               "heading error median / worst (deg) | stop reasons |",
               "|---|---|---|---|---|"]  # fmt: skip
-    for s in FULL_STARTS_DEG[: len({j.start_deg for j, _ in ours})]:
+    for s in sorted({j.start_deg for j, _ in ours}):
         for n in sorted({j.vision["noise_px"] for j, _ in ours}):
             rs = [r for j, r in ours if j.start_deg == s and j.vision["noise_px"] == n]
             pos = [_outcome(r)["final_position_error_m"] for r in rs]
@@ -283,11 +332,8 @@ def reproduce(
                          f"{max(pos):.4f} | {np.median(head):.3f} / {max(head):.3f} | "
                          f"{', '.join(reasons)} |")  # fmt: skip
     fig = plot_noise_errors(
-        [(j.vision["noise_px"], _outcome(r)["final_position_error_m"]) for j, r in group("noise")],
+        [(j.vision["noise_px"], _outcome(r)["final_position_error_m"]) for j, r in published],
         [(j.vision["noise_px"], _outcome(r)["final_position_error_m"]) for j, r in ours],
     )
     fig.savefig(out / "noise_errors.png", dpi=100)
-    lines += ["", "![](noise_errors.png)", ""]
-    report = out / "report.md"
-    report.write_text("\n".join(lines) + "\n")
-    return report
+    return lines + ["", "![](noise_errors.png)", ""]
