@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 
 from epihome.errors import InvalidParameterError, StateEstimationError
+from epihome.estimation.decompose import cheirality_votes, skew
 from epihome.perception.camera import camera_rotation
 from epihome.robot.kinematics import wrap_angle
 from epihome.state.essential import (
     cheirality_pose,
-    decompose_essential,
     epipolar_residuals,
     essential_between,
     essential_ct,
@@ -20,8 +20,6 @@ from epihome.state.essential import (
     is_planar,
     is_upright,
     relative_pose,
-    skew,
-    triangulate_depths,
 )
 
 
@@ -181,13 +179,10 @@ def test_decomposition_depths_and_cheirality_recover_the_pose() -> None:
         R_12, t_12 = relative_pose(C1, phi, C2, 0.0)
         # the relative pose maps camera-1 coordinates to camera-2 coordinates
         np.testing.assert_allclose(X1 @ R_12.T + t_12, X2, atol=1e-12)
-        d1, d2, valid = triangulate_depths(R_12, t_12, p1, p2)
-        assert np.all(valid)
-        np.testing.assert_allclose(d1, X1[:, 2], rtol=1e-9)
-        np.testing.assert_allclose(d2, X2[:, 2], rtol=1e-9)
         E = essential_from_poses(R_12, t_12) * rng.choice([-1, 1]) * rng.uniform(0.1, 10)
-        R_a, R_b, t = decompose_essential(E)
-        for R in (R_a, R_b):
+        candidates, counts, _ = cheirality_votes(E, p1, p2)
+        assert sorted(counts)[-1] == 30 and sorted(counts)[-2] < 30
+        for R, t in candidates:
             np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
             assert np.isclose(np.linalg.det(R), 1.0)
             M = essential_from_poses(R, t)

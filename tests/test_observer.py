@@ -96,8 +96,8 @@ def test_far_start_without_observer_is_slower_than_with_it():
     scene = reference_scene(0)
     start = np.array([-2.0, 5.0, math.radians(45.0)])
     sim = SimConfig(duration=400.0)
-    with_obs = simulate_vision(start, scene.points, HomingConfig(observer="paper"), sim=sim)
-    without = simulate_vision(start, scene.points, HomingConfig(observer="none"), sim=sim)
+    with_obs = simulate_vision(start, scene.points, HomingConfig.published(), sim=sim)
+    without = simulate_vision(start, scene.points, HomingConfig.published(observer="none"), sim=sim)
     assert with_obs.trajectory.converged
     assert not without.trajectory.converged  # rho / rho0 underestimates rho by 5.4x
     # at the same time the observer run is much closer to the target

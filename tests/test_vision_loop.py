@@ -31,7 +31,7 @@ def _true_scale(start) -> NoObserver:
 
 def test_noise_free_vision_equals_ground_truth_with_true_scale():
     start = np.array(STARTS[0])
-    run = simulate_vision(start, SCENE.points, HomingConfig(observer=_true_scale(start)))
+    run = simulate_vision(start, SCENE.points, HomingConfig.published(observer=_true_scale(start)))
     gt = simulate_truth(start, config=SimConfig())
     tr = run.trajectory
     assert tr.converged and gt.converged
@@ -42,7 +42,7 @@ def test_noise_free_vision_equals_ground_truth_with_true_scale():
 
 @pytest.mark.parametrize("start", STARTS, ids=IDS)
 def test_published_start_noise_free_converges(start):
-    run = simulate_vision(np.array(start), SCENE.points, HomingConfig(observer="paper"))
+    run = simulate_vision(np.array(start), SCENE.points, HomingConfig.published())
     tr = run.trajectory
     m = tr.metrics()
     assert tr.converged, tr.stop_reason
@@ -54,7 +54,9 @@ def test_published_start_noise_free_converges(start):
 @pytest.mark.parametrize("start", STARTS, ids=IDS)
 def test_published_start_with_noise_ends_near_target(start):
     vis = VisionConfig(noise_px=0.5, outliers=0.1, seed=3)
-    run = simulate_vision(np.array(start), SCENE.points, HomingConfig(), vis)
+    run = simulate_vision(
+        np.array(start), SCENE.points, HomingConfig.published(observer="lsq"), vis
+    )
     tr = run.trajectory
     err = tr.metrics()["final_position_error_m"]
     assert err < 0.10, f"ended {err:.3f} m from the target ({tr.stop_reason})"
@@ -118,7 +120,7 @@ def test_initial_state_and_scale_match_the_true_pose():
 def test_e_ct_collapses_while_e_cv_stays_well_defined():
     start = np.array(STARTS[0])
     vis = VisionConfig(noise_px=0.5, diagnostics=True, seed=2)
-    run = simulate_vision(start, SCENE.points, HomingConfig(), vis)
+    run = simulate_vision(start, SCENE.points, HomingConfig.published(observer="lsq"), vis)
     n0 = np.linalg.norm(run.E_ct_true[0])
     n_end = np.linalg.norm(run.E_ct_true[-1])
     assert n_end / n0 < 0.02

@@ -59,23 +59,15 @@ def essential_from_pose(R: ArrayLike, t: ArrayLike) -> FloatArray:
     return E / n
 
 
-def decompose_essential(
+def cheirality_votes(
     E: ArrayLike, x1: ArrayLike, x2: ArrayLike
-) -> tuple[FloatArray, FloatArray, BoolArray]:
-    """The relative pose ``(R, t)`` encoded by ``E``, chosen by cheirality.
-
-    Args:
-        E: ``(3, 3)`` essential matrix (any scale and sign), ``x2^T E x1 = 0``.
-        x1, x2: ``(N, 2)`` or ``(N, 3)`` normalized matched points (use inliers).
-
-    Returns:
-        ``(R, t, in_front)``: rotation ``(3, 3)``, unit translation ``(3,)`` with
-        ``X2 = R X1 + t`` (scale unknown), and ``(N,)`` bool of the points triangulated in front
-        of both cameras by the chosen candidate.
+) -> tuple[list[tuple[FloatArray, FloatArray]], list[int], list[BoolArray]]:
+    """The four ``(R, t)`` candidates of ``E`` and, for each, how many correspondences it puts
+    in front of both cameras (and which): ``(candidates, counts, masks)``, in the order
+    ``(U W V^T, +t), (U W^T V^T, +t), (U W V^T, -t), (U W^T V^T, -t)``.
 
     Raises:
-        DegenerateInputError: bad points, ``E`` not of rank 2, or no point in front of both
-            cameras for any candidate.
+        DegenerateInputError: bad points or ``E`` not of rank 2.
     """
     Ea = np.asarray(E, dtype=float)
     if Ea.shape != (3, 3) or not math.isfinite(float(np.abs(Ea).sum())):
@@ -110,17 +102,38 @@ def decompose_essential(
     l2 = aa * bt - ab * at
     pos = (l1 > 0) & (l2 > 0)  # in front of both cameras for +t
     neg = (l1 < 0) & (l2 < 0)  # ... for -t
-    n_pos = pos.sum(axis=1).tolist()
-    n_neg = neg.sum(axis=1).tolist()
-    counts = [n_pos[0], n_pos[1], n_neg[0], n_neg[1]]
+    candidates = [(Rs[0], t), (Rs[1], t), (Rs[0], -t), (Rs[1], -t)]
+    masks = [pos[0], pos[1], neg[0], neg[1]]
+    return candidates, [int(m.sum()) for m in masks], masks
+
+
+def decompose_essential(
+    E: ArrayLike, x1: ArrayLike, x2: ArrayLike
+) -> tuple[FloatArray, FloatArray, BoolArray]:
+    """The relative pose ``(R, t)`` encoded by ``E``, chosen by cheirality.
+
+    Args:
+        E: ``(3, 3)`` essential matrix (any scale and sign), ``x2^T E x1 = 0``.
+        x1, x2: ``(N, 2)`` or ``(N, 3)`` normalized matched points (use inliers).
+
+    Returns:
+        ``(R, t, in_front)``: rotation ``(3, 3)``, unit translation ``(3,)`` with
+        ``X2 = R X1 + t`` (scale unknown), and ``(N,)`` bool of the points triangulated in front
+        of both cameras by the chosen candidate.
+
+    Raises:
+        DegenerateInputError: bad points, ``E`` not of rank 2, or no point in front of both
+            cameras for any candidate.
+    """
+    candidates, counts, masks = cheirality_votes(E, x1, x2)
     k = max(range(4), key=counts.__getitem__)
     if counts[k] == 0:
         raise DegenerateInputError(
-            f"no correspondence of {h1.shape[0]} triangulates in front of both cameras for any "
-            "(R, t) of E: E does not explain these points (wrong matches or wrong E)"
+            f"no correspondence of {len(masks[0])} triangulates in front of both cameras for "
+            "any (R, t) of E: E does not explain these points (wrong matches or wrong E)"
         )
-    sign, rot = divmod(k, 2)
-    return Rs[rot], (t if sign == 0 else -t), (pos if sign == 0 else neg)[rot]
+    R, t = candidates[k]
+    return R, t, masks[k]
 
 
 def rotation_angle_deg(R: ArrayLike) -> float:

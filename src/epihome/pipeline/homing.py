@@ -48,8 +48,10 @@ class HomingConfig:
     ``solver``: E_cv estimator, ``"upright"`` (3-point, structure-aware), ``"8point"`` or
     ``"opencv"`` (five-point RANSAC); E_ct0 uses the planar 2-point solver with ``upright``.
     ``threshold_px`` and ``focal_px`` give the RANSAC inlier threshold (Sampson distance, px).
-    ``observer``: ``"paper"``, ``"lsq"`` or ``"none"`` (or an instance); ``L_rho`` its gain.
-    ``min_angle_deg``: conditioning filter of the transfer. ``seed`` makes RANSAC repeatable.
+    ``observer``: ``"lsq"`` (ours), ``"paper"`` or ``"none"`` (or an instance); ``L_rho`` the
+    paper observer's gain. ``min_angle_deg``: conditioning filter of the transfer. ``seed``
+    makes RANSAC repeatable. ``state_filter`` and ``terminal_phase`` are epihome's additions
+    (default on); :meth:`published` gives exactly the published scheme.
     """
 
     gains: Gains = field(default_factory=Gains)
@@ -63,8 +65,8 @@ class HomingConfig:
     alpha_star: str = "auto"
     seed: int | None = 0
     # Beyond the published scheme (each switchable; all off = exactly as published):
-    state_filter: bool = False  # EKF on (x/Y, z/Y, phi) with the commanded velocities
-    terminal_phase: bool = False  # stop translating and align phi inside the uncertainty
+    state_filter: bool = True  # EKF on (x/Y, z/Y, phi) with the commanded velocities
+    terminal_phase: bool = True  # stop translating and align phi inside the uncertainty
 
     @classmethod
     def published(cls, **kw: Any) -> HomingConfig:

@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
+from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 from numpy.typing import NDArray
 
@@ -39,10 +40,27 @@ def plot_E_entries(
     return fig
 
 
-def plot_observer(runs: Sequence[Trajectory], labels: Sequence[str], title: str = "") -> Figure:
-    """True ``rho`` against the ``rho`` the law used (``rho_hat_m``), and ``phi``, over time."""
+def _rho_phi_axes() -> tuple[Figure, Axes, Axes]:
     fig = Figure(figsize=(10, 6), layout="constrained")
     ax_rho, ax_phi = fig.subplots(2, 1, sharex=True)
+    ax_rho.set_ylabel("rho (m)")
+    ax_phi.set_ylabel("phi (deg)")
+    ax_phi.set_xlabel("t (s)")
+    return fig, ax_rho, ax_phi
+
+
+def _finish(fig: Figure, axes: Sequence[Axes], title: str, ncol: int = 1) -> Figure:
+    for ax in axes:
+        ax.grid(True, lw=0.3)
+        ax.legend(fontsize=7, ncol=ncol)
+    if title:
+        fig.suptitle(title)
+    return fig
+
+
+def plot_observer(runs: Sequence[Trajectory], labels: Sequence[str], title: str = "") -> Figure:
+    """True ``rho`` against the ``rho`` the law used (``rho_hat_m``), and ``phi``, over time."""
+    fig, ax_rho, ax_phi = _rho_phi_axes()
     for tr, label in zip(runs, labels, strict=True):
         (line,) = ax_rho.plot(tr.t, tr.state[:, 0], lw=1.2, label=f"{label}: true rho")
         if "rho_hat_m" in tr.extra:
@@ -50,34 +68,17 @@ def plot_observer(runs: Sequence[Trajectory], labels: Sequence[str], title: str 
                         label=f"{label}: rho used by the law")  # fmt: skip
         ax_phi.plot(tr.t, np.degrees(tr.state[:, 2]), color=line.get_color(), lw=1.0,
                     label=label)  # fmt: skip
-    ax_rho.set_ylabel("rho (m)")
-    ax_phi.set_ylabel("phi (deg)")
-    ax_phi.set_xlabel("t (s)")
-    for ax in (ax_rho, ax_phi):
-        ax.grid(True, lw=0.3)
-        ax.legend(fontsize=7)
-    if title:
-        fig.suptitle(title)
-    return fig
+    return _finish(fig, (ax_rho, ax_phi), title)
 
 
 def plot_sweep(runs: Sequence[Trajectory], labels: Sequence[str], title: str = "") -> Figure:
-    """``rho(t)`` and ``phi(t)`` for each value of a swept parameter."""
-    fig = Figure(figsize=(10, 6), layout="constrained")
-    ax_rho, ax_phi = fig.subplots(2, 1, sharex=True)
+    """``rho(t)`` (log scale) and ``phi(t)`` for each value of a swept parameter."""
+    fig, ax_rho, ax_phi = _rho_phi_axes()
     for tr, label in zip(runs, labels, strict=True):
         ax_rho.plot(tr.t, tr.state[:, 0], lw=1.0, label=label)
         ax_phi.plot(tr.t, np.degrees(tr.state[:, 2]), lw=1.0, label=label)
-    ax_rho.set_ylabel("rho (m)")
     ax_rho.set_yscale("log")
-    ax_phi.set_ylabel("phi (deg)")
-    ax_phi.set_xlabel("t (s)")
-    for ax in (ax_rho, ax_phi):
-        ax.grid(True, lw=0.3)
-        ax.legend(fontsize=7, ncol=2)
-    if title:
-        fig.suptitle(title)
-    return fig
+    return _finish(fig, (ax_rho, ax_phi), title, ncol=2)
 
 
 def plot_noise_errors(

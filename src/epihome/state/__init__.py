@@ -2,9 +2,7 @@
 
 from epihome.state.essential import (
     CheiralityVote,
-    as_homogeneous,
     cheirality_pose,
-    decompose_essential,
     epipolar_residuals,
     essential_between,
     essential_ct,
@@ -14,8 +12,6 @@ from epihome.state.essential import (
     is_planar,
     is_upright,
     relative_pose,
-    skew,
-    triangulate_depths,
 )
 from epihome.state.reading import (
     CtState,
@@ -41,10 +37,8 @@ __all__ = [
     "CtState",
     "CvState",
     "VirtualTarget",
-    "as_homogeneous",
     "build_virtual_target",
     "cheirality_pose",
-    "decompose_essential",
     "epipolar_line_angle_deg",
     "epipolar_residuals",
     "essential_between",
@@ -59,9 +53,7 @@ __all__ = [
     "project_virtual_view",
     "read_cv",
     "relative_pose",
-    "skew",
     "state_from_E_cv",
     "transfer_points",
-    "triangulate_depths",
     "virtual_target_from_state",
 ]

@@ -30,13 +30,14 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from epihome.errors import DegenerateInputError, InvalidParameterError, StateEstimationError
+from epihome.estimation.base import as_homogeneous
+from epihome.estimation.decompose import cheirality_votes, skew
 from epihome.perception.camera import camera_rotation
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 
 # Two rays closer than this in sin^2 of their angle do not vote in a cheirality test.
-_MIN_RAY_SIN2 = 1e-14
 
 
 def _finite_array(value: ArrayLike, name: str) -> FloatArray:
@@ -44,25 +45,6 @@ def _finite_array(value: ArrayLike, name: str) -> FloatArray:
     if not np.all(np.isfinite(a)):
         raise InvalidParameterError(f"{name} must be finite, got {value!r}")
     return a
-
-
-def skew(t: ArrayLike) -> FloatArray:
-    """Cross-product matrix ``[t]_x = [[0, -t3, t2], [t3, 0, -t1], [-t2, t1, 0]]`` (..., 3, 3).
-
-    ``[t]_x a = t x a``; batches of vectors (..., 3) give batches of matrices.
-    """
-    v = np.asarray(t, dtype=float)
-    if v.shape[-1:] != (3,):
-        raise InvalidParameterError(f"t must have shape (..., 3), got shape {v.shape}")
-    z = np.zeros_like(v[..., 0])
-    return np.stack(
-        [
-            np.stack([z, -v[..., 2], v[..., 1]], axis=-1),
-            np.stack([v[..., 2], z, -v[..., 0]], axis=-1),
-            np.stack([-v[..., 1], v[..., 0], z], axis=-1),
-        ],
-        axis=-2,
-    )
 
 
 def essential_from_poses(R_12: ArrayLike, t_12: ArrayLike) -> FloatArray:
@@ -186,28 +168,6 @@ def is_planar(E: ArrayLike, tol: float = 1e-9) -> bool | BoolArray:
     return bool(out) if out.ndim == 0 else out
 
 
-def as_homogeneous(points: ArrayLike, name: str = "points") -> FloatArray:
-    """Normalized image points as (N, 3) homogeneous vectors with third coordinate 1.
-
-    (N, 2) input gets a 1 appended; (N, 3) input is divided by its third coordinate, which must
-    be non-zero. Non-finite values raise :class:`DegenerateInputError`.
-    """
-    p = np.asarray(points, dtype=float)
-    if p.ndim != 2 or p.shape[1] not in (2, 3):
-        raise InvalidParameterError(f"{name} must have shape (N, 2) or (N, 3), got {p.shape}")
-    if not np.all(np.isfinite(p)):
-        raise DegenerateInputError(f"{name} contains NaN or inf; drop those correspondences")
-    if p.shape[1] == 2:
-        return np.column_stack([p, np.ones(len(p))])
-    w = p[:, 2]
-    if np.any(w == 0.0):
-        raise DegenerateInputError(
-            f"{name} has points at infinity (third coordinate 0) at rows "
-            f"{np.flatnonzero(w == 0.0)[:10].tolist()}; drop them"
-        )
-    return p / w[:, None]
-
-
 def _paired(x1: ArrayLike, x2: ArrayLike, names: tuple[str, str]) -> tuple[FloatArray, FloatArray]:
     a = as_homogeneous(x1, names[0])
     b = as_homogeneous(x2, names[1])
@@ -228,60 +188,6 @@ def epipolar_residuals(E: ArrayLike, x1: ArrayLike, x2: ArrayLike) -> FloatArray
     return np.einsum("ni,ij,nj->n", b, M, a)
 
 
-def decompose_essential(E: ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """The two rotations and the translation direction of an essential matrix.
-
-    With ``E = U diag(s1, s2, 0) V^T`` (``U, V`` made proper rotations) and
-    ``W = [[0, -1, 0], [1, 0, 0], [0, 0, 1]]``: ``R_a = U W V^T``, ``R_b = U W^T V^T``,
-    ``t = U e3`` (unit, the left null vector: ``t^T E = 0``). The four pose candidates are
-    ``(R_a, +-t)`` and ``(R_b, +-t)``; each satisfies ``[t]_x R = +-E / s`` up to scale, and
-    ``R_b = R_t(pi) R_a`` (the "twisted pair").
-    """
-    M = _as_matrices(E)
-    if M.shape != (3, 3):
-        raise InvalidParameterError(f"E must be a single 3 x 3 matrix, got shape {M.shape}")
-    if not np.all(np.isfinite(M)) or not np.any(M):
-        raise DegenerateInputError(f"E must be finite and non-zero, got {M.tolist()}")
-    U, _, Vt = np.linalg.svd(M)
-    if np.linalg.det(U) < 0:
-        U = -U
-    if np.linalg.det(Vt) < 0:
-        Vt = -Vt
-    W = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
-    return U @ W @ Vt, U @ W.T @ Vt, U[:, 2].copy()
-
-
-def triangulate_depths(
-    R_12: ArrayLike, t_12: ArrayLike, x1: ArrayLike, x2: ArrayLike
-) -> tuple[FloatArray, FloatArray, BoolArray]:
-    r"""Depths of matched points in both views by linear (midpoint) triangulation.
-
-    Solves ``min |lambda2 x2 - lambda1 R x1 - t|^2`` for each pair (points with third
-    coordinate 1, so ``lambda_i`` is the depth in view i): with ``a = R x1``, ``b = x2``,
-    ``A = a.a``, ``B = a.b``, ``C = b.b``, ``d = a.t``, ``e = b.t``::
-
-        lambda1 = (B e - C d) / (A C - B^2),   lambda2 = (A e - B d) / (A C - B^2)
-
-    Returns ``(depth1, depth2, valid)``; ``valid`` is False for (nearly) parallel rays
-    (``sin^2`` of their angle below 1e-14), whose depths carry no sign information.
-    """
-    R = np.asarray(R_12, dtype=float)
-    t = np.asarray(t_12, dtype=float)
-    p1, p2 = _paired(x1, x2, ("x1", "x2"))
-    a = p1 @ R.T
-    A = np.sum(a * a, axis=1)
-    B = np.sum(a * p2, axis=1)
-    C = np.sum(p2 * p2, axis=1)
-    d = a @ t
-    e = p2 @ t
-    det = A * C - B * B
-    valid = det > _MIN_RAY_SIN2 * A * C
-    safe = np.where(valid, det, 1.0)
-    lam1 = np.where(valid, (B * e - C * d) / safe, np.nan)
-    lam2 = np.where(valid, (A * e - B * d) / safe, np.nan)
-    return lam1, lam2, valid
-
-
 class CheiralityVote(NamedTuple):
     """Outcome of a cheirality vote over correspondences.
 
@@ -300,31 +206,26 @@ def cheirality_pose(
 ) -> tuple[FloatArray, FloatArray, CheiralityVote]:
     """The ``(R_12, t_12)`` decomposition of ``E`` that puts the most points in front of both.
 
-    Among the four candidates of :func:`decompose_essential`, count for each the matched
-    points with positive depth in both views (:func:`triangulate_depths`; flipping ``t`` flips
-    both depths, so two triangulations cover the four candidates) and return the winner with
-    ``t`` unit. Raises :class:`StateEstimationError` when no candidate wins (tie, e.g. no
-    voting points).
+    The vote of :func:`epihome.estimation.decompose.cheirality_votes` over the four
+    candidates, with the winner's and the runner-up's counts. Raises
+    :class:`StateEstimationError` when the vote is tied (e.g. no voting points).
     """
     p1, p2 = _paired(x1, x2, ("x1", "x2"))
-    R_a, R_b, t = decompose_essential(E)
-    candidates: list[tuple[FloatArray, FloatArray]] = []
-    counts: list[int] = []
-    n_valid = 0
-    for R in (R_a, R_b):
-        d1, d2, valid = triangulate_depths(R, t, p1, p2)
-        n_valid = max(n_valid, int(np.sum(valid)))
-        with np.errstate(invalid="ignore"):
-            counts.append(int(np.sum(valid & (d1 > 0) & (d2 > 0))))
-            candidates.append((R, t))
-            counts.append(int(np.sum(valid & (d1 < 0) & (d2 < 0))))
-            candidates.append((R, -t))
+    if len(p1) == 0:
+        raise StateEstimationError(
+            "cheirality vote is tied (0 vs 0 of 0 points): no correspondences to vote"
+        )
+    try:
+        candidates, counts, _ = cheirality_votes(E, p1, p2)
+    except DegenerateInputError as exc:
+        raise StateEstimationError(f"no pose from E: {exc}") from exc
     order = np.argsort(counts)[::-1]
     best, second = int(order[0]), int(order[1])
     if counts[best] == counts[second]:
         raise StateEstimationError(
-            f"cheirality vote is tied ({counts[best]} vs {counts[second]} of {n_valid} points in "
-            "front of both cameras): the correspondences do not fix the pose; check the matches"
+            f"cheirality vote is tied ({counts[best]} vs {counts[second]} of {len(p1)} points "
+            "in front of both cameras): the correspondences do not fix the pose; check the "
+            "matches"
         )
-    R, tt = candidates[best]
-    return R, tt, CheiralityVote(counts[best], counts[second], n_valid)
+    R, t = candidates[best]
+    return R, t, CheiralityVote(counts[best], counts[second], len(p1))
