@@ -106,7 +106,7 @@ def test_initial_state_and_scale_match_the_true_pose():
     pose = SCENE.starts[2]
     uv_t, _ = cam.project(SCENE.points, np.zeros(3), 0.0)
     uv_c, _ = cam.project_pose(SCENE.points, pose)
-    ctl = VisualHomingController()
+    ctl = VisualHomingController(HomingConfig.published())
     init = ctl.initialize(cam.normalize(uv_c), cam.normalize(uv_t), np.arange(len(uv_c)))
     psi = math.atan2(-pose[0], pose[1])
     assert init.virtual.initial.phi0 == pytest.approx(pose[2], abs=1e-9)

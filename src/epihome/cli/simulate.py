@@ -91,6 +91,12 @@ SUMMARY_KEYS = (
     "no terminal phase.",
 )
 @click.option(
+    "--y-ratio",
+    default=None,
+    help="Height of the virtual view Y / rho0: 'auto' (0.25 x the median scene depth) or a "
+    "number [auto; 1 with --published].",
+)
+@click.option(
     "--threshold-px",
     type=click.FloatRange(min=0, min_open=True),
     default=None,
@@ -145,7 +151,7 @@ SUMMARY_KEYS = (
 def simulate(
     start: str, truth: bool, vision: str, fov: str, noise_px: float, outliers: float,
     n_points: int, seed: int, observer: str | None, l_rho: float, published: bool,
-    threshold_px: float | None, solver: str,
+    y_ratio: str | None, threshold_px: float | None, solver: str,
     ctrl_focal_mm: float | None, ctrl_x0: float | None, ctrl_y0: float | None, alpha_star: str,
     duration: float, dt: float, k_rho: float,
     k_phi: float, k_alpha: float, saturation: str, position_tol: float, heading_tol: float,
@@ -175,10 +181,11 @@ def simulate(
             scheme = HomingConfig.published if published else HomingConfig.ours
             observer = observer or ("paper" if published else "lsq")
             threshold_px = threshold_px or max(1.0, 3.0 * noise_px)
+            extra = {} if y_ratio is None else {"y_ratio": _y_ratio(y_ratio)}
             homing = scheme(
                 gains=law.gains, saturation=law.saturation, solver=solver, observer=observer,
                 L_rho=l_rho, alpha_star=alpha_star, seed=seed, focal_px=cam.fx,
-                threshold_px=threshold_px,
+                threshold_px=threshold_px, **extra,
             )  # fmt: skip
             vis = VisionConfig(camera=cam, ctrl_camera=ctrl, noise_px=noise_px,
                                outliers=outliers, fov=fov, seed=seed)  # fmt: skip
@@ -189,7 +196,8 @@ def simulate(
         context = {
             "mode": f"vision:{vision}", "published": published, "state_filter":
             homing.state_filter, "terminal_phase": homing.terminal_phase,
-            "threshold_px": threshold_px, "fov": fov, "noise_px": noise_px,
+            "threshold_px": threshold_px, "y_ratio": run.Y / math.hypot(x, z), "fov": fov,
+            "noise_px": noise_px,
             "outliers": outliers, "points": n_points, "seed": seed, "observer": observer,
             "solver": solver, "ctrl_focal_mm": ctrl.focal_mm, "ctrl_x0_px": ctrl.cx,
             "ctrl_y0_px": ctrl.cy, **gains, **run.summary(),
@@ -197,6 +205,15 @@ def simulate(
         summary = write_run(run.trajectory, out_dir, f"vision in the loop {where}", **context)
     print_summary(summary)
     click.echo(f"report: {out_dir}")
+
+
+def _y_ratio(text: str) -> float | str:
+    if text.strip().lower() == "auto":
+        return "auto"
+    try:
+        return float(text)
+    except ValueError:
+        fail(f"--y-ratio {text!r}: expected 'auto' or a positive number, e.g. --y-ratio 0.25")
 
 
 def print_summary(summary: dict) -> None:

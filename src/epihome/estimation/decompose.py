@@ -59,6 +59,34 @@ def essential_from_pose(R: ArrayLike, t: ArrayLike) -> FloatArray:
     return E / n
 
 
+def triangulate_depths(
+    R: ArrayLike, t: ArrayLike, x1: ArrayLike, x2: ArrayLike
+) -> tuple[FloatArray, FloatArray]:
+    """Depths ``(l1, l2)`` of matched points in both views (midpoint triangulation).
+
+    ``X2 = R X1 + t``; points ``x = (u, v, 1)`` so ``l_i`` is the z coordinate in view i, in
+    the units of ``t``. With ``a = R x1``, ``b = x2``, ``D = |a|^2 |b|^2 - (a.b)^2``::
+
+        l1 = ((a.b)(b.t) - (a.t)|b|^2) / D,    l2 = (|a|^2 (b.t) - (a.b)(a.t)) / D
+
+    ``R`` may be a stack ``(K, 3, 3)`` (depths ``(K, N)``). Parallel rays (``D = 0``) give NaN.
+    """
+    h1 = as_homogeneous(x1, "x1")
+    h2 = as_homogeneous(x2, "x2")
+    Rs = np.asarray(R, dtype=float)
+    tt = np.asarray(t, dtype=float)
+    a = Rs @ h1.T  # (..., 3, N)
+    aa = np.einsum("ni,ni->n", h1, h1)  # |R x1|^2 = |x1|^2
+    bb = np.einsum("ni,ni->n", h2, h2)
+    ab = np.einsum("...in,ni->...n", a, h2)
+    at = np.einsum("i,...in->...n", tt, a)
+    bt = h2 @ tt
+    D = aa * bb - ab * ab
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = np.where(D > 1e-14 * aa * bb, 1.0 / D, np.nan)
+    return (ab * bt - at * bb) * inv, (aa * bt - ab * at) * inv
+
+
 def cheirality_votes(
     E: ArrayLike, x1: ArrayLike, x2: ArrayLike
 ) -> tuple[list[tuple[FloatArray, FloatArray]], list[int], list[BoolArray]]:
@@ -91,17 +119,10 @@ def cheirality_votes(
         Vt = -Vt
     Rs = U @ _WS @ Vt  # (2, 3, 3): U W V^T, U W^T V^T
     t = U[:, 2]
-    a = Rs @ h1.T  # (2, 3, N): R x1
-    aa = np.einsum("ni,ni->n", h1, h1)  # |R x1|^2 = |x1|^2
-    bb = np.einsum("ni,ni->n", h2, h2)
-    ab = np.einsum("kin,ni->kn", a, h2)
-    at = t @ a  # (2, N)
-    bt = h2 @ t  # (N,)
-    # depths times D = |a|^2 |b|^2 - (a.b)^2 >= 0 (both vanish for parallel rays)
-    l1 = ab * bt - at * bb
-    l2 = aa * bt - ab * at
-    pos = (l1 > 0) & (l2 > 0)  # in front of both cameras for +t
-    neg = (l1 < 0) & (l2 < 0)  # ... for -t
+    l1, l2 = triangulate_depths(Rs, t, h1, h2)  # (2, N) each; flipping t flips both
+    with np.errstate(invalid="ignore"):
+        pos = (l1 > 0) & (l2 > 0)  # in front of both cameras for +t
+        neg = (l1 < 0) & (l2 < 0)  # ... for -t
     candidates = [(Rs[0], t), (Rs[1], t), (Rs[0], -t), (Rs[1], -t)]
     masks = [pos[0], pos[1], neg[0], neg[1]]
     return candidates, [int(m.sum()) for m in masks], masks

@@ -25,7 +25,8 @@ from numpy.typing import ArrayLike, NDArray
 from epihome.control.law import Gains, PolarLaw, Saturation, choose_alpha_star
 from epihome.control.terminal import APPROACH, ARRIVED, TerminalPhase
 from epihome.errors import EpihomeError, InvalidParameterError, TooFewPointsError
-from epihome.estimation import make_estimator
+from epihome.estimation import decompose_essential, make_estimator
+from epihome.estimation.decompose import triangulate_depths
 from epihome.observer.scale import ScaleObserver, make_observer
 from epihome.state.filter import StateFilter
 from epihome.state.reading import CvState, state_from_E_cv
@@ -62,6 +63,9 @@ class HomingConfig:
     observer: str | ScaleObserver = "lsq"
     L_rho: float = 0.5
     min_angle_deg: float = 2.0
+    # Y / rho0, the virtual view's height in units of rho0: 1 as published, or "auto" =
+    # AUTO_Y_FACTOR x the median depth of the scene in the target view (in units of rho0)
+    y_ratio: float | str = "auto"
     alpha_star: str = "auto"
     seed: int | None = 0
     # Beyond the published scheme (each switchable; all off = exactly as published):
@@ -72,6 +76,7 @@ class HomingConfig:
     def published(cls, **kw: Any) -> HomingConfig:
         """Exactly the published scheme: paper observer, no filter, no terminal phase."""
         kw.setdefault("observer", "paper")
+        kw.setdefault("y_ratio", 1.0)
         return cls(state_filter=False, terminal_phase=False, **kw)
 
     @classmethod
@@ -84,6 +89,13 @@ class HomingConfig:
         if self.solver not in _E_CT_SOLVER:
             raise InvalidParameterError(
                 f"solver must be one of {', '.join(_E_CT_SOLVER)}, got {self.solver!r}"
+            )
+        if self.y_ratio != "auto" and not (
+            isinstance(self.y_ratio, int | float) and math.isfinite(self.y_ratio)
+            and self.y_ratio > 0
+        ):  # fmt: skip
+            raise InvalidParameterError(
+                f"y_ratio (Y / rho0) must be a positive number or 'auto', got {self.y_ratio!r}"
             )
         for name in ("threshold_px", "focal_px", "L_rho"):
             value = getattr(self, name)
@@ -128,6 +140,26 @@ class Initialization:
     n_inliers: int
     alpha_star: float
     state0: CvState
+    y_ratio: float  # Y / rho0 used for the virtual view
+
+
+#: ``Y = AUTO_Y_FACTOR x`` the median scene depth: measured on the reference scene (0.5 and
+#: 1 px noise, 3 starts x 2 seeds), ``Y / rho0`` of 0.1-0.25 gave final position errors 3-4x
+#: smaller than the published ``Y / rho0 = 1`` (higher virtual views make the two epipolar
+#: lines of the transfer nearly parallel).
+AUTO_Y_FACTOR = 0.25
+AUTO_Y_RANGE = (0.05, 1.0)
+
+
+def scene_height_ratio(E_ct0: NDArray, x_c: NDArray, x_t: NDArray) -> float:
+    """``Y / rho0`` from the scene depth: ``AUTO_Y_FACTOR`` times the median depth of the
+    matched points in the target view, in units of the baseline ``rho0`` (triangulated with
+    the cheirality-chosen pose of ``E_ct0``, whose unit translation *is* ``rho0``), clipped to
+    ``AUTO_Y_RANGE``."""
+    R, t, front = decompose_essential(E_ct0, x_c, x_t)
+    _, depth_t = triangulate_depths(R, t, x_c[front], x_t[front])
+    depth = float(np.nanmedian(depth_t)) if np.any(np.isfinite(depth_t)) else 1.0
+    return float(np.clip(AUTO_Y_FACTOR * depth, *AUTO_Y_RANGE))
 
 
 class VisualHomingController:
@@ -174,16 +206,20 @@ class VisualHomingController:
             )
         est = self.ct_estimator(x_c, x_t)
         inl = est.inliers
+        y_ratio = self.config.y_ratio
+        if y_ratio == "auto":
+            y_ratio = scene_height_ratio(est.E, x_c[inl], x_t[inl])
         vt = build_virtual_target(
-            est.E, x_c[inl], x_t[inl], min_angle_deg=self.config.min_angle_deg
-        )
+            est.E, x_c[inl], x_t[inl], min_angle_deg=self.config.min_angle_deg,
+            y_ratio=y_ratio,
+        )  # fmt: skip
         assert vt.initial is not None
         alpha_star = float(choose_alpha_star(vt.initial.psi0, self.config.alpha_star))
         order = np.argsort(ids[inl][vt.indices])
         self._virtual_ids = ids[inl][vt.indices][order]
         self._virtual_pts = vt.points[order]
         self._alpha_star = alpha_star
-        # E_cv0 is known exactly (rho_bar = 1 by construction): the first reference state.
+        # E_cv0 is known exactly (rho_bar = 1 / y_ratio by construction): the first state.
         state0 = state_from_E_cv(vt.E_cv0, sign_hint=1.0, alpha_star=alpha_star)
         self._prev = state0
         self.observer.reset(state0)
@@ -193,7 +229,9 @@ class VisualHomingController:
             self.terminal.reset()
         self._last_t = float(t)
         self._last_cmd = (0.0, 0.0)
-        self.init = Initialization(vt, est.E, len(ids), est.n_inliers, alpha_star, state0)
+        self.init = Initialization(
+            vt, est.E, len(ids), est.n_inliers, alpha_star, state0, float(y_ratio)
+        )
         return self.init
 
     @property

@@ -131,7 +131,7 @@ def simulate_vision(
     uv_c, ids_c = _observe(cam, pts, np.array([start[0], 0.0, start[1]]), start[2], vision, rng)
     common, ic, it = np.intersect1d(ids_c, ids_t, return_indices=True)
     init = ctl.initialize(ctrl_cam.normalize(uv_c[ic]), ctrl_cam.normalize(uv_t[it]), common)
-    Y = float(math.hypot(start[0], start[1]))  # Y / rho0 = 1 by construction
+    Y = init.y_ratio * float(math.hypot(start[0], start[1]))  # Y = (Y / rho0) * rho0
     alpha_star = init.alpha_star
     diag_est = make_estimator("8point", threshold=homing.threshold_px / homing.focal_px, seed=0)
 

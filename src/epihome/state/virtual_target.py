@@ -137,10 +137,13 @@ def virtual_target_from_state(
     *,
     min_points: int = 8,
     initial: CtState | None = None,
+    y_ratio: float = 1.0,
 ) -> VirtualTarget:
     """Virtual target from a known initial state ``(alpha0, phi0)`` (rad) and matches.
 
-    Builds ``E_cv0 = E_cv(1, alpha0, phi0, 1)`` and ``E_tv = E_tv(1)``, transfers every pair
+    ``y_ratio = Y / rho0`` is the free height of the virtual view in units of the unknown
+    initial distance (1 in the published method). Builds ``E_cv0 = E_cv(1, alpha0, phi0,
+    y_ratio)`` and ``E_tv = E_tv(y_ratio)``, transfers every pair
     (:func:`transfer_points`), drops pairs whose lines meet at less than ``min_angle_deg`` or
     at infinity, and normalizes the rest to third coordinate 1. Raises
     :class:`TooFewPointsError` if fewer than ``min_points`` survive.
@@ -148,8 +151,10 @@ def virtual_target_from_state(
     thr = float(min_angle_deg)
     if not np.isfinite(thr) or thr < 0.0 or thr >= 90.0:
         raise InvalidParameterError(f"min_angle_deg must be in [0, 90) deg, got {min_angle_deg!r}")
-    E_cv0 = essential_cv(1.0, alpha0, phi0, 1.0)
-    E_tv = essential_tv(1.0)
+    if not (np.isfinite(y_ratio) and y_ratio > 0):
+        raise InvalidParameterError(f"y_ratio (Y / rho0) must be positive, got {y_ratio!r}")
+    E_cv0 = essential_cv(1.0, alpha0, phi0, y_ratio)
+    E_tv = essential_tv(y_ratio)
     p_v, angles = transfer_points(E_cv0, E_tv, x_c, x_t)
     w = p_v[:, 2]
     with np.errstate(invalid="ignore"):
@@ -187,8 +192,10 @@ def build_virtual_target(
     *,
     min_points: int = 8,
     alpha_star: float = 0.0,
+    y_ratio: float = 1.0,
 ) -> VirtualTarget:
-    """Build the virtual target from an estimate of ``E_ct0`` and the t = 0 matches.
+    """Build the virtual target from an estimate of ``E_ct0`` and the t = 0 matches
+    (``y_ratio = Y / rho0``: see :func:`virtual_target_from_state`).
 
     1. :func:`~epihome.state.reading.initial_state_from_E_ct` with the cheirality of
        ``(x_c, x_t)`` fixes the sign and reads ``(psi0, alpha0, phi0)``;
@@ -204,6 +211,7 @@ def build_virtual_target(
         min_angle_deg,
         min_points=min_points,
         initial=initial,
+        y_ratio=y_ratio,
     )
 
 
