@@ -85,7 +85,7 @@ def run_job(job: Job) -> tuple[Job, VisionRun]:
 def published_jobs(quick: bool = False) -> list[Job]:
     """The runs of every experiment. ``quick``: one start per experiment, short runs, a
     reduced sweep (for tests; the figures then show the beginning of each run)."""
-    dur = 20.0 if quick else 600.0
+    dur = 20.0 if quick else 450.0  # every run that settles does so by ~330 s (measured)
     full = FULL_STARTS_DEG[:1] if quick else FULL_STARTS_DEG
     obs_starts = OBSERVER_STARTS_DEG[1:] if quick else OBSERVER_STARTS_DEG
     focal = FOCAL_MM[::2] if quick else FOCAL_MM

@@ -223,6 +223,7 @@ class VisualHomingController:
         state0 = state_from_E_cv(vt.E_cv0, sign_hint=1.0, alpha_star=alpha_star)
         self._prev = state0
         self.observer.reset(state0)
+        self.last_filtered = None
         if self.filter is not None:
             self.filter.reset(state0.rho_bar, state0.phi, state0.psi)
         if self.terminal is not None:
