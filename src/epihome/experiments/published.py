@@ -91,8 +91,9 @@ def published_jobs(quick: bool = False) -> list[Job]:
     focal = FOCAL_MM[::2] if quick else FOCAL_MM
     offsets = OFFSETS_PX[::2] if quick else OFFSETS_PX
     noise = NOISE_PX[:2] if quick else NOISE_PX
-    jobs = [Job("degeneracy", "E entries", FULL_STARTS_DEG[0], vision={"noise_px": 0.5,
-                "diagnostics": True}, duration_s=dur)]  # fmt: skip
+    # a run *to the target* (the paper's observer diverges under this noise: see the noise table)
+    jobs = [Job("degeneracy", "E entries", FULL_STARTS_DEG[0], homing={"observer": "lsq"},
+                vision={"noise_px": 0.5, "diagnostics": True}, duration_s=dur)]  # fmt: skip
     for s in obs_starts:
         for obs in ("paper", "none", "lsq"):
             jobs.append(Job("observer", obs, s, homing={"observer": obs}, duration_s=dur))
@@ -259,7 +260,8 @@ def _section_degeneracy(out: Path, runs: Results) -> list[str]:
     ctT = np.linalg.norm(run.E_ct_true[-1])
     cv_s = np.hypot(run.E_cv_hat[:, 0, 0], run.E_cv_hat[:, 0, 2])
     lines = ["", "## Degeneracy of E_ct, well-posedness of E_cv", "",
-             f"Run from {_start_text(job)} with 0.5 px noise. ||E_ct|| (metric, true state) "
+             f"Published scheme with the lsq observer, from {_start_text(job)}, 0.5 px noise. "
+             f"||E_ct|| (metric, true state) "
              f"goes from {ct0:.3g} m to {ctT:.3g} m ({ctT / ct0:.2e} of its initial size); "
              f"the estimated E_cv keeps sqrt(E11^2 + E13^2) = 1 (min over the run "
              f"{np.nanmin(cv_s):.3g}) and its other entries bounded.", "",

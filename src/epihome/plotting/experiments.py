@@ -19,6 +19,9 @@ def plot_E_entries(
 ) -> Figure:
     """Entries over time of ``E_ct`` (metric, from the true state; and as estimated, unit
     norm) and of the estimated ``E_cv`` normalized by ``sqrt(E11^2 + E13^2)``."""
+    # the sign of an estimated E is arbitrary: show E_ct's with the sign of the true one
+    sign = np.sign(np.einsum("kij,kij->k", np.nan_to_num(E_ct_hat), E_ct_true))
+    E_ct_hat = E_ct_hat * np.where(sign == 0, 1.0, sign)[:, None, None]
     fig = Figure(figsize=(11, 8), layout="constrained")
     axes = fig.subplots(3, 1, sharex=True)
     panels = [
