@@ -10,6 +10,7 @@ from epihome.perception.camera import PinholeCamera
 from epihome.perception.scene import reference_scene
 from epihome.pipeline.homing import (
     AUTO_Y_FACTOR,
+    AUTO_Y_RANGE,
     HomingConfig,
     VisualHomingController,
     scene_height_ratio,
@@ -45,7 +46,10 @@ def test_scene_height_ratio_is_the_scaled_median_depth(k):
     x_c, x_t = _views(pose)
     ratio = scene_height_ratio(essential_ct(rho0, alpha0, phi0), x_c, x_t)
     # the target camera is the world frame: depths are the z coordinates, rho0 the baseline
-    assert ratio == pytest.approx(AUTO_Y_FACTOR * np.median(SCENE.points[:, 2]) / rho0, rel=1e-9)
+    unclipped = AUTO_Y_FACTOR * np.median(SCENE.points[:, 2]) / rho0
+    assert ratio == pytest.approx(np.clip(unclipped, *AUTO_Y_RANGE), rel=1e-9)
+    if k == 0:  # rho0 = 7.2 m: the depth rule asks for 0.28, above the measured optimum
+        assert unclipped > AUTO_Y_RANGE[1] and ratio == AUTO_Y_RANGE[1]
 
 
 def test_controller_uses_the_height_and_reads_rho_bar_in_units_of_Y():
@@ -59,6 +63,6 @@ def test_controller_uses_the_height_and_reads_rho_bar_in_units_of_Y():
         cmd = ctl.step(x_c, ids, 1 / 12)
         assert cmd.rho_bar == pytest.approx(1.0 / expected, rel=1e-6)  # rho / Y at t = 0
     ctl = VisualHomingController(HomingConfig())  # ours: "auto"
-    assert 0.05 <= ctl.initialize(x_c, x_t, ids).y_ratio <= 1.0
+    assert AUTO_Y_RANGE[0] <= ctl.initialize(x_c, x_t, ids).y_ratio <= AUTO_Y_RANGE[1]
     with pytest.raises(InvalidParameterError, match="y_ratio"):
         HomingConfig(y_ratio=-1.0)

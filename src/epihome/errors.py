@@ -33,3 +33,7 @@ class NoConsensusError(EstimationError):
 
 class StateEstimationError(EpihomeError):
     """The state could not be read from an essential matrix (e.g. E11 = E13 = 0)."""
+
+
+class RenderingUnavailableError(EpihomeError, RuntimeError):
+    """No offscreen OpenGL backend works here: the rendered world cannot produce images."""

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from pathlib import Path
 
 import click
@@ -23,7 +24,9 @@ from epihome.sim.vision import VisionConfig, simulate_vision
 SUMMARY_KEYS = (
     "stop_reason", "converge_time_s", "final_position_error_m", "final_heading_error_deg",
     "final_x_m", "final_z_m", "final_phi_deg", "path_length_m", "cusps", "peak_abs_v_m_s",
-    "peak_abs_omega_rad_s", "step_ms_median", "step_ms_max",
+    "peak_abs_omega_rad_s", "step_ms_median", "step_ms_max", "tracked_points_min",
+    "tracked_points_median", "replenishments", "points_added", "frame_ms_median",
+    "frame_ms_p95", "render_ms_median",
 )  # fmt: skip
 
 
@@ -34,10 +37,33 @@ SUMMARY_KEYS = (
 @click.option("--truth", is_flag=True, help="Feed the law the true state (no vision).")
 @click.option(
     "--vision",
-    type=click.Choice(["points"]),
+    type=click.Choice(["points", "images"]),
     default="points",
     show_default=True,
-    help="Perception: synthetic point cloud through the pinhole camera.",
+    help="Perception: synthetic point cloud through the pinhole camera, or rendered images of "
+    "the MuJoCo room (SIFT matching, LK tracking, replenishment).",
+)
+@click.option(
+    "--resolution",
+    default="640x480",
+    show_default=True,
+    help="Image size WIDTHxHEIGHT for --vision images (640x480 or 800x600 as on the P3-DX).",
+)
+@click.option(
+    "--lens-mm",
+    type=click.FloatRange(min=0, min_open=True),
+    default=3.0,
+    show_default=True,
+    help="Focal length of the rendered camera (mm, on the reference 6 x 6 mm sensor; 3 mm = 90 "
+    "deg field of view).",
+)
+@click.option(
+    "--video", is_flag=True, help="--vision images: write camera.mp4 instead of frames/ thumbnails."
+)
+@click.option(
+    "--no-replenish",
+    is_flag=True,
+    help="--vision images: no replenishment of lost tracks (off with --published too).",
 )
 @click.option(
     "--fov",
@@ -93,8 +119,8 @@ SUMMARY_KEYS = (
 @click.option(
     "--y-ratio",
     default=None,
-    help="Height of the virtual view Y / rho0: 'auto' (0.25 x the median scene depth) or a "
-    "number [auto; 1 with --published].",
+    help="Height of the virtual view Y / rho0: 'auto' (0.25 x the median scene depth, at most "
+    "0.2) or a number [auto; 1 with --published].",
 )
 @click.option(
     "--threshold-px",
@@ -112,8 +138,12 @@ SUMMARY_KEYS = (
 @click.option(
     "--ctrl-focal-mm", type=float, default=None, help="Controller's focal length (mm; true 6)."
 )
-@click.option("--ctrl-x0", type=float, default=None, help="Controller's x0 (px; true 0).")
-@click.option("--ctrl-y0", type=float, default=None, help="Controller's y0 (px; true 0).")
+@click.option(
+    "--ctrl-x0", type=float, default=None, help="Controller's x0 error (px, offset from the truth)."
+)
+@click.option(
+    "--ctrl-y0", type=float, default=None, help="Controller's y0 error (px, offset from the truth)."
+)
 @click.option(
     "--alpha-star",
     type=click.Choice(["auto", "0", "pi"]),
@@ -149,7 +179,8 @@ SUMMARY_KEYS = (
 )
 @click.option("--out", type=click.Path(path_type=Path), help="Output folder [runs/<timestamp>].")
 def simulate(
-    start: str, truth: bool, vision: str, fov: str, noise_px: float, outliers: float,
+    start: str, truth: bool, vision: str, resolution: str, lens_mm: float, video: bool,
+    no_replenish: bool, fov: str, noise_px: float, outliers: float,
     n_points: int, seed: int, observer: str | None, l_rho: float, published: bool,
     y_ratio: str | None, threshold_px: float | None, solver: str,
     ctrl_focal_mm: float | None, ctrl_x0: float | None, ctrl_y0: float | None, alpha_star: str,
@@ -175,36 +206,92 @@ def simulate(
         traj = simulate_truth(start_pose, law, config)
         summary = write_run(traj, out_dir, f"ground truth {where}", mode="truth", **gains)
     else:
-        try:
-            cam = PinholeCamera.reference()
-            ctrl = cam.with_errors(focal_mm=ctrl_focal_mm, x0=ctrl_x0, y0=ctrl_y0)
-            scheme = HomingConfig.published if published else HomingConfig.ours
-            observer = observer or ("paper" if published else "lsq")
-            threshold_px = threshold_px or max(1.0, 3.0 * noise_px)
-            extra = {} if y_ratio is None else {"y_ratio": _y_ratio(y_ratio)}
-            homing = scheme(
-                gains=law.gains, saturation=law.saturation, solver=solver, observer=observer,
-                L_rho=l_rho, alpha_star=alpha_star, seed=seed, focal_px=cam.fx,
-                threshold_px=threshold_px, **extra,
-            )  # fmt: skip
-            vis = VisionConfig(camera=cam, ctrl_camera=ctrl, noise_px=noise_px,
-                               outliers=outliers, fov=fov, seed=seed)  # fmt: skip
-            scene = reference_scene(seed, n_points=n_points)
-            run = simulate_vision(start_pose, scene.points, homing, vis, config)
-        except EpihomeError as exc:
-            fail(str(exc))
-        context = {
-            "mode": f"vision:{vision}", "published": published, "state_filter":
-            homing.state_filter, "terminal_phase": homing.terminal_phase,
-            "threshold_px": threshold_px, "y_ratio": run.Y / math.hypot(x, z), "fov": fov,
-            "noise_px": noise_px,
-            "outliers": outliers, "points": n_points, "seed": seed, "observer": observer,
-            "solver": solver, "ctrl_focal_mm": ctrl.focal_mm, "ctrl_x0_px": ctrl.cx,
-            "ctrl_y0_px": ctrl.cy, **gains, **run.summary(),
+        observer = observer or ("paper" if published else "lsq")
+        scheme = HomingConfig.published if published else HomingConfig.ours
+        extra = {} if y_ratio is None else {"y_ratio": _y_ratio(y_ratio)}
+        common = {
+            "gains": law.gains, "saturation": law.saturation, "solver": solver,
+            "observer": observer, "L_rho": l_rho, "alpha_star": alpha_star, "seed": seed, **extra,
         }  # fmt: skip
-        summary = write_run(run.trajectory, out_dir, f"vision in the loop {where}", **context)
+        context = {
+            "published": published, "observer": observer, "solver": solver, "seed": seed,
+            **gains,
+        }  # fmt: skip
+        if vision == "images":
+            summary = _run_images(
+                start_pose, out_dir, where, scheme, common, context, resolution, lens_mm,
+                video, no_replenish or published, threshold_px, config,
+                (ctrl_focal_mm, ctrl_x0, ctrl_y0),
+            )  # fmt: skip
+        else:
+            try:
+                cam = PinholeCamera.reference()
+                ctrl = cam.with_errors(focal_mm=ctrl_focal_mm, x0=ctrl_x0, y0=ctrl_y0)
+                threshold_px = threshold_px or max(1.0, 3.0 * noise_px)
+                homing = scheme(focal_px=cam.fx, threshold_px=threshold_px, **common)
+                vis = VisionConfig(camera=cam, ctrl_camera=ctrl, noise_px=noise_px,
+                                   outliers=outliers, fov=fov, seed=seed)  # fmt: skip
+                scene = reference_scene(seed, n_points=n_points)
+                run = simulate_vision(start_pose, scene.points, homing, vis, config)
+            except EpihomeError as exc:
+                fail(str(exc))
+            context.update({
+                "mode": f"vision:{vision}", "state_filter": homing.state_filter,
+                "terminal_phase": homing.terminal_phase, "threshold_px": threshold_px,
+                "y_ratio": run.Y / math.hypot(x, z), "fov": fov, "noise_px": noise_px,
+                "outliers": outliers, "points": n_points, "ctrl_focal_mm": ctrl.focal_mm,
+                "ctrl_x0_px": ctrl.cx, "ctrl_y0_px": ctrl.cy, **run.summary(),
+            })  # fmt: skip
+            summary = write_run(run.trajectory, out_dir, f"vision in the loop {where}", **context)
     print_summary(summary)
     click.echo(f"report: {out_dir}")
+
+
+def _run_images(
+    start_pose: np.ndarray, out_dir: Path, where: str, scheme: Callable[..., HomingConfig],
+    common: dict, context: dict, resolution: str, lens_mm: float, video: bool,
+    no_replenish: bool, threshold_px: float | None, config: SimConfig,
+    ctrl_errors: tuple[float | None, float | None, float | None],
+) -> dict:  # fmt: skip
+    """``--vision images``: the rendered room, the image controller, frames or video."""
+    from epihome.pipeline.image_homing import ImageConfig, ImageHomingController
+    from epihome.plotting.camera_view import FrameWriter
+    from epihome.sim.image_loop import simulate_images
+    from epihome.world.room import RoomWorld, world_camera
+
+    focal_err, x0_err, y0_err = ctrl_errors
+    writer = None
+    try:
+        cam = world_camera(resolution, lens_mm)
+        ctrl = cam.with_errors(
+            focal_mm=None if focal_err is None else focal_err,
+            x0=None if x0_err is None else cam.cx + x0_err,
+            y0=None if y0_err is None else cam.cy + y0_err,
+        )
+        homing = scheme(threshold_px=threshold_px or 1.0, **common)
+        image = ImageConfig(replenish=not no_replenish)
+        writer = FrameWriter(out_dir, video=video, fps=1.0 / config.dt)
+        with RoomWorld(cam) as world:
+            controller = ImageHomingController(ctrl, homing, image)
+            run = simulate_images(
+                start_pose, world, sim=config, controller=controller, frame_sink=writer
+            )
+    except EpihomeError as exc:
+        fail(str(exc))
+    finally:
+        if writer is not None:
+            writer.close()
+    W, H = int(cam.width), int(cam.height)
+    context.update({
+        "mode": "vision:images", "resolution": f"{W}x{H}", "lens_mm": lens_mm,
+        "replenish": not no_replenish, "state_filter": homing.state_filter,
+        "terminal_phase": homing.terminal_phase, "threshold_px": homing.threshold_px,
+        "position_floor_m": controller.homing_config.position_floor_m,
+        "y_ratio": controller.core.init.y_ratio if controller.core.init else None,
+        "ctrl_focal_mm": ctrl.focal_mm, "ctrl_cx_px": ctrl.cx, "ctrl_cy_px": ctrl.cy,
+        "camera_output": str(writer.path.name), **run.summary(),
+    })  # fmt: skip
+    return write_run(run.trajectory, out_dir, f"image-based loop {where}", **context)
 
 
 def _y_ratio(text: str) -> float | str:
@@ -219,6 +306,8 @@ def _y_ratio(text: str) -> float | str:
 def print_summary(summary: dict) -> None:
     table = Table(title="run summary", show_header=False)
     for key in SUMMARY_KEYS:
+        if key not in summary:
+            continue
         value = summary.get(key)
         table.add_row(key, f"{value:.6g}" if isinstance(value, float) else str(value))
     Console().print(table)

@@ -320,7 +320,8 @@ def _section_noise(out: Path, published: Results, ours: Results) -> list[str]:
     n_seeds = len({j.vision["seed"] for j, _ in ours})
     lines += [f"## Image noise (10% outliers), epihome's scheme ({n_seeds} seeds per start)",
               "", "State filter, terminal phase, the integral scale estimator (`lsq`) and the "
-              "virtual view at Y = 0.25 x the median scene depth (instead of Y = rho0). "
+              "virtual view at Y = 0.25 x the median scene depth, at most 0.2 rho0 (instead "
+              "of Y = rho0). "
               "Median and worst over the seeds.", "",
               "| start (x m, z m, phi deg) | noise (px) | position error median / worst (m) | "
               "heading error median / worst (deg) | stop reasons |",

@@ -124,6 +124,96 @@ def _knn_ratio(
     return nearest, ok
 
 
+@dataclass(frozen=True, eq=False)
+class Features:
+    """Keypoints of one image: ``uv`` ``(N, 2)`` OpenCV pixels and their descriptors ``(N, D)``
+    (float32 for SIFT, uint8 for ORB)."""
+
+    uv: FloatArray
+    descriptors: NDArray
+    method: str
+
+    def __len__(self) -> int:
+        return int(self.uv.shape[0])
+
+    def subset(self, idx: NDArray) -> Features:
+        """The keypoints at ``idx``."""
+        return Features(self.uv[idx], self.descriptors[idx], self.method)
+
+
+def _check_method(method: str) -> None:
+    if method not in METHODS:
+        raise InvalidParameterError(
+            f"unknown feature method {method!r}; choose one of {', '.join(METHODS)}"
+        )
+
+
+def _check_max_features(max_features: int) -> None:
+    if isinstance(max_features, bool) or not isinstance(max_features, (int, np.integer)):
+        raise InvalidParameterError(f"max_features must be an integer, got {max_features!r}")
+    if max_features < 1:
+        raise InvalidParameterError(f"max_features must be >= 1, got {max_features}")
+
+
+def detect_features(
+    img: NDArray,
+    method: FeatureMethod = "sift",
+    max_features: int = DEFAULT_MAX_FEATURES,
+    mask: NDArray | None = None,
+) -> Features:
+    """Keypoints and descriptors of one image (``mask``: uint8, non-zero where to detect).
+
+    SIFT is ``cv2.SIFT_create`` (L2 distance), ORB ``cv2.ORB_create`` (Hamming). An image
+    without keypoints gives zero features, not an error.
+    """
+    _check_method(method)
+    _check_max_features(max_features)
+    g = _as_gray_u8(img, "img")
+    if mask is not None and np.shape(mask) != g.shape:
+        raise InvalidParameterError(
+            f"mask must have the image's shape {g.shape}, got {np.shape(mask)}"
+        )
+    if method == "sift":
+        detector = cv2.SIFT_create(nfeatures=int(max_features))
+        dim, dtype = 128, np.float32
+    else:
+        detector = cv2.ORB_create(nfeatures=int(max_features))
+        dim, dtype = 32, np.uint8
+    kp, desc = detector.detectAndCompute(g, None if mask is None else mask.astype(np.uint8))
+    if desc is None or not kp:
+        return Features(np.empty((0, 2)), np.empty((0, dim), dtype=dtype), method)
+    uv = cv2.KeyPoint_convert(kp).astype(float).reshape(-1, 2)
+    return Features(uv, desc, method)
+
+
+def match_features(
+    f1: Features, f2: Features, ratio: float = 0.75, mutual: bool = True
+) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+    """Indices ``(i1, i2)`` of matched keypoints (ratio test, optional mutual check; see the
+    module docstring)."""
+    r = float(ratio)
+    if not 0.0 < r <= 1.0:
+        raise InvalidParameterError(f"ratio must be in (0, 1], got {ratio!r}")
+    if f1.method != f2.method:
+        raise InvalidParameterError(
+            f"cannot match {f1.method} descriptors with {f2.method} ones; "
+            "detect both with one method"
+        )
+    empty = np.empty(0, dtype=np.intp)
+    # A ratio test needs two neighbours on each side.
+    if len(f1) < 2 or len(f2) < 2:
+        return empty, empty.copy()
+    norm = cv2.NORM_L2 if f1.method == "sift" else cv2.NORM_HAMMING
+    matcher = cv2.BFMatcher(norm, crossCheck=False)
+    fwd, keep = _knn_ratio(matcher, f1.descriptors, f2.descriptors, r)
+    if mutual:
+        bwd, bwd_ok = _knn_ratio(matcher, f2.descriptors, f1.descriptors, r)
+        j = np.where(keep, fwd, 0)
+        keep &= bwd_ok[j] & (bwd[j] == np.arange(len(f1)))
+    i1 = np.flatnonzero(keep)
+    return i1, fwd[i1]
+
+
 def detect_and_match(
     img1: NDArray,
     img2: NDArray,
@@ -154,51 +244,26 @@ def detect_and_match(
         InvalidParameterError: unknown method, ratio outside ``(0, 1]``, ``max_features < 1``
             or an image that is not 8-bit 2-D/BGR.
     """
-    if method not in METHODS:
-        raise InvalidParameterError(
-            f"unknown feature method {method!r}; choose one of {', '.join(METHODS)}"
-        )
-    r = float(ratio)
-    if not 0.0 < r <= 1.0:
+    _check_method(method)
+    if not 0.0 < float(ratio) <= 1.0:
         raise InvalidParameterError(f"ratio must be in (0, 1], got {ratio!r}")
-    if isinstance(max_features, bool) or not isinstance(max_features, (int, np.integer)):
-        raise InvalidParameterError(f"max_features must be an integer, got {max_features!r}")
-    if max_features < 1:
-        raise InvalidParameterError(f"max_features must be >= 1, got {max_features}")
+    _check_max_features(max_features)
     g1 = _as_gray_u8(img1, "img1")
     g2 = _as_gray_u8(img2, "img2")
-
-    if method == "sift":
-        detector = cv2.SIFT_create(nfeatures=int(max_features))
-        norm = cv2.NORM_L2
-    else:
-        detector = cv2.ORB_create(nfeatures=int(max_features))
-        norm = cv2.NORM_HAMMING
-    kp1, d1 = detector.detectAndCompute(g1, None)
-    kp2, d2 = detector.detectAndCompute(g2, None)
-    n1, n2 = len(kp1), len(kp2)
-    empty = np.empty((0, 2))
-    # A ratio test needs two neighbours on each side.
-    if d1 is None or d2 is None or n1 < 2 or n2 < 2:
-        return Matches(empty, empty.copy(), n1, n2, method)
-
-    matcher = cv2.BFMatcher(norm, crossCheck=False)
-    fwd, keep = _knn_ratio(matcher, d1, d2, r)
-    if mutual:
-        bwd, bwd_ok = _knn_ratio(matcher, d2, d1, r)
-        j = np.where(keep, fwd, 0)
-        keep &= bwd_ok[j] & (bwd[j] == np.arange(n1))
-    i1 = np.flatnonzero(keep)
-    uv1 = cv2.KeyPoint_convert(kp1).astype(float).reshape(-1, 2)[i1]
-    uv2 = cv2.KeyPoint_convert(kp2).astype(float).reshape(-1, 2)[fwd[i1]]
-    return Matches(uv1, uv2, n1, n2, method)
+    f1 = detect_features(g1, method, max_features)
+    f2 = detect_features(g2, method, max_features)
+    i1, i2 = match_features(f1, f2, ratio, mutual)
+    return Matches(f1.uv[i1], f2.uv[i2], len(f1), len(f2), method)
 
 
 __all__ = [
     "DEFAULT_MAX_FEATURES",
     "METHODS",
     "FeatureMethod",
+    "Features",
     "Matches",
     "detect_and_match",
+    "detect_features",
     "load_gray",
+    "match_features",
 ]

@@ -26,11 +26,13 @@ from epihome.control.law import Gains, PolarLaw, Saturation, choose_alpha_star
 from epihome.control.terminal import APPROACH, ARRIVED, TerminalPhase
 from epihome.errors import EpihomeError, InvalidParameterError, TooFewPointsError
 from epihome.estimation import decompose_essential, make_estimator
+from epihome.estimation.base import as_homogeneous, sampson_distance
 from epihome.estimation.decompose import triangulate_depths
 from epihome.observer.scale import ScaleObserver, make_observer
+from epihome.state.essential import essential_ct
 from epihome.state.filter import StateFilter
 from epihome.state.reading import CvState, state_from_E_cv
-from epihome.state.virtual_target import VirtualTarget, build_virtual_target
+from epihome.state.virtual_target import VirtualTarget, build_virtual_target, transfer_at_state
 
 #: E_cv solver -> the solver used once for E_ct0 (planar motion has its own minimal solver).
 _E_CT_SOLVER = {"upright": "planar", "8point": "8point", "opencv": "opencv"}
@@ -71,6 +73,10 @@ class HomingConfig:
     # Beyond the published scheme (each switchable; all off = exactly as published):
     state_filter: bool = True  # EKF on (x/Y, z/Y, phi) with the commanded velocities
     terminal_phase: bool = True  # stop translating and align phi inside the uncertainty
+    # smallest 1-sigma (m) of one frame's position: floors the filter's measurement noise and
+    # the terminal radius; None = no filter floor and a 0.5 mm terminal radius (synthetic
+    # points with white noise); images need more (tracking drift is correlated)
+    position_floor_m: float | None = None
 
     @classmethod
     def published(cls, **kw: Any) -> HomingConfig:
@@ -96,6 +102,13 @@ class HomingConfig:
         ):  # fmt: skip
             raise InvalidParameterError(
                 f"y_ratio (Y / rho0) must be a positive number or 'auto', got {self.y_ratio!r}"
+            )
+        if self.position_floor_m is not None and not (
+            math.isfinite(self.position_floor_m) and self.position_floor_m > 0
+        ):
+            raise InvalidParameterError(
+                f"position_floor_m must be a positive distance (m) or None, got "
+                f"{self.position_floor_m!r}"
             )
         for name in ("threshold_px", "focal_px", "L_rho"):
             value = getattr(self, name)
@@ -123,11 +136,28 @@ class Command:
     sigma_pos_m: float = math.nan  # 1-sigma of the position estimate (state filter)
     sigma_phi: float = math.nan  # 1-sigma of the heading estimate, rad
     mode: str = APPROACH
+    inlier_ids: NDArray | None = None  # ids of the correspondences E_cv's estimate kept
 
     @property
     def ok(self) -> bool:
         """The robot may execute the command (moving, aligning, or arrived and holding)."""
         return self.status in (OK, ARRIVED)
+
+
+@dataclass(frozen=True)
+class Replenishment:
+    """Outcome of :meth:`VisualHomingController.add_points`: how many candidate matches were
+    offered, failed the epipolar check against the current state, were ill-conditioned in the
+    transfer, and were added (their ids in ``added_ids``)."""
+
+    n_candidates: int
+    n_epipolar_rejected: int
+    n_ill_conditioned: int
+    added_ids: NDArray
+
+    @property
+    def n_added(self) -> int:
+        return int(len(self.added_ids))
 
 
 @dataclass(frozen=True)
@@ -143,12 +173,14 @@ class Initialization:
     y_ratio: float  # Y / rho0 used for the virtual view
 
 
-#: ``Y = AUTO_Y_FACTOR x`` the median scene depth: measured on the reference scene (0.5 and
-#: 1 px noise, 3 starts x 2 seeds), ``Y / rho0`` of 0.1-0.25 gave final position errors 3-4x
-#: smaller than the published ``Y / rho0 = 1`` (higher virtual views make the two epipolar
-#: lines of the transfer nearly parallel).
+#: ``Y = AUTO_Y_FACTOR x`` the median scene depth, clipped to ``AUTO_Y_RANGE`` (in units of
+#: rho0). Measured (0.5 and 1 px, 10% outliers, 3 starts x 4 seeds, 4 scenes of 150 points
+#: with depths 2-5, 4-12, 10-30 and 3-25 m): the best ``Y / rho0`` is 0.1-0.25 on every scene,
+#: and the published 1 is 2-7x worse. The depth rule alone picked 0.5-0.8 on the far scene
+#: (30 / 65 mm median at 0.5 / 1 px against 9.5-11 / 22-26 mm at 0.15-0.2), hence the upper
+#: clip at 0.2; below 0.1 the far scene gave cheirality failures at 1 px.
 AUTO_Y_FACTOR = 0.25
-AUTO_Y_RANGE = (0.05, 1.0)
+AUTO_Y_RANGE = (0.05, 0.2)
 
 
 def scene_height_ratio(E_ct0: NDArray, x_c: NDArray, x_t: NDArray) -> float:
@@ -180,9 +212,16 @@ class VisualHomingController:
             self.observer: ScaleObserver = make_observer(cfg.observer, **kwargs)
         else:
             self.observer = cfg.observer
-        self.filter = StateFilter() if cfg.state_filter else None
+        floor = cfg.position_floor_m
+        self.filter = (
+            (StateFilter() if floor is None else StateFilter(min_sigma_m=floor))
+            if cfg.state_filter else None
+        )  # fmt: skip
         self.last_filtered = None
-        self.terminal = TerminalPhase() if cfg.terminal_phase else None
+        self.terminal = (
+            (TerminalPhase() if floor is None else TerminalPhase(min_radius_m=floor))
+            if cfg.terminal_phase else None
+        )  # fmt: skip
         self.init: Initialization | None = None
         self._virtual_ids: NDArray | None = None
         self._virtual_pts: NDArray | None = None
@@ -245,15 +284,67 @@ class VisualHomingController:
             raise InvalidParameterError("call initialize() first")
         return self._virtual_ids
 
+    # ------------------------------------------------------------------ replenishment
+    def add_points(
+        self, x_c: ArrayLike, x_t: ArrayLike, ids: ArrayLike, epipolar_px: float | None = None
+    ) -> Replenishment:
+        """Add virtual points for new current/target matches, mid-run (beyond the paper).
+
+        Each match (normalized ``x_c``, ``x_t``, new integer ``ids``) must satisfy the epipolar
+        constraint of the *estimated* current-to-target geometry, ``E_ct(psi, phi)`` (Sampson
+        distance <= ``epipolar_px``, default 3 x ``threshold_px``), and be well-conditioned in
+        the transfer with the estimated ``E_cv`` (:func:`transfer_at_state`). The latest
+        filtered state is used when the state filter is on. Ids already in use are ignored.
+        """
+        if self.init is None or self._prev is None:
+            raise InvalidParameterError("call initialize() before add_points()")
+        xc = as_homogeneous(x_c, "x_c")
+        xt = as_homogeneous(x_t, "x_t")
+        ids = np.asarray(ids)
+        if not (len(xc) == len(xt) == len(ids)):
+            raise InvalidParameterError(
+                f"x_c, x_t and ids must have one length, got {len(xc)}, {len(xt)}, {len(ids)}"
+            )
+        assert self._virtual_ids is not None and self._virtual_pts is not None
+        fresh = ~np.isin(ids, self._virtual_ids)
+        xc, xt, ids = xc[fresh], xt[fresh], ids[fresh]
+        f = self.last_filtered
+        rho_bar, alpha, phi = (
+            (f.rho_bar, f.alpha, f.phi) if f is not None
+            else (self._prev.rho_bar, self._prev.alpha, self._prev.phi)
+        )  # fmt: skip
+        thr_px = 3.0 * self.config.threshold_px if epipolar_px is None else float(epipolar_px)
+        E_ct = essential_ct(1.0, alpha, phi)  # the scale cancels in the Sampson distance
+        d_px = sampson_distance(E_ct, xc, xt) * self.config.focal_px
+        ep_ok = d_px <= thr_px
+        pts, idx, _ = transfer_at_state(
+            rho_bar, alpha, phi, xc[ep_ok], xt[ep_ok], self.config.min_angle_deg
+        )
+        new_ids = ids[ep_ok][idx]
+        all_ids = np.concatenate([self._virtual_ids, new_ids])
+        order = np.argsort(all_ids, kind="stable")
+        self._virtual_ids = all_ids[order]
+        self._virtual_pts = np.concatenate([self._virtual_pts, pts])[order]
+        return Replenishment(
+            n_candidates=len(ids),
+            n_epipolar_rejected=int(np.count_nonzero(~ep_ok)),
+            n_ill_conditioned=int(np.count_nonzero(ep_ok) - len(idx)),
+            added_ids=new_ids,
+        )
+
     # ------------------------------------------------------------------ the control step
     def correspondences(self, x_c: NDArray, ids: ArrayLike) -> tuple[NDArray, NDArray]:
         """Current points and their virtual partners, by id (vectorized lookup)."""
+        xc, xv, _ = self.matched(np.asarray(x_c), np.asarray(ids))
+        return xc, xv
+
+    def matched(self, x_c: NDArray, ids: NDArray) -> tuple[NDArray, NDArray, NDArray]:
+        """``(x_c, x_v, ids)`` of the given points that have a virtual partner."""
         assert self._virtual_ids is not None and self._virtual_pts is not None
-        ids = np.asarray(ids)
         pos = np.searchsorted(self._virtual_ids, ids)
         pos = np.clip(pos, 0, len(self._virtual_ids) - 1)
         found = self._virtual_ids[pos] == ids
-        return x_c[found], self._virtual_pts[pos[found]]
+        return x_c[found], self._virtual_pts[pos[found]], ids[found]
 
     def step(self, x_c: ArrayLike, ids: ArrayLike, t: float) -> Command:
         """One control period: current points (normalized, with ids) at time ``t`` (s) ->
@@ -265,6 +356,10 @@ class VisualHomingController:
             return self._stop(status, f"{type(exc).__name__}: {exc}")
         except Exception as exc:  # noqa: BLE001 (the robot must get a stop, not a traceback)
             return self._stop(ESTIMATE_FAILED, f"unexpected {type(exc).__name__}: {exc}")
+
+    def note_stop(self) -> None:
+        """The robot was stopped upstream (e.g. a bad image): predict with zero velocity."""
+        self._last_cmd = (0.0, 0.0)
 
     def _stop(self, status: str, message: str, **kw: Any) -> Command:
         self._last_cmd = (0.0, 0.0)
@@ -278,7 +373,8 @@ class VisualHomingController:
             return self._stop(BAD_INPUT, f"x_c must be finite (N, 2|3) points, got {x_c.shape}")
         if x_c.shape[1] == 2:
             x_c = np.column_stack([x_c, np.ones(len(x_c))])
-        xc, xv = self.correspondences(x_c, ids)
+        ids = np.asarray(ids)
+        xc, xv, used = self.matched(x_c, ids)
         need = self.estimator.min_points
         if len(xc) < need:
             return self._stop(
@@ -323,4 +419,5 @@ class VisualHomingController:
         return Command(
             v, omega, status, "", float(rho_bar), float(alpha), float(phi), float(psi),
             float(rho_hat), len(xc), est.n_inliers, state.E, sigma_pos, sigma_phi, mode,
+            used[inl],
         )  # fmt: skip

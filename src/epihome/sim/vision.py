@@ -19,16 +19,15 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from epihome.control.terminal import ALIGN, APPROACH, ARRIVED
+from epihome.control.terminal import ARRIVED
 from epihome.errors import InvalidParameterError
 from epihome.estimation import make_estimator
 from epihome.perception.camera import PinholeCamera
 from epihome.pipeline.homing import HomingConfig, VisualHomingController
-from epihome.robot.kinematics import UnicycleBatch, cartesian_to_polar, wrap_angle
+from epihome.robot.kinematics import UnicycleBatch, cartesian_to_polar
+from epihome.sim.recording import StepRecorder
 from epihome.sim.truth import SimConfig, Trajectory
 from epihome.state.essential import essential_ct, essential_cv
-
-_MODES = {APPROACH: 0, ALIGN: 1, ARRIVED: 2}  # terminal_mode column codes
 
 
 @dataclass(frozen=True)
@@ -138,11 +137,7 @@ def simulate_vision(
     steps = sim.n_steps
     tol_rho = sim.position_tol_m
     tol_phi = math.radians(sim.heading_tol_deg)
-    rows_pose, rows_v, rows_w, step_ms = [], [], [], []
-    ex: dict[str, list] = {k: [] for k in (
-        "rho_hat_m", "rho_bar", "alpha_meas_rad", "phi_meas_rad", "n_corr", "n_inliers",
-        "sigma_pos_m", "sigma_phi_rad", "terminal_mode",
-    )}  # fmt: skip
+    rec, step_ms = StepRecorder(), []
     E_ct_hat, E_ct_true, E_cv_hat, E_cv_true = [], [], [], []
     stop_reason, converged, converge_time = "time limit", False, None
     dt = sim.dt
@@ -160,14 +155,7 @@ def simulate_vision(
         cmd = ctl.step(x_c, ids_c, t)
         step_ms.append(1e3 * (time.perf_counter() - tic))
         v, w = (0.0, 0.0) if done else (cmd.v, cmd.omega)
-        rows_pose.append(pose)
-        rows_v.append(v)
-        rows_w.append(w)
-        for key, val in zip(
-            ex, (cmd.rho_hat, cmd.rho_bar, cmd.alpha, cmd.phi, cmd.n_correspondences,
-                 cmd.n_inliers, cmd.sigma_pos_m, cmd.sigma_phi, _MODES[cmd.mode]), strict=True,
-        ):  # fmt: skip
-            ex[key].append(val)
+        rec.record(pose, v, w, cmd)
         if vision.diagnostics:
             st = cartesian_to_polar(pose, alpha_star)
             E_ct_true.append(essential_ct(st[0], st[1], st[2]))
@@ -192,21 +180,7 @@ def simulate_vision(
             break
         robot.step(np.array([v]), np.array([w]), dt)
 
-    pose_arr = np.array(rows_pose)
-    pose_arr[:, 2] = wrap_angle(pose_arr[:, 2])
-    traj = Trajectory(
-        t=np.arange(len(rows_pose)) * dt,
-        pose=pose_arr,
-        state=cartesian_to_polar(pose_arr, alpha_star),
-        v=np.array(rows_v),
-        omega=np.array(rows_w),
-        alpha_star=alpha_star,
-        converged=converged,
-        converge_time_s=converge_time,
-        stop_reason=stop_reason,
-        dt=dt,
-        extra={k: np.asarray(v, dtype=float) for k, v in ex.items()},
-    )
+    traj = rec.trajectory(dt, alpha_star, converged, converge_time, stop_reason)
     arr = lambda lst: np.array(lst) if vision.diagnostics else None  # noqa: E731
     return VisionRun(
         trajectory=traj,

@@ -27,6 +27,7 @@ from epihome.state.virtual_target import (
     build_virtual_target,
     epipolar_line_angle_deg,
     project_virtual_view,
+    transfer_at_state,
     transfer_points,
     virtual_target_from_state,
 )
@@ -54,6 +55,7 @@ __all__ = [
     "read_cv",
     "relative_pose",
     "state_from_E_cv",
+    "transfer_at_state",
     "transfer_points",
     "virtual_target_from_state",
 ]

@@ -53,7 +53,10 @@ class StateFilter:
     ``speed_noise`` (relative, of the chord driven per step) and ``turn_noise`` (rad/s) are the
     process noise; ``scale_rel_sigma`` the relative uncertainty of ``w`` supplied by the
     observer (a wrong scale shows as motion noise). ``r_init`` is the measurement variance of
-    ``(q_x, q_z, phi)`` assumed before it is estimated.
+    ``(q_x, q_z, phi)`` assumed before it is estimated; ``min_sigma_m`` floors the estimated
+    position noise (metres): errors that are correlated from frame to frame, as the drift of
+    tracked features, do not show in first differences and would make the filter
+    overconfident (it then gates out correct measurements).
     """
 
     speed_noise: float = 0.02
@@ -64,6 +67,7 @@ class StateFilter:
     max_rejects: int = 6
     r_init: tuple[float, float, float] = (1e-6, 1e-6, 1e-6)
     r_floor: float = 1e-14
+    min_sigma_m: float = 0.0  # floor of one frame's position noise, metres (0: none)
     s: np.ndarray = field(default_factory=lambda: np.zeros(3), init=False)
     P: np.ndarray = field(default_factory=lambda: np.eye(3), init=False)
     R: np.ndarray = field(default_factory=lambda: np.eye(3), init=False)
@@ -126,6 +130,9 @@ class StateFilter:
                 a = 2.0 / (self.noise_window + 1)
                 self.R = (1 - a) * self.R + a * 0.5 * np.outer(r, r)
                 self.R[np.diag_indices(3)] = np.maximum(np.diag(self.R), self.r_floor)
+                # correlated errors (tracking drift) hide from first differences: floor them
+                floor = (self.min_sigma_m * w) ** 2
+                self.R[0, 0], self.R[1, 1] = max(self.R[0, 0], floor), max(self.R[1, 1], floor)
             K = self.P @ np.linalg.inv(S)
             self.s = self.s + K @ y
             self.P = (np.eye(3) - K) @ self.P

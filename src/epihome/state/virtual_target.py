@@ -155,33 +155,68 @@ def virtual_target_from_state(
         raise InvalidParameterError(f"y_ratio (Y / rho0) must be positive, got {y_ratio!r}")
     E_cv0 = essential_cv(1.0, alpha0, phi0, y_ratio)
     E_tv = essential_tv(y_ratio)
-    p_v, angles = transfer_points(E_cv0, E_tv, x_c, x_t)
-    w = p_v[:, 2]
-    with np.errstate(invalid="ignore"):
-        keep = (
-            np.isfinite(angles)
-            & (angles >= thr)
-            & (np.abs(w) > _MIN_W_RATIO * np.linalg.norm(p_v, axis=1))
-        )
-    idx = np.flatnonzero(keep)
+    points, idx, angles = _transfer_kept(E_cv0, E_tv, x_c, x_t, thr)
+    n = len(as_homogeneous(x_c, "x_c"))
     if idx.size < min_points:
         raise TooFewPointsError(
-            f"only {idx.size} of {len(keep)} matches give a well-conditioned virtual point "
+            f"only {idx.size} of {n} matches give a well-conditioned virtual point "
             f"(epipolar lines meeting at >= {thr:g} deg); need {min_points}: lower "
             "min_angle_deg or add matches away from the trifocal plane"
         )
-    points = p_v[idx] / w[idx, None]
-    points[:, 2] = 1.0
     return VirtualTarget(
         E_cv0=E_cv0,
         E_tv=E_tv,
         points=points,
         indices=idx,
-        angles_deg=angles[idx],
-        n_dropped=int(len(keep) - idx.size),
+        angles_deg=angles,
+        n_dropped=int(n - idx.size),
         min_angle_deg=thr,
         initial=initial,
     )
+
+
+def _transfer_kept(
+    E_cv: ArrayLike, E_tv: ArrayLike, x_c: ArrayLike, x_t: ArrayLike, min_angle_deg: float
+) -> tuple[FloatArray, IntArray, FloatArray]:
+    """Transfer, keep the well-conditioned finite points: ``(points (M, 3), indices (M,),
+    angles_deg (M,))``."""
+    p_v, angles = transfer_points(E_cv, E_tv, x_c, x_t)
+    w = p_v[:, 2]
+    with np.errstate(invalid="ignore"):
+        keep = (
+            np.isfinite(angles)
+            & (angles >= min_angle_deg)
+            & (np.abs(w) > _MIN_W_RATIO * np.linalg.norm(p_v, axis=1))
+        )
+    idx = np.flatnonzero(keep)
+    points = p_v[idx] / w[idx, None]
+    points[:, 2] = 1.0
+    return points, idx, angles[idx]
+
+
+def transfer_at_state(
+    rho_bar: float,
+    alpha: float,
+    phi: float,
+    x_c: ArrayLike,
+    x_t: ArrayLike,
+    min_angle_deg: float = DEFAULT_MIN_ANGLE_DEG,
+) -> tuple[FloatArray, IntArray, FloatArray]:
+    """Virtual points for matches made *later in the run* (replenishment).
+
+    The current view's geometry to the virtual one is the state estimate ``(rho_bar = rho / Y,
+    alpha, phi)``: ``E_cv = E_cv(rho_bar, alpha, phi, 1)`` (the scale ``Y`` cancels in epipolar
+    lines), with ``E_tv = E_tv(1)``. Each current/target match ``(x_c, x_t)`` is transferred as
+    at t = 0 and kept if its lines meet at ``>= min_angle_deg``. Returns ``(points (M, 3),
+    indices (M,) into the matches, angles_deg (M,))``. The state's error at this time becomes
+    the new points' error, so replenish from a filtered state.
+    """
+    thr = float(min_angle_deg)
+    if not np.isfinite(thr) or thr < 0.0 or thr >= 90.0:
+        raise InvalidParameterError(f"min_angle_deg must be in [0, 90) deg, got {min_angle_deg!r}")
+    if not (np.isfinite(rho_bar) and rho_bar >= 0):
+        raise InvalidParameterError(f"rho_bar must be finite and >= 0, got {rho_bar!r}")
+    return _transfer_kept(essential_cv(rho_bar, alpha, phi, 1.0), essential_tv(1.0), x_c, x_t, thr)
 
 
 def build_virtual_target(

@@ -1,0 +1,428 @@
+"""The image-based controller: camera images in, ``(v, omega)`` and a status out.
+
+The code a real robot runs (it knows nothing of the simulator). It wires image stages to the
+correspondence controller :class:`~epihome.pipeline.homing.VisualHomingController`::
+
+    initialize(target_image, first_image):
+        features (SIFT or ORB) in both -> ratio test + mutual check -> robust E_ct0 ->
+        virtual target; the current keypoints that got a virtual point become the tracks
+        (at most ``max_tracks``, spread over the image)
+    step(image, t):
+        pyramidal LK from the previous image (forward-backward check) -> normalized points ->
+        robust E_cv -> state -> observer -> law; tracks that leave the image, fail the check
+        or are rejected by RANSAC ``outlier_frames`` times in a row are dropped;
+        replenishment when fewer than ``replenish_below`` tracks remain (below)
+
+Ids. A track's id is the index of the *target-image feature* it was matched to, so the
+target feature, its virtual point and the track share one name for the whole run.
+
+Replenishment (beyond the published method, which stops once too few correspondences
+remain). New features are detected in the current image away from the live tracks and matched
+to the target image's features. A match whose target feature already has a virtual point
+(its track was lost) is *re-acquired* if it is consistent with the current ``E_cv`` estimate;
+a match to a target feature without one gets a new virtual point by transfer with the current
+state estimate (:meth:`VisualHomingController.add_points`: epipolar check against the estimated
+``E_ct``, conditioning check). Attempts are at least ``replenish_every_s`` apart.
+
+:meth:`ImageHomingController.step` never raises: a wrong image (size, type, NaN) or any
+failure returns zero velocity and a status; the per-frame details are in :attr:`last_frame`.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field, replace
+
+import cv2
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from epihome.errors import (
+    EpihomeError,
+    InvalidParameterError,
+    NoConsensusError,
+    TooFewPointsError,
+)
+from epihome.estimation.base import sampson_distance
+from epihome.perception.camera import PinholeCamera
+from epihome.perception.features import Features, detect_features, match_features
+from epihome.perception.tracking import LKTracker, TrackerConfig
+from epihome.pipeline.homing import (
+    BAD_INPUT,
+    ESTIMATE_FAILED,
+    NOT_INITIALIZED,
+    TOO_FEW,
+    Command,
+    HomingConfig,
+    Initialization,
+    VisualHomingController,
+)
+
+#: Default ``HomingConfig.position_floor_m`` on images (m): tracked features drift by about
+#: 0.04 px a frame (measured against the rendered truth), an error that is correlated from
+#: frame to frame; without a floor the state filter became overconfident near the target
+#: (1-sigma 0.02 mm against a true error of 2 cm), gated out the correct measurements and
+#: re-initialized with a jump.
+IMAGE_POSITION_FLOOR_M = 0.01
+
+
+@dataclass(frozen=True)
+class ImageConfig:
+    """Image stages of :class:`ImageHomingController`.
+
+    ``features``: ``"sift"`` or ``"orb"``; ``max_features`` per image; ``ratio`` of Lowe's test.
+    ``max_tracks``: most points tracked at once (spread over a ``grid`` of cells);
+    ``min_tracks``: fewer tracks with a virtual point than this stops the robot ("too few
+    correspondences"; a robust E from fewer is not trustworthy).
+    ``outlier_frames``: a track rejected by RANSAC this many frames in a row is dropped.
+    ``replenish`` (ours; off = the published method), ``replenish_below`` (tracks with a
+    virtual point), ``replenish_every_s``, ``min_spacing_px`` of new features from live tracks,
+    ``transfer_min_inliers``: new virtual points are transferred only from an estimate with at
+    least this many inliers (a transfer bakes the state's error at that time into the points
+    for the rest of the run; re-acquiring a known point needs no transfer and is always on).
+    """
+
+    features: str = "sift"
+    max_features: int = 3000
+    ratio: float = 0.8
+    max_tracks: int = 300
+    min_tracks: int = 12
+    grid: tuple[int, int] = (8, 6)
+    outlier_frames: int = 3
+    replenish: bool = True
+    replenish_below: int = 120
+    replenish_every_s: float = 1.0
+    transfer_min_inliers: int = 40
+    min_spacing_px: float = 8.0
+    tracker: TrackerConfig = field(default_factory=TrackerConfig)
+
+    def __post_init__(self) -> None:
+        if self.features not in ("sift", "orb"):
+            raise InvalidParameterError(f"features must be 'sift' or 'orb', got {self.features!r}")
+        for name in (
+            "max_features", "max_tracks", "min_tracks", "outlier_frames", "replenish_below",
+            "transfer_min_inliers",
+        ):  # fmt: skip
+            value = getattr(self, name)
+            if not (isinstance(value, int) and value >= 1):
+                raise InvalidParameterError(f"{name} must be an integer >= 1, got {value!r}")
+        if not 0 < self.ratio <= 1:
+            raise InvalidParameterError(f"ratio must be in (0, 1], got {self.ratio!r}")
+        if not (self.replenish_every_s >= 0 and self.min_spacing_px >= 0):
+            raise InvalidParameterError(
+                "replenish_every_s (s) and min_spacing_px (px) must be >= 0, got "
+                f"{self.replenish_every_s!r}, {self.min_spacing_px!r}"
+            )
+
+    @classmethod
+    def published(cls, **kw: object) -> ImageConfig:
+        """The published pipeline: no replenishment."""
+        return cls(replenish=False, **kw)  # type: ignore[arg-type]
+
+
+@dataclass(frozen=True)
+class ImageInitialization:
+    """Outcome of :meth:`ImageHomingController.initialize`."""
+
+    n_target_features: int
+    n_current_features: int
+    n_matches: int
+    n_tracks: int
+    core: Initialization
+
+
+@dataclass(frozen=True, eq=False)
+class FrameInfo:
+    """Per-frame details of :meth:`ImageHomingController.step` (px in OpenCV convention).
+
+    ``uv``, ``ids``: the tracks after this frame; ``inlier``: RANSAC kept the track this frame;
+    ``lost_uv``: tracks dropped this frame (for drawing); ``n_added`` and ``n_reacquired``:
+    replenishment this frame; times in ms: ``track_ms`` (LK + checks), ``control_ms``
+    (estimation + state + observer + law), ``replenish_ms``, ``total_ms``.
+    """
+
+    uv: NDArray
+    ids: NDArray
+    inlier: NDArray
+    lost_uv: NDArray
+    n_added: int = 0
+    n_reacquired: int = 0
+    track_ms: float = 0.0
+    control_ms: float = 0.0
+    replenish_ms: float = 0.0
+    total_ms: float = 0.0
+
+    @property
+    def n_tracked(self) -> int:
+        return int(len(self.ids))
+
+
+def spread_subset(uv: NDArray, n: int, size: tuple[int, int], grid: tuple[int, int]) -> NDArray:
+    """Indices of at most ``n`` points of ``uv`` spread over a ``grid`` of image cells: the
+    first point of every cell, then the second of every cell, and so on (vectorized)."""
+    m = len(uv)
+    if m <= n:
+        return np.arange(m)
+    W, H = size
+    gx, gy = grid
+    cx = np.clip((uv[:, 0] * gx / W).astype(int), 0, gx - 1)
+    cy = np.clip((uv[:, 1] * gy / H).astype(int), 0, gy - 1)
+    cell = cy * gx + cx
+    order = np.argsort(cell, kind="stable")
+    sorted_cell = cell[order]
+    first = np.searchsorted(sorted_cell, sorted_cell, side="left")
+    rank = np.empty(m, dtype=int)
+    rank[order] = np.arange(m) - first  # position of each point within its cell
+    pick = np.lexsort((cell, rank))[:n]
+    return np.sort(pick)
+
+
+class ImageHomingController:
+    """Drives the robot to the pose of a target image from camera images.
+
+    ``camera``: the controller's camera model in OpenCV pixel coordinates (origin at the
+    centre of the top-left pixel; e.g. :func:`~epihome.world.room.world_camera`, or a
+    calibration). ``homing``: the correspondence controller's settings (its ``focal_px`` is
+    set from the camera so that ``threshold_px`` is in this camera's pixels).
+    """
+
+    def __init__(
+        self,
+        camera: PinholeCamera,
+        homing: HomingConfig | None = None,
+        image: ImageConfig | None = None,
+    ) -> None:
+        if tuple(camera.origin_px) != (0.0, 0.0):  # type: ignore[arg-type]
+            raise InvalidParameterError(
+                "the image controller's camera must use OpenCV pixels (origin_px=(0, 0)), got "
+                f"origin_px={camera.origin_px}"
+            )
+        self.camera = camera
+        self.image_config = image or ImageConfig()
+        homing = homing or HomingConfig()
+        if homing.position_floor_m is None:
+            homing = replace(homing, position_floor_m=IMAGE_POSITION_FLOOR_M)
+        self.homing_config = replace(homing, focal_px=float(camera.fx))
+        self.core = VisualHomingController(self.homing_config)
+        self.tracker = LKTracker(self.image_config.tracker)
+        self.init: ImageInitialization | None = None
+        self.last_frame: FrameInfo | None = None
+        self.n_added_total = 0
+        self.n_reacquired_total = 0
+        self.n_replenishments = 0  # attempts that added or re-acquired at least one track
+        self._target: Features | None = None
+        self._uv = np.empty((0, 2))
+        self._ids = np.empty(0, dtype=np.int64)
+        self._misses = np.empty(0, dtype=np.int64)
+        self._last_replenish_t = -math.inf
+        self._last_ok: Command | None = None
+
+    # ------------------------------------------------------------------ helpers
+    def _gray(self, image: ArrayLike) -> NDArray[np.uint8]:
+        """The image as ``(H, W)`` uint8 grey, checked against the camera size."""
+        img = np.asarray(image)
+        W, H = int(self.camera.width), int(self.camera.height)
+        if img.ndim not in (2, 3) or img.shape[:2] != (H, W):
+            raise InvalidParameterError(
+                f"image has shape {img.shape}, the camera model is {W}x{H} px: pass images of "
+                "that size or a camera model of the image's size"
+            )
+        if img.dtype != np.uint8:
+            raise InvalidParameterError(
+                f"image must be 8-bit (uint8), got {img.dtype}; convert it, e.g. "
+                "(img * 255).astype(np.uint8) for floats in [0, 1]"
+            )
+        if img.ndim == 3:
+            if img.shape[2] not in (3, 4):
+                raise InvalidParameterError(
+                    f"colour images must have 3 (RGB) or 4 (RGBA) channels, got {img.shape[2]}"
+                )
+            img = cv2.cvtColor(
+                img, cv2.COLOR_RGB2GRAY if img.shape[2] == 3 else cv2.COLOR_RGBA2GRAY
+            )
+        return np.ascontiguousarray(img)
+
+    def _detect(self, gray: NDArray[np.uint8], mask: NDArray | None = None) -> Features:
+        c = self.image_config
+        return detect_features(gray, c.features, c.max_features, mask)
+
+    # ------------------------------------------------------------------ initialization
+    def initialize(
+        self, target_image: ArrayLike, current_image: ArrayLike, t: float = 0.0
+    ) -> ImageInitialization:
+        """Match the target image with the first current image and build the virtual target.
+        Raises on failure (the robot has not moved; there is nothing to servo to)."""
+        g_t = self._gray(target_image)
+        g_c = self._gray(current_image)
+        c = self.image_config
+        f_t = self._detect(g_t)
+        f_c = self._detect(g_c)
+        i_c, i_t = match_features(f_c, f_t, c.ratio, mutual=True)
+        need = self.core.ct_estimator.min_points
+        if len(i_c) < max(need, 8):
+            raise TooFewPointsError(
+                f"only {len(i_c)} matches between the target image ({len(f_t)} features) and "
+                f"the current image ({len(f_c)}); need {max(need, 8)}: is the target in view? "
+                "(a wider lens, a textured scene or a closer start helps)"
+            )
+        cam = self.camera
+        try:
+            core_init = self.core.initialize(
+                cam.normalize(f_c.uv[i_c]), cam.normalize(f_t.uv[i_t]), i_t, t
+            )
+        except NoConsensusError as exc:
+            raise NoConsensusError(
+                f"the {len(i_c)} matches between the target and the current image agree on no "
+                f"relative pose ({exc}): is the target in view?"
+            ) from exc
+        has_virtual = np.isin(i_t, self.core.virtual_ids)
+        uv, ids = f_c.uv[i_c][has_virtual], i_t[has_virtual]
+        keep = spread_subset(uv, c.max_tracks, (int(cam.width), int(cam.height)), c.grid)
+        self._target = f_t
+        self._uv, self._ids = uv[keep], ids[keep]
+        self._misses = np.zeros(len(keep), dtype=np.int64)
+        self.tracker.reset(g_c)
+        self._last_replenish_t = float(t)
+        self._last_ok = None
+        self.n_added_total = self.n_reacquired_total = self.n_replenishments = 0
+        self.init = ImageInitialization(len(f_t), len(f_c), len(i_c), len(keep), core_init)
+        self.last_frame = FrameInfo(
+            self._uv.copy(), self._ids.copy(), np.ones(len(keep), dtype=bool), np.empty((0, 2))
+        )
+        return self.init
+
+    # ------------------------------------------------------------------ the control step
+    def step(self, image: ArrayLike, t: float) -> Command:
+        """One frame at time ``t`` (s) -> command. Never raises; ``status`` says why a
+        command is zero."""
+        tic = time.perf_counter()
+        try:
+            return self._step(image, t, tic)
+        except InvalidParameterError as exc:
+            return self._stop(BAD_INPUT, str(exc), tic)
+        except EpihomeError as exc:
+            status = TOO_FEW if isinstance(exc, TooFewPointsError) else ESTIMATE_FAILED
+            return self._stop(status, f"{type(exc).__name__}: {exc}", tic)
+        except Exception as exc:  # noqa: BLE001 (the robot must get a stop, not a traceback)
+            return self._stop(ESTIMATE_FAILED, f"unexpected {type(exc).__name__}: {exc}", tic)
+
+    def _stop(self, status: str, message: str, tic: float) -> Command:
+        self.core.note_stop()
+        ms = 1e3 * (time.perf_counter() - tic)
+        self.last_frame = FrameInfo(
+            self._uv.copy(), self._ids.copy(), np.zeros(len(self._ids), dtype=bool),
+            np.empty((0, 2)), total_ms=ms,
+        )  # fmt: skip
+        return Command(0.0, 0.0, status, message, n_correspondences=len(self._ids))
+
+    def _step(self, image: ArrayLike, t: float, tic: float) -> Command:
+        if self.init is None:
+            return self._stop(NOT_INITIALIZED, "call initialize() with the target image first", tic)
+        gray = self._gray(image)
+        res = self.tracker.track(gray, self._uv)
+        lost_uv = res.uv[~res.ok]
+        self._uv, self._ids, self._misses = res.uv[res.ok], self._ids[res.ok], self._misses[res.ok]
+        t_track = time.perf_counter()
+        c = self.image_config
+        n_added = n_reacq = 0
+        if len(self._ids) < c.min_tracks and c.replenish and self._last_ok is not None:
+            # too few to estimate: replenish first, from the last good estimate
+            self._last_replenish_t = float(t)
+            n_added, n_reacq = self._replenish(gray, self._last_ok)
+        if len(self._ids) < c.min_tracks:
+            return self._stop(
+                TOO_FEW, f"{len(self._ids)} tracked points with a virtual partner, fewer than "
+                f"min_tracks = {self.image_config.min_tracks}", tic,
+            )  # fmt: skip
+        cmd = self.core.step(self.camera.normalize(self._uv), self._ids, t)
+        t_ctrl = time.perf_counter()
+        inlier = np.zeros(len(self._ids), dtype=bool)
+        if cmd.inlier_ids is not None:
+            inlier = np.isin(self._ids, cmd.inlier_ids)
+            self._misses = np.where(inlier, 0, self._misses + 1)
+            drop = self._misses >= self.image_config.outlier_frames
+            if np.any(drop):
+                lost_uv = np.concatenate([lost_uv, self._uv[drop]])
+                self._uv, self._ids = self._uv[~drop], self._ids[~drop]
+                self._misses, inlier = self._misses[~drop], inlier[~drop]
+        if cmd.ok:
+            self._last_ok = cmd
+        if (
+            c.replenish and cmd.ok and len(self._ids) < c.replenish_below
+            and float(t) - self._last_replenish_t >= c.replenish_every_s
+        ):  # fmt: skip
+            self._last_replenish_t = float(t)
+            added = self._replenish(gray, cmd)
+            n_added, n_reacq = n_added + added[0], n_reacq + added[1]
+            inlier = np.concatenate([inlier, np.ones(sum(added), dtype=bool)])
+        t_end = time.perf_counter()
+        self.last_frame = FrameInfo(
+            self._uv.copy(), self._ids.copy(), inlier, lost_uv, n_added, n_reacq,
+            track_ms=1e3 * (t_track - tic), control_ms=1e3 * (t_ctrl - t_track),
+            replenish_ms=1e3 * (t_end - t_ctrl), total_ms=1e3 * (t_end - tic),
+        )  # fmt: skip
+        return cmd
+
+    # ------------------------------------------------------------------ replenishment
+    def _replenish(self, gray: NDArray[np.uint8], cmd: Command) -> tuple[int, int]:
+        """Detect, match to the target, re-acquire or transfer; returns (added, re-acquired)."""
+        assert self._target is not None
+        c = self.image_config
+        # detect away from live tracks: their pixels dilated by a disc, inverted
+        taken = np.zeros(gray.shape, dtype=np.uint8)
+        px = np.clip(np.round(self._uv).astype(int), 0, [gray.shape[1] - 1, gray.shape[0] - 1])
+        taken[px[:, 1], px[:, 0]] = 255
+        r = max(1, round(c.min_spacing_px))
+        disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+        f_c = self._detect(gray, cv2.bitwise_not(cv2.dilate(taken, disc)))
+        i_c, i_t = match_features(f_c, self._target, c.ratio, mutual=True)
+        free = ~np.isin(i_t, self._ids)
+        i_c, i_t = i_c[free], i_t[free]
+        if len(i_c) == 0:
+            return 0, 0
+        cam = self.camera
+        x_c = cam.normalize(f_c.uv[i_c])
+        known = np.isin(i_t, self.core.virtual_ids)
+        # re-acquire: the target feature has a virtual point; check it against E_cv now
+        n_reacq = 0
+        if np.any(known) and cmd.E_cv is not None:
+            xc_k, xv_k, ids_k = self.core.matched(x_c[known], i_t[known])
+            d_px = sampson_distance(cmd.E_cv, xc_k, xv_k) * self.homing_config.focal_px
+            ok = d_px <= 3.0 * self.homing_config.threshold_px
+            uv_k = f_c.uv[i_c][known]
+            self._append(uv_k[ok], ids_k[ok])
+            n_reacq = int(np.count_nonzero(ok))
+        if cmd.n_inliers < c.transfer_min_inliers:
+            self.n_reacquired_total += n_reacq
+            self.n_replenishments += int(n_reacq > 0)
+            return 0, n_reacq
+        new = ~known
+        rep = self.core.add_points(x_c[new], cam.normalize(self._target.uv[i_t[new]]), i_t[new])
+        if rep.n_added:
+            pos = np.flatnonzero(new)[np.isin(i_t[new], rep.added_ids)]
+            self._append(f_c.uv[i_c][pos], i_t[pos])
+        self.n_added_total += rep.n_added
+        self.n_reacquired_total += n_reacq
+        if rep.n_added + n_reacq:
+            self.n_replenishments += 1
+        return rep.n_added, n_reacq
+
+    def _append(self, uv: NDArray, ids: NDArray) -> None:
+        self._uv = np.concatenate([self._uv, uv])
+        self._ids = np.concatenate([self._ids, ids])
+        self._misses = np.concatenate([self._misses, np.zeros(len(ids), dtype=np.int64)])
+
+    @property
+    def tracks(self) -> tuple[NDArray, NDArray]:
+        """``(uv (N, 2) px, ids (N,))`` of the live tracks."""
+        return self._uv.copy(), self._ids.copy()
+
+
+__all__ = [
+    "IMAGE_POSITION_FLOOR_M",
+    "FrameInfo",
+    "ImageConfig",
+    "ImageHomingController",
+    "ImageInitialization",
+]

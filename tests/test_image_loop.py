@@ -1,0 +1,139 @@
+"""The image-based loop on rendered frames: convergence, replenishment, bad input, CLI."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+
+import cv2
+import numpy as np
+import pytest
+
+from epihome.control.law import Gains
+from epihome.pipeline.homing import BAD_INPUT, NOT_INITIALIZED, HomingConfig
+from epihome.pipeline.image_homing import ImageConfig, ImageHomingController
+from epihome.sim.image_loop import simulate_images
+from epihome.sim.truth import SimConfig
+from epihome.world import RoomWorld
+
+# 4x the reference gains (same ratios, so the same certificates): a run settles in about 80 s
+# of simulated time instead of 300 s, short enough for CI (about 25 s of wall time).
+FAST = Gains(k_rho=0.12, k_phi=0.4, k_alpha=0.8)
+
+
+def pose(x: float, z: float, phi_deg: float) -> np.ndarray:
+    return np.array([x, z, math.radians(phi_deg)])
+
+
+class SweptWorld(RoomWorld):
+    """The room with a dark band (an occluder passing in front of the camera) that sweeps the
+    image from left to right between ``t0`` and ``t0 + sweep_s``: every track it covers is
+    lost, so the tracks of the first image are all gone once it has passed."""
+
+    def __init__(self, t0: float = 1.0, sweep_s: float = 10.0, width_px: int = 160) -> None:
+        super().__init__()
+        self.k, self.t0, self.sweep_s, self.width = 0, t0, sweep_s, width_px
+
+    def render(self, p):  # noqa: ANN001
+        img = super().render(p).copy()
+        t, self.k = self.k / 12.0, self.k + 1
+        if self.t0 <= t <= self.t0 + self.sweep_s:
+            c = -self.width + (img.shape[1] + self.width) * (t - self.t0) / self.sweep_s
+            img[:, max(0, int(c)) : max(0, int(c + self.width))] = 20
+        return img
+
+
+@pytest.mark.parametrize("start", [(-4.0, -6.0, -50.0), (3.0, -8.0, 40.0)])
+def test_image_loop_converges_from_published_starts(world, start):
+    run = simulate_images(
+        pose(*start), world, HomingConfig(gains=FAST), sim=SimConfig(duration=150)
+    )
+    tr = run.trajectory
+    assert tr.stop_reason in ("arrived", "converged"), tr.stop_reason
+    assert math.hypot(*tr.pose[-1, :2]) < 0.05
+    assert abs(math.degrees(tr.pose[-1, 2])) < 2.0
+    s = run.summary()
+    assert s["frame_ms_median"] > 0 and s["render_ms_median"] > 0
+    # the published starts lose most of their first tracks: replenishment refills them
+    assert run.n_added + run.n_reacquired > 0 and s["tracked_points_min"] >= 12
+
+
+def test_replenishment_keeps_an_occluded_run_alive():
+    start = pose(-1.0, -3.0, -20.0)
+    homing = HomingConfig(gains=FAST)
+    with SweptWorld() as w:
+        published = simulate_images(
+            start, w, homing, ImageConfig.published(), SimConfig(duration=60)
+        )
+    assert published.trajectory.stop_reason.startswith("too few correspondences")
+    assert published.n_added == published.n_reacquired == 0
+    with SweptWorld() as w:
+        ours = simulate_images(start, w, homing, ImageConfig(), SimConfig(duration=120))
+    tr = ours.trajectory
+    assert tr.stop_reason in ("arrived", "converged"), tr.stop_reason
+    assert tr.t[-1] > published.trajectory.t[-1] + 20
+    assert ours.n_added > 0 and ours.n_reacquired > 0 and ours.n_replenishments > 0
+    assert math.hypot(*tr.pose[-1, :2]) < 0.05 and abs(math.degrees(tr.pose[-1, 2])) < 2.0
+
+
+def test_image_controller_never_raises_on_bad_images(world):
+    ctl = ImageHomingController(world.camera)
+    img = world.render(pose(-1, -3, -20))
+    cmd = ctl.step(img, 0.0)
+    assert (cmd.v, cmd.omega, cmd.status) == (0.0, 0.0, NOT_INITIALIZED)
+    ctl.initialize(world.render(pose(0, 0, 0)), img)
+    assert ctl.step(img, 0.0).ok
+    bad = [
+        (cv2.resize(img, (800, 600)), "800x600|640x480"),
+        (img.astype(np.float32) / 255, "uint8"),
+        (np.zeros((480, 640, 2), np.uint8), "channels"),
+    ]
+    for frame, words in bad:
+        cmd = ctl.step(frame, 0.1)
+        assert (cmd.v, cmd.omega, cmd.status) == (0.0, 0.0, BAD_INPUT)
+        assert any(w in cmd.message for w in words.split("|")), cmd.message
+    assert ctl.step(img, 0.2).ok  # a good frame afterwards resumes
+
+
+def test_initialize_without_the_target_in_view_is_a_clear_error(world):
+    from epihome.errors import EstimationError
+
+    ctl = ImageHomingController(world.camera)
+    with pytest.raises(EstimationError, match="target in view"):
+        ctl.initialize(world.render(pose(0, 0, 0)), world.render(pose(0, 0, 180)))
+
+
+@pytest.mark.parametrize("video", [False, True])
+def test_cli_image_run_writes_camera_view_and_summary(tmp_path, video):
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "epihome.cli", "simulate", "--vision", "images",
+           "--start=-1,-3,-20", "--duration", "2", "--out", str(out)]  # fmt: skip
+    res = subprocess.run(cmd + (["--video"] if video else []), capture_output=True, text=True,
+                         timeout=300)  # fmt: skip
+    assert res.returncode == 0, res.stderr
+    s = json.loads((out / "summary.json").read_text())
+    for key in ("tracked_points_min", "tracked_points_median", "replenishments",
+                "frame_ms_median", "frame_ms_p95", "render_ms_median"):  # fmt: skip
+        assert s[key] is not None, key
+    assert s["resolution"] == "640x480" and (out / "trajectory.csv").exists()
+    if video:
+        cap = cv2.VideoCapture(str(out / "camera.mp4"))
+        assert cap.get(cv2.CAP_PROP_FRAME_COUNT) >= 24
+        ok, frame = cap.read()
+        assert ok and frame.shape == (480, 640, 3)
+    else:
+        frames = sorted((out / "frames").glob("frame_*.jpg"))
+        assert len(frames) >= 1
+        assert cv2.imread(str(frames[0])).shape[1] == 320
+
+
+def test_cli_images_bad_resolution_is_one_line(tmp_path):
+    res = subprocess.run(
+        [sys.executable, "-m", "epihome.cli", "simulate", "--vision", "images", "--start=-1,-3,-20",
+         "--resolution", "640by480", "--out", str(tmp_path / "r")],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert res.returncode == 2
+    assert res.stderr.strip().count("\n") == 0 and "WIDTHxHEIGHT" in res.stderr

@@ -1,0 +1,86 @@
+"""LK tracking with the forward-backward check, feature matching and track spreading."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from epihome.errors import InvalidParameterError
+from epihome.perception.features import detect_features, match_features
+from epihome.perception.tracking import LKTracker, TrackerConfig
+from epihome.pipeline.image_homing import spread_subset
+
+
+def textured(seed: int = 0, shape=(240, 320)) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    img = rng.integers(0, 256, (shape[0] // 4, shape[1] // 4), dtype=np.uint8)
+    return cv2.GaussianBlur(cv2.resize(img, shape[::-1], interpolation=cv2.INTER_CUBIC), (3, 3), 0)
+
+
+def shifted(img: np.ndarray, du: float, dv: float) -> np.ndarray:
+    M = np.float32([[1, 0, du], [0, 1, dv]])
+    return cv2.warpAffine(img, M, img.shape[::-1], flags=cv2.INTER_CUBIC,
+                          borderMode=cv2.BORDER_REFLECT)  # fmt: skip
+
+
+def test_subpixel_shift_is_tracked():
+    a = textured()
+    b = shifted(a, 3.3, -2.1)
+    uv = cv2.goodFeaturesToTrack(a, 200, 0.01, 8).reshape(-1, 2).astype(float)
+    uv = uv[(uv[:, 0] > 20) & (uv[:, 0] < 300) & (uv[:, 1] > 20) & (uv[:, 1] < 220)]
+    tr = LKTracker()
+    tr.reset(a)
+    res = tr.track(b, uv)
+    assert res.ok.mean() > 0.95
+    err = np.linalg.norm(res.uv[res.ok] - (uv[res.ok] + [3.3, -2.1]), axis=1)
+    assert np.median(err) < 0.1  # LK stops at epsilon 0.01 px per level: ~0.05 px bias
+
+
+def test_forward_backward_check_drops_changed_and_leaving_points():
+    a = textured()
+    b = shifted(a, 2.0, 0.0)
+    b[:, :100] = textured(seed=7)[:, :100]  # the left third changed: tracks there are wrong
+    uv = np.array([[50.0, 120.0], [60.0, 60.0], [200.0, 120.0], [250.0, 60.0], [317.0, 100.0]])
+    tr = LKTracker(TrackerConfig(fb_max_px=0.5, border_px=3))
+    tr.reset(a)
+    res = tr.track(b, uv)
+    assert list(res.ok) == [False, False, True, True, False]  # changed, changed, ok, ok, left
+    assert np.all(res.fb_error_px[2:4] < 0.5)
+
+
+def test_tracker_input_errors():
+    tr = LKTracker()
+    with pytest.raises(InvalidParameterError, match="reset"):
+        tr.track(textured(), np.zeros((1, 2)))
+    tr.reset(textured())
+    with pytest.raises(InvalidParameterError, match="size changed"):
+        tr.track(textured(shape=(120, 160)), np.zeros((1, 2)))
+    with pytest.raises(InvalidParameterError, match="uint8 grey"):
+        tr.track(np.zeros((240, 320, 3), np.uint8), np.zeros((1, 2)))
+    with pytest.raises(InvalidParameterError, match="odd"):
+        TrackerConfig(win_px=20)
+    assert tr.track(textured(), np.empty((0, 2))).ok.shape == (0,)
+
+
+def test_match_features_finds_the_shift():
+    a = textured(shape=(480, 640))
+    b = shifted(a, 5.0, 3.0)
+    fa, fb = detect_features(a), detect_features(b)
+    ia, ib = match_features(fa, fb, ratio=0.8)
+    assert len(ia) > 100
+    d = fb.uv[ib] - fa.uv[ia]
+    assert np.median(np.abs(d - [5.0, 3.0])) < 0.1
+    with pytest.raises(InvalidParameterError, match="cannot match"):
+        match_features(fa, detect_features(a, "orb"))
+
+
+def test_spread_subset_covers_every_cell():
+    rng = np.random.default_rng(1)
+    # 900 points crowded in one corner, 100 spread everywhere
+    uv = np.vstack([rng.uniform(0, 80, (900, 2)), rng.uniform(0, [640, 480], (100, 2))])
+    pick = spread_subset(uv, 60, (640, 480), (8, 6))
+    assert len(pick) == 60 and len(np.unique(pick)) == 60
+    cells = (uv[pick, 0] * 8 // 640) + 8 * (uv[pick, 1] * 6 // 480)
+    assert len(np.unique(cells)) >= 35  # not 60 points of the crowded corner
+    assert np.array_equal(spread_subset(uv[:10], 60, (640, 480), (8, 6)), np.arange(10))
