@@ -264,7 +264,7 @@ def _run_images(
     try:
         cam = world_camera(resolution, lens_mm)
         ctrl = cam.with_errors(
-            focal_mm=None if focal_err is None else focal_err,
+            focal_mm=focal_err,
             x0=None if x0_err is None else cam.cx + x0_err,
             y0=None if y0_err is None else cam.cy + y0_err,
         )

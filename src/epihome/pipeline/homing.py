@@ -213,15 +213,10 @@ class VisualHomingController:
         else:
             self.observer = cfg.observer
         floor = cfg.position_floor_m
-        self.filter = (
-            (StateFilter() if floor is None else StateFilter(min_sigma_m=floor))
-            if cfg.state_filter else None
-        )  # fmt: skip
+        self.filter = StateFilter(min_sigma_m=floor or 0.0) if cfg.state_filter else None
         self.last_filtered = None
-        self.terminal = (
-            (TerminalPhase() if floor is None else TerminalPhase(min_radius_m=floor))
-            if cfg.terminal_phase else None
-        )  # fmt: skip
+        radius = {} if floor is None else {"min_radius_m": floor}
+        self.terminal = TerminalPhase(**radius) if cfg.terminal_phase else None
         self.init: Initialization | None = None
         self._virtual_ids: NDArray | None = None
         self._virtual_pts: NDArray | None = None

@@ -59,11 +59,11 @@ from epihome.pipeline.homing import (
     VisualHomingController,
 )
 
-#: Default ``HomingConfig.position_floor_m`` on images (m): tracked features drift by about
-#: 0.04 px a frame (measured against the rendered truth), an error that is correlated from
-#: frame to frame; without a floor the state filter became overconfident near the target
-#: (1-sigma 0.02 mm against a true error of 2 cm), gated out the correct measurements and
-#: re-initialized with a jump.
+#: Default ``HomingConfig.position_floor_m`` on images (m): tracked features drift from their
+#: true projections (median 0.4 px after 1 s, 1.0 px after 20 s of a run, measured against the
+#: rendered truth), an error that is correlated from frame to frame; without a floor the state
+#: filter became overconfident near the target (1-sigma 0.02 mm against a true error of 2 cm),
+#: gated out the correct measurements and re-initialized with a jump.
 IMAGE_POSITION_FLOOR_M = 0.01
 
 
@@ -330,6 +330,7 @@ class ImageHomingController:
             # too few to estimate: replenish first, from the last good estimate
             self._last_replenish_t = float(t)
             n_added, n_reacq = self._replenish(gray, self._last_ok)
+        t_pre = time.perf_counter()
         if len(self._ids) < c.min_tracks:
             return self._stop(
                 TOO_FEW, f"{len(self._ids)} tracked points with a virtual partner, fewer than "
@@ -359,14 +360,21 @@ class ImageHomingController:
         t_end = time.perf_counter()
         self.last_frame = FrameInfo(
             self._uv.copy(), self._ids.copy(), inlier, lost_uv, n_added, n_reacq,
-            track_ms=1e3 * (t_track - tic), control_ms=1e3 * (t_ctrl - t_track),
-            replenish_ms=1e3 * (t_end - t_ctrl), total_ms=1e3 * (t_end - tic),
+            track_ms=1e3 * (t_track - tic), control_ms=1e3 * (t_ctrl - t_pre),
+            replenish_ms=1e3 * (t_pre - t_track + t_end - t_ctrl), total_ms=1e3 * (t_end - tic),
         )  # fmt: skip
         return cmd
 
     # ------------------------------------------------------------------ replenishment
     def _replenish(self, gray: NDArray[np.uint8], cmd: Command) -> tuple[int, int]:
         """Detect, match to the target, re-acquire or transfer; returns (added, re-acquired)."""
+        n_added, n_reacq = self._find_new_tracks(gray, cmd)
+        self.n_added_total += n_added
+        self.n_reacquired_total += n_reacq
+        self.n_replenishments += int(n_added + n_reacq > 0)
+        return n_added, n_reacq
+
+    def _find_new_tracks(self, gray: NDArray[np.uint8], cmd: Command) -> tuple[int, int]:
         assert self._target is not None
         c = self.image_config
         # detect away from live tracks: their pixels dilated by a disc, inverted
@@ -394,29 +402,18 @@ class ImageHomingController:
             self._append(uv_k[ok], ids_k[ok])
             n_reacq = int(np.count_nonzero(ok))
         if cmd.n_inliers < c.transfer_min_inliers:
-            self.n_reacquired_total += n_reacq
-            self.n_replenishments += int(n_reacq > 0)
             return 0, n_reacq
         new = ~known
         rep = self.core.add_points(x_c[new], cam.normalize(self._target.uv[i_t[new]]), i_t[new])
         if rep.n_added:
             pos = np.flatnonzero(new)[np.isin(i_t[new], rep.added_ids)]
             self._append(f_c.uv[i_c][pos], i_t[pos])
-        self.n_added_total += rep.n_added
-        self.n_reacquired_total += n_reacq
-        if rep.n_added + n_reacq:
-            self.n_replenishments += 1
         return rep.n_added, n_reacq
 
     def _append(self, uv: NDArray, ids: NDArray) -> None:
         self._uv = np.concatenate([self._uv, uv])
         self._ids = np.concatenate([self._ids, ids])
         self._misses = np.concatenate([self._misses, np.zeros(len(ids), dtype=np.int64)])
-
-    @property
-    def tracks(self) -> tuple[NDArray, NDArray]:
-        """``(uv (N, 2) px, ids (N,))`` of the live tracks."""
-        return self._uv.copy(), self._ids.copy()
 
 
 __all__ = [

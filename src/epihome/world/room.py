@@ -46,7 +46,6 @@ from epihome.world.textures import FLOOR_PHOTOS, WALL_PHOTOS, mosaic, png_bytes
 SENSOR_MM = (6.0, 6.0)
 DEFAULT_FOCAL_MM = 3.0
 DEFAULT_RESOLUTION = (640, 480)
-RESOLUTIONS = ((640, 480), (800, 600))
 #: Pioneer P3-DX body (m): length, width, height; wheel radius.
 P3DX_SIZE_M = (0.455, 0.381, 0.237)
 P3DX_WHEEL_RADIUS_M = 0.0975
@@ -342,20 +341,12 @@ class RoomWorld:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
-    # ------------------------------------------------------------------ geometry
-    @staticmethod
-    def to_mujoco(points: ArrayLike, camera_height_m: float) -> NDArray:
-        """Method-frame points (N, 3) -> MuJoCo world ``(X, Y, Z) = (x, z, h - y)``."""
-        P = np.asarray(points, dtype=float)
-        return np.column_stack([P[:, 0], P[:, 2], camera_height_m - P[:, 1]])
-
 
 __all__ = [
     "DEFAULT_FOCAL_MM",
     "DEFAULT_RESOLUTION",
     "FURNITURE",
     "P3DX_SIZE_M",
-    "RESOLUTIONS",
     "RoomConfig",
     "RoomWorld",
     "parse_resolution",
