@@ -137,3 +137,14 @@ def test_cli_images_bad_resolution_is_one_line(tmp_path):
     )  # fmt: skip
     assert res.returncode == 2
     assert res.stderr.strip().count("\n") == 0 and "WIDTHxHEIGHT" in res.stderr
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("start", [(-4.0, -6.0, -50.0), (-2.0, -10.0, 0.0), (3.0, -8.0, 40.0)])
+def test_image_loop_with_reference_gains(world, start):
+    """The published gains (about 300 s to settle, 3,600+ frames): ``pytest -m slow``."""
+    run = simulate_images(pose(*start), world, HomingConfig(), sim=SimConfig(duration=450))
+    tr = run.trajectory
+    assert tr.stop_reason in ("arrived", "converged"), tr.stop_reason
+    assert math.hypot(*tr.pose[-1, :2]) < 0.05
+    assert abs(math.degrees(tr.pose[-1, 2])) < 2.0
