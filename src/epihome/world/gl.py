@@ -41,10 +41,11 @@ def probe_backend(name: str, timeout_s: float = 60.0) -> str | None:
     """``None`` if MuJoCo can create an offscreen context with ``MUJOCO_GL=name``, else the
     last line of its error."""
     env = dict(os.environ, MUJOCO_GL=name)
-    if name == "egl":
-        env.setdefault("PYOPENGL_PLATFORM", "egl")
-    elif name == "osmesa":
-        env.setdefault("PYOPENGL_PLATFORM", "osmesa")
+    # PyOpenGL must load the same platform; an inherited value (say ``egl`` from an earlier
+    # choice in this process) would make an ``osmesa`` probe fail for the wrong reason.
+    env.pop("PYOPENGL_PLATFORM", None)
+    if name in ("egl", "osmesa"):
+        env["PYOPENGL_PLATFORM"] = name
     try:
         res = subprocess.run(
             [sys.executable, "-c", _PROBE], env=env, capture_output=True, text=True,
@@ -75,7 +76,7 @@ def ensure_gl_backend(candidates: tuple[str, ...] = CANDIDATES) -> str:
     name = select_backend((user,) if user else tuple(candidates), user_set=bool(user))
     os.environ["MUJOCO_GL"] = name
     if name in ("egl", "osmesa"):
-        os.environ.setdefault("PYOPENGL_PLATFORM", name)
+        os.environ["PYOPENGL_PLATFORM"] = name
     _chosen = name
     return name
 
