@@ -75,6 +75,42 @@ def test_match_features_finds_the_shift():
         match_features(fa, detect_features(a, "orb"))
 
 
+def _bf_reference(f1, f2, ratio: float) -> set[tuple[int, int]]:
+    """Ratio test + mutual check with OpenCV's brute-force matcher (the reference)."""
+    norm = cv2.NORM_L2 if f1.method == "sift" else cv2.NORM_HAMMING
+    bf = cv2.BFMatcher(norm)
+
+    def nearest(a, b):
+        rows = np.array(
+            [(m[0].trainIdx, m[0].distance, m[1].distance) for m in bf.knnMatch(a, b, k=2)]
+        )
+        return rows[:, 0].astype(int), rows[:, 1] < ratio * rows[:, 2]
+
+    fwd, ok = nearest(f1.descriptors, f2.descriptors)
+    bwd, bok = nearest(f2.descriptors, f1.descriptors)
+    keep = ok & bok[fwd] & (bwd[fwd] == np.arange(len(f1)))
+    return {(int(i), int(fwd[i])) for i in np.flatnonzero(keep)}
+
+
+@pytest.mark.parametrize(("method", "block"), [("sift", None), ("sift", 50_000), ("orb", None)])
+def test_matches_equal_opencv_brute_force(world, method, block, monkeypatch):
+    """SIFT's BLAS matcher (and its row-block path, forced with a small block) and the ORB
+    path give exactly OpenCV's brute-force ratio + mutual matches on a rendered pose pair."""
+    import epihome.perception.features as features
+
+    if block is not None:
+        monkeypatch.setattr(features, "_BLOCK_ENTRIES", block)  # about 30 rows per block
+    a = world.render_gray(np.array([0.0, 0.0, 0.0]))
+    b = world.render_gray(np.array([-1.0, -3.0, -0.3]))
+    fa, fb = detect_features(b, method, 1500), detect_features(a, method, 1500)
+    ia, ib = match_features(fa, fb, ratio=0.8)
+    ref = _bf_reference(fa, fb, 0.8)
+    assert len(ref) > 50
+    assert set(zip(ia.tolist(), ib.tolist(), strict=True)) == ref
+    one_way, _ = match_features(fa, fb, ratio=0.8, mutual=False)
+    assert len(one_way) > len(ia)  # the mutual check removes some
+
+
 def test_spread_subset_covers_every_cell():
     rng = np.random.default_rng(1)
     # 900 points crowded in one corner, 100 spread everywhere

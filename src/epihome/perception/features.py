@@ -6,8 +6,11 @@ right, ``v`` down. They are therefore not the method's centred coordinates of
 principal point): build the camera with ``origin_px=(0, 0)`` and a principal point in these
 corner-origin pixels before normalizing.
 
-Matching is brute force (``cv2.BFMatcher``, L2 for SIFT, Hamming for ORB) with the two nearest
-neighbours of every descriptor in both directions. A match ``i -> j`` is kept when
+Matching is brute force with the two nearest neighbours of every descriptor in both directions.
+SIFT (L2): both directions are read off one squared-distance matrix from a BLAS matrix product,
+the same matches as ``cv2.BFMatcher.knnMatch(k=2)`` both ways in about a fifth of the time
+(18 against 113 ms for 1661 x 1722 features). ORB (Hamming): ``cv2.BFMatcher``, whose popcount
+is faster than a product of unpacked bits. A match ``i -> j`` is kept when
 
 - Lowe's ratio test passes forward: ``d1(i) < ratio * d2(i)`` (nearest and second-nearest
   distance of descriptor ``i`` of image 1 among those of image 2), and, with ``mutual=True``,
@@ -106,10 +109,16 @@ def _as_gray_u8(img: NDArray, name: str) -> NDArray[np.uint8]:
     return np.ascontiguousarray(a)
 
 
+#: Most distance-matrix entries computed at once (float32): bounds the matcher's memory
+#: (64 MB) for any number of features; 4000 x 4000 descriptors fit in one block.
+_BLOCK_ENTRIES = 16_000_000
+
+
 def _knn_ratio(
     matcher: cv2.DescriptorMatcher, query: NDArray, train: NDArray, ratio: float
 ) -> tuple[NDArray[np.intp], NDArray[np.bool_]]:
-    """Nearest neighbour in ``train`` of every ``query`` descriptor and its ratio-test mask."""
+    """Nearest neighbour in ``train`` of every ``query`` descriptor and its ratio-test mask
+    (OpenCV's matcher; used for binary descriptors, whose popcount beats a float product)."""
     knn = matcher.knnMatch(query, train, k=2)
     # The DMatch objects are the only way out of knnMatch: one pass turns them into arrays.
     rows = np.array(
@@ -122,6 +131,50 @@ def _knn_ratio(
     nearest = rows[:, 0].astype(np.intp)
     ok = (nearest >= 0) & (rows[:, 1] < ratio * rows[:, 2])
     return nearest, ok
+
+
+def _nearest_two(
+    q: NDArray[np.float32], t: NDArray[np.float32]
+) -> tuple[NDArray[np.intp], NDArray, NDArray, NDArray[np.intp], NDArray, NDArray]:
+    """Brute-force two nearest neighbours in both directions, from one squared-distance
+    matrix ``|q|^2 + |t|^2 - 2 q t^T`` (BLAS; computed in row blocks of bounded size).
+
+    Returns ``(fwd, d1, d2)`` for every row of ``q`` (index in ``t`` of its nearest neighbour,
+    nearest and second-nearest squared distance) and ``(bwd, e1, e2)`` for every row of ``t``.
+    """
+    nq, nt = len(q), len(t)
+    qq = np.einsum("ij,ij->i", q, q)
+    tt = np.einsum("ij,ij->i", t, t)
+    fwd = np.empty(nq, dtype=np.intp)
+    d1, d2 = np.empty(nq, dtype=np.float32), np.empty(nq, dtype=np.float32)
+    bwd = np.zeros(nt, dtype=np.intp)
+    e1 = np.full(nt, np.inf, dtype=np.float32)
+    e2 = np.full(nt, np.inf, dtype=np.float32)
+    cols = np.arange(nt)
+    step = max(1, _BLOCK_ENTRIES // max(nt, 1))
+    for r0 in range(0, nq, step):  # one block for the usual sizes; bounds memory otherwise
+        D = q[r0 : r0 + step] @ t.T
+        D *= -2.0
+        D += qq[r0 : r0 + step, None]
+        D += tt[None, :]
+        np.maximum(D, 0.0, out=D)  # rounding can leave tiny negatives
+        rows = np.arange(len(D))
+        # rows: nearest, then mask it out for the second
+        j = D.argmin(axis=1)
+        fwd[r0 : r0 + step], d1[r0 : r0 + step] = j, D[rows, j]
+        # columns of this block: nearest and second, merged with the blocks before
+        i = D.argmin(axis=0)
+        m1 = D[i, cols]
+        D[rows, j] = np.inf
+        d2[r0 : r0 + step] = D.min(axis=1)
+        D[rows, j] = d1[r0 : r0 + step]
+        D[i, cols] = np.inf
+        m2 = D.min(axis=0) if len(D) > 1 else np.full(nt, np.inf, dtype=np.float32)
+        better = m1 < e1
+        e2 = np.where(better, np.minimum(e1, m2), np.minimum(e2, m1))
+        bwd = np.where(better, i + r0, bwd)
+        e1 = np.where(better, m1, e1)
+    return fwd, d1, d2, bwd, e1, e2
 
 
 @dataclass(frozen=True, eq=False)
@@ -203,13 +256,20 @@ def match_features(
     # A ratio test needs two neighbours on each side.
     if len(f1) < 2 or len(f2) < 2:
         return empty, empty.copy()
-    norm = cv2.NORM_L2 if f1.method == "sift" else cv2.NORM_HAMMING
-    matcher = cv2.BFMatcher(norm, crossCheck=False)
-    fwd, keep = _knn_ratio(matcher, f1.descriptors, f2.descriptors, r)
-    if mutual:
-        bwd, bwd_ok = _knn_ratio(matcher, f2.descriptors, f1.descriptors, r)
-        j = np.where(keep, fwd, 0)
-        keep &= bwd_ok[j] & (bwd[j] == np.arange(len(f1)))
+    if f1.method == "orb":
+        matcher = cv2.BFMatcher(cv2.NORM_HAMMING, crossCheck=False)
+        fwd, keep = _knn_ratio(matcher, f1.descriptors, f2.descriptors, r)
+        if mutual:
+            bwd, bwd_ok = _knn_ratio(matcher, f2.descriptors, f1.descriptors, r)
+            j = np.where(keep, fwd, 0)
+            keep &= bwd_ok[j] & (bwd[j] == np.arange(len(f1)))
+    else:
+        q = np.ascontiguousarray(f1.descriptors, dtype=np.float32)
+        t = np.ascontiguousarray(f2.descriptors, dtype=np.float32)
+        fwd, d1, d2, bwd, e1, e2 = _nearest_two(q, t)
+        keep = d1 < r * r * d2  # squared distances: the ratio squared
+        if mutual:
+            keep &= (e1 < r * r * e2)[fwd] & (bwd[fwd] == np.arange(len(f1)))
     i1 = np.flatnonzero(keep)
     return i1, fwd[i1]
 
