@@ -148,3 +148,63 @@ def test_image_loop_with_reference_gains(world, start):
     assert tr.stop_reason in ("arrived", "converged"), tr.stop_reason
     assert math.hypot(*tr.pose[-1, :2]) < 0.05
     assert abs(math.degrees(tr.pose[-1, 2])) < 2.0
+
+
+@pytest.mark.parametrize("latency", [0, 2])
+def test_replenished_tracks_sit_on_their_target_features(world, latency):
+    """Every track added by replenishment (in the step, or detected in the background two
+    frames earlier and tracked since) is the scene point of the target feature it is named
+    after: back-projected with the rendered depth and seen from the target pose, it lands on
+    that feature. Background features used where they were detected, not tracked through
+    the two frames since, miss: median 2.6 px, 56% within 3 px (measured)."""
+    from epihome.perception.camera import camera_rotation
+
+    cam = world.camera
+    ctl = ImageHomingController(
+        cam, HomingConfig(gains=FAST), ImageConfig(replenish_latency_frames=latency)
+    )
+    added = []
+
+    def sink(k, t, rgb, info, target):  # noqa: ANN001
+        n = info.n_added + info.n_reacquired
+        if n:
+            added.append((k, info.uv[-n:].copy(), info.ids[-n:].copy()))
+
+    with ctl:
+        run = simulate_images(
+            pose(3.0, -8.0, 40.0), world, sim=SimConfig(duration=25), controller=ctl,
+            frame_sink=sink,
+        )  # fmt: skip
+    assert added, "no replenishment in 25 s"
+    errs = []
+    target_uv = ctl.target_features.uv
+    for k, uv, ids in added:
+        p = run.trajectory.pose[k]
+        depth = world.render_depth(p)
+        d = depth[np.round(uv[:, 1]).astype(int), np.round(uv[:, 0]).astype(int)]
+        P = (cam.normalize(uv) * d[:, None]) @ camera_rotation(p[2]).T + np.array([p[0], 0, p[1]])
+        uv_t, _ = cam.project_pose(P, np.zeros(3))
+        errs.append(np.linalg.norm(uv_t - target_uv[ids], axis=1))
+    err = np.concatenate(errs)
+    assert len(err) >= 20
+    # measured: median 0.39 / 0.40 px, 92% within 3 px; depth is read at the rounded pixel,
+    # so points on depth edges are off by more
+    assert np.median(err) < 1.0 and np.mean(err < 3.0) > 0.9
+
+
+def test_background_replenishment_is_repeatable(world):
+    """The background thread's timing does not enter the run: features are used on a fixed
+    frame, so two runs are the same to the bit (and the thread is closed afterwards)."""
+    runs = []
+    for _ in range(2):
+        ctl = ImageHomingController(world.camera, HomingConfig(gains=FAST))
+        runs.append(
+            simulate_images(pose(3.0, -8.0, 40.0), world, sim=SimConfig(duration=12),
+                            controller=ctl)
+        )  # fmt: skip
+        ctl.close()
+        assert ctl._executor is None
+    a, b = runs
+    assert a.n_added + a.n_reacquired > 0  # replenishment happened
+    assert (a.n_added, a.n_reacquired) == (b.n_added, b.n_reacquired)
+    np.testing.assert_array_equal(a.trajectory.pose, b.trajectory.pose)

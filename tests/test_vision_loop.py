@@ -17,6 +17,7 @@ from epihome.pipeline.homing import (
     HomingConfig,
     VisualHomingController,
 )
+from epihome.robot.kinematics import integrate_exact
 from epihome.sim.truth import SimConfig, simulate_truth
 from epihome.sim.vision import VisionConfig, simulate_vision
 
@@ -93,12 +94,59 @@ def test_controller_never_raises_and_stops():
     assert cmd.status == BAD_INPUT and cmd.v == 0.0
     cmd = ctl.step(cam.normalize(uv_c)[:2], ids[:2], 2 / 12)
     assert cmd.status == TOO_FEW and cmd.omega == 0.0
-    # random garbage: no consensus -> stop with a reason, no exception
+    # random garbage: no consensus -> stop with a reason, no exception (no coasting here)
     rng = np.random.default_rng(0)
-    cmd = ctl.step(rng.normal(size=(100, 3)), ids[:100], 3 / 12)
-    assert not cmd.ok and cmd.v == 0.0 and cmd.message
-    cmd = ctl.step(cam.normalize(uv_c), ids, 4 / 12)
-    assert cmd.ok and cmd.v != 0.0
+    published = VisualHomingController(HomingConfig.published())
+    published.initialize(cam.normalize(uv_c), cam.normalize(uv_t), ids)
+    for c in (ctl, published):
+        cmd = c.step(rng.normal(size=(100, 3)), ids[:100], 3 / 12 if c is ctl else 1 / 12)
+        if c is ctl:  # ours bridges a failed frame on the filter's prediction
+            assert cmd.ok and cmd.message.startswith("coasting") and cmd.E_cv is None
+        else:
+            assert not cmd.ok and cmd.v == 0.0 and "NoConsensusError" in cmd.message
+        cmd = c.step(cam.normalize(uv_c), ids, 4 / 12)
+        assert cmd.ok and cmd.v != 0.0 and cmd.message == ""
+
+
+def _frames(pose: np.ndarray, cam: PinholeCamera) -> np.ndarray:
+    uv, _ = cam.project_pose(SCENE.points, pose)
+    return cam.normalize(uv)
+
+
+def test_failed_estimates_are_bridged_for_coast_s_then_stop():
+    """A frame of garbage mid-run is bridged on the filter's prediction with nearly the
+    command a good frame gives, and the run goes on as without it; garbage for longer than
+    coast_s stops the robot."""
+    cam = PinholeCamera.reference()
+    uv_t, _ = cam.project(SCENE.points, np.zeros(3), 0.0)
+    ids = np.arange(len(SCENE.points))
+    garbage = np.random.default_rng(1).normal(size=(len(ids), 3))
+    runs = {}
+    for name, bad_frames in (("clean", ()), ("one bad", (30,)), ("long bad", range(30, 60))):
+        pose = np.array(SCENE.starts[0], dtype=float)
+        ctl = VisualHomingController(HomingConfig(coast_s=0.5))
+        ctl.initialize(_frames(pose, cam), cam.normalize(uv_t), ids)
+        cmds, poses = [], []
+        for k in range(1, 60):
+            x = garbage if k in bad_frames else _frames(pose, cam)
+            cmd = ctl.step(x, ids, k / 12)
+            pose = integrate_exact(pose, cmd.v, cmd.omega, 1 / 12)
+            cmds.append(cmd)
+            poses.append(pose)
+        runs[name] = cmds, np.array(poses)
+    (clean, p_clean), (one, p_one), (long, _) = runs["clean"], runs["one bad"], runs["long bad"]
+    bridged = one[29]
+    assert bridged.ok and bridged.coasting and bridged.message.startswith("coasting")
+    assert bridged.inlier_ids is None and not clean[29].coasting
+    assert bridged.v == pytest.approx(clean[29].v, rel=1e-4)
+    assert bridged.omega == pytest.approx(clean[29].omega, rel=1e-4)
+    assert one[30].ok and one[30].message == "" and one[30].inlier_ids is not None
+    # noise-free: the prediction is exact, so the glitch leaves no mark (measured 8e-10)
+    assert np.abs(p_one[-1] - p_clean[-1]).max() < 1e-6
+    # 0.5 s at 12 Hz: frames 30..35 coast (t - t_last <= 0.5 s), frame 36 stops
+    assert all(c.ok and c.message.startswith("coasting") for c in long[29:35])
+    assert not long[35].ok and long[35].status == "estimate failed" and long[35].v == 0.0
+    assert all(not c.ok for c in long[35:])
 
 
 def test_initial_state_and_scale_match_the_true_pose():

@@ -26,7 +26,7 @@ SUMMARY_KEYS = (
     "final_x_m", "final_z_m", "final_phi_deg", "path_length_m", "cusps", "peak_abs_v_m_s",
     "peak_abs_omega_rad_s", "step_ms_median", "step_ms_max", "tracked_points_min",
     "tracked_points_median", "replenishments", "points_added", "frame_ms_median",
-    "frame_ms_p95", "render_ms_median",
+    "frame_ms_p95", "render_ms_median", "replenish_wait_ms_max",
 )  # fmt: skip
 
 
@@ -271,8 +271,7 @@ def _run_images(
         homing = scheme(threshold_px=threshold_px or 1.0, **common)
         image = ImageConfig(replenish=not no_replenish)
         writer = FrameWriter(out_dir, video=video, fps=1.0 / config.dt)
-        with RoomWorld(cam) as world:
-            controller = ImageHomingController(ctrl, homing, image)
+        with RoomWorld(cam) as world, ImageHomingController(ctrl, homing, image) as controller:
             run = simulate_images(
                 start_pose, world, sim=config, controller=controller, frame_sink=writer
             )

@@ -763,6 +763,33 @@ class RobustEstimator:
             warnings=tuple(warnings),
         )
 
+    def refine(self, x1: ArrayLike, x2: ArrayLike, E0: ArrayLike) -> EssentialEstimate:
+        """Local optimization of the solver's model from a given ``E0`` (for example the one a
+        temporal prediction implies) instead of from random samples: score ``E0``, then the
+        same iterated refits as LO. No consensus threshold is applied: compare ``score`` and
+        inliers with a sampled estimate's to choose."""
+        strategy = self._strategy
+        h1, h2 = as_correspondences(x1, x2, strategy.m, f"{strategy.name} refine")
+        E0 = np.asarray(E0, dtype=float)
+        if E0.shape != (3, 3) or not np.all(np.isfinite(E0)):
+            raise InvalidParameterError(f"E0 must be a finite (3, 3) matrix, got {E0.shape}")
+        d = _prepare_data(h1, h2)
+        thr2 = self.threshold**2
+        with np.errstate(all="ignore"):
+            strategy.prepare(d)
+            d2, den = _score1(E0, d)
+            cost = float(np.minimum(d2, thr2).sum())
+            E, d2, den, cost = self._lo(strategy, d, E0, d2, den, cost)
+        E = E / math.sqrt(float(np.sum(E * E)))
+        inliers = d2 <= thr2
+        res = np.sqrt(d2)
+        for a in (E, inliers, res):
+            a.setflags(write=False)
+        return EssentialEstimate(
+            E=E, inliers=inliers, n_iterations=0, method=f"{strategy.name} refined",
+            residuals=res, score=cost,
+        )  # fmt: skip
+
 
 Ransac = RobustEstimator
 

@@ -11,6 +11,19 @@ model, identified by integer ids (tracked features or, in simulation, scene poin
 :meth:`VisualHomingController.step` never raises: any failure (too few correspondences, no
 consensus, a state that cannot be read, bad input) returns ``v = omega = 0`` with a status that
 says why, so a robot driver can forward the command unconditionally.
+
+With the state filter on (epihome's scheme; :meth:`HomingConfig.published` turns all of this
+off) two more things happen on a frame whose sampled ``E_cv`` is wrong or missing:
+
+- *prior hypothesis*: if the filter's gate rejects the sampled estimate (or there is none),
+  the model implied by the filter's prediction is refined on the same points
+  (:meth:`~epihome.estimation.robust.RobustEstimator.refine`) and used if it explains them
+  nearly as well and passes the gate. Near-planar point sets fit two essential matrices, and
+  RANSAC returns either; measured in the rendered room, a run whose points had all been
+  replaced after an occlusion jumped to the twin (24 deg of bearing error) and ended 30 cm
+  from the target, and ends 1 cm from it with the prior;
+- *coasting*: if no estimate is usable, the law runs on the filter's prediction for up to
+  ``coast_s`` (status ``ok``, ``Command.coasting``), then the robot stops.
 """
 
 from __future__ import annotations
@@ -24,12 +37,19 @@ from numpy.typing import ArrayLike, NDArray
 
 from epihome.control.law import Gains, PolarLaw, Saturation, choose_alpha_star
 from epihome.control.terminal import APPROACH, ARRIVED, TerminalPhase
-from epihome.errors import EpihomeError, InvalidParameterError, TooFewPointsError
+from epihome.errors import (
+    DegenerateInputError,
+    EpihomeError,
+    InvalidParameterError,
+    NoConsensusError,
+    StateEstimationError,
+    TooFewPointsError,
+)
 from epihome.estimation import decompose_essential, make_estimator
-from epihome.estimation.base import as_homogeneous, sampson_distance
+from epihome.estimation.base import EssentialEstimate, as_homogeneous, sampson_distance
 from epihome.estimation.decompose import triangulate_depths
 from epihome.observer.scale import ScaleObserver, make_observer
-from epihome.state.essential import essential_ct
+from epihome.state.essential import essential_ct, essential_cv
 from epihome.state.filter import StateFilter
 from epihome.state.reading import CvState, state_from_E_cv
 from epihome.state.virtual_target import VirtualTarget, build_virtual_target, transfer_at_state
@@ -77,13 +97,24 @@ class HomingConfig:
     # the terminal radius; None = no filter floor and a 0.5 mm terminal radius (synthetic
     # points with white noise); images need more (tracking drift is correlated)
     position_floor_m: float | None = None
+    # with the state filter: a frame whose E_cv cannot be estimated or read (no consensus,
+    # degenerate sample, cheirality) is bridged on the filter's prediction for at most this
+    # long (s) before the robot stops; 0 = stop at once (as published)
+    coast_s: float = 0.5
+    # with the state filter: when the sampled E_cv contradicts the filter's prediction (or
+    # none was found), refine the model the prediction implies on the same points and take
+    # it if it explains them nearly as well: near-planar point sets have two E's that fit
+    # them, and RANSAC picks either
+    prior_hypothesis: bool = True
 
     @classmethod
     def published(cls, **kw: Any) -> HomingConfig:
         """Exactly the published scheme: paper observer, no filter, no terminal phase."""
         kw.setdefault("observer", "paper")
         kw.setdefault("y_ratio", 1.0)
-        return cls(state_filter=False, terminal_phase=False, **kw)
+        return cls(
+            state_filter=False, terminal_phase=False, coast_s=0.0, prior_hypothesis=False, **kw
+        )
 
     @classmethod
     def ours(cls, **kw: Any) -> HomingConfig:
@@ -109,6 +140,10 @@ class HomingConfig:
             raise InvalidParameterError(
                 f"position_floor_m must be a positive distance (m) or None, got "
                 f"{self.position_floor_m!r}"
+            )
+        if not (isinstance(self.coast_s, int | float) and 0 <= self.coast_s < math.inf):
+            raise InvalidParameterError(
+                f"coast_s must be a duration >= 0 s (0: no coasting), got {self.coast_s!r}"
             )
         for name in ("threshold_px", "focal_px", "L_rho"):
             value = getattr(self, name)
@@ -137,6 +172,7 @@ class Command:
     sigma_phi: float = math.nan  # 1-sigma of the heading estimate, rad
     mode: str = APPROACH
     inlier_ids: NDArray | None = None  # ids of the correspondences E_cv's estimate kept
+    coasting: bool = False  # no measurement: the state filter's prediction drove the law
 
     @property
     def ok(self) -> bool:
@@ -221,8 +257,11 @@ class VisualHomingController:
         self._virtual_ids: NDArray | None = None
         self._virtual_pts: NDArray | None = None
         self._prev: CvState | None = None
-        self._last_t: float | None = None
+        self._last_t: float | None = None  # of the last state measurement
         self._last_cmd = (0.0, 0.0)
+        self._coast = _Coast()
+        self._y_scale = 1.0  # Y (m): rho_hat / rho_bar, the observer's scale
+        self.n_prior_chosen = 0  # frames whose E_cv came from the prediction, not sampling
 
     # ------------------------------------------------------------------ initialization
     def initialize(
@@ -256,7 +295,8 @@ class VisualHomingController:
         # E_cv0 is known exactly (rho_bar = 1 / y_ratio by construction): the first state.
         state0 = state_from_E_cv(vt.E_cv0, sign_hint=1.0, alpha_star=alpha_star)
         self._prev = state0
-        self.observer.reset(state0)
+        rho_hat0 = self.observer.reset(state0)
+        self._y_scale = rho_hat0 / state0.rho_bar if rho_hat0 > 0 and state0.rho_bar > 0 else 1.0
         self.last_filtered = None
         if self.filter is not None:
             self.filter.reset(state0.rho_bar, state0.phi, state0.psi)
@@ -264,6 +304,7 @@ class VisualHomingController:
             self.terminal.reset()
         self._last_t = float(t)
         self._last_cmd = (0.0, 0.0)
+        self._coast = _Coast(t_pred=float(t))
         self.init = Initialization(
             vt, est.E, len(ids), est.n_inliers, alpha_star, state0, float(y_ratio)
         )
@@ -360,6 +401,11 @@ class VisualHomingController:
         self._last_cmd = (0.0, 0.0)
         return Command(0.0, 0.0, status, message, **kw)
 
+    @property
+    def coasting(self) -> bool:
+        """The last command came from the filter's prediction, not from a measurement."""
+        return self._coast.since is not None
+
     def _step(self, x_c: ArrayLike, ids: ArrayLike, t: float) -> Command:
         if self.init is None:
             return self._stop(NOT_INITIALIZED, "call initialize() with the first images")
@@ -376,14 +422,34 @@ class VisualHomingController:
                 TOO_FEW, f"{len(xc)} current/virtual correspondences, the solver needs {need}",
                 n_correspondences=len(xc),
             )  # fmt: skip
-        est = self.estimator(xc, xv)
+        t = float(t)
+        est: EssentialEstimate | None = None
+        state: CvState | None = None
+        failure: EpihomeError | None = None
+        try:
+            est = self.estimator(xc, xv)
+            state = self._read(est, xc, xv)
+        except (NoConsensusError, DegenerateInputError, StateEstimationError) as exc:
+            failure = exc
+        if self.filter is not None and self.config.prior_hypothesis:
+            est, state = self._against_prediction(xc, xv, est, state, t)
+        if est is None or state is None:
+            assert failure is not None
+            if not self._can_coast(t):
+                raise failure
+            return self._coast_step(t, f"{type(failure).__name__}: {failure}", len(xc))
         inl = est.inliers
-        state = state_from_E_cv(
-            est.E, previous=self._prev, x_c=xc[inl], x_v=xv[inl], alpha_star=self._alpha_star
-        )
-        dt = float(t) - float(self._last_t if self._last_t is not None else t)
+        c = self._coast
+        # the commands held since the last measurement, averaged over the gap (one period
+        # unless the controller coasted), for the observer
+        dt = t - float(self._last_t if self._last_t is not None else t)
+        v_prev, w_prev = self._last_cmd
+        if c.since is not None and dt > 0:
+            gap = t - c.t_pred
+            v_prev = (c.v_dt + self._last_cmd[0] * gap) / dt
+            w_prev = (c.w_dt + self._last_cmd[1] * gap) / dt
         if dt > 0:
-            rho_hat = self.observer.update(state, *self._last_cmd, dt)
+            rho_hat = self.observer.update(state, v_prev, w_prev, dt)
         else:
             rho_hat = self.observer.reset(state)
         rho_bar, alpha, phi, psi = state.rho_bar, state.alpha, state.phi, state.psi
@@ -392,12 +458,68 @@ class VisualHomingController:
             # the observer's scale turns the filtered rho/Y into metres
             y_scale = rho_hat / rho_bar if rho_bar > 0 and rho_hat > 0 else 1.0
             w = 1.0 / y_scale
-            if dt > 0:
-                self.filter.predict(*self._last_cmd, dt, w)
+            if t > c.t_pred:
+                self.filter.predict(*self._last_cmd, t - c.t_pred, w)
             f = self.filter.update(rho_bar, phi, psi, w)
             rho_bar, alpha, phi, psi = f.rho_bar, f.alpha, f.phi, f.psi
             rho_hat, sigma_pos, sigma_phi = rho_bar * y_scale, f.sigma_pos_m, f.sigma_phi
             self.last_filtered = f
+            self._y_scale = y_scale
+        v, omega, mode, status = self._command(rho_hat, alpha, phi)
+        self._prev = state
+        self._last_t = t
+        self._last_cmd = (v, omega)
+        self._coast = _Coast(t_pred=t)
+        return Command(
+            v, omega, status, "", float(rho_bar), float(alpha), float(phi), float(psi),
+            float(rho_hat), len(xc), est.n_inliers, state.E, sigma_pos, sigma_phi, mode,
+            used[inl],
+        )  # fmt: skip
+
+    def _read(self, est: EssentialEstimate, xc: NDArray, xv: NDArray) -> CvState:
+        inl = est.inliers
+        return state_from_E_cv(
+            est.E, previous=self._prev, x_c=xc[inl], x_v=xv[inl], alpha_star=self._alpha_star
+        )
+
+    def _against_prediction(
+        self, xc: NDArray, xv: NDArray, est: EssentialEstimate | None, state: CvState | None,
+        t: float,
+    ) -> tuple[EssentialEstimate | None, CvState | None]:  # fmt: skip
+        """The sampled estimate if the filter's gate accepts it; else the model refined from
+        the prediction, if it explains the points nearly as well (within 10% or 2 inliers of
+        the sampled one, or a consensus when there was none) and the gate accepts it."""
+        assert self.filter is not None
+        w, dt = 1.0 / self._y_scale, t - self._coast.t_pred
+        v, omega = self._last_cmd
+        if state is not None and self.filter.would_accept(
+            state.rho_bar, state.phi, state.psi, v, omega, dt, w
+        ):
+            return est, state
+        refine = getattr(self.estimator, "refine", None)
+        if refine is None:
+            return est, state
+        p = self.filter.predicted(v, omega, dt, w)
+        try:
+            alt = refine(xc, xv, essential_cv(p.rho_bar, p.alpha, p.phi, 1.0))
+            need = (
+                est.n_inliers - max(2, round(0.1 * est.n_inliers)) if est is not None
+                else self.estimator.needed_inliers(len(xc), 1)
+            )  # fmt: skip
+            if alt.n_inliers < max(need, self.estimator.min_points + 2):
+                return est, state
+            alt_state = self._read(alt, xc, xv)
+        except (NoConsensusError, DegenerateInputError, StateEstimationError):
+            return est, state
+        if not self.filter.would_accept(
+            alt_state.rho_bar, alt_state.phi, alt_state.psi, v, omega, dt, w
+        ):
+            return est, state
+        self.n_prior_chosen += 1
+        return alt, alt_state
+
+    def _command(self, rho_hat: float, alpha: float, phi: float) -> tuple[float, float, str, str]:
+        """The law, then the terminal phase: ``(v, omega, mode, status)``."""
         v, omega = self.law(rho_hat, alpha, phi, self._alpha_star)
         v, omega = float(v), float(omega)
         mode, status = APPROACH, OK
@@ -408,11 +530,48 @@ class VisualHomingController:
             sigma = f.sigma_meas_m if f is not None and f.sigma_meas_m == f.sigma_meas_m else 0.0
             v, omega, mode = self.terminal(rho_hat, sigma, phi, v, omega)
             status = ARRIVED if mode == ARRIVED else OK
-        self._prev = state
-        self._last_t = float(t)
+        return v, omega, mode, status
+
+    def _can_coast(self, t: float) -> bool:
+        if self.filter is None or self.config.coast_s <= 0 or self._last_t is None:
+            return False
+        since = self._coast.since if self._coast.since is not None else self._last_t
+        return t - since <= self.config.coast_s
+
+    def _coast_step(self, t: float, why: str, n_corr: int) -> Command:
+        """No measurement this frame: the filter's prediction drives the law (the state
+        filter's model is the commanded motion), and the gap is remembered for the observer."""
+        assert self.filter is not None
+        c = self._coast
+        if c.since is None:
+            c.since = self._last_t
+        dt = t - c.t_pred
+        y_scale = self._y_scale
+        if dt > 0:
+            self.filter.predict(*self._last_cmd, dt, 1.0 / y_scale)
+            c.v_dt += self._last_cmd[0] * dt
+            c.w_dt += self._last_cmd[1] * dt
+            c.t_pred = t
+        f = self.filter.output(1.0 / y_scale, accepted=False)
+        self.last_filtered = f
+        rho_hat = f.rho_bar * y_scale
+        v, omega, mode, _ = self._command(rho_hat, f.alpha, f.phi)
+        status = OK  # arrival is declared on a measurement, not on a prediction
         self._last_cmd = (v, omega)
         return Command(
-            v, omega, status, "", float(rho_bar), float(alpha), float(phi), float(psi),
-            float(rho_hat), len(xc), est.n_inliers, state.E, sigma_pos, sigma_phi, mode,
-            used[inl],
+            v, omega, status, f"coasting on the filter's prediction: {why}", f.rho_bar,
+            f.alpha, f.phi, f.psi, rho_hat, n_corr, 0, None, f.sigma_pos_m, f.sigma_phi, mode,
+            coasting=True,
         )  # fmt: skip
+
+
+@dataclass
+class _Coast:
+    """Bookkeeping of a coast: when it began (time of the last measurement), the time the
+    filter was last predicted to, and the commanded ``v dt`` / ``omega dt`` summed over the
+    coasted periods (m, rad)."""
+
+    since: float | None = None
+    t_pred: float = 0.0
+    v_dt: float = 0.0
+    w_dt: float = 0.0

@@ -24,6 +24,14 @@ a match to a target feature without one gets a new virtual point by transfer wit
 state estimate (:meth:`VisualHomingController.add_points`: epipolar check against the estimated
 ``E_ct``, conditioning check). Attempts are at least ``replenish_every_s`` apart.
 
+The detection and matching (about 80-100 ms of SIFT at 640 x 480 here, more than a frame at
+12 Hz) run in a background thread: started on frame ``k``, collected on frame
+``k + replenish_latency_frames`` (waiting only if not done yet), the new features are tracked
+with LK through the frames in between and checked with that frame's estimate. Collecting on a
+fixed frame, not "when done", keeps a run the same whatever the machine's load. With
+``replenish_latency_frames=0``, or when too few tracks remain to estimate at all, it runs
+inside the step.
+
 :meth:`ImageHomingController.step` never raises: a wrong image (size, type, NaN) or any
 failure returns zero velocity and a status; the per-frame details are in :attr:`last_frame`.
 """
@@ -32,6 +40,7 @@ from __future__ import annotations
 
 import math
 import time
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 
 import cv2
@@ -81,6 +90,11 @@ class ImageConfig:
     ``transfer_min_inliers``: new virtual points are transferred only from an estimate with at
     least this many inliers (a transfer bakes the state's error at that time into the points
     for the rest of the run; re-acquiring a known point needs no transfer and is always on).
+    Measured on 12 starts around the published ones (FAST gains): with 40, starts that began
+    with 36 virtual points never transferred, fell to 19-23 tracks and 1 of 12 ended on a
+    wrong, planar-looking E_cv; with 20 all 12 arrived, with 25-45 tracks at the least.
+    ``replenish_latency_frames``: frames between starting a replenishment's detection in the
+    background and using its features (0: in the step itself; see the module docstring).
     """
 
     features: str = "sift"
@@ -93,8 +107,9 @@ class ImageConfig:
     replenish: bool = True
     replenish_below: int = 120
     replenish_every_s: float = 1.0
-    transfer_min_inliers: int = 40
+    transfer_min_inliers: int = 20
     min_spacing_px: float = 8.0
+    replenish_latency_frames: int = 2
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
 
     def __post_init__(self) -> None:
@@ -109,6 +124,11 @@ class ImageConfig:
                 raise InvalidParameterError(f"{name} must be an integer >= 1, got {value!r}")
         if not 0 < self.ratio <= 1:
             raise InvalidParameterError(f"ratio must be in (0, 1], got {self.ratio!r}")
+        lat = self.replenish_latency_frames
+        if isinstance(lat, bool) or not (isinstance(lat, int) and lat >= 0):
+            raise InvalidParameterError(
+                f"replenish_latency_frames must be an integer >= 0 (0: in the step), got {lat!r}"
+            )
         if not (self.replenish_every_s >= 0 and self.min_spacing_px >= 0):
             raise InvalidParameterError(
                 "replenish_every_s (s) and min_spacing_px (px) must be >= 0, got "
@@ -139,7 +159,9 @@ class FrameInfo:
     ``uv``, ``ids``: the tracks after this frame; ``inlier``: RANSAC kept the track this frame;
     ``lost_uv``: tracks dropped this frame (for drawing); ``n_added`` and ``n_reacquired``:
     replenishment this frame; times in ms: ``track_ms`` (LK + checks), ``control_ms``
-    (estimation + state + observer + law), ``replenish_ms``, ``total_ms``.
+    (estimation + state + observer + law), ``replenish_ms`` (in this step: starting or
+    collecting a background replenishment, or a whole one run in the step), of which
+    ``replenish_wait_ms`` waiting for the background thread, ``total_ms``.
     """
 
     uv: NDArray
@@ -151,6 +173,7 @@ class FrameInfo:
     track_ms: float = 0.0
     control_ms: float = 0.0
     replenish_ms: float = 0.0
+    replenish_wait_ms: float = 0.0
     total_ms: float = 0.0
 
     @property
@@ -178,6 +201,16 @@ def spread_subset(uv: NDArray, n: int, size: tuple[int, int], grid: tuple[int, i
     return np.sort(pick)
 
 
+@dataclass
+class _Pending:
+    """A replenishment detecting in the background: features of ``gray0`` matched to the
+    target (``future`` -> ``(uv, target ids)``), and the frames seen since."""
+
+    future: Future[tuple[NDArray, NDArray]]
+    gray0: NDArray[np.uint8]
+    frames: list[NDArray[np.uint8]] = field(default_factory=list)
+
+
 class ImageHomingController:
     """Drives the robot to the pose of a target image from camera images.
 
@@ -185,6 +218,9 @@ class ImageHomingController:
     centre of the top-left pixel; e.g. :func:`~epihome.world.room.world_camera`, or a
     calibration). ``homing``: the correspondence controller's settings (its ``focal_px`` is
     set from the camera so that ``threshold_px`` is in this camera's pixels).
+
+    Holds a background thread for replenishment once one has started: :meth:`close` it, or
+    use the controller as a context manager.
     """
 
     def __init__(
@@ -217,6 +253,27 @@ class ImageHomingController:
         self._misses = np.empty(0, dtype=np.int64)
         self._last_replenish_t = -math.inf
         self._last_ok: Command | None = None
+        self._executor: ThreadPoolExecutor | None = None
+        self._pending: _Pending | None = None
+        self.last_replenish_error: str | None = None  # why a background detection failed
+
+    @property
+    def target_features(self) -> Features | None:
+        """The target image's features (a track's id indexes them), once initialized."""
+        return self._target
+
+    def close(self) -> None:
+        """Stop the replenishment thread (a running detection is let finish, not used)."""
+        self._pending = None
+        if self._executor is not None:
+            self._executor.shutdown(wait=True)
+            self._executor = None
+
+    def __enter__(self) -> ImageHomingController:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
     # ------------------------------------------------------------------ helpers
     def _gray(self, image: ArrayLike) -> NDArray[np.uint8]:
@@ -238,10 +295,12 @@ class ImageHomingController:
                 raise InvalidParameterError(
                     f"colour images must have 3 (RGB) or 4 (RGBA) channels, got {img.shape[2]}"
                 )
-            img = cv2.cvtColor(
+            return cv2.cvtColor(
                 img, cv2.COLOR_RGB2GRAY if img.shape[2] == 3 else cv2.COLOR_RGBA2GRAY
             )
-        return np.ascontiguousarray(img)
+        # a copy: the tracker and a background replenishment keep this frame, and a camera
+        # driver may reuse its buffer for the next one
+        return np.array(img, order="C", copy=True)
 
     def _detect(self, gray: NDArray[np.uint8], mask: NDArray | None = None) -> Features:
         c = self.image_config
@@ -285,6 +344,7 @@ class ImageHomingController:
         self.tracker.reset(g_c)
         self._last_replenish_t = float(t)
         self._last_ok = None
+        self._pending = None  # a detection from an earlier run is not used
         self.n_added_total = self.n_reacquired_total = self.n_replenishments = 0
         self.init = ImageInitialization(len(f_t), len(f_c), len(i_c), len(keep), core_init)
         self.last_frame = FrameInfo(
@@ -326,10 +386,22 @@ class ImageHomingController:
         t_track = time.perf_counter()
         c = self.image_config
         n_added = n_reacq = 0
+        wait_ms = 0.0
+        found = None  # (uv, target ids) of a replenishment, to check with this frame's estimate
+        if self._pending is not None:
+            self._pending.frames.append(gray)
+            if (
+                len(self._pending.frames) >= c.replenish_latency_frames
+                or len(self._ids) < c.min_tracks
+            ):  # fmt: skip
+                found, wait_ms = self._collect()
         if len(self._ids) < c.min_tracks and c.replenish and self._last_ok is not None:
-            # too few to estimate: replenish first, from the last good estimate
+            # too few to estimate: replenish now, from the last good estimate
             self._last_replenish_t = float(t)
-            n_added, n_reacq = self._replenish(gray, self._last_ok)
+            if found is None:
+                found = self._detect_and_match(gray, self._uv)
+            n_added, n_reacq = self._add_found(*found, self._last_ok)
+            found = None
         t_pre = time.perf_counter()
         if len(self._ids) < c.min_tracks:
             return self._stop(
@@ -347,50 +419,93 @@ class ImageHomingController:
                 lost_uv = np.concatenate([lost_uv, self._uv[drop]])
                 self._uv, self._ids = self._uv[~drop], self._ids[~drop]
                 self._misses, inlier = self._misses[~drop], inlier[~drop]
-        if cmd.ok:
+        measured = cmd.ok and not cmd.coasting  # a state read from this frame
+        if measured:
             self._last_ok = cmd
         if (
-            c.replenish and cmd.ok and len(self._ids) < c.replenish_below
+            c.replenish and measured and self._pending is None and found is None
+            and len(self._ids) < c.replenish_below
             and float(t) - self._last_replenish_t >= c.replenish_every_s
         ):  # fmt: skip
             self._last_replenish_t = float(t)
-            added = self._replenish(gray, cmd)
+            if c.replenish_latency_frames == 0:
+                found = self._detect_and_match(gray, self._uv)
+            else:
+                self._start(gray)
+        if found is not None and measured:
+            added = self._add_found(*found, cmd)
             n_added, n_reacq = n_added + added[0], n_reacq + added[1]
             inlier = np.concatenate([inlier, np.ones(sum(added), dtype=bool)])
         t_end = time.perf_counter()
         self.last_frame = FrameInfo(
             self._uv.copy(), self._ids.copy(), inlier, lost_uv, n_added, n_reacq,
             track_ms=1e3 * (t_track - tic), control_ms=1e3 * (t_ctrl - t_pre),
-            replenish_ms=1e3 * (t_pre - t_track + t_end - t_ctrl), total_ms=1e3 * (t_end - tic),
+            replenish_ms=1e3 * (t_pre - t_track + t_end - t_ctrl), replenish_wait_ms=wait_ms,
+            total_ms=1e3 * (t_end - tic),
         )  # fmt: skip
         return cmd
 
     # ------------------------------------------------------------------ replenishment
-    def _replenish(self, gray: NDArray[np.uint8], cmd: Command) -> tuple[int, int]:
-        """Detect, match to the target, re-acquire or transfer; returns (added, re-acquired)."""
-        n_added, n_reacq = self._find_new_tracks(gray, cmd)
-        self.n_added_total += n_added
-        self.n_reacquired_total += n_reacq
-        self.n_replenishments += int(n_added + n_reacq > 0)
-        return n_added, n_reacq
-
-    def _find_new_tracks(self, gray: NDArray[np.uint8], cmd: Command) -> tuple[int, int]:
+    def _detect_and_match(
+        self, gray: NDArray[np.uint8], live_uv: NDArray
+    ) -> tuple[NDArray, NDArray[np.intp]]:
+        """Features of ``gray`` away from ``live_uv`` matched to the target's: ``(uv, target
+        ids)``. Reads only its arguments and the immutable target features (thread-safe)."""
         assert self._target is not None
         c = self.image_config
         # detect away from live tracks: their pixels dilated by a disc, inverted
         taken = np.zeros(gray.shape, dtype=np.uint8)
-        px = np.clip(np.round(self._uv).astype(int), 0, [gray.shape[1] - 1, gray.shape[0] - 1])
+        px = np.clip(np.round(live_uv).astype(int), 0, [gray.shape[1] - 1, gray.shape[0] - 1])
         taken[px[:, 1], px[:, 0]] = 255
         r = max(1, round(c.min_spacing_px))
         disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
         f_c = self._detect(gray, cv2.bitwise_not(cv2.dilate(taken, disc)))
         i_c, i_t = match_features(f_c, self._target, c.ratio, mutual=True)
-        free = ~np.isin(i_t, self._ids)
-        i_c, i_t = i_c[free], i_t[free]
-        if len(i_c) == 0:
+        return f_c.uv[i_c], i_t
+
+    def _start(self, gray: NDArray[np.uint8]) -> None:
+        if self._executor is None:
+            self._executor = ThreadPoolExecutor(1, thread_name_prefix="epihome-replenish")
+        fut = self._executor.submit(self._detect_and_match, gray, self._uv.copy())
+        self._pending = _Pending(fut, gray)
+
+    def _collect(self) -> tuple[tuple[NDArray, NDArray[np.intp]], float]:
+        """The background replenishment's features, tracked to the current frame, and the ms
+        spent waiting for it."""
+        assert self._pending is not None
+        pending, self._pending = self._pending, None
+        tic = time.perf_counter()
+        try:
+            uv, ids = pending.future.result()
+        except Exception as exc:  # noqa: BLE001 (a failed detection adds nothing, stops nothing)
+            self.last_replenish_error = f"{type(exc).__name__}: {exc}"
+            uv, ids = np.empty((0, 2)), np.empty(0, dtype=np.intp)
+        wait_ms = 1e3 * (time.perf_counter() - tic)
+        tracker = LKTracker(self.image_config.tracker)
+        tracker.reset(pending.gray0)
+        for g in pending.frames:
+            res = tracker.track(g, uv)
+            uv, ids = res.uv[res.ok], ids[res.ok]
+        return (uv, ids), wait_ms
+
+    def _add_found(self, uv: NDArray, i_t: NDArray[np.intp], cmd: Command) -> tuple[int, int]:
+        """Re-acquire or transfer found features (``uv`` px now, matched to target features
+        ``i_t``) with the estimate ``cmd``; returns (added, re-acquired)."""
+        n_added, n_reacq = self._check_found(uv, i_t, cmd)
+        self.n_added_total += n_added
+        self.n_reacquired_total += n_reacq
+        self.n_replenishments += int(n_added + n_reacq > 0)
+        return n_added, n_reacq
+
+    def _check_found(self, uv: NDArray, i_t: NDArray[np.intp], cmd: Command) -> tuple[int, int]:
+        assert self._target is not None
+        c = self.image_config
+        free = ~np.isin(i_t, self._ids)  # a target feature is tracked at most once
+        uv, i_t = uv[free], i_t[free]
+        if len(i_t) == 0:
             return 0, 0
         cam = self.camera
-        x_c = cam.normalize(f_c.uv[i_c])
+        x_c = cam.normalize(uv)
         known = np.isin(i_t, self.core.virtual_ids)
         # re-acquire: the target feature has a virtual point; check it against E_cv now
         n_reacq = 0
@@ -398,8 +513,7 @@ class ImageHomingController:
             xc_k, xv_k, ids_k = self.core.matched(x_c[known], i_t[known])
             d_px = sampson_distance(cmd.E_cv, xc_k, xv_k) * self.homing_config.focal_px
             ok = d_px <= 3.0 * self.homing_config.threshold_px
-            uv_k = f_c.uv[i_c][known]
-            self._append(uv_k[ok], ids_k[ok])
+            self._append(uv[known][ok], ids_k[ok])
             n_reacq = int(np.count_nonzero(ok))
         if cmd.n_inliers < c.transfer_min_inliers:
             return 0, n_reacq
@@ -407,7 +521,7 @@ class ImageHomingController:
         rep = self.core.add_points(x_c[new], cam.normalize(self._target.uv[i_t[new]]), i_t[new])
         if rep.n_added:
             pos = np.flatnonzero(new)[np.isin(i_t[new], rep.added_ids)]
-            self._append(f_c.uv[i_c][pos], i_t[pos])
+            self._append(uv[pos], i_t[pos])
         return rep.n_added, n_reacq
 
     def _append(self, uv: NDArray, ids: NDArray) -> None:

@@ -8,7 +8,11 @@ true pose is within tolerance ("converged"), when the controller reports "arrive
 failure, when the robot would leave the room, or at the time limit.
 
 Times: ``frame_ms`` is the controller's work per frame (tracking + estimation + state +
-observer + law + replenishment), ``render_ms`` the renderer's, reported apart.
+observer + law + the replenishment work done in the step), ``render_ms`` the renderer's, and
+``replenish_wait_ms`` the time a step waited for a background replenishment, each apart. The
+simulation renders a frame in 10-20 ms, far sooner than a 12 Hz camera delivers one, so a
+replenishment started two frames earlier may not be done yet: that wait is an artefact of
+running faster than real time and is not counted in ``frame_ms``.
 """
 
 from __future__ import annotations
@@ -44,8 +48,9 @@ class ImageRun:
     n_matches0: int
     n_tracks0: int
     n_virtual0: int
-    frame_ms: NDArray  # controller time per frame
+    frame_ms: NDArray  # controller time per frame, without waiting for replenishment
     render_ms: NDArray
+    replenish_wait_ms: NDArray  # per frame
     n_tracked: NDArray  # live tracks after each frame
     n_added: int
     n_reacquired: int
@@ -73,6 +78,9 @@ class ImageRun:
             "frame_ms_p95": stats(self.frame_ms, 95),
             "render_ms_median": stats(self.render_ms, 50),
             "render_ms_p95": stats(self.render_ms, 95),
+            "replenish_wait_ms_max": float(self.replenish_wait_ms.max())
+            if self.replenish_wait_ms.size
+            else None,
         }
 
 
@@ -99,14 +107,29 @@ def simulate_images(
             f"start ({start[0]:g}, {start[1]:g}) m is not inside the room "
             f"x in {world.room.x_range_m}, z in {world.room.z_range_m} (0.3 m from the walls)"
         )
+    own = controller is None
     ctl = controller or ImageHomingController(world.camera, homing, image)
+    try:
+        return _run(start, world, sim, ctl, frame_sink)
+    finally:
+        if own:
+            ctl.close()
+
+
+def _run(
+    start: NDArray,
+    world: RoomWorld,
+    sim: SimConfig,
+    ctl: ImageHomingController,
+    frame_sink: FrameSink | None,
+) -> ImageRun:
     target = world.render(TARGET_POSE)
     first = world.render(start)
     init = ctl.initialize(target, first, 0.0)
     alpha_star = init.core.alpha_star
     robot = UnicycleBatch([start[0]], [start[1]], [start[2]], wrap=True)
     rec = StepRecorder(("n_tracked", "n_added", "frame_ms", "render_ms"))
-    frame_ms, render_ms, n_tracked, repl_t = [], [], [], []
+    frame_ms, render_ms, wait_ms, n_tracked, repl_t = [], [], [], [], []
     tol_rho, tol_phi = sim.position_tol_m, math.radians(sim.heading_tol_deg)
     stop_reason, converged, converge_time = "time limit", False, None
     rgb = first
@@ -130,11 +153,12 @@ def simulate_images(
         v, w = (0.0, 0.0) if done else (cmd.v, cmd.omega)
         rec.record(
             pose, v, w, cmd, n_tracked=info.n_tracked, n_added=info.n_added + info.n_reacquired,
-            frame_ms=info.total_ms, render_ms=r_ms,
+            frame_ms=info.total_ms - info.replenish_wait_ms, render_ms=r_ms,
         )  # fmt: skip
         if k > 0:
-            frame_ms.append(info.total_ms)
+            frame_ms.append(info.total_ms - info.replenish_wait_ms)
             render_ms.append(r_ms)
+            wait_ms.append(info.replenish_wait_ms)
         n_tracked.append(info.n_tracked)
         if info.n_added + info.n_reacquired:
             repl_t.append(round(t, 4))
@@ -161,6 +185,7 @@ def simulate_images(
         n_virtual0=init.core.virtual.n_points,
         frame_ms=np.array(frame_ms),
         render_ms=np.array(render_ms),
+        replenish_wait_ms=np.array(wait_ms),
         n_tracked=np.array(n_tracked),
         n_added=ctl.n_added_total,
         n_reacquired=ctl.n_reacquired_total,

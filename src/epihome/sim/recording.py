@@ -15,7 +15,7 @@ _MODES = {APPROACH: 0, ALIGN: 1, ARRIVED: 2}  # terminal_mode column codes
 #: The controller's view of each step, as ``trajectory.csv`` columns.
 COMMAND_COLUMNS = (
     "rho_hat_m", "rho_bar", "alpha_meas_rad", "phi_meas_rad", "n_corr", "n_inliers",
-    "sigma_pos_m", "sigma_phi_rad", "terminal_mode",
+    "sigma_pos_m", "sigma_phi_rad", "terminal_mode", "coasting",
 )  # fmt: skip
 
 
@@ -36,7 +36,7 @@ class StepRecorder:
         self.omega.append(omega)
         values = (
             cmd.rho_hat, cmd.rho_bar, cmd.alpha, cmd.phi, cmd.n_correspondences, cmd.n_inliers,
-            cmd.sigma_pos_m, cmd.sigma_phi, _MODES.get(cmd.mode, 0),
+            cmd.sigma_pos_m, cmd.sigma_phi, _MODES.get(cmd.mode, 0), int(cmd.coasting),
         )  # fmt: skip
         for key, val in zip(COMMAND_COLUMNS, values, strict=True):
             self.extra[key].append(val)

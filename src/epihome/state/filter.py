@@ -116,6 +116,35 @@ class StateFilter:
         self.P = F @ self.P @ F.T + Q
         self._pred_step = step
 
+    def would_accept(
+        self, rho_bar: float, phi: float, psi: float, v: float, omega: float, dt: float, w: float
+    ) -> bool:
+        """Whether the gate of :meth:`update` would pass this measurement after
+        ``predict(v, omega, dt, w)``, without changing the filter."""
+        s, P = self._peek(v, omega, dt, w)
+        y = self.measurement(rho_bar, phi, psi) - s
+        y[2] = wrap_angle(y[2])
+        return float(y @ np.linalg.solve(P + self.R, y)) <= 3.0 * self.gate_sigma**2
+
+    def predicted(self, v: float, omega: float, dt: float, w: float) -> FilteredState:
+        """The state :meth:`predict` would give, without changing the filter."""
+        s, P = self._peek(v, omega, dt, w)
+        saved = self.s, self.P
+        self.s, self.P = s, P
+        try:
+            return self.output(w, accepted=False)
+        finally:
+            self.s, self.P = saved
+
+    def _peek(self, v: float, omega: float, dt: float, w: float) -> tuple[np.ndarray, np.ndarray]:
+        saved = self.s, self.P, self._pred_step
+        try:
+            if dt > 0:
+                self.predict(v, omega, dt, w)  # assigns new arrays: nothing shared is changed
+            return self.s, self.P
+        finally:
+            self.s, self.P, self._pred_step = saved
+
     def update(self, rho_bar: float, phi: float, psi: float, w: float) -> FilteredState:
         """Fuse one measurement; return the filtered state and its uncertainty."""
         z = self.measurement(rho_bar, phi, psi)
