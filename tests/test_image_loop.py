@@ -208,3 +208,13 @@ def test_background_replenishment_is_repeatable(world):
     assert a.n_added + a.n_reacquired > 0  # replenishment happened
     assert (a.n_added, a.n_reacquired) == (b.n_added, b.n_reacquired)
     np.testing.assert_array_equal(a.trajectory.pose, b.trajectory.pose)
+
+
+def test_transfer_gate_relaxes_only_when_starved():
+    c = ImageConfig()  # 40 inliers, or 20 and 90% while fewer than 40 correspondences remain
+    assert c.may_transfer(300, 40) and not c.may_transfer(300, 39)
+    assert c.may_transfer(30, 27) and not c.may_transfer(30, 26)  # 90% of 30 = 27
+    assert not c.may_transfer(19, 19)  # fewer than starved_min_inliers
+    assert c.may_transfer(22, 20) and not c.may_transfer(39, 35)
+    with pytest.raises(ValueError, match="starved_min_inliers"):
+        ImageConfig(starved_min_inliers=0)

@@ -89,10 +89,11 @@ class ImageConfig:
     virtual point), ``replenish_every_s``, ``min_spacing_px`` of new features from live tracks,
     ``transfer_min_inliers``: new virtual points are transferred only from an estimate with at
     least this many inliers (a transfer bakes the state's error at that time into the points
-    for the rest of the run; re-acquiring a known point needs no transfer and is always on).
-    Measured on 12 starts around the published ones (FAST gains): with 40, starts that began
-    with 36 virtual points never transferred, fell to 19-23 tracks and 1 of 12 ended on a
-    wrong, planar-looking E_cv; with 20 all 12 arrived, with 25-45 tracks at the least.
+    for the rest of the run; re-acquiring a known point needs no transfer and is always on);
+    while fewer correspondences than that remain (a run starved of points), an estimate that
+    at least ``starved_min_inliers`` and 90% of them support is enough. Measured on 12 starts
+    around the published ones (4x gains): with 40 alone, starts that began with 36 virtual
+    points never transferred, fell to 19-23 tracks and 1 of 12 ended on a wrong E_cv.
     ``replenish_latency_frames``: frames between starting a replenishment's detection in the
     background and using its features (0: in the step itself; see the module docstring).
     """
@@ -107,7 +108,8 @@ class ImageConfig:
     replenish: bool = True
     replenish_below: int = 120
     replenish_every_s: float = 1.0
-    transfer_min_inliers: int = 20
+    transfer_min_inliers: int = 40
+    starved_min_inliers: int = 20
     min_spacing_px: float = 8.0
     replenish_latency_frames: int = 2
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
@@ -117,7 +119,7 @@ class ImageConfig:
             raise InvalidParameterError(f"features must be 'sift' or 'orb', got {self.features!r}")
         for name in (
             "max_features", "max_tracks", "min_tracks", "outlier_frames", "replenish_below",
-            "transfer_min_inliers",
+            "transfer_min_inliers", "starved_min_inliers",
         ):  # fmt: skip
             value = getattr(self, name)
             if not (isinstance(value, int) and value >= 1):
@@ -134,6 +136,15 @@ class ImageConfig:
                 "replenish_every_s (s) and min_spacing_px (px) must be >= 0, got "
                 f"{self.replenish_every_s!r}, {self.min_spacing_px!r}"
             )
+
+    def may_transfer(self, n_correspondences: int, n_inliers: int) -> bool:
+        """Whether an estimate supported by ``n_inliers`` of ``n_correspondences`` may
+        transfer new virtual points (``transfer_min_inliers``, or, while starved of points,
+        ``starved_min_inliers`` and 90%)."""
+        if n_inliers >= self.transfer_min_inliers:
+            return True
+        starved = n_correspondences < self.transfer_min_inliers
+        return starved and n_inliers >= max(self.starved_min_inliers, 0.9 * n_correspondences)
 
     @classmethod
     def published(cls, **kw: object) -> ImageConfig:
@@ -515,7 +526,7 @@ class ImageHomingController:
             ok = d_px <= 3.0 * self.homing_config.threshold_px
             self._append(uv[known][ok], ids_k[ok])
             n_reacq = int(np.count_nonzero(ok))
-        if cmd.n_inliers < c.transfer_min_inliers:
+        if not c.may_transfer(cmd.n_correspondences, cmd.n_inliers):
             return 0, n_reacq
         new = ~known
         rep = self.core.add_points(x_c[new], cam.normalize(self._target.uv[i_t[new]]), i_t[new])
