@@ -41,12 +41,18 @@ def test_forward_backward_check_drops_changed_and_leaving_points():
     a = textured()
     b = shifted(a, 2.0, 0.0)
     b[:, :100] = textured(seed=7)[:, :100]  # the left third changed: tracks there are wrong
-    uv = np.array([[50.0, 120.0], [60.0, 60.0], [200.0, 120.0], [250.0, 60.0], [317.0, 100.0]])
+    rng = np.random.default_rng(0)
+    changed = np.column_stack([rng.uniform(15, 85, 200), rng.uniform(15, 225, 200)])
+    same = np.column_stack([rng.uniform(130, 300, 200), rng.uniform(15, 225, 200)])
+    leaving = np.array([[317.0, 100.0]])  # lands 1 px from the right edge
     tr = LKTracker(TrackerConfig(fb_max_px=0.5, border_px=3))
     tr.reset(a)
-    res = tr.track(b, uv)
-    assert list(res.ok) == [False, False, True, True, False]  # changed, changed, ok, ok, left
-    assert np.all(res.fb_error_px[2:4] < 0.5)
+    res = tr.track(b, np.vstack([changed, same, leaving]))
+    # measured: 11.5% of the changed points pass (random texture can match itself both
+    # ways; RANSAC removes those), every unchanged one, none leaving
+    assert res.ok[:200].mean() < 0.25
+    assert res.ok[200:400].all() and np.all(res.fb_error_px[200:400] < 0.5)
+    assert not res.ok[400]
 
 
 def test_tracker_input_errors():

@@ -513,9 +513,11 @@ class ImageHomingController:
         c = self.image_config
         free = ~np.isin(i_t, self._ids)  # a target feature is tracked at most once
         uv, i_t = uv[free], i_t[free]
-        if len(i_t) == 0:
+        room = c.max_tracks - len(self._ids)
+        if len(i_t) == 0 or room <= 0:
             return 0, 0
         cam = self.camera
+        size = (int(cam.width), int(cam.height))
         x_c = cam.normalize(uv)
         known = np.isin(i_t, self.core.virtual_ids)
         # re-acquire: the target feature has a virtual point; check it against E_cv now
@@ -524,16 +526,22 @@ class ImageHomingController:
             xc_k, xv_k, ids_k = self.core.matched(x_c[known], i_t[known])
             d_px = sampson_distance(cmd.E_cv, xc_k, xv_k) * self.homing_config.focal_px
             ok = d_px <= 3.0 * self.homing_config.threshold_px
-            self._append(uv[known][ok], ids_k[ok])
-            n_reacq = int(np.count_nonzero(ok))
-        if not c.may_transfer(cmd.n_correspondences, cmd.n_inliers):
+            uv_ok, ids_ok = uv[known][ok], ids_k[ok]
+            keep = spread_subset(uv_ok, room, size, c.grid)  # at most max_tracks in all
+            self._append(uv_ok[keep], ids_ok[keep])
+            n_reacq, room = len(keep), room - len(keep)
+        if room <= 0 or not c.may_transfer(cmd.n_correspondences, cmd.n_inliers):
             return 0, n_reacq
         new = ~known
         rep = self.core.add_points(x_c[new], cam.normalize(self._target.uv[i_t[new]]), i_t[new])
-        if rep.n_added:
-            pos = np.flatnonzero(new)[np.isin(i_t[new], rep.added_ids)]
-            self._append(uv[pos], i_t[pos])
-        return rep.n_added, n_reacq
+        if not rep.n_added:
+            return 0, n_reacq
+        # every transferred point keeps its virtual point (re-acquirable later); at most
+        # `room` of them become tracks now
+        pos = np.flatnonzero(new)[np.isin(i_t[new], rep.added_ids)]
+        pos = pos[spread_subset(uv[pos], room, size, c.grid)]
+        self._append(uv[pos], i_t[pos])
+        return len(pos), n_reacq
 
     def _append(self, uv: NDArray, ids: NDArray) -> None:
         self._uv = np.concatenate([self._uv, uv])
