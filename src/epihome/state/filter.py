@@ -122,9 +122,13 @@ class StateFilter:
         """Whether the gate of :meth:`update` would pass this measurement after
         ``predict(v, omega, dt, w)``, without changing the filter."""
         s, P = self._peek(v, omega, dt, w)
-        y = self.measurement(rho_bar, phi, psi) - s
+        return self._gate(self.measurement(rho_bar, phi, psi), s, P)[0]
+
+    def _gate(self, z: np.ndarray, s: np.ndarray, P: np.ndarray) -> tuple[bool, np.ndarray]:
+        """Whether the innovation of ``z`` against ``(s, P)`` passes the gate, and it."""
+        y = z - s
         y[2] = wrap_angle(y[2])
-        return float(y @ np.linalg.solve(P + self.R, y)) <= 3.0 * self.gate_sigma**2
+        return float(y @ np.linalg.solve(P + self.R, y)) <= 3.0 * self.gate_sigma**2, y
 
     def predicted(self, v: float, omega: float, dt: float, w: float) -> FilteredState:
         """The state :meth:`predict` would give, without changing the filter."""
@@ -148,10 +152,8 @@ class StateFilter:
     def update(self, rho_bar: float, phi: float, psi: float, w: float) -> FilteredState:
         """Fuse one measurement; return the filtered state and its uncertainty."""
         z = self.measurement(rho_bar, phi, psi)
-        y = z - self.s
-        y[2] = wrap_angle(y[2])
-        S = self.P + self.R
-        accepted = float(y @ np.linalg.solve(S, y)) <= 3.0 * self.gate_sigma**2
+        S = self.P + self.R  # before R learns from this measurement
+        accepted, y = self._gate(z, self.s, self.P)
         if accepted:
             if self._z_prev is not None:  # two consecutive accepted frames: update R
                 r = z - self._z_prev - self._pred_step
