@@ -401,11 +401,6 @@ class VisualHomingController:
         self._last_cmd = (0.0, 0.0)
         return Command(0.0, 0.0, status, message, **kw)
 
-    @property
-    def coasting(self) -> bool:
-        """The last command came from the filter's prediction, not from a measurement."""
-        return self._coast.since is not None
-
     def _step(self, x_c: ArrayLike, ids: ArrayLike, t: float) -> Command:
         if self.init is None:
             return self._stop(NOT_INITIALIZED, "call initialize() with the first images")

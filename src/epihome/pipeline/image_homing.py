@@ -24,12 +24,12 @@ a match to a target feature without one gets a new virtual point by transfer wit
 state estimate (:meth:`VisualHomingController.add_points`: epipolar check against the estimated
 ``E_ct``, conditioning check). Attempts are at least ``replenish_every_s`` apart.
 
-The detection and matching (about 80-100 ms of SIFT at 640 x 480 here, more than a frame at
-12 Hz) run in a background thread: started on frame ``k``, collected on frame
-``k + replenish_latency_frames`` (waiting only if not done yet), the new features are tracked
-with LK through the frames in between and checked with that frame's estimate. Collecting on a
-fixed frame, not "when done", keeps a run the same whatever the machine's load. With
-``replenish_latency_frames=0``, or when too few tracks remain to estimate at all, it runs
+The detection and matching (80-110 ms at 640 x 480 here: SIFT 65-90 ms, matching about 18 ms;
+more than a frame at 12 Hz) run in a background thread: started on frame ``k``, collected on
+frame ``k + replenish_latency_frames`` (waiting only if not done yet), the new features are
+tracked with LK through the frames in between and checked with that frame's estimate.
+Collecting on a fixed frame, not "when done", keeps a run the same whatever the machine's load.
+With ``replenish_latency_frames=0``, or when too few tracks remain to estimate at all, it runs
 inside the step.
 
 :meth:`ImageHomingController.step` never raises: a wrong image (size, type, NaN) or any
