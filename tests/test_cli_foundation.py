@@ -200,7 +200,8 @@ def test_invalid_gains_one_line_error(runner, capsys, tmp_path, argv):
     code, out, err = run_main(capsys, argv)
     assert code == 2
     assert_one_line_error(err)
-    assert "k_" in err
+    gain = next(a for a in argv if a.startswith("--k-"))
+    assert gain in err  # the message names the option
     res = runner.invoke(app, argv)
     assert res.exit_code == 2
     assert_one_line_error(res.stderr)

@@ -133,7 +133,8 @@ def test_published_switch_reproduces_the_published_trajectory():
     vis = VisionConfig(noise_px=0.5, outliers=0.1, seed=4)
     for cfg in (HomingConfig.published(threshold_px=1.5),
                 HomingConfig(observer="paper", threshold_px=1.5, state_filter=False,
-                             terminal_phase=False, y_ratio=1.0)):  # fmt: skip
+                             terminal_phase=False, y_ratio=1.0, limits=None,
+                             robust_scale=False)):  # fmt: skip
         run = simulate_vision(np.array(STARTS[2]), SCENE.points, cfg, vis, SimConfig(duration=20))
         tr = run.trajectory
         for k, (pose, v, w) in _PUBLISHED_GOLDEN.items():

@@ -75,7 +75,8 @@ def test_losing_all_points_stops_the_robot_and_says_why():
     assert tr.stop_reason.startswith(TOO_FEW)
     assert tr.t[-1] == pytest.approx(5.0)
     assert tr.v[-1] == 0.0 and tr.omega[-1] == 0.0
-    assert np.all(tr.v[:-1] != 0.0)  # it was moving before
+    # it was moving before (the first command is zero: the slew limit ramps from rest)
+    assert tr.v[0] == 0.0 and np.all(tr.v[1:-1] != 0.0)
 
 
 def test_controller_never_raises_and_stops():
@@ -105,7 +106,7 @@ def test_controller_never_raises_and_stops():
         else:
             assert not cmd.ok and cmd.v == 0.0 and "NoConsensusError" in cmd.message
         cmd = c.step(cam.normalize(uv_c), ids, 4 / 12)
-        assert cmd.ok and cmd.v != 0.0 and cmd.message == ""
+        assert cmd.ok and cmd.v != 0.0 and cmd.message in ("", "limited (acceleration)")
 
 
 def _frames(pose: np.ndarray, cam: PinholeCamera) -> np.ndarray:

@@ -8,7 +8,7 @@ import click
 from rich.console import Console
 from rich.table import Table
 
-from epihome.cli.app import app, fail
+from epihome.cli.app import FiniteFloat, app, fail
 from epihome.control.law import Gains
 from epihome.control.stability import certify as certify_gains
 from epihome.errors import InvalidParameterError
@@ -16,11 +16,17 @@ from epihome.io import to_jsonable
 
 
 @app.command()
-@click.option("--k-rho", default=0.03, show_default=True, help="Gain on rho (1/s).")
-@click.option("--k-phi", default=0.1, show_default=True, help="Gain on phi (1/s).")
-@click.option("--k-alpha", default=0.2, show_default=True, help="Gain on alpha (1/s).")
+@click.option("--k-rho", type=FiniteFloat(min=0, min_open=True), default=0.03, show_default=True,
+              help="Gain on rho (1/s).")  # fmt: skip
+@click.option("--k-phi", type=FiniteFloat(min=0, min_open=True), default=0.1, show_default=True,
+              help="Gain on phi (1/s).")  # fmt: skip
+@click.option("--k-alpha", type=FiniteFloat(min=0, min_open=True), default=0.2,
+              show_default=True, help="Gain on alpha (1/s).")  # fmt: skip
 @click.option(
-    "--rho0", type=float, default=None, help="Evaluate the scaled certificate at this rho0."
+    "--rho0",
+    type=FiniteFloat(min=0, min_open=True, example="2"),
+    default=None,
+    help="Evaluate the scaled certificate at this rho0.",
 )
 @click.option("--json", "as_json", is_flag=True, help="Print JSON instead of a table.")
 def certify(k_rho: float, k_phi: float, k_alpha: float, rho0: float | None, as_json: bool) -> None:

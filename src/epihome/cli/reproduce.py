@@ -8,7 +8,7 @@ from pathlib import Path
 import click
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-from epihome.cli.app import app, default_out_dir, fail
+from epihome.cli.app import MAX_WORKERS, BoundedInt, app, check_out_dir, default_out_dir, fail
 from epihome.errors import InvalidParameterError
 
 
@@ -27,13 +27,23 @@ from epihome.errors import InvalidParameterError
     "calib_x0, calib_y0, noise, noise_ours [all].",
 )
 @click.option(
-    "--workers", type=click.IntRange(min=1), default=None, help="Worker processes [min(2, cores)]."
+    "--workers",
+    type=BoundedInt(min=1, max=MAX_WORKERS, budget="MAX_WORKERS"),
+    default=None,
+    help="Worker processes [min(2, cores)].",
 )
 def reproduce(out: Path | None, quick: bool, only: str | None, workers: int | None) -> None:
     """Run the experiments of method.md section 10; write one PNG per figure and report.md."""
+    from epihome.experiments.published import GROUPS
     from epihome.experiments.published import reproduce as run_all
 
-    out_dir = out or default_out_dir()
+    groups = [g.strip() for g in only.split(",") if g.strip()] if only is not None else None
+    if groups is not None:
+        unknown = [g for g in groups if g not in GROUPS]
+        if unknown or not groups:
+            what = f"unknown group(s) {', '.join(unknown)}" if unknown else "no group"
+            fail(f"--only {only!r}: {what}; choose from {','.join(GROUPS)}, e.g. --only full,law")
+    out_dir = check_out_dir(out or default_out_dir())
     t0 = time.perf_counter()
     with Progress(
         TextColumn("[progress.description]{task.description}"), BarColumn(),
@@ -44,7 +54,6 @@ def reproduce(out: Path | None, quick: bool, only: str | None, workers: int | No
         def progress(done: int, total: int, name: str) -> None:
             bar.update(task, completed=done, total=total, description=name[:40])
 
-        groups = [g.strip() for g in only.split(",") if g.strip()] if only else None
         try:
             report = run_all(out_dir, quick=quick, workers=workers, progress=progress,
                              only=groups)  # fmt: skip

@@ -1,4 +1,11 @@
-"""``epihome simulate``: one closed-loop run, its summary table and its files."""
+"""``epihome simulate``: one closed-loop run, its summary table and its files.
+
+The whole command line is checked before the run starts (see :mod:`epihome.cli.app`): finite
+numbers in range, no option the chosen mode would ignore (:data:`APPLIES_TO`), the control steps
+within :data:`~epihome.cli.app.MAX_STEPS` (frames within
+:data:`~epihome.cli.app.MAX_IMAGE_FRAMES` with ``--vision images``), an output folder that can
+be written. Gains that fail a stability certificate are run with a one-line warning.
+"""
 
 from __future__ import annotations
 
@@ -11,8 +18,26 @@ import numpy as np
 from rich.console import Console
 from rich.table import Table
 
-from epihome.cli.app import app, default_out_dir, fail, parse_triple
+from epihome.cli.app import (
+    MAX_IMAGE_FRAMES,
+    MAX_POINTS,
+    BoundedInt,
+    FiniteFloat,
+    LensMm,
+    Resolution,
+    app,
+    check_out_dir,
+    check_steps,
+    default_out_dir,
+    fail,
+    given,
+    param_option,
+    parse_triple,
+    warn,
+)
 from epihome.control.law import Gains, PolarLaw, Saturation
+from epihome.control.limits import RobotLimits
+from epihome.control.stability import certify
 from epihome.errors import EpihomeError, InvalidParameterError
 from epihome.experiments.report import write_run
 from epihome.perception.camera import PinholeCamera
@@ -28,6 +53,21 @@ SUMMARY_KEYS = (
     "tracked_points_median", "replenishments", "points_added", "frame_ms_median",
     "frame_ms_p95", "render_ms_median", "replenish_wait_ms_max",
 )  # fmt: skip
+#: The summary's ``limits`` when the law runs unbounded.
+UNBOUNDED = "none (unbounded law, as published)"
+_VISION = ("points", "images")
+#: Options that only some modes use (``truth``, ``points``, ``images``); given in another mode
+#: they are refused, not ignored. Options not listed apply to every mode.
+APPLIES_TO: dict[str, tuple[str, ...]] = {
+    "vision": _VISION, "observer": _VISION, "l_rho": _VISION, "published": _VISION,
+    "y_ratio": _VISION, "threshold_px": _VISION, "solver": _VISION, "ctrl_focal_mm": _VISION,
+    "ctrl_x0": _VISION, "ctrl_y0": _VISION, "seed": _VISION, "limits": _VISION,
+    "fov": ("points",), "noise_px": ("points",), "outliers": ("points",),
+    "n_points": ("points",),
+    "resolution": ("images",), "lens_mm": ("images",), "video": ("images",),
+    "no_replenish": ("images",),
+}  # fmt: skip
+_MODE = {"truth": "--truth", "points": "--vision points", "images": "--vision images"}
 
 
 @app.command()
@@ -45,17 +85,18 @@ SUMMARY_KEYS = (
 )
 @click.option(
     "--resolution",
+    type=Resolution(),
     default="640x480",
     show_default=True,
     help="Image size WIDTHxHEIGHT for --vision images (640x480 or 800x600 as on the P3-DX).",
 )
 @click.option(
     "--lens-mm",
-    type=click.FloatRange(min=0, min_open=True),
+    type=LensMm(),
     default=3.0,
     show_default=True,
-    help="Focal length of the rendered camera (mm, on the reference 6 x 6 mm sensor; 3 mm = 90 "
-    "deg field of view).",
+    help="--vision images: focal length of the rendered camera (mm, on the reference 6 x 6 mm "
+    "sensor; 3 mm = 90 deg field of view).",
 )
 @click.option(
     "--video", is_flag=True, help="--vision images: write camera.mp4 instead of frames/ thumbnails."
@@ -70,31 +111,33 @@ SUMMARY_KEYS = (
     type=click.Choice(["unbounded", "image"]),
     default="unbounded",
     show_default=True,
-    help="Visibility: in front of the camera, or also in the image.",
+    help="--vision points: visibility, in front of the camera, or also in the image.",
 )
 @click.option(
     "--noise-px",
-    type=click.FloatRange(min=0),
+    type=FiniteFloat(min=0, example="0.5"),
     default=0.0,
     show_default=True,
-    help="Gaussian image noise (px).",
+    help="--vision points: Gaussian image noise (px).",
 )
 @click.option(
     "--outliers",
-    type=click.FloatRange(0, 1, max_open=True),
+    type=FiniteFloat(0, 1, max_open=True, example="0.1"),
     default=0.0,
     show_default=True,
-    help="Fraction of wrong matches per frame.",
+    help="--vision points: fraction of wrong matches per frame.",
 )
 @click.option(
     "--points",
     "n_points",
-    type=click.IntRange(min=8),
+    type=BoundedInt(min=8, max=MAX_POINTS, budget="MAX_POINTS"),
     default=150,
     show_default=True,
-    help="Points in the scene.",
+    help="--vision points: points in the scene.",
 )
-@click.option("--seed", type=int, default=0, show_default=True, help="Scene and noise seed.")
+@click.option(
+    "--seed", type=BoundedInt(min=0), default=0, show_default=True, help="Scene and noise seed."
+)
 @click.option(
     "--observer",
     type=click.Choice(["lsq", "paper", "none"]),
@@ -105,16 +148,16 @@ SUMMARY_KEYS = (
 )
 @click.option(
     "--l-rho",
-    type=float,
+    type=FiniteFloat(min=0, min_open=True),
     default=0.5,
     show_default=True,
-    help="Gain of the paper's observer (1/s).",
+    help="Gain of the paper's observer (1/s; with --observer paper or --published).",
 )
 @click.option(
     "--published",
     is_flag=True,
     help="Exactly the published scheme: paper observer (unless --observer), no state filter, "
-    "no terminal phase.",
+    "no terminal phase, no command limits (unless --limits).",
 )
 @click.option(
     "--y-ratio",
@@ -124,7 +167,7 @@ SUMMARY_KEYS = (
 )
 @click.option(
     "--threshold-px",
-    type=click.FloatRange(min=0, min_open=True),
+    type=FiniteFloat(min=0, min_open=True, example="1"),
     default=None,
     help="RANSAC inlier threshold (px) [max(1, 3 x noise-px)].",
 )
@@ -136,13 +179,22 @@ SUMMARY_KEYS = (
     help="Estimator of E_cv (robust).",
 )
 @click.option(
-    "--ctrl-focal-mm", type=float, default=None, help="Controller's focal length (mm; true 6)."
+    "--ctrl-focal-mm",
+    type=FiniteFloat(min=0, min_open=True, example="6"),
+    default=None,
+    help="Controller's focal length (mm; true 6).",
 )
 @click.option(
-    "--ctrl-x0", type=float, default=None, help="Controller's x0 error (px, offset from the truth)."
+    "--ctrl-x0",
+    type=FiniteFloat(example="10"),
+    default=None,
+    help="Controller's x0 error (px, offset from the truth).",
 )
 @click.option(
-    "--ctrl-y0", type=float, default=None, help="Controller's y0 error (px, offset from the truth)."
+    "--ctrl-y0",
+    type=FiniteFloat(example="10"),
+    default=None,
+    help="Controller's y0 error (px, offset from the truth).",
 )
 @click.option(
     "--alpha-star",
@@ -151,45 +203,92 @@ SUMMARY_KEYS = (
     show_default=True,
     help="Equivalent target: the section-3 rule, or forced.",
 )
-@click.option("--duration", type=float, default=600.0, show_default=True, help="Time limit (s).")
-@click.option("--dt", type=float, default=DEFAULT_DT, show_default=True, help="Control period (s).")
-@click.option("--k-rho", type=float, default=0.03, show_default=True, help="Gain on rho (1/s).")
-@click.option("--k-phi", type=float, default=0.1, show_default=True, help="Gain on phi (1/s).")
-@click.option("--k-alpha", type=float, default=0.2, show_default=True, help="Gain on alpha (1/s).")
+@click.option(
+    "--duration",
+    type=FiniteFloat(min=0, min_open=True),
+    default=600.0,
+    show_default=True,
+    help="Time limit (s).",
+)
+@click.option(
+    "--dt",
+    type=FiniteFloat(min=0, min_open=True),
+    default=DEFAULT_DT,
+    show_default=True,
+    help="Control period (s).",
+)
+@click.option(
+    "--k-rho",
+    type=FiniteFloat(min=0, min_open=True),
+    default=0.03,
+    show_default=True,
+    help="Gain on rho (1/s).",
+)
+@click.option(
+    "--k-phi",
+    type=FiniteFloat(min=0, min_open=True),
+    default=0.1,
+    show_default=True,
+    help="Gain on phi (1/s).",
+)
+@click.option(
+    "--k-alpha",
+    type=FiniteFloat(min=0, min_open=True),
+    default=0.2,
+    show_default=True,
+    help="Gain on alpha (1/s).",
+)
 @click.option(
     "--saturation",
     type=click.Choice(["none", "p3dx"]),
     default="none",
     show_default=True,
-    help="Velocity limits (p3dx: 0.75 m/s, 100 deg/s).",
+    help="Velocity limits of the law (p3dx: 0.75 m/s, 100 deg/s).",
+)
+@click.option(
+    "--limits",
+    default=None,
+    metavar="p3dx|none|V,W,A,ALPHA",
+    help="Vision modes: speed and acceleration limits of the command sent to the robot, 'p3dx' "
+    "(0.75 m/s, 100 deg/s, 0.3 m/s^2, 100 deg/s^2), 'none' (the unbounded law) or V,W,A,ALPHA "
+    "(m/s, deg/s, m/s^2, deg/s^2) [p3dx; none with --published].",
 )
 @click.option(
     "--position-tol",
-    type=float,
+    type=FiniteFloat(min=0, min_open=True),
     default=1e-3,
     show_default=True,
     help="Convergence: position error (m).",
 )
 @click.option(
     "--heading-tol",
-    type=float,
+    type=FiniteFloat(min=0, min_open=True),
     default=0.1,
     show_default=True,
     help="Convergence: heading error (deg).",
 )
 @click.option("--out", type=click.Path(path_type=Path), help="Output folder [runs/<timestamp>].")
+@click.pass_context
 def simulate(
-    start: str, truth: bool, vision: str, resolution: str, lens_mm: float, video: bool,
-    no_replenish: bool, fov: str, noise_px: float, outliers: float,
+    ctx: click.Context, start: str, truth: bool, vision: str, resolution: str, lens_mm: float,
+    video: bool, no_replenish: bool, fov: str, noise_px: float, outliers: float,
     n_points: int, seed: int, observer: str | None, l_rho: float, published: bool,
     y_ratio: str | None, threshold_px: float | None, solver: str,
     ctrl_focal_mm: float | None, ctrl_x0: float | None, ctrl_y0: float | None, alpha_star: str,
-    duration: float, dt: float, k_rho: float,
-    k_phi: float, k_alpha: float, saturation: str, position_tol: float, heading_tol: float,
-    out: Path | None,
+    duration: float, dt: float, k_rho: float, k_phi: float, k_alpha: float, saturation: str,
+    limits: str | None, position_tol: float, heading_tol: float, out: Path | None,
 ) -> None:  # fmt: skip
     """Run one closed loop to the target; write trajectory.csv, summary.json, trajectory.png."""
     x, z, phi_deg = parse_triple(start, "--start")
+    mode = "truth" if truth else vision
+    _refuse_unused(ctx, mode)
+    observer = None if truth else observer or ("paper" if published else "lsq")
+    if given(ctx, "l_rho") and observer != "paper":
+        fail(
+            f"--l-rho is the gain of the paper observer, but the observer is {observer!r}; add "
+            "--observer paper (or --published), or drop --l-rho"
+        )
+    extra = {} if y_ratio is None else {"y_ratio": _y_ratio(y_ratio)}
     try:
         law = PolarLaw(
             Gains(k_rho, k_phi, k_alpha),
@@ -198,7 +297,14 @@ def simulate(
         config = SimConfig(dt, duration, position_tol, heading_tol, alpha_star)
     except InvalidParameterError as exc:
         fail(str(exc))
-    out_dir = out or default_out_dir()
+    if mode == "images":
+        check_steps(duration, dt, MAX_IMAGE_FRAMES, "frames", "MAX_IMAGE_FRAMES")
+    else:
+        check_steps(duration, dt)
+    robot_limits = None if truth else _limits(limits, published)
+    out_dir = check_out_dir(out or default_out_dir())
+    _warn_if_not_certified(law.gains, observer)
+
     start_pose = np.array([x, z, math.radians(phi_deg)])
     gains = {"k_rho": k_rho, "k_phi": k_phi, "k_alpha": k_alpha}
     where = f"from ({x:g}, {z:g}, {phi_deg:g} deg)"
@@ -206,16 +312,15 @@ def simulate(
         traj = simulate_truth(start_pose, law, config)
         summary = write_run(traj, out_dir, f"ground truth {where}", mode="truth", **gains)
     else:
-        observer = observer or ("paper" if published else "lsq")
         scheme = HomingConfig.published if published else HomingConfig.ours
-        extra = {} if y_ratio is None else {"y_ratio": _y_ratio(y_ratio)}
         common = {
             "gains": law.gains, "saturation": law.saturation, "solver": solver,
-            "observer": observer, "L_rho": l_rho, "alpha_star": alpha_star, "seed": seed, **extra,
+            "observer": observer, "L_rho": l_rho, "alpha_star": alpha_star, "seed": seed,
+            "limits": robot_limits, **extra,
         }  # fmt: skip
         context = {
             "published": published, "observer": observer, "solver": solver, "seed": seed,
-            **gains,
+            "limits": UNBOUNDED if robot_limits is None else robot_limits.describe(), **gains,
         }  # fmt: skip
         if vision == "images":
             summary = _run_images(
@@ -245,6 +350,57 @@ def simulate(
             summary = write_run(run.trajectory, out_dir, f"vision in the loop {where}", **context)
     print_summary(summary)
     click.echo(f"report: {out_dir}")
+
+
+def _refuse_unused(ctx: click.Context, mode: str) -> None:
+    """Refuse every option the user gave that ``mode`` would ignore (:data:`APPLIES_TO`)."""
+    for name, modes in APPLIES_TO.items():
+        if mode not in modes and given(ctx, name):
+            where = " or ".join(_MODE[m] for m in modes)
+            option = param_option(ctx, name)
+            if name == "limits" and mode == "truth":
+                fix = "drop --limits (with --truth, --saturation bounds the law's velocities)"
+            elif mode == "truth":
+                fix = f"drop {option}, or drop --truth to run the vision loop"
+            else:
+                fix = f"drop {option}, or use {where}"
+            fail(f"{option} applies to {where} only, not {_MODE[mode]}; {fix}")
+
+
+def _limits(text: str | None, published: bool) -> RobotLimits | None:
+    """``--limits``: p3dx by default, none with ``--published``."""
+    text = text if text is not None else ("none" if published else "p3dx")
+    try:
+        return RobotLimits.parse(text)
+    except InvalidParameterError:
+        fail(
+            f"--limits {text!r}: expected 'p3dx', 'none' or four bounds > 0 V,W,A,ALPHA (m/s, "
+            "deg/s, m/s^2, deg/s^2; inf for no bound), e.g. --limits 0.5,90,0.5,180"
+        )
+
+
+def _warn_if_not_certified(gains: Gains, observer: str | None) -> None:
+    """One warning line if a certificate that matters for this run fails (the scaled one only
+    when the law runs on rho / rho0, ``--observer none``)."""
+    report = certify(gains)
+    certs = [report.local, report.global_] + ([report.scaled] if observer == "none" else [])
+    failing = [c for c in certs if not c.holds]
+    if not failing:
+        return
+    first = failing[0]
+    condition = first.condition.split(" (margin")[0]
+    margin = f"; margin {first.margin:.3g}" if math.isfinite(first.margin) else ""
+    rest = [c.name for c in failing[1:]]
+    also = (
+        f", and so do{'es' if len(rest) == 1 else ''} the {' and '.join(rest)} one" if rest else ""
+    )
+    also += "s" if len(rest) > 1 else ""
+    warn(
+        f"gains k_rho={gains.k_rho:g}, k_phi={gains.k_phi:g}, k_alpha={gains.k_alpha:g} are not "
+        f"proven stable: the {first.name} certificate fails ({condition}{margin}){also}; running "
+        f"anyway (sufficient conditions; see 'epihome certify --k-rho {gains.k_rho:g} --k-phi "
+        f"{gains.k_phi:g} --k-alpha {gains.k_alpha:g}')"
+    )
 
 
 def _run_images(
@@ -297,9 +453,12 @@ def _y_ratio(text: str) -> float | str:
     if text.strip().lower() == "auto":
         return "auto"
     try:
-        return float(text)
+        value = float(text)
     except ValueError:
-        fail(f"--y-ratio {text!r}: expected 'auto' or a positive number, e.g. --y-ratio 0.25")
+        value = math.nan
+    if not (math.isfinite(value) and value > 0):
+        fail(f"--y-ratio {text!r}: expected 'auto' or a finite number > 0, e.g. --y-ratio 0.25")
+    return value
 
 
 def print_summary(summary: dict) -> None:

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import click
 
-from epihome.cli.app import app, fail, parse_triple
+from epihome.cli.app import LensMm, Resolution, app, check_out_file, fail, parse_triple
 from epihome.errors import EpihomeError
 
 
@@ -16,10 +16,12 @@ from epihome.errors import EpihomeError
 @click.option(
     "--out", required=True, type=click.Path(path_type=Path), help="Image file (.png, .jpg)."
 )
-@click.option("--resolution", default="640x480", show_default=True, help="WIDTHxHEIGHT (px).")
+@click.option(
+    "--resolution", type=Resolution(), default="640x480", show_default=True, help="Image size (px)."
+)
 @click.option(
     "--lens-mm",
-    type=click.FloatRange(min=0, min_open=True),
+    type=LensMm(),
     default=3.0,
     show_default=True,
     help="Focal length (mm, reference 6 x 6 mm sensor).",
@@ -33,6 +35,7 @@ def capture_target(pose: str, out: Path, resolution: str, lens_mm: float) -> Non
     x, z, phi_deg = parse_triple(pose, "--pose")
     if out.suffix.lower() not in (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff"):
         fail(f"--out {str(out)!r}: use an image file name ending in .png or .jpg")
+    check_out_file(out)
     try:
         with RoomWorld(world_camera(resolution, lens_mm)) as world:
             rgb = world.render((x, z, math.radians(phi_deg)))

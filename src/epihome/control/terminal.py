@@ -50,6 +50,11 @@ class TerminalPhase:
     def reset(self) -> None:
         self.mode, self._count, self._r_enter = APPROACH, 0, 0.0
 
+    def start_aligned(self, r_enter_m: float | None = None) -> None:
+        """Begin in the alignment mode (the robot is known to be at the target position)."""
+        self.mode, self._count = ALIGN, 0
+        self._r_enter = self.min_radius_m if r_enter_m is None else r_enter_m
+
     def __call__(
         self, rho_hat: float, sigma_pos_m: float, phi: float, v: float, omega: float
     ) -> tuple[float, float, str]:

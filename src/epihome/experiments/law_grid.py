@@ -13,12 +13,37 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from epihome.control.law import PolarLaw
+from epihome.errors import InvalidParameterError
 from epihome.plotting.trajectory import plot_top_view
 from epihome.sim.truth import SimConfig, simulate_batch
+
+#: Time limit of the grid's runs (s): from behind the target with alpha* = 0 forced, runs need
+#: up to ~800 s (measured).
+DURATION_S = 900.0
+
+
+def grid_size(n_per_side: int) -> int:
+    """Starts on a grid of ``n_per_side`` per side: the origin is on it (and left out) when
+    ``n_per_side`` is odd."""
+    return n_per_side * n_per_side - n_per_side % 2
+
+
+def _check_grid(half_width_m: float, n_per_side: int) -> None:
+    if isinstance(n_per_side, bool) or not isinstance(n_per_side, int | np.integer) or (
+        n_per_side < 2
+    ):  # fmt: skip
+        raise InvalidParameterError(f"n_per_side must be an integer >= 2, got {n_per_side!r}")
+    if isinstance(half_width_m, bool) or not isinstance(half_width_m, int | float | np.number) or (
+        not (np.isfinite(half_width_m) and half_width_m > 0)
+    ):  # fmt: skip
+        raise InvalidParameterError(
+            f"half_width_m must be a positive finite distance (m), got {half_width_m!r}"
+        )
 
 
 def grid_starts(half_width_m: float = 4.0, n_per_side: int = 5, phi0: float = 0.0) -> np.ndarray:
     """A square grid of start positions (origin excluded), all with heading ``phi0`` (rad)."""
+    _check_grid(half_width_m, n_per_side)
     g = np.linspace(-half_width_m, half_width_m, n_per_side)
     xx, zz = np.meshgrid(g, g)
     keep = np.hypot(xx, zz) > 1e-9
@@ -45,11 +70,11 @@ def run_law_grid(
     half_width_m: float = 4.0,
 ) -> list[LawGridCase]:
     """Run the four cases, write one PNG each into ``out_dir``, return their summaries."""
+    _check_grid(half_width_m, n_per_side)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     law = law or PolarLaw()
-    # from behind the target with alpha* = 0 forced, runs need up to ~800 s (measured)
-    base = config or SimConfig(duration=900.0)
+    base = config or SimConfig(duration=DURATION_S)
     cases = []
     for phi0_deg in (0.0, 90.0):
         starts = grid_starts(half_width_m, n_per_side, np.radians(phi0_deg))

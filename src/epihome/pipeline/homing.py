@@ -24,6 +24,24 @@ off) two more things happen on a frame whose sampled ``E_cv`` is wrong or missin
   from the target, and ends 1 cm from it with the prior;
 - *coasting*: if no estimate is usable, the law runs on the filter's prediction for up to
   ``coast_s`` (status ``ok``, ``Command.coasting``), then the robot stops.
+
+Safety of the command (always on, published scheme included, except the speed limits):
+
+- *limits*: every command passes :class:`~epihome.control.limits.CommandLimiter` with
+  ``HomingConfig.limits`` (default :meth:`RobotLimits.p3dx`; ``None`` = the paper's unbounded
+  law, the default of :meth:`HomingConfig.published`); ``Command.limited`` says when;
+- *time*: ``t`` must be finite, increasing, and at most ``max_gap_s`` after the previous frame;
+  any other ``t`` is refused (zero, ``"bad input"``, the value named), and the next good frame
+  restarts the observer (a new segment: the scale is kept, nothing is integrated across the
+  gap) and the state filter (on the measurement, keeping its noise estimate);
+- *arrival is vouched by the image*: the terminal phase's "arrived" is reported only if the
+  current points, derotated by their heading, lie within ``arrive_match_px`` (median) of their
+  positions in the target image (:func:`~epihome.state.target_view.compare_with_target`); else
+  the robot stops with ``"arrival not confirmed"`` (a calibration or scale error can make the
+  state estimate converge away from the goal);
+- *already there*: if the first current view already matches the target view (no parallax
+  after derotation), :meth:`initialize` builds no virtual target (``E_ct`` has no baseline);
+  the controller aligns the heading in place and reports ``"arrived"``.
 """
 
 from __future__ import annotations
@@ -36,6 +54,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from epihome.control.law import Gains, PolarLaw, Saturation, choose_alpha_star
+from epihome.control.limits import CommandLimiter, RobotLimits
 from epihome.control.terminal import APPROACH, ARRIVED, TerminalPhase
 from epihome.errors import (
     DegenerateInputError,
@@ -52,6 +71,7 @@ from epihome.observer.scale import ScaleObserver, make_observer
 from epihome.state.essential import essential_ct, essential_cv
 from epihome.state.filter import StateFilter
 from epihome.state.reading import CvState, state_from_E_cv
+from epihome.state.target_view import TargetViewMatch, compare_with_target
 from epihome.state.virtual_target import VirtualTarget, build_virtual_target, transfer_at_state
 
 #: E_cv solver -> the solver used once for E_ct0 (planar motion has its own minimal solver).
@@ -62,6 +82,9 @@ TOO_FEW = "too few correspondences"
 ESTIMATE_FAILED = "estimate failed"
 BAD_INPUT = "bad input"
 NOT_INITIALIZED = "not initialized"
+CLOSED = "closed"
+UNCONFIRMED = "arrival not confirmed"
+NO_BASELINE = "no baseline"
 
 
 @dataclass(frozen=True)
@@ -106,12 +129,26 @@ class HomingConfig:
     # it if it explains them nearly as well: near-planar point sets have two E's that fit
     # them, and RANSAC picks either
     prior_hypothesis: bool = True
+    # Safety of the command (see the module docstring). ``limits``: speed and acceleration
+    # bounds of the robot (None: the unbounded law, as published)
+    limits: RobotLimits | None = field(default_factory=RobotLimits.p3dx)
+    # longest accepted interval between two frames' timestamps (s)
+    max_gap_s: float = 0.5
+    # arrival is reported only if the image agrees: median offset (px) of the current points
+    # from the target image after derotation; None = max(2, threshold_px)
+    arrive_match_px: float | None = None
+    # scale observers refuse and rate-limit implausible scale samples (the paper observer does
+    # not, as published)
+    robust_scale: bool = True
 
     @classmethod
     def published(cls, **kw: Any) -> HomingConfig:
-        """Exactly the published scheme: paper observer, no filter, no terminal phase."""
+        """Exactly the published scheme: paper observer, no filter, no terminal phase, the
+        unbounded law (``limits=None`` unless given)."""
         kw.setdefault("observer", "paper")
         kw.setdefault("y_ratio", 1.0)
+        kw.setdefault("limits", None)
+        kw.setdefault("robust_scale", False)
         return cls(
             state_filter=False, terminal_phase=False, coast_s=0.0, prior_hypothesis=False, **kw
         )
@@ -145,11 +182,28 @@ class HomingConfig:
             raise InvalidParameterError(
                 f"coast_s must be a duration >= 0 s (0: no coasting), got {self.coast_s!r}"
             )
-        for name in ("threshold_px", "focal_px", "L_rho"):
+        for name in ("threshold_px", "focal_px", "L_rho", "max_gap_s"):
             value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0):
+            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
                 raise InvalidParameterError(f"{name} must be positive, got {value!r}")
+        match = self.arrive_match_px
+        if match is not None and not (isinstance(match, int | float) and 0 < match < math.inf):
+            raise InvalidParameterError(
+                f"arrive_match_px must be a positive number of pixels or None, got {match!r}"
+            )
+        if self.limits is not None and not isinstance(self.limits, RobotLimits):
+            raise InvalidParameterError(
+                f"limits must be a RobotLimits or None, got {type(self.limits).__name__}; "
+                "e.g. RobotLimits.p3dx()"
+            )
         choose_alpha_star(0.0, self.alpha_star)
+
+    @property
+    def match_px(self) -> float:
+        """The arrival check's bound (px): ``arrive_match_px`` or ``max(2, threshold_px)``."""
+        if self.arrive_match_px is not None:
+            return float(self.arrive_match_px)
+        return max(2.0, float(self.threshold_px))
 
 
 @dataclass(frozen=True)
@@ -173,6 +227,10 @@ class Command:
     mode: str = APPROACH
     inlier_ids: NDArray | None = None  # ids of the correspondences E_cv's estimate kept
     coasting: bool = False  # no measurement: the state filter's prediction drove the law
+    limited: bool = False  # RobotLimits changed the law's command (``message`` says how)
+    scale_m: float = math.nan  # Y, the scale of rho_bar (m), as the observer estimates it
+    sigma_scale_m: float = math.nan  # its 1-sigma (m); NaN where the observer has none
+    view_offset_px: float = math.nan  # median offset from the target view (arrival check)
 
     @property
     def ok(self) -> bool:
@@ -200,13 +258,15 @@ class Replenishment:
 class Initialization:
     """Outcome of :meth:`VisualHomingController.initialize`."""
 
-    virtual: VirtualTarget
-    E_ct0: NDArray
+    virtual: VirtualTarget | None
+    E_ct0: NDArray | None
     n_matches: int
     n_inliers: int
     alpha_star: float
-    state0: CvState
+    state0: CvState | None
     y_ratio: float  # Y / rho0 used for the virtual view
+    # the first view already matched the target view: no virtual target was built
+    at_goal: TargetViewMatch | None = None
 
 
 #: ``Y = AUTO_Y_FACTOR x`` the median scene depth, clipped to ``AUTO_Y_RANGE`` (in units of
@@ -230,8 +290,57 @@ def scene_height_ratio(E_ct0: NDArray, x_c: NDArray, x_t: NDArray) -> float:
     return float(np.clip(AUTO_Y_FACTOR * depth, *AUTO_Y_RANGE))
 
 
+def _points(value: ArrayLike, name: str) -> NDArray:
+    """``(N, 3)`` finite homogeneous points, or InvalidParameterError naming the problem."""
+    if value is None:
+        raise InvalidParameterError(
+            f"{name} is None: pass an (N, 2) or (N, 3) array of normalized image points"
+        )
+    try:
+        return as_homogeneous(value, name)
+    except DegenerateInputError as exc:  # NaN/inf or points at infinity: bad input here
+        raise InvalidParameterError(str(exc)) from None
+    except (TypeError, ValueError) as exc:
+        raise InvalidParameterError(
+            f"{name} must be an (N, 2) or (N, 3) array of numbers: {exc}"
+        ) from None
+
+
+def _ids(value: ArrayLike, n: int, name: str = "ids") -> NDArray:
+    """A 1-D array of ``n`` distinct integer ids, or InvalidParameterError naming the problem."""
+    if value is None:
+        raise InvalidParameterError(f"{name} is None: pass one integer id per point")
+    ids = np.asarray(value)
+    if ids.ndim != 1 or len(ids) != n:
+        raise InvalidParameterError(
+            f"{name} must be one id per point: {n} points, {name} of shape {ids.shape}"
+        )
+    if ids.dtype.kind not in "iu":
+        if ids.dtype.kind == "f" and np.all(np.isfinite(ids)) and np.all(ids == np.round(ids)):
+            ids = ids.astype(np.int64)
+        elif n:
+            raise InvalidParameterError(
+                f"{name} must be integers (a track or scene point index), got dtype {ids.dtype}"
+            )
+        else:
+            ids = ids.astype(np.int64)
+    if n > 1:
+        srt = np.sort(ids)
+        dup = srt[1:][srt[1:] == srt[:-1]]
+        if dup.size:
+            raise InvalidParameterError(
+                f"{name} repeat: {np.unique(dup).size} id(s) occur more than once (first "
+                f"{int(dup[0])}); each id names one point, give each match once"
+            )
+    return ids
+
+
 class VisualHomingController:
-    """Drives the robot to the pose of the target image (see the module docstring)."""
+    """Drives the robot to the pose of the target image (see the module docstring).
+
+    A context manager: :meth:`close` (or the end of the ``with`` block) makes every later
+    :meth:`step` return status ``"closed"`` with zero velocity.
+    """
 
     def __init__(self, config: HomingConfig | None = None) -> None:
         self.config = config or HomingConfig()
@@ -244,7 +353,9 @@ class VisualHomingController:
         self.ct_estimator = make_estimator(_E_CT_SOLVER[cfg.solver], **kw)
         self.law = PolarLaw(cfg.gains, cfg.saturation)
         if isinstance(cfg.observer, str):
-            kwargs = {"L_rho": cfg.L_rho} if cfg.observer == "paper" else {}
+            kwargs: dict[str, Any] = {}
+            if cfg.observer == "paper":
+                kwargs = {"L_rho": cfg.L_rho, "robust": cfg.robust_scale}
             self.observer: ScaleObserver = make_observer(cfg.observer, **kwargs)
         else:
             self.observer = cfg.observer
@@ -253,30 +364,77 @@ class VisualHomingController:
         self.last_filtered = None
         radius = {} if floor is None else {"min_radius_m": floor}
         self.terminal = TerminalPhase(**radius) if cfg.terminal_phase else None
+        self.limiter = CommandLimiter(cfg.limits) if cfg.limits is not None else None
         self.init: Initialization | None = None
         self._virtual_ids: NDArray | None = None
         self._virtual_pts: NDArray | None = None
+        self._target_ids = np.empty(0, dtype=np.int64)  # sorted; every id seen in the target
+        self._target_pts = np.empty((0, 3))
         self._prev: CvState | None = None
         self._last_t: float | None = None  # of the last state measurement
-        self._last_cmd = (0.0, 0.0)
+        self._last_cmd = (0.0, 0.0)  # the command sent (after the limits)
         self._coast = _Coast()
         self._y_scale = 1.0  # Y (m): rho_hat / rho_bar, the observer's scale
+        self._clock: float | None = None  # timestamp of the last admitted frame
+        self._refused_t: float | None = None  # of the last refused frame, if the last was
+        self._restart = False  # the next good frame restarts the observer and the filter
+        self._first_frame = False
+        self._closed = False
+        self._at_goal = False
         self.n_prior_chosen = 0  # frames whose E_cv came from the prediction, not sampling
+
+    # ------------------------------------------------------------------ lifecycle
+    def close(self) -> None:
+        """Stop for good: every later :meth:`step` is zero with status ``"closed"``."""
+        self._closed = True
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    def __enter__(self) -> VisualHomingController:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    @property
+    def at_goal(self) -> bool:
+        """The first view matched the target view: no virtual target, align in place."""
+        return self._at_goal
 
     # ------------------------------------------------------------------ initialization
     def initialize(
         self, x_c: ArrayLike, x_t: ArrayLike, ids: ArrayLike, t: float = 0.0
     ) -> Initialization:
         """Build the virtual target from the first current/target matches (row i of ``x_c``
-        matches row i of ``x_t``; ``ids`` names them). Raises on failure: without a virtual
-        target there is nothing to servo to, and the robot has not moved yet."""
-        x_c = np.asarray(x_c, dtype=float)
-        x_t = np.asarray(x_t, dtype=float)
-        ids = np.asarray(ids)
-        if not (len(x_c) == len(x_t) == len(ids)):
+        matches row i of ``x_t``; ``ids`` names them: distinct integers). Raises on failure
+        (:class:`InvalidParameterError` for malformed input): without a virtual target there
+        is nothing to servo to, and the robot has not moved yet.
+
+        If the two views already match (no parallax after derotation, within
+        ``arrive_match_px``), no virtual target is built (``Initialization.at_goal``): there is
+        no baseline for ``E_ct0``, and the robot is at the target position."""
+        if self._closed:
+            raise InvalidParameterError("the controller is closed: build a new one")
+        x_c = _points(x_c, "x_c")
+        x_t = _points(x_t, "x_t")
+        if len(x_c) != len(x_t):
             raise InvalidParameterError(
-                f"x_c, x_t and ids must have one length, got {len(x_c)}, {len(x_t)}, {len(ids)}"
+                f"x_c and x_t must have one row per match, got {len(x_c)} and {len(x_t)} rows"
             )
+        ids = _ids(ids, len(x_c))
+        t = float(t)
+        if not math.isfinite(t):
+            raise InvalidParameterError(f"t = {t!r}: the start time must be finite (s)")
+        if len(x_c) == 0:
+            raise TooFewPointsError("no matches between the current and the target view")
+        self._reset_run(t)
+        order = np.argsort(ids)
+        self._target_ids, self._target_pts = ids[order], x_t[order]
+        match = compare_with_target(x_c, x_t)
+        if match.offset * self.config.focal_px <= self.config.match_px:
+            return self._init_at_goal(match, ids, t)
         est = self.ct_estimator(x_c, x_t)
         inl = est.inliers
         y_ratio = self.config.y_ratio
@@ -297,16 +455,38 @@ class VisualHomingController:
         self._prev = state0
         rho_hat0 = self.observer.reset(state0)
         self._y_scale = rho_hat0 / state0.rho_bar if rho_hat0 > 0 and state0.rho_bar > 0 else 1.0
-        self.last_filtered = None
         if self.filter is not None:
             self.filter.reset(state0.rho_bar, state0.phi, state0.psi)
-        if self.terminal is not None:
-            self.terminal.reset()
-        self._last_t = float(t)
-        self._last_cmd = (0.0, 0.0)
-        self._coast = _Coast(t_pred=float(t))
         self.init = Initialization(
             vt, est.E, len(ids), est.n_inliers, alpha_star, state0, float(y_ratio)
+        )
+        return self.init
+
+    def _reset_run(self, t: float) -> None:
+        self.init = None
+        self._at_goal = False
+        self._virtual_ids = np.empty(0, dtype=np.int64)
+        self._virtual_pts = np.empty((0, 3))
+        self._prev = None
+        self.last_filtered = None
+        if self.terminal is not None:
+            self.terminal.reset()
+        if self.limiter is not None:
+            self.limiter.reset(t)
+        self._last_t = self._clock = t
+        self._refused_t = None
+        self._first_frame = True
+        self._restart = False
+        self._last_cmd = (0.0, 0.0)
+        self._coast = _Coast(t_pred=t)
+
+    def _init_at_goal(self, match: TargetViewMatch, ids: NDArray, t: float) -> Initialization:
+        self._at_goal = True
+        self._alpha_star = 0.0
+        if self.terminal is not None:
+            self.terminal.start_aligned()
+        self.init = Initialization(
+            None, None, len(ids), len(ids), 0.0, None, math.nan, at_goal=match
         )
         return self.init
 
@@ -316,9 +496,15 @@ class VisualHomingController:
 
     @property
     def virtual_ids(self) -> NDArray:
+        """Sorted ids that have a virtual point."""
         if self._virtual_ids is None:
             raise InvalidParameterError("call initialize() first")
         return self._virtual_ids
+
+    @property
+    def target_ids(self) -> NDArray:
+        """Sorted ids whose target-view position is known (the arrival check uses them)."""
+        return self._target_ids
 
     # ------------------------------------------------------------------ replenishment
     def add_points(
@@ -334,16 +520,17 @@ class VisualHomingController:
         """
         if self.init is None or self._prev is None:
             raise InvalidParameterError("call initialize() before add_points()")
-        xc = as_homogeneous(x_c, "x_c")
-        xt = as_homogeneous(x_t, "x_t")
-        ids = np.asarray(ids)
-        if not (len(xc) == len(xt) == len(ids)):
+        xc = _points(x_c, "x_c")
+        xt = _points(x_t, "x_t")
+        if len(xc) != len(xt):
             raise InvalidParameterError(
-                f"x_c, x_t and ids must have one length, got {len(xc)}, {len(xt)}, {len(ids)}"
+                f"x_c and x_t must have one row per match, got {len(xc)} and {len(xt)} rows"
             )
+        ids = _ids(ids, len(xc))
         assert self._virtual_ids is not None and self._virtual_pts is not None
         fresh = ~np.isin(ids, self._virtual_ids)
         xc, xt, ids = xc[fresh], xt[fresh], ids[fresh]
+        self._add_target(ids, xt)
         f = self.last_filtered
         rho_bar, alpha, phi = (
             (f.rho_bar, f.alpha, f.phi) if f is not None
@@ -368,6 +555,13 @@ class VisualHomingController:
             added_ids=new_ids,
         )
 
+    def _add_target(self, ids: NDArray, x_t: NDArray) -> None:
+        new = ~np.isin(ids, self._target_ids)
+        all_ids = np.concatenate([self._target_ids, ids[new]])
+        order = np.argsort(all_ids, kind="stable")
+        self._target_ids = all_ids[order]
+        self._target_pts = np.concatenate([self._target_pts, x_t[new]])[order]
+
     # ------------------------------------------------------------------ the control step
     def correspondences(self, x_c: NDArray, ids: ArrayLike) -> tuple[NDArray, NDArray]:
         """Current points and their virtual partners, by id (vectorized lookup)."""
@@ -377,47 +571,125 @@ class VisualHomingController:
     def matched(self, x_c: NDArray, ids: NDArray) -> tuple[NDArray, NDArray, NDArray]:
         """``(x_c, x_v, ids)`` of the given points that have a virtual partner."""
         assert self._virtual_ids is not None and self._virtual_pts is not None
-        pos = np.searchsorted(self._virtual_ids, ids)
-        pos = np.clip(pos, 0, len(self._virtual_ids) - 1)
-        found = self._virtual_ids[pos] == ids
+        found, pos = _lookup(self._virtual_ids, ids)
         return x_c[found], self._virtual_pts[pos[found]], ids[found]
+
+    def view_match(self, x_c: NDArray, ids: NDArray) -> TargetViewMatch | None:
+        """The current points against their target-view positions (None if none is known)."""
+        found, pos = _lookup(self._target_ids, ids)
+        if not np.any(found):
+            return None
+        return compare_with_target(x_c[found], self._target_pts[pos[found]])
 
     def step(self, x_c: ArrayLike, ids: ArrayLike, t: float) -> Command:
         """One control period: current points (normalized, with ids) at time ``t`` (s) ->
-        command. Never raises; ``status != "ok"`` means stop (the command is zero)."""
+        command. Never raises; ``status`` not ``"ok"``/``"arrived"`` means stop (the command is
+        zero) and ``message`` says why."""
+        refused = self.admit(t)
+        if refused is not None:
+            return refused
+        return self.control(x_c, ids, float(t))
+
+    def admit(self, t: float) -> Command | None:
+        """Check a frame's timestamp (s): None if it is accepted, else the stop command.
+
+        Accepted: finite, and ``0 < t - t_prev <= max_gap_s`` for ``t_prev`` the previous
+        accepted frame's time or, right after a refusal, the refused frame's (so a clock that
+        jumped for good is followed from its second frame on). After a refusal the next
+        accepted frame restarts the observer and the filter."""
+        if self._closed:
+            return self._stop(CLOSED, "the controller is closed: build a new one")
+        try:
+            t = float(t)
+        except (TypeError, ValueError):
+            return self._refuse(None, f"t = {t!r} is not a time: pass the frame's time in s")
+        if not math.isfinite(t):
+            return self._refuse(None, f"t = {t!r} s is not finite: the clock is broken")
+        gap = self.config.max_gap_s
+        refs = [r for r in (self._clock, self._refused_t) if r is not None]
+        # the first frame may carry the time of initialize() (its image may be the first image)
+        if (
+            not refs
+            or any(0.0 < t - r <= gap for r in refs)
+            or (self._first_frame and 0.0 <= t - refs[0] <= gap)
+        ):
+            self._clock, self._refused_t, self._first_frame = t, None, False
+            return None
+        last = self._clock if self._clock is not None else t
+        if t <= last:
+            why = (
+                f"t = {t:.6g} s is not after the previous frame's {last:.6g} s: timestamps "
+                "must increase (a clock reset or frames out of order?)"
+            )
+        else:
+            why = (
+                f"t = {t:.6g} s jumped {t - last:.6g} s past the previous frame "
+                f"(max_gap_s = {gap:g} s): frames were lost or the clock jumped"
+            )
+        return self._refuse(t, why + "; the robot is stopped, the estimators restart on the "
+                            "next frame")  # fmt: skip
+
+    def _refuse(self, t: float | None, why: str) -> Command:
+        self._refused_t = t
+        self._restart = True
+        return self._stop(BAD_INPUT, why)
+
+    def control(self, x_c: ArrayLike, ids: ArrayLike, t: float) -> Command:
+        """:meth:`step` after :meth:`admit` accepted ``t``. Never raises."""
         try:
             return self._step(x_c, ids, t)
+        except InvalidParameterError as exc:
+            return self._stop(BAD_INPUT, str(exc), t=t)
         except EpihomeError as exc:
             status = TOO_FEW if isinstance(exc, TooFewPointsError) else ESTIMATE_FAILED
-            return self._stop(status, f"{type(exc).__name__}: {exc}")
+            return self._stop(status, f"{type(exc).__name__}: {exc}", t=t)
         except Exception as exc:  # noqa: BLE001 (the robot must get a stop, not a traceback)
-            return self._stop(ESTIMATE_FAILED, f"unexpected {type(exc).__name__}: {exc}")
+            return self._stop(ESTIMATE_FAILED, f"unexpected {type(exc).__name__}: {exc}", t=t)
 
-    def note_stop(self) -> None:
+    def note_stop(self, t: float | None = None) -> None:
         """The robot was stopped upstream (e.g. a bad image): predict with zero velocity."""
         self._last_cmd = (0.0, 0.0)
+        if self.limiter is not None:
+            self.limiter.stop(t)
 
-    def _stop(self, status: str, message: str, **kw: Any) -> Command:
-        self._last_cmd = (0.0, 0.0)
+    def _stop(self, status: str, message: str, t: float | None = None, **kw: Any) -> Command:
+        self.note_stop(t)
         return Command(0.0, 0.0, status, message, **kw)
+
+    def _send(self, v: float, omega: float, t: float, message: str = "", **kw: Any) -> Command:
+        """The law's command through the limits: what the robot is sent (and remembered)."""
+        limited = False
+        if self.limiter is not None:
+            lim = self.limiter.limit(v, omega, t)
+            v, omega, limited = lim.v, lim.omega, lim.limited
+            if limited:
+                note = f"limited ({lim.reason})"
+                message = f"{message}; {note}" if message else note
+        elif not (math.isfinite(v) and math.isfinite(omega)):
+            return self._stop(ESTIMATE_FAILED, f"non-finite command ({v!r}, {omega!r})", t=t)
+        self._last_cmd = (v, omega)
+        scale_kw = {"scale_m": self._y_scale, "sigma_scale_m": self._scale_sigma()}
+        return Command(v, omega, message=message, limited=limited, **scale_kw, **kw)
+
+    def _scale_sigma(self) -> float:
+        sigma = getattr(self.observer, "scale_sigma", math.nan)
+        return float(sigma) if sigma is not None else math.nan
 
     def _step(self, x_c: ArrayLike, ids: ArrayLike, t: float) -> Command:
         if self.init is None:
-            return self._stop(NOT_INITIALIZED, "call initialize() with the first images")
-        x_c = np.asarray(x_c, dtype=float)
-        if x_c.ndim != 2 or x_c.shape[1] not in (2, 3) or not np.all(np.isfinite(x_c)):
-            return self._stop(BAD_INPUT, f"x_c must be finite (N, 2|3) points, got {x_c.shape}")
-        if x_c.shape[1] == 2:
-            x_c = np.column_stack([x_c, np.ones(len(x_c))])
-        ids = np.asarray(ids)
+            return self._stop(NOT_INITIALIZED, "call initialize() with the first images", t=t)
+        x_c = _points(x_c, "x_c")
+        ids = _ids(ids, len(x_c))
+        if self._at_goal:
+            return self._goal_step(x_c, ids, t)
         xc, xv, used = self.matched(x_c, ids)
         need = self.estimator.min_points
         if len(xc) < need:
             return self._stop(
                 TOO_FEW, f"{len(xc)} current/virtual correspondences, the solver needs {need}",
-                n_correspondences=len(xc),
+                t=t, n_correspondences=len(xc),
             )  # fmt: skip
-        t = float(t)
+        restart, self._restart = self._restart, False
         est: EssentialEstimate | None = None
         state: CvState | None = None
         failure: EpihomeError | None = None
@@ -426,11 +698,12 @@ class VisualHomingController:
             state = self._read(est, xc, xv)
         except (NoConsensusError, DegenerateInputError, StateEstimationError) as exc:
             failure = exc
-        if self.filter is not None and self.config.prior_hypothesis:
+        if self.filter is not None and self.config.prior_hypothesis and not restart:
             est, state = self._against_prediction(xc, xv, est, state, t)
         if est is None or state is None:
             assert failure is not None
-            if not self._can_coast(t):
+            self._restart = restart  # still to do on the next measurement
+            if restart or not self._can_coast(t):
                 raise failure
             return self._coast_step(t, f"{type(failure).__name__}: {failure}", len(xc))
         inl = est.inliers
@@ -443,33 +716,95 @@ class VisualHomingController:
             gap = t - c.t_pred
             v_prev = (c.v_dt + self._last_cmd[0] * gap) / dt
             w_prev = (c.w_dt + self._last_cmd[1] * gap) / dt
-        if dt > 0:
+        if restart:  # after a refused timestamp: nothing is integrated across the gap
+            rho_hat = self.observer.break_segment(state)
+        elif dt > 0:
             rho_hat = self.observer.update(state, v_prev, w_prev, dt)
         else:
             rho_hat = self.observer.reset(state)
         rho_bar, alpha, phi, psi = state.rho_bar, state.alpha, state.phi, state.psi
+        y_scale = rho_hat / rho_bar if rho_bar > 0 and rho_hat > 0 else self._y_scale
         sigma_pos = sigma_phi = math.nan
         if self.filter is not None:
             # the observer's scale turns the filtered rho/Y into metres
-            y_scale = rho_hat / rho_bar if rho_bar > 0 and rho_hat > 0 else 1.0
             w = 1.0 / y_scale
-            if t > c.t_pred:
-                self.filter.predict(*self._last_cmd, t - c.t_pred, w)
-            f = self.filter.update(rho_bar, phi, psi, w)
+            if restart:
+                self.filter.restart(rho_bar, phi, psi)
+                f = self.filter.output(w)
+            else:
+                if t > c.t_pred:
+                    self.filter.predict(*self._last_cmd, t - c.t_pred, w)
+                f = self.filter.update(rho_bar, phi, psi, w)
             rho_bar, alpha, phi, psi = f.rho_bar, f.alpha, f.phi, f.psi
             rho_hat, sigma_pos, sigma_phi = rho_bar * y_scale, f.sigma_pos_m, f.sigma_phi
             self.last_filtered = f
-            self._y_scale = y_scale
+        self._y_scale = y_scale
+        if restart and self.terminal is not None:
+            self.terminal.reset()
         v, omega, mode, status = self._command(rho_hat, alpha, phi)
+        message, offset = "", math.nan
+        if status == ARRIVED:
+            status, message, offset = self._confirm_arrival(x_c, ids)
+            if status != ARRIVED:
+                return self._stop(
+                    status, message, t=t, rho_bar=float(rho_bar), alpha=float(alpha),
+                    phi=float(phi), psi=float(psi), rho_hat=float(rho_hat),
+                    n_correspondences=len(xc), n_inliers=est.n_inliers, E_cv=state.E,
+                    mode=mode, view_offset_px=offset,
+                )  # fmt: skip
         self._prev = state
         self._last_t = t
-        self._last_cmd = (v, omega)
         self._coast = _Coast(t_pred=t)
-        return Command(
-            v, omega, status, "", float(rho_bar), float(alpha), float(phi), float(psi),
-            float(rho_hat), len(xc), est.n_inliers, state.E, sigma_pos, sigma_phi, mode,
-            used[inl],
+        return self._send(
+            v, omega, t, message, status=status, rho_bar=float(rho_bar), alpha=float(alpha),
+            phi=float(phi), psi=float(psi), rho_hat=float(rho_hat), n_correspondences=len(xc),
+            n_inliers=est.n_inliers, E_cv=state.E, sigma_pos_m=sigma_pos,
+            sigma_phi=sigma_phi, mode=mode, inlier_ids=used[inl], view_offset_px=offset,
         )  # fmt: skip
+
+    def _confirm_arrival(self, x_c: NDArray, ids: NDArray) -> tuple[str, str, float]:
+        """``(status, message, offset px)``: "arrived" only if the image agrees."""
+        match = self.view_match(x_c, ids)
+        bound = self.config.match_px
+        if match is None:
+            return UNCONFIRMED, "no point with a known target-view position to check", math.nan
+        offset = match.offset * self.config.focal_px
+        heading_ok = abs(match.phi) <= ARRIVE_CHECK_HEADING_RAD
+        if offset <= bound and heading_ok:
+            return ARRIVED, f"the view matches the target view ({offset:.2f} px)", offset
+        return UNCONFIRMED, (
+            f"the state estimate is at the goal but the image is not: the current points lie "
+            f"{offset:.1f} px (median of {match.n_points}) from the target image after "
+            f"derotation, heading {math.degrees(match.phi):+.2f} deg (bounds {bound:g} px, "
+            f"{math.degrees(ARRIVE_CHECK_HEADING_RAD):g} deg); a calibration (K) or scale "
+            "error? the robot is stopped"
+        ), offset  # fmt: skip
+
+    def _goal_step(self, x_c: NDArray, ids: NDArray, t: float) -> Command:
+        """Started at the target position: align the heading read from the image directly."""
+        match = self.view_match(x_c, ids)
+        if match is None:
+            return self._stop(TOO_FEW, "no point with a known target-view position", t=t)
+        offset = match.offset * self.config.focal_px
+        kw = {"phi": match.phi, "rho_bar": 0.0, "rho_hat": 0.0, "view_offset_px": offset,
+              "n_correspondences": match.n_points}  # fmt: skip
+        if offset > self.config.match_px:
+            return self._stop(
+                NOT_INITIALIZED, f"the view no longer matches the target view ({offset:.1f} "
+                f"px > {self.config.match_px:g} px): initialize() again to drive back", t=t,
+                **kw,
+            )  # fmt: skip
+        why = f"no baseline: the current view is the target view ({offset:.2f} px after derotation)"
+        if self.terminal is None:  # the published scheme cannot turn in place
+            if abs(match.phi) <= ARRIVE_CHECK_HEADING_RAD:
+                return self._stop(ARRIVED, why, t=t, mode=ARRIVED, **kw)
+            return self._stop(
+                NO_BASELINE, f"{why}, turned by {math.degrees(match.phi):+.2f} deg: turn the "
+                "robot, or start from a pose with parallax", t=t, **kw,
+            )  # fmt: skip
+        v, omega, mode = self.terminal(0.0, 0.0, match.phi, 0.0, 0.0)
+        status = ARRIVED if mode == ARRIVED else OK
+        return self._send(v, omega, t, why, status=status, mode=mode, **kw)
 
     def _read(self, est: EssentialEstimate, xc: NDArray, xv: NDArray) -> CvState:
         inl = est.inliers
@@ -514,7 +849,7 @@ class VisualHomingController:
         return alt, alt_state
 
     def _command(self, rho_hat: float, alpha: float, phi: float) -> tuple[float, float, str, str]:
-        """The law, then the terminal phase: ``(v, omega, mode, status)``."""
+        """The law, then the terminal phase: ``(v, omega, mode, status)`` (before limits)."""
         v, omega = self.law(rho_hat, alpha, phi, self._alpha_star)
         v, omega = float(v), float(omega)
         mode, status = APPROACH, OK
@@ -551,13 +886,26 @@ class VisualHomingController:
         self.last_filtered = f
         rho_hat = f.rho_bar * y_scale
         v, omega, mode, _ = self._command(rho_hat, f.alpha, f.phi)
-        status = OK  # arrival is declared on a measurement, not on a prediction
-        self._last_cmd = (v, omega)
-        return Command(
-            v, omega, status, f"coasting on the filter's prediction: {why}", f.rho_bar,
-            f.alpha, f.phi, f.psi, rho_hat, n_corr, 0, None, f.sigma_pos_m, f.sigma_phi, mode,
-            coasting=True,
+        # arrival is declared on a measurement, not on a prediction
+        return self._send(
+            v, omega, t, f"coasting on the filter's prediction: {why}", status=OK,
+            rho_bar=f.rho_bar, alpha=f.alpha, phi=f.phi, psi=f.psi, rho_hat=rho_hat,
+            n_correspondences=n_corr, sigma_pos_m=f.sigma_pos_m, sigma_phi=f.sigma_phi,
+            mode=mode, coasting=True,
         )  # fmt: skip
+
+
+#: The arrival check's bound on the heading read from the image (rad): the terminal phase
+#: already aligns ``phi`` to 0.05 deg; the image must agree within this.
+ARRIVE_CHECK_HEADING_RAD = math.radians(1.0)
+
+
+def _lookup(sorted_ids: NDArray, ids: NDArray) -> tuple[NDArray, NDArray]:
+    """``(found, pos)``: which ``ids`` are in ``sorted_ids`` and where (vectorized)."""
+    if len(sorted_ids) == 0:
+        return np.zeros(len(ids), dtype=bool), np.zeros(len(ids), dtype=np.intp)
+    pos = np.clip(np.searchsorted(sorted_ids, ids), 0, len(sorted_ids) - 1)
+    return sorted_ids[pos] == ids, pos
 
 
 @dataclass

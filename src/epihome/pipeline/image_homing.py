@@ -274,11 +274,17 @@ class ImageHomingController:
         return self._target
 
     def close(self) -> None:
-        """Stop the replenishment thread (a running detection is let finish, not used)."""
+        """Stop the replenishment thread (a running detection is let finish, not used); every
+        later :meth:`step` returns status ``"closed"`` and starts nothing."""
+        self.core.close()
         self._pending = None
         if self._executor is not None:
             self._executor.shutdown(wait=True)
             self._executor = None
+
+    @property
+    def closed(self) -> bool:
+        return self.core.closed
 
     def __enter__(self) -> ImageHomingController:
         return self
@@ -323,6 +329,8 @@ class ImageHomingController:
     ) -> ImageInitialization:
         """Match the target image with the first current image and build the virtual target.
         Raises on failure (the robot has not moved; there is nothing to servo to)."""
+        if self.closed:
+            raise InvalidParameterError("the controller is closed: build a new one")
         g_t = self._gray(target_image)
         g_c = self._gray(current_image)
         c = self.image_config
@@ -346,7 +354,9 @@ class ImageHomingController:
                 f"the {len(i_c)} matches between the target and the current image agree on no "
                 f"relative pose ({exc}): is the target in view?"
             ) from exc
-        has_virtual = np.isin(i_t, self.core.virtual_ids)
+        # the tracks: matches with a virtual point (at the goal: with a target position)
+        core = self.core
+        has_virtual = np.isin(i_t, core.target_ids if core.at_goal else core.virtual_ids)
         uv, ids = f_c.uv[i_c][has_virtual], i_t[has_virtual]
         keep = spread_subset(uv, c.max_tracks, (int(cam.width), int(cam.height)), c.grid)
         self._target = f_t
@@ -368,8 +378,11 @@ class ImageHomingController:
         """One frame at time ``t`` (s) -> command. Never raises; ``status`` says why a
         command is zero."""
         tic = time.perf_counter()
+        refused = self.core.admit(t)  # closed, or a timestamp that is not usable
+        if refused is not None:
+            return self._stopped(refused, tic)
         try:
-            return self._step(image, t, tic)
+            return self._step(image, float(t), tic)
         except InvalidParameterError as exc:
             return self._stop(BAD_INPUT, str(exc), tic)
         except EpihomeError as exc:
@@ -378,14 +391,18 @@ class ImageHomingController:
         except Exception as exc:  # noqa: BLE001 (the robot must get a stop, not a traceback)
             return self._stop(ESTIMATE_FAILED, f"unexpected {type(exc).__name__}: {exc}", tic)
 
-    def _stop(self, status: str, message: str, tic: float) -> Command:
-        self.core.note_stop()
+    def _stop(self, status: str, message: str, tic: float, t: float | None = None) -> Command:
+        self.core.note_stop(t)
+        cmd = Command(0.0, 0.0, status, message, n_correspondences=len(self._ids))
+        return self._stopped(cmd, tic)
+
+    def _stopped(self, cmd: Command, tic: float) -> Command:
         ms = 1e3 * (time.perf_counter() - tic)
         self.last_frame = FrameInfo(
             self._uv.copy(), self._ids.copy(), np.zeros(len(self._ids), dtype=bool),
             np.empty((0, 2)), total_ms=ms,
         )  # fmt: skip
-        return Command(0.0, 0.0, status, message, n_correspondences=len(self._ids))
+        return cmd
 
     def _step(self, image: ArrayLike, t: float, tic: float) -> Command:
         if self.init is None:
@@ -419,7 +436,7 @@ class ImageHomingController:
                 TOO_FEW, f"{len(self._ids)} tracked points with a virtual partner, fewer than "
                 f"min_tracks = {self.image_config.min_tracks}", tic,
             )  # fmt: skip
-        cmd = self.core.step(self.camera.normalize(self._uv), self._ids, t)
+        cmd = self.core.control(self.camera.normalize(self._uv), self._ids, t)
         t_ctrl = time.perf_counter()
         inlier = np.zeros(len(self._ids), dtype=bool)
         if cmd.inlier_ids is not None:
@@ -475,6 +492,8 @@ class ImageHomingController:
         return f_c.uv[i_c], i_t
 
     def _start(self, gray: NDArray[np.uint8]) -> None:
+        if self.closed:
+            return
         if self._executor is None:
             self._executor = ThreadPoolExecutor(1, thread_name_prefix="epihome-replenish")
         fut = self._executor.submit(self._detect_and_match, gray, self._uv.copy())

@@ -30,7 +30,8 @@ from epihome.errors import InvalidParameterError
 from epihome.pipeline.homing import HomingConfig
 from epihome.pipeline.image_homing import FrameInfo, ImageConfig, ImageHomingController
 from epihome.robot.kinematics import UnicycleBatch
-from epihome.sim.recording import StepRecorder
+from epihome.sim.faults import Faults
+from epihome.sim.recording import Patience, StepRecorder
 from epihome.sim.truth import SimConfig, Trajectory
 from epihome.world.room import RoomWorld
 
@@ -92,11 +93,15 @@ def simulate_images(
     sim: SimConfig | None = None,
     controller: ImageHomingController | None = None,
     frame_sink: FrameSink | None = None,
+    faults: Faults | None = None,
+    patience_s: float = 0.0,
 ) -> ImageRun:
     """One image-based run from ``start = (x m, z m, phi rad)`` in ``world``.
 
     ``controller`` may be given pre-built (e.g. with a wrong camera model, or a custom
-    observer); by default it uses the world's true camera.
+    observer); by default it uses the world's true camera. ``faults`` are applied between the
+    camera and the controller (:mod:`epihome.sim.faults`); a stop status ends the run once it
+    has lasted more than ``patience_s`` (0: at once).
     """
     sim = sim or SimConfig()
     start = np.asarray(start, dtype=float)
@@ -110,7 +115,7 @@ def simulate_images(
     own = controller is None
     ctl = controller or ImageHomingController(world.camera, homing, image)
     try:
-        return _run(start, world, sim, ctl, frame_sink)
+        return _run(start, world, sim, ctl, frame_sink, faults, Patience(patience_s))
     finally:
         if own:
             ctl.close()
@@ -122,6 +127,8 @@ def _run(
     sim: SimConfig,
     ctl: ImageHomingController,
     frame_sink: FrameSink | None,
+    faults: Faults | None = None,
+    patience: Patience | None = None,
 ) -> ImageRun:
     target = world.render(TARGET_POSE)
     first = world.render(start)
@@ -133,6 +140,10 @@ def _run(
     tol_rho, tol_phi = sim.position_tol_m, math.radians(sim.heading_tol_deg)
     stop_reason, converged, converge_time = "time limit", False, None
     rgb = first
+    patience = patience or Patience()
+    fault_rng = faults.rng() if faults is not None else None
+    cmd = None
+    v = w = 0.0
     for k in range(sim.n_steps + 1):
         t = k * sim.dt
         x, z, phi = float(robot.x[0]), float(robot.z[0]), float(robot.phi[0])
@@ -143,11 +154,22 @@ def _run(
             if not world.room.contains(x, z, margin_m=0.0):
                 stop_reason = f"left the room at ({x:.2f}, {z:.2f}) m"
                 break
+            if cmd is not None and faults is not None and not faults.delivered(k):
+                # a lost frame: the robot goes on with the command it has
+                held = ctl.last_frame.n_tracked if ctl.last_frame is not None else 0
+                rec.record(pose, v, w, cmd, n_tracked=held, n_added=0, frame_ms=0.0,
+                           render_ms=0.0)  # fmt: skip
+                robot.step(np.array([v]), np.array([w]), sim.dt)
+                continue
             tic = time.perf_counter()
             rgb = world.render(pose)
             r_ms = 1e3 * (time.perf_counter() - tic)
+        stamp = t
+        if faults is not None:
+            rgb = faults.image(t, rgb)
+            stamp = faults.stamp(t, sim.dt, fault_rng)  # type: ignore[arg-type]
         # t = 0: the first image (which initialized the tracks) gives the first command
-        cmd = ctl.step(rgb, t)
+        cmd = ctl.step(rgb, stamp)
         info = ctl.last_frame
         assert info is not None
         v, w = (0.0, 0.0) if done else (cmd.v, cmd.omega)
@@ -170,7 +192,7 @@ def _run(
         if cmd.status == ARRIVED:
             stop_reason = "arrived"
             break
-        if not cmd.ok:
+        if patience.expired(cmd, t):
             stop_reason = f"{cmd.status}: {cmd.message}"
             break
         if k == sim.n_steps:

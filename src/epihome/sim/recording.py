@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import NDArray
 
 from epihome.control.terminal import ALIGN, APPROACH, ARRIVED
+from epihome.errors import InvalidParameterError
 from epihome.pipeline.homing import Command
 from epihome.robot.kinematics import cartesian_to_polar, wrap_angle
 from epihome.sim.truth import Trajectory
@@ -64,4 +67,23 @@ class StepRecorder:
         )
 
 
-__all__ = ["COMMAND_COLUMNS", "StepRecorder"]
+class Patience:
+    """When a closed loop gives up on a stopped controller: once a stop status (not ok) has
+    lasted more than ``seconds`` (0: at the first one). A good command in between resets it."""
+
+    def __init__(self, seconds: float = 0.0) -> None:
+        if not (math.isfinite(seconds) and seconds >= 0):
+            raise InvalidParameterError(f"patience_s must be >= 0 s, got {seconds!r}")
+        self.seconds = float(seconds)
+        self._since: float | None = None
+
+    def expired(self, cmd: Command, t: float) -> bool:
+        if cmd.ok:
+            self._since = None
+            return False
+        if self._since is None:
+            self._since = t
+        return t - self._since >= self.seconds
+
+
+__all__ = ["COMMAND_COLUMNS", "Patience", "StepRecorder"]

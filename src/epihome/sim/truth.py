@@ -41,11 +41,19 @@ class SimConfig:
     def __post_init__(self) -> None:
         for name in ("dt", "duration", "position_tol_m", "heading_tol_deg"):
             value = getattr(self, name)
-            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
-                raise InvalidParameterError(f"SimConfig.{name} must be positive, got {value!r}")
+            if isinstance(value, bool) or not (
+                isinstance(value, int | float) and math.isfinite(value) and value > 0
+            ):
+                raise InvalidParameterError(
+                    f"SimConfig.{name} must be a positive finite number, got {value!r}"
+                )
         if self.dt > self.duration:
             raise InvalidParameterError(
                 f"dt ({self.dt} s) is longer than the duration ({self.duration} s)"
+            )
+        if not math.isfinite(self.duration / self.dt):
+            raise InvalidParameterError(
+                f"duration / dt ({self.duration} s / {self.dt} s) is not a finite number of steps"
             )
         choose_alpha_star(0.0, self.alpha_star)  # validates the choice
 

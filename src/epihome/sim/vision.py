@@ -25,7 +25,8 @@ from epihome.estimation import make_estimator
 from epihome.perception.camera import PinholeCamera
 from epihome.pipeline.homing import HomingConfig, VisualHomingController
 from epihome.robot.kinematics import UnicycleBatch, cartesian_to_polar
-from epihome.sim.recording import StepRecorder
+from epihome.sim.faults import Faults
+from epihome.sim.recording import Patience, StepRecorder
 from epihome.sim.truth import SimConfig, Trajectory
 from epihome.state.essential import essential_ct, essential_cv
 
@@ -106,11 +107,16 @@ def simulate_vision(
     sim: SimConfig | None = None,
     controller: VisualHomingController | None = None,
     drop_points_at_s: float | None = None,
+    faults: Faults | None = None,
+    patience_s: float = 0.0,
 ) -> VisionRun:
     """One run from ``start = (x m, z m, phi rad)`` in the scene ``points`` (N, 3) metres.
 
     ``controller`` may be given pre-built (e.g. with a custom observer); ``drop_points_at_s``
-    makes every point vanish from that time on (a loss-of-sight test).
+    makes every point vanish from that time on (a loss-of-sight test); ``faults`` are applied
+    between the camera and the controller (:mod:`epihome.sim.faults`). A stop status ends the
+    run once it has lasted more than ``patience_s`` (0: at once), as a robot driver that keeps
+    the controller running would see.
     """
     homing = homing or HomingConfig()
     vision = vision or VisionConfig()
@@ -141,18 +147,29 @@ def simulate_vision(
     E_ct_hat, E_ct_true, E_cv_hat, E_cv_true = [], [], [], []
     stop_reason, converged, converge_time = "time limit", False, None
     dt = sim.dt
+    fault_rng = faults.rng() if faults is not None else None
+    patience = Patience(patience_s)
+    cmd = None
+    v = w = 0.0
     for k in range(steps + 1):
         t = k * dt
         x, z, phi = float(robot.x[0]), float(robot.z[0]), float(robot.phi[0])
         pose = np.array([x, z, phi])
         done = math.hypot(x, z) < tol_rho and abs(phi) < tol_phi
+        if cmd is not None and faults is not None and not faults.delivered(k):
+            # a lost frame: the robot goes on with the command it has
+            rec.record(pose, v, w, cmd)
+            robot.step(np.array([v]), np.array([w]), dt)
+            continue
         tic = time.perf_counter()
-        if drop_points_at_s is not None and t >= drop_points_at_s:
+        blind = faults is not None and faults.blind(t)
+        if blind or (drop_points_at_s is not None and t >= drop_points_at_s):
             uv_c, ids_c = np.empty((0, 2)), np.empty(0, dtype=np.int64)
         else:
             uv_c, ids_c = _observe(cam, pts, np.array([x, 0.0, z]), phi, vision, rng)
         x_c = ctrl_cam.normalize(uv_c)
-        cmd = ctl.step(x_c, ids_c, t)
+        stamp = t if fault_rng is None else faults.stamp(t, dt, fault_rng)  # type: ignore[union-attr]
+        cmd = ctl.step(x_c, ids_c, stamp)
         step_ms.append(1e3 * (time.perf_counter() - tic))
         v, w = (0.0, 0.0) if done else (cmd.v, cmd.omega)
         rec.record(pose, v, w, cmd)
@@ -173,7 +190,7 @@ def simulate_vision(
         if cmd.status == ARRIVED:
             stop_reason = "arrived"  # the controller holds: it is inside its own uncertainty
             break
-        if not cmd.ok:
+        if patience.expired(cmd, t):
             stop_reason = f"{cmd.status}: {cmd.message}"
             break
         if k == steps:

@@ -99,6 +99,17 @@ class StateFilter:
         self.rejects = 0
         self.n_rejected = 0
 
+    def restart(self, rho_bar: float, phi: float, psi: float) -> None:
+        """Restart on a measurement after a gap the motion model cannot bridge (a refused
+        timestamp): the state and its covariance from the measurement, the learnt
+        measurement noise ``R`` kept."""
+        z = self.measurement(rho_bar, phi, psi)
+        self.s = z.copy()
+        self.P = self.R.copy()
+        self._z_prev = z
+        self._pred_step = np.zeros(3)
+        self.rejects = 0
+
     def predict(self, v: float, omega: float, dt: float, w: float) -> None:
         """Propagate over ``dt`` s with the command ``(v, omega)`` and scale ``w = 1/Y``."""
         h = 0.5 * omega * dt

@@ -1,0 +1,85 @@
+"""The fault campaign (issue #10): every fault ends arrived within bounds or stopped with a
+reason, never a false "arrived", and |v| stays within v_max and 1.5 x the ground-truth law's
+peak + 0.05 m/s. The default suite runs each fault once (4x the reference gains, one start
+per fault, the issue's reproductions among them); ``-m slow`` runs the whole campaign."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from epihome.control.law import Gains
+from epihome.experiments.faults import (
+    ARRIVE_BOUND_M,
+    CASES,
+    STARTS,
+    FaultResult,
+    fault_table,
+    run_case,
+)
+
+FAST = Gains(k_rho=0.12, k_phi=0.4, k_alpha=0.8)  # same ratios: same certificates
+BY_NAME = {c.name: c for c in CASES}
+# one start per fault (the issue's reproductions: focal 9 mm from (3, -8, 40) "arrived" 0.63 m
+# away before; focal 3 and 4.5 mm from (-4, -6, -50) commanded 407 and 61.9 m/s)
+QUICK = {
+    "50% outliers": 1, "2 px noise": 2, "focal 3 mm": 0, "focal 4.5 mm": 0, "focal 7.5 mm": 0,
+    "focal 9 mm": 2, "x0 +10 px": 2, "x0 -10 px": 0, "y0 +10 px": 1, "y0 -10 px": 2,
+    "every 3rd frame dropped": 0, "+-20 ms jitter": 1, "one stamp 1 s back": 2,
+    "all tracks lost 1 s": 0,
+}  # fmt: skip
+
+
+def _check(r: FaultResult) -> None:
+    assert r.peak_v <= r.v_bound + 1e-12, (r.case, r.peak_v, r.v_bound)
+    assert r.outcome != "time limit", r
+    if r.outcome == "arrived":
+        assert r.final_error_m <= ARRIVE_BOUND_M and abs(r.final_heading_deg) <= 2.0, r
+    else:
+        assert r.outcome == "converged" or r.reason, r
+    assert r.passed
+
+
+def test_every_fault_is_in_the_quick_campaign_or_covered_elsewhere():
+    # the occluder runs in tests/test_image_loop.py (published vs ours through a swept band)
+    assert set(QUICK) | {"occluder"} == set(BY_NAME)
+
+
+@pytest.mark.parametrize(
+    "name", [n for n, c in BY_NAME.items() if n in QUICK and c.loop == "points"]
+)
+def test_fault_points(name):
+    r = run_case(BY_NAME[name], STARTS[QUICK[name]], FAST, duration_s=150.0)
+    _check(r)
+
+
+def test_focal_9_mm_is_no_longer_a_false_arrival():
+    r = run_case(BY_NAME["focal 9 mm"], STARTS[QUICK["focal 9 mm"]], FAST, duration_s=150.0)
+    _check(r)
+    assert r.outcome == "stopped" and r.reason.startswith("arrival not confirmed"), r
+    assert r.final_error_m > ARRIVE_BOUND_M  # the state estimate converged away from the goal
+
+
+def test_fault_all_tracks_lost_for_one_second_images():
+    r = run_case(BY_NAME["all tracks lost 1 s"], STARTS[0], FAST, duration_s=150.0)
+    _check(r)
+    assert r.outcome == "arrived" and r.extra["points_reacquired"] > 0  # it found them again
+
+
+def test_fault_table_has_one_row_per_run():
+    rows = [
+        FaultResult("x", (1.0, 2.0, 3.0), "arrived", "", 0.01, 0.1, 0.2, 0.3),
+        FaultResult("y", (1.0, 2.0, 3.0), "stopped", "too few correspondences: 2", 1.0,
+                    math.nan, 0.4, 0.3),
+    ]  # fmt: skip
+    table = fault_table(rows).splitlines()
+    assert len(table) == 4 and "| yes |" in table[2] and "| NO |" in table[3]
+    assert "stopped: too few correspondences" in table[3]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("start", STARTS)
+@pytest.mark.parametrize("name", list(BY_NAME))
+def test_fault_campaign_reference_gains(name, start):
+    _check(run_case(BY_NAME[name], start, Gains(), duration_s=450.0))
