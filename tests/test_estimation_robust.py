@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -25,6 +27,7 @@ from epihome.estimation import (
     rotation_y,
     skew,
 )
+from epihome.estimation.robust import poisson_upper
 
 F_PX = 640.0
 K_TRUE = np.diag([F_PX, F_PX, 1.0])
@@ -332,3 +335,97 @@ def test_opencv_wrapper_candidates_and_failure(monkeypatch):
     monkeypatch.setattr(cv2, "findEssentialMat", lambda *a, **k: (None, None))
     with pytest.raises(NoConsensusError, match="no essential matrix"):
         OpenCVEstimator("magsac")(x1, x2)
+
+
+# --------------------------------------------------------------------------------------------
+# consensus significance (needed_inliers) in log space
+# --------------------------------------------------------------------------------------------
+LAMBDAS = np.concatenate(([0.0], np.geomspace(1e-4, 5e5, 150), np.linspace(0.5, 60.0, 120)))
+
+
+@pytest.mark.parametrize("q", [0.05, 0.05 / 16, 0.05 / 200, 0.05 / 8000, 1e-9, 1e-14])
+def test_poisson_upper_is_scipys_tail_quantile(q):
+    """The smallest k >= 2 with P(Poisson(lam) >= k) <= q, checked with scipy's tail."""
+    from scipy.stats import poisson
+
+    k = np.array([poisson_upper(lam, np.log(q)) for lam in LAMBDAS])
+    assert np.all(k >= 2)
+    # P(X >= k) = sf(k - 1): at most q at k, above q one lower (unless k is the floor 2)
+    assert np.all(poisson.sf(k - 1, LAMBDAS) <= q * (1 + 1e-9))
+    above = poisson.sf(k - 2, LAMBDAS)
+    assert np.all((k == 2) | (above > q * (1 - 1e-9)))
+    assert np.all(np.diff(k[1:151]) >= 0)  # non-decreasing in lam
+
+
+@pytest.mark.parametrize("solver", ["upright", "planar", "8point"])
+@pytest.mark.parametrize("threshold_px", [0.5, 1.0, 20.0])
+def test_needed_inliers_is_the_poisson_significance_test(solver, threshold_px):
+    """needed_inliers - m is the Poisson tail quantile of scipy for (n - m) p, p = 8 tau."""
+    from scipy.stats import poisson
+
+    est = RobustEstimator(solver, threshold_px=threshold_px, focal_px=F_PX, min_inlier_ratio=0)
+    m, p = est.min_points, min(0.5, 8 * threshold_px / F_PX)
+    for n in (m + 5, 150, 1000, 10_000, 60_000, 10**6):
+        for H in (1, 64, 2000):
+            need = est.needed_inliers(n, H)
+            k, lam = need - m, (n - m) * p
+            q = 0.05 / min(H, 4 * math.comb(n, m))  # at most 4 models per distinct sample
+            assert m + 2 <= need <= n
+            if need < n:  # else even all n would not be significant (capped)
+                assert poisson.sf(k - 1, lam) <= q * (1 + 1e-9), (n, H, need)
+            assert k == 2 or poisson.sf(k - 2, lam) > q * (1 - 1e-9), (n, H, need)
+
+
+@pytest.mark.parametrize("solver", ["upright", "planar", "8point"])
+@pytest.mark.parametrize(("threshold_px", "ratio"), [(1.0, 0.1), (2.0, 0.0), (20.0, 0.1)])
+def test_needed_inliers_monotone_and_never_above_n(solver, threshold_px, ratio):
+    """From the minimal sample to 10^6 points: non-decreasing in n, never above n (the old
+    exp(-lambda) recurrence underflowed past lambda ~ 745 and asked for n + m + 1)."""
+    est = RobustEstimator(solver, threshold_px=threshold_px, focal_px=F_PX, min_inlier_ratio=ratio)
+    m = est.min_points
+    ns = np.unique(np.concatenate((np.arange(m, 3000), np.geomspace(3000, 1e6, 300).astype(int))))
+    for H in (1, 300, 8000):
+        need = np.array([est.needed_inliers(int(n), H) for n in ns])
+        assert np.all(np.diff(need) >= 0), ns[1:][np.diff(need) < 0][:5]
+        assert np.all(need <= ns)
+        assert need[-1] < ns[-1]  # a consensus is possible with many points
+    assert est.needed_inliers(10**6, 2000) >= 10**6 * min(0.5, 8 * threshold_px / F_PX)
+
+
+@pytest.mark.parametrize(
+    ("n", "noise_px", "threshold_px"), [(60_000, 0.0, 1.0), (10_000, 2.0, 6.0), (3000, 0.5, 20.0)]
+)
+def test_many_points_reach_a_consensus(n, noise_px, threshold_px):
+    """The simulate reproductions of issue #10 (planar E_ct0 from the start): with the old
+    test 60000 inliers of 60000 were "fewer than the 60003 required"."""
+    rng = np.random.default_rng(60)
+    R, t = upright_pose(rng, planar=True)
+    x1, x2, _ = make_scene(rng, n, R, t, noise_px)
+    est = RobustEstimator("planar", threshold_px=threshold_px, focal_px=F_PX, seed=0)(x1, x2)
+    assert est.n_inliers > 0.95 * n
+    assert pose_errors(est, x1, x2, R, t)[0] < 0.2 + 0.5 * noise_px  # deg
+
+
+def test_no_consensus_messages_name_the_failed_requirement():
+    rng = np.random.default_rng(31)
+    x1 = np.column_stack((rng.uniform(-0.5, 0.5, 60), rng.uniform(-0.375, 0.375, 60)))
+    x2 = np.column_stack((rng.uniform(-0.5, 0.5, 60), rng.uniform(-0.375, 0.375, 60)))
+    with pytest.raises(NoConsensusError, match="required by significance") as info:
+        RobustEstimator("8point", seed=0, max_iterations=300)(x1, x2)
+    msg = str(info.value)
+    assert "2-3 times the matching noise" in msg and "raise the threshold" not in msg
+    # 9 points for the 8-point solver: even a perfect fit would not be significant
+    R, t = general_pose(rng)
+    y1, y2, _ = make_scene(rng, 9, R, t)
+    with pytest.raises(NoConsensusError, match="even all 9 agreeing would not be significant"):
+        RobustEstimator("8point", seed=0)(y1, y2)
+    assert RobustEstimator("8point").needed_inliers(9, 100) == 9
+    with pytest.raises(NoConsensusError, match="min_inliers=50 exceeds the 40"):
+        RobustEstimator("upright", seed=0, min_inliers=50)(*make_scene(rng, 40, R, t)[:2])
+    # 30 % inliers against min_inlier_ratio 0.5
+    Ru, tu = upright_pose(rng)
+    z1, z2, _ = make_scene(rng, 200, Ru, tu, 0.5, 0.7)
+    with pytest.raises(NoConsensusError, match="min_inlier_ratio=0.5 of the points"):
+        RobustEstimator("upright", threshold_px=1.5, focal_px=F_PX, seed=0, min_inlier_ratio=0.5)(
+            z1, z2
+        )

@@ -90,11 +90,11 @@ def test_image_controller_never_raises_on_bad_images(world):
         (img.astype(np.float32) / 255, "uint8"),
         (np.zeros((480, 640, 2), np.uint8), "channels"),
     ]
-    for frame, words in bad:
-        cmd = ctl.step(frame, 0.1)
+    for k, (frame, words) in enumerate(bad):
+        cmd = ctl.step(frame, 0.1 * (k + 1))  # timestamps increase (they are checked too)
         assert (cmd.v, cmd.omega, cmd.status) == (0.0, 0.0, BAD_INPUT)
         assert any(w in cmd.message for w in words.split("|")), cmd.message
-    assert ctl.step(img, 0.2).ok  # a good frame afterwards resumes
+    assert ctl.step(img, 0.4).ok  # a good frame afterwards resumes
 
 
 def test_initialize_without_the_target_in_view_is_a_clear_error(world):

@@ -21,8 +21,9 @@ import pytest
 from click.testing import CliRunner
 
 from epihome.cli import app, main
+from epihome.cli.pose import MAX_FEATURES, NO_BASELINE, relative_pose
 from epihome.errors import InvalidParameterError
-from epihome.estimation import relative_pose_error, sampson_distance
+from epihome.estimation import relative_pose_error, rotation_angle_deg, sampson_distance
 from epihome.estimation.decompose import essential_from_pose
 from epihome.perception.camera import PinholeCamera
 from epihome.perception.features import Matches, detect_and_match, load_gray
@@ -69,18 +70,21 @@ def texture(rng: np.random.Generator, size: int) -> np.ndarray:
     return (255.0 * (t - t.min()) / (t.max() - t.min())).astype(np.float32)
 
 
-def render(R: np.ndarray, t: np.ndarray, noise_rng: np.random.Generator) -> np.ndarray:
-    """The planes seen by a camera with ``X = R P + t`` (P in camera 1's frame), uint8."""
-    img = np.zeros((H, W), np.float32)
+def render(
+    R: np.ndarray, t: np.ndarray, noise_rng: np.random.Generator, Kc=K, size=(W, H)
+) -> np.ndarray:
+    """The planes seen by a camera ``Kc`` (``size`` px) with ``X = R P + t`` (P in camera 1's
+    frame), uint8."""
+    img = np.zeros(size[::-1], np.float32)
     for k, (centre, width, height, yaw, n) in enumerate(PLANES):
         tex = texture(np.random.default_rng(100 + k), n)
         axes = rot_y(yaw)
         a = axes[:, 0] * width / n  # metres per texture pixel along u
         b = axes[:, 1] * height / n
         origin = np.asarray(centre) - 0.5 * (n - 1) * (a + b)
-        hom = K @ np.column_stack([R @ a, R @ b, R @ origin + t])
-        warped = cv2.warpPerspective(tex, hom, (W, H), flags=cv2.INTER_LINEAR)
-        cover = cv2.warpPerspective(np.ones_like(tex), hom, (W, H), flags=cv2.INTER_LINEAR)
+        hom = Kc @ np.column_stack([R @ a, R @ b, R @ origin + t])
+        warped = cv2.warpPerspective(tex, hom, size, flags=cv2.INTER_LINEAR)
+        cover = cv2.warpPerspective(np.ones_like(tex), hom, size, flags=cv2.INTER_LINEAR)
         img = np.where(cover > 0.999, warped, img)
     img += noise_rng.normal(0.0, 1.0, img.shape).astype(np.float32)
     return np.clip(img, 0, 255).astype(np.uint8)
@@ -139,6 +143,8 @@ def test_pose_recovers_known_motion(runner, pair, features, rot_tol, trans_tol, 
     d = json.loads(result.stdout)
     assert JSON_KEYS <= d.keys()
     assert d["features"] == features
+    assert d["no_baseline"] is False and d["warnings"] == []
+    assert d["parallax_rad"] > 3.0 / FX  # 0.3 m at 3-8 m
     assert min_inliers <= d["inliers"] <= d["matches"]
     assert d["in_front"] <= d["inliers"]
 
@@ -191,6 +197,152 @@ def test_mutual_matches_are_consistent_with_the_true_geometry(pair):
     d_px = FX * sampson_distance(E, cam.normalize(m.uv1), cam.normalize(m.uv2))
     assert np.median(d_px) < 0.3
     assert np.mean(d_px < 1.0) > 0.95
+
+
+# --------------------------------------------------------------------------------------------
+# no baseline: the same view, a camera turning about its centre
+# --------------------------------------------------------------------------------------------
+
+
+def assert_no_baseline(result, R_true, tol_deg):
+    """JSON output of a pose without a baseline: exit 0, the rotation, t undefined."""
+    assert result.exit_code == 0, result.output
+    assert result.stderr == ""
+    d = json.loads(result.stdout)
+    assert d["no_baseline"] is True and d["estimator"] == "rotation"
+    assert d["translation_direction"] is None and d["camera2_center_direction"] is None
+    assert d["in_front"] is None
+    assert d["warnings"][0].startswith(NO_BASELINE)
+    assert rotation_angle_deg(np.array(d["R"]) @ np.asarray(R_true).T) < tol_deg
+    assert d["inliers"] > 0.9 * d["matches"]
+    return d
+
+
+def test_same_image_twice_is_no_baseline(runner, pair):
+    """Every match identical: E is rank deficient; the answer is R = I, t undefined."""
+    p1, _, _, _ = pair
+    d = assert_no_baseline(run_pose(runner, p1, p1, "--json"), np.eye(3), 1e-6)
+    assert d["rotation_deg"] == 0.0 and d["rotation_axis"] is None
+    assert "rank deficient" in d["warnings"][0] and "better spread" not in d["warnings"][0]
+    text = run_pose(runner, p1, p1)
+    assert text.exit_code == 0, text.output
+    lines = text.stdout.splitlines()
+    assert any(ln.startswith("translation direction t") and "undefined" in ln for ln in lines)
+    assert any(ln.startswith("camera 2 centre") and "undefined" in ln for ln in lines)
+    assert any(ln.startswith(f"warning: {NO_BASELINE}") for ln in lines)
+
+
+def room_pose(runner, world, tmp_path, p1, p2, *extra):
+    cam = world.camera
+    paths = []
+    for k, p in enumerate((p1, p2)):
+        paths.append(tmp_path / f"room{k}.png")
+        assert cv2.imwrite(str(paths[-1]), cv2.cvtColor(world.render(p), cv2.COLOR_RGB2BGR))
+    intr = ["--fx", str(cam.fx), "--fy", str(cam.fy), "--cx", str(cam.cx), "--cy", str(cam.cy)]
+    return runner.invoke(app, ["pose", *map(str, paths), *intr, *extra])
+
+
+def test_rendered_room_turning_10_deg_is_a_pure_rotation(runner, world, tmp_path):
+    """The robot turns 10 deg left on the spot (camera on the rotation axis): X2 = R_y X1
+    with the rotation of the method's R_wc(phi)^T, +10 deg about +y."""
+    a, b = (0.0, -3.0, 0.0), (0.0, -3.0, np.radians(10.0))
+    d = assert_no_baseline(room_pose(runner, world, tmp_path, a, b, "--json"), rot_y(10.0), 0.1)
+    assert d["rotation_deg"] == pytest.approx(10.0, abs=0.1)
+    assert angle_deg(d["rotation_axis"], [0.0, 1.0, 0.0]) < 1.0
+    text = room_pose(runner, world, tmp_path, a, b)
+    assert (
+        text.exit_code == 0 and "translation direction t (camera 2 axes): undefined" in text.stdout
+    )
+
+
+def test_rendered_room_turning_and_moving_has_a_baseline(runner, world, tmp_path):
+    """The same turn with 0.3 m to the right: a translation, found (the check is not blind)."""
+    a, b = (0.0, -3.0, 0.0), (0.3, -3.0, np.radians(10.0))
+    result = room_pose(runner, world, tmp_path, a, b, "--json")
+    assert result.exit_code == 0, result.output
+    d = json.loads(result.stdout)
+    assert d["no_baseline"] is False and d["warnings"] == []
+    assert angle_deg(d["camera2_center_direction"], [1.0, 0.0, 0.0]) < 5.0
+
+
+def test_image_rotated_in_plane_by_90_deg(runner, tmp_path):
+    """np.rot90 of a square view (odd size, principal point at the centre, fx = fy): the
+    camera turned -90 deg about its optical axis, x2 = (y1, -x1, 1)."""
+    n, f = 481, 500.0
+    c = (n - 1) / 2.0
+    Ks = np.array([[f, 0.0, c], [0.0, f, c], [0.0, 0.0, 1.0]])
+    img = render(np.eye(3), np.zeros(3), np.random.default_rng(3), Ks, (n, n))
+    p1, p2 = tmp_path / "square.png", tmp_path / "square_rot90.png"
+    assert cv2.imwrite(str(p1), img) and cv2.imwrite(str(p2), np.rot90(img))
+    intr = ["--fx", str(f), "--fy", str(f), "--cx", str(c), "--cy", str(c)]
+    result = runner.invoke(app, ["pose", str(p1), str(p2), *intr, "--json"])
+    R_true = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    d = assert_no_baseline(result, R_true, 0.1)
+    assert d["rotation_deg"] == pytest.approx(90.0, abs=0.1)
+    assert angle_deg(d["rotation_axis"], [0.0, 0.0, -1.0]) < 1.0
+
+
+# --------------------------------------------------------------------------------------------
+# warnings
+# --------------------------------------------------------------------------------------------
+
+
+def test_principal_point_outside_the_image(runner, pair):
+    p1, p2, _, _ = pair
+    off = ["--fx", str(FX), "--fy", str(FY), "--cx=-5000", "--cy", str(CY)]
+    result = runner.invoke(app, ["pose", str(p1), str(p2), *off, "--json"])
+    assert result.exit_code == 0, result.output
+    warnings = json.loads(result.stdout)["warnings"]
+    assert any("principal point" in w and "-5000" in w and "outside" in w for w in warnings)
+    text = runner.invoke(app, ["pose", str(p1), str(p2), *off])
+    assert any(ln.startswith("warning: principal point") for ln in text.stdout.splitlines())
+    # far enough off that no pose fits: the error says why it may have failed
+    far = ["--fx", str(FX), "--fy", str(FY), "--cx", "1e6", "--cy", str(CY)]
+    assert_one_line_error(
+        runner.invoke(app, ["pose", str(p1), str(p2), *far]), "pose estimation failed",
+        "principal point", "outside",
+    )  # fmt: skip
+
+
+CAM = PinholeCamera.from_intrinsics(FX, FY, CX, CY, W, H, origin_px=(0.0, 0.0))
+
+
+def synthetic_matches(rng, R, t, depth, outliers=0.0, noise_px=0.3) -> Matches:
+    """Pixel matches (top-left origin) of points at ``depth`` (m, along camera 1's axis)."""
+    n = len(depth)
+    uv1 = np.column_stack((rng.uniform(0, W - 1, n), rng.uniform(0, H - 1, n)))
+    X1 = CAM.normalize(uv1) * np.asarray(depth)[:, None]
+    p2 = (X1 @ np.asarray(R).T + t) @ K.T
+    uv2 = p2[:, :2] / p2[:, 2:]
+    uv1 = uv1 + rng.normal(0, noise_px, uv1.shape)
+    uv2 = uv2 + rng.normal(0, noise_px, uv2.shape)
+    bad = rng.choice(n, int(outliers * n), replace=False)
+    uv2[bad] = np.column_stack((rng.uniform(0, W - 1, len(bad)), rng.uniform(0, H - 1, len(bad))))
+    return Matches(uv1, uv2, n, n, "sift")
+
+
+def test_warning_few_inliers():
+    """75 % wrong matches of a pure rotation: no baseline, and under 30 % inliers."""
+    rng = np.random.default_rng(20)
+    m = synthetic_matches(rng, rot_y(20.0), np.zeros(3), rng.uniform(2, 10, 400), outliers=0.75)
+    out = relative_pose(m, CAM, 1.0)
+    assert out["no_baseline"] and out["inliers"] < 0.3 * 400
+    assert out["warnings"][0].startswith(NO_BASELINE)
+    assert any("of the 400 matches" in w and "< 30 %" in w for w in out["warnings"])
+
+
+def test_warning_points_behind_a_camera():
+    """A quarter of the points behind camera 1 (yet in front of camera 2, 5 m back): they
+    satisfy the epipolar constraint but not cheirality."""
+    rng = np.random.default_rng(21)
+    depth = np.concatenate((rng.uniform(2, 10, 300), rng.uniform(-3, -1, 100)))
+    m = synthetic_matches(rng, np.eye(3), np.array([0.2, 0.0, 5.0]), depth)
+    out = relative_pose(m, CAM, 1.0)
+    assert not out["no_baseline"] and out["in_front"] < 0.9 * out["inliers"]
+    assert any("triangulate in front of both cameras" in w for w in out["warnings"])
+    # the same scene without them: no warning at all
+    ok = synthetic_matches(rng, np.eye(3), np.array([0.2, 0.0, 5.0]), depth[:300])
+    assert relative_pose(ok, CAM, 1.0)["warnings"] == []
 
 
 # --------------------------------------------------------------------------------------------
@@ -248,6 +400,15 @@ def test_bad_options(runner, pair, tmp_path):
         app, ["pose", str(p1), str(p2), "--fx", "-5", "--fy", "5", "--cx", "0", "--cy", "0"]
     )
     assert_one_line_error(result, "fx")
+    for bad in ("99999999999", "0", str(MAX_FEATURES + 1)):
+        assert_one_line_error(
+            run_pose(runner, p1, p2, "--max-features", bad), f"--max-features {bad}", "100,000"
+        )
+    for opt in ("--fx", "--fy", "--cx", "--cy"):
+        for value in ("nan", "inf", "-inf"):
+            args = dict(zip(INTRINSICS[::2], INTRINSICS[1::2], strict=True)) | {opt: value}
+            cmd = ["pose", str(p1), str(p2), *(f"{k}={v}" for k, v in args.items())]
+            assert_one_line_error(runner.invoke(app, cmd), opt, "finite")
     small = tmp_path / "small.png"
     assert cv2.imwrite(str(small), img1[: H // 2, : W // 2])
     assert_one_line_error(run_pose(runner, p1, small), "different sizes")

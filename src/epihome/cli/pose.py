@@ -12,7 +12,7 @@ from scipy.spatial.transform import Rotation
 
 from epihome.cli.app import app, fail
 from epihome.errors import EpihomeError
-from epihome.estimation import decompose_essential, make_estimator
+from epihome.estimation import check_parallax, decompose_essential, make_estimator
 from epihome.io import to_jsonable
 from epihome.perception.camera import PinholeCamera
 from epihome.perception.features import DEFAULT_MAX_FEATURES, METHODS, Matches, detect_and_match
@@ -20,6 +20,18 @@ from epihome.perception.features import load_gray as _load_gray
 
 #: Fewest matches worth handing to the estimator (the minimal sample of the 8-point solver).
 MIN_MATCHES = 8
+#: Most keypoints per image: brute-force matching compares every pair, and 100,000 keypoints
+#: per image are already 10^10 descriptor distances (minutes); a 24 MP photograph gives fewer.
+MAX_FEATURES = 100_000
+#: Warn below this fraction of the matches as inliers (mostly wrong matches: a shaky pose).
+MIN_INLIER_RATIO = 0.30
+#: Warn below this fraction of the inliers triangulated in front of both cameras.
+MIN_IN_FRONT_RATIO = 0.90
+#: Warn when the median derotated parallax is below this many thresholds (with a baseline):
+#: the translation direction's error grows as noise / parallax.
+LOW_PARALLAX = 3.0
+#: Prefix of the warning for the same view or a pure rotation (then t is undefined).
+NO_BASELINE = "no baseline: the same view, or a pure rotation"
 
 
 def _one_line(exc: Exception) -> str:
@@ -35,29 +47,105 @@ def axis_angle(R: np.ndarray) -> tuple[float, np.ndarray | None]:
     return math.degrees(angle), rotvec / angle
 
 
+def principal_point_warning(camera: PinholeCamera) -> str | None:
+    """A warning when ``(cx, cy)`` lies outside the image (OpenCV pixels: the image spans
+    ``[-0.5, W - 0.5] x [-0.5, H - 0.5]``), else None. Real lenses put it near the centre; far
+    outside usually means centred coordinates or another image size's calibration."""
+    W, H = camera.width, camera.height
+    if -0.5 <= camera.cx <= W - 0.5 and -0.5 <= camera.cy <= H - 0.5:
+        return None
+    return (
+        f"principal point (cx, cy) = ({camera.cx:g}, {camera.cy:g}) px is outside the "
+        f"{W:g} x {H:g} image: the pose is computed with it, but check --cx/--cy (pixels "
+        f"from the top-left corner; the image centre is ({(W - 1) / 2:g}, {(H - 1) / 2:g}))"
+    )
+
+
 def relative_pose(matches: Matches, camera: PinholeCamera, threshold_px: float) -> dict[str, Any]:
     """Relative pose of the two views of ``matches`` (pixels, origin at the top-left corner).
 
-    Normalizes with ``camera.K^-1``, fits ``E`` with the robust general 8-point solver (Sampson
-    threshold ``threshold_px / fx``, seed 0) and decomposes it by cheirality on the inliers.
-    Returns ``R``, ``t`` (unit, ``X2 = R X1 + t``), the axis-angle of ``R``, the unit direction
-    ``-R^T t`` of camera 2's centre in camera 1's frame and the counts.
+    Normalizes with ``camera.K^-1`` and fits ``E`` with the robust general 8-point solver
+    (Sampson threshold ``tau = threshold_px / fx``, seed 0), next to a robust pure rotation
+    :func:`~epihome.estimation.parallax.check_parallax` (seed 0), which decides by GRIC
+    whether the matches show a baseline at all.
+
+    - With a baseline: ``E`` is decomposed by cheirality on its inliers. Returns ``R``, ``t``
+      (unit, ``X2 = R X1 + t``), the axis-angle of ``R``, the unit direction ``-R^T t`` of
+      camera 2's centre in camera 1's frame and the counts.
+    - Without (the same view, or a camera turning about its centre; ``no_baseline`` True,
+      also when ``E`` cannot be fitted because every match is identical): ``R`` is the
+      rotation model's, ``inliers`` its inliers, ``translation_direction``,
+      ``camera2_center_direction`` and ``in_front`` are None, and ``warnings`` starts with
+      :data:`NO_BASELINE`.
+
+    ``warnings`` also flags little parallax (median below :data:`LOW_PARALLAX` thresholds),
+    a principal point outside the image, fewer than :data:`MIN_INLIER_RATIO` of the matches
+    as inliers, fewer than :data:`MIN_IN_FRONT_RATIO` of the inliers in front of both cameras,
+    and keeps the estimator's own warnings.
 
     Raises:
-        EpihomeError: too few points, degenerate input or no consensus (from the estimator or
-            the decomposition).
+        EpihomeError: too few points, degenerate input or no consensus, with a baseline (from
+            the estimator or the decomposition).
     """
     x1 = camera.normalize(matches.uv1)
     x2 = camera.normalize(matches.uv2)
-    estimator = make_estimator("8point", threshold=threshold_px / camera.fx, seed=0)
-    estimate = estimator(x1, x2)
-    inl = np.asarray(estimate.inliers, dtype=bool)
-    R, t, in_front = decompose_essential(estimate.E, x1[inl], x2[inl])
-    t = t / np.linalg.norm(t)
-    center = -R.T @ t
-    center = center / np.linalg.norm(center)
+    tau = threshold_px / camera.fx
+    failure: EpihomeError | None = None
+    try:
+        estimate = make_estimator("8point", threshold=tau, seed=0)(x1, x2)
+    except EpihomeError as exc:
+        estimate, failure = None, exc
+    check = check_parallax(x1, x2, tau, seed=0, essential=estimate or failure)
+    if failure is not None and not check.no_baseline:
+        raise failure
+
+    n = len(matches)
+    px = check.parallax * camera.fx
+    warnings: list[str] = []
+    if check.no_baseline:
+        warnings.append(f"{NO_BASELINE}: t is undefined; {check.reason}")
+    elif check.parallax < LOW_PARALLAX * tau:
+        warnings.append(
+            f"little parallax: median derotated bearing change {check.parallax:.3g} rad "
+            f"({px:.2f} px), {check.parallax / tau:.2f} x the threshold (< {LOW_PARALLAX:g}): "
+            "the translation direction is poorly determined; move the camera further between "
+            "the views"
+        )
+    pp = principal_point_warning(camera)
+    if pp is not None:
+        warnings.append(pp)
+
+    if check.no_baseline:
+        R = np.array(check.R)
+        t = center = None
+        n_inl = check.n_rotation_inliers
+        in_front = None
+        method = "rotation"
+    else:
+        assert estimate is not None
+        inl = np.asarray(estimate.inliers, dtype=bool)
+        R, t, front = decompose_essential(estimate.E, x1[inl], x2[inl])
+        t = t / np.linalg.norm(t)
+        center = -R.T @ t
+        center = center / np.linalg.norm(center)
+        n_inl = int(inl.sum())
+        in_front = int(np.count_nonzero(front))
+        method = estimate.method
+        if in_front < MIN_IN_FRONT_RATIO * n_inl:
+            warnings.append(
+                f"only {in_front} of the {n_inl} inliers ({100.0 * in_front / n_inl:.0f} %, "
+                f"< {100 * MIN_IN_FRONT_RATIO:.0f} %) triangulate in front of both cameras: "
+                "the pose may be wrong (wrong matches, wrong intrinsics or too little parallax)"
+            )
+    if n_inl < MIN_INLIER_RATIO * n:
+        warnings.append(
+            f"only {n_inl} of the {n} matches ({100.0 * n_inl / n:.0f} %, "
+            f"< {100 * MIN_INLIER_RATIO:.0f} %) are inliers: mostly wrong matches or a moving "
+            "scene; try --features sift, a smaller --ratio, or images with more overlap"
+        )
+    if estimate is not None:
+        warnings.extend(estimate.warnings)
     angle, axis = axis_angle(R)
-    n_inl = int(inl.sum())
     return {
         "rotation_deg": angle,
         "rotation_axis": axis,
@@ -65,21 +153,23 @@ def relative_pose(matches: Matches, camera: PinholeCamera, threshold_px: float) 
         "camera2_center_direction": center,
         "camera2_rotation_axis": None if axis is None else -axis,
         "R": R,
-        "matches": len(matches),
+        "no_baseline": bool(check.no_baseline),
+        "parallax_rad": check.parallax,
+        "matches": n,
         "inliers": n_inl,
-        "in_front": int(np.count_nonzero(in_front)),
+        "in_front": in_front,
         "keypoints1": matches.n_keypoints1,
         "keypoints2": matches.n_keypoints2,
         "features": matches.method,
         "threshold_px": float(threshold_px),
-        "estimator": estimate.method,
-        "warnings": list(estimate.warnings),
+        "estimator": method,
+        "warnings": warnings,
     }
 
 
-def _vec(v: np.ndarray | None) -> str:
+def _vec(v: np.ndarray | None, undefined: str = "undefined (no rotation)") -> str:
     if v is None:
-        return "undefined (no rotation)"
+        return undefined
     return "[" + ", ".join(f"{c:+.4f}" for c in v) + "]"
 
 
@@ -140,19 +230,41 @@ def pose(
     axes are turned by the same angle about the opposite axis.
 
     Features are matched with Lowe's ratio test both ways and a mutual check; E is fitted by
-    the robust general 8-point solver and decomposed by cheirality on its inliers. A pure
-    rotation (no translation) has no well-defined E.
+    the robust general 8-point solver and decomposed by cheirality on its inliers.
+
+    No baseline. The same image twice, or a camera turning about its centre, has no
+    translation to measure (and no unique E). A robust pure rotation x2 ~ R x1 is fitted next
+    to E, and when it explains the matches as well (Torr's GRIC, noise taken as half the
+    threshold) the answer is that rotation with the translation undefined: "undefined" in
+    the text, null in JSON (translation_direction, camera2_center_direction, in_front), a
+    warning "no baseline: the same view, or a pure rotation" with the numbers, exit code 0.
+
+    Warnings (JSON list "warnings"; lines "warning: ..." in the text): no baseline, little
+    parallax (median below 3 thresholds), principal point outside the image, fewer than 30 %
+    of the matches as inliers, fewer than 90 % of the inliers in front of both cameras, and
+    the estimator's own.
 
     JSON keys: rotation_deg, rotation_axis (null for no rotation), translation_direction (t),
-    camera2_center_direction (-R^T t), camera2_rotation_axis, R, matches, inliers, in_front,
-    keypoints1, keypoints2, features, threshold_px, estimator, warnings.
+    camera2_center_direction (-R^T t), camera2_rotation_axis, R, no_baseline, parallax_rad
+    (median derotated bearing change), matches, inliers, in_front, keypoints1, keypoints2,
+    features, threshold_px, estimator ("rotation" without a baseline), warnings.
     """
     if not 0.0 < ratio <= 1.0:
         fail(f"--ratio {ratio:g}: must be in (0, 1]")
     if not (math.isfinite(threshold_px) and threshold_px > 0.0):
         fail(f"--threshold-px {threshold_px:g}: must be a finite positive number of pixels")
-    if max_features < 1:
-        fail(f"--max-features {max_features}: must be >= 1")
+    if not 1 <= max_features <= MAX_FEATURES:
+        fail(
+            f"--max-features {max_features}: must be from 1 to {MAX_FEATURES:,} (brute-force "
+            f"matching compares every pair: {MAX_FEATURES:,} keypoints per image are already "
+            "10^10 descriptor distances)"
+        )
+    for name, value in (("--fx", fx), ("--fy", fy), ("--cx", cx), ("--cy", cy)):
+        if not math.isfinite(value):
+            fail(f"{name} {value}: must be a finite number of pixels")
+    for name, value in (("--fx", fx), ("--fy", fy)):
+        if not value > 0.0:
+            fail(f"{name} {value:g}: a focal length must be > 0 px")
     try:
         img1 = _load_gray(image1)
         img2 = _load_gray(image2)
@@ -181,25 +293,34 @@ def pose(
     try:
         result = relative_pose(matches, camera, threshold_px)
     except EpihomeError as exc:
-        fail(f"pose estimation failed from {len(matches)} matches: {_one_line(exc)}")
+        pp = principal_point_warning(camera)
+        fail(
+            f"pose estimation failed from {len(matches)} matches: {_one_line(exc)}"
+            + ("" if pp is None else f"; note: {pp}")
+        )
 
     if as_json:
         click.echo(json.dumps(to_jsonable(result), indent=2))
         return
     n, k = result["matches"], result["inliers"]
+    front = result["in_front"]
     click.echo(
         f"matches: {n} ({features}; keypoints {result['keypoints1']} and "
         f"{result['keypoints2']}), inliers: {k} ({100.0 * k / n:.1f}%), "
-        f"in front of both cameras: {result['in_front']}"
+        f"in front of both cameras: {'undefined (no baseline)' if front is None else front}"
     )
     click.echo(
         f"rotation R (X2 = R X1 + t): {result['rotation_deg']:.3f} deg about "
         f"{_vec(result['rotation_axis'])}"
     )
-    click.echo(f"translation direction t (camera 2 axes): {_vec(result['translation_direction'])}")
+    undefined = "undefined (no baseline)"
+    click.echo(
+        "translation direction t (camera 2 axes): "
+        f"{_vec(result['translation_direction'], undefined)}"
+    )
     click.echo(
         "camera 2 centre seen from camera 1, -R^T t (camera 1 axes): "
-        f"{_vec(result['camera2_center_direction'])}"
+        f"{_vec(result['camera2_center_direction'], undefined)}"
     )
     for note in result["warnings"]:
-        click.echo(f"note: {note}")
+        click.echo(f"warning: {note}")

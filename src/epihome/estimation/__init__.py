@@ -11,6 +11,8 @@ Convention ``x2^T E x1 = 0`` with ``x = K^-1 (u, v, 1)``, ``E = [t]_x R``, ``X2 
   squares and exact projection.
 - :mod:`.decompose`: ``(R, t)`` by cheirality, pose errors.
 - :mod:`.robust`: vectorized LO-MSAC (:class:`RobustEstimator`), OpenCV wrapper, factory.
+- :mod:`.parallax`: is there a baseline? A robust pure-rotation fit against an essential
+  matrix (:func:`check_parallax`, GRIC).
 """
 
 from __future__ import annotations
@@ -37,6 +39,7 @@ from epihome.estimation.linear import (
     essential_8point_batch,
     project_to_essential,
 )
+from epihome.estimation.parallax import ParallaxCheck, check_parallax
 from epihome.estimation.planar import (
     fit_planar_linear,
     planar_essential,
@@ -67,10 +70,12 @@ __all__ = [
     "EssentialEstimate",
     "EssentialEstimator",
     "OpenCVEstimator",
+    "ParallaxCheck",
     "Ransac",
     "RobustEstimator",
     "as_correspondences",
     "as_homogeneous",
+    "check_parallax",
     "decompose_essential",
     "essential_8point",
     "essential_8point_batch",

@@ -42,12 +42,14 @@ not thread-safe (use one per thread).
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
+from scipy import special
 from scipy.linalg import lapack
 
 from epihome.errors import (
@@ -112,6 +114,83 @@ def resolve_threshold(
     if not (math.isfinite(threshold) and threshold > 0):
         raise InvalidParameterError(f"threshold must be finite and > 0, got {threshold}")
     return float(threshold)
+
+
+# --------------------------------------------------------------------------------------------
+# consensus significance
+# --------------------------------------------------------------------------------------------
+#: Chance, over all hypotheses tested, that a random consensus is accepted.
+SIGNIFICANCE = 0.05
+_gammainc = special.gammainc  # P(Poisson(lam) >= k) = gammainc(k, lam) for integer k >= 1
+_ndtri = special.ndtri
+_LOG_TINY = math.log(1e-300)
+
+
+def poisson_upper(lam: float, log_q: float) -> int:
+    r"""Smallest ``k >= 2`` with ``log P(X >= k) <= log_q``, ``X ~ Poisson(lam)``.
+
+    Computed in log space, in constant time whatever ``lam`` (the former ``exp(-lam)``
+    recurrence underflowed past ``lam ~ 745`` and looped ``k`` up to ``n``):
+
+    1. A guess ``k0`` at or above the answer, from the Cornish-Fisher quantile
+       ``c = lam + z sqrt(lam) + (z^2 - 1) / 6 + (z - z^3) / (72 sqrt(lam))``
+       (``z = Phi^-1(1 - q)``, skewness ``lam^-1/2``, excess kurtosis ``1 / lam``). For
+       ``lam >= 5``: ``ceil(c) + 2``, measured 0-2 above the answer for ``lam`` in [5, 5e5]
+       and ``q`` in [1e-14, 0.05]. For ``lam < 5``, where ``c`` is up to 4 below the answer
+       (and meaningless below ``lam = 1``): from ``max(2, ceil(lam), ceil(c))`` up to the
+       first ``k`` whose geometric tail bound ``pmf(k) / (1 - lam / (k + 1)) >= P(X >= k)`` is
+       at most ``q`` (a few steps).
+    2. The exact tail there, ``P(X >= k0) = gammainc(k0, lam)`` (regularized lower incomplete
+       gamma; where it underflows, ``q < 1e-300``, the geometric bound again). If it is above
+       ``q`` (a Cornish-Fisher guess for a tinier ``q``), ``k0`` moves up by
+       ``2 + ceil(sqrt(lam))`` and is tried again.
+    3. Steps down while ``log P(X >= k - 1) = logaddexp(log P(X >= k), log pmf(k - 1))``
+       stays ``<= log_q`` (an addition: no cancellation), with
+       ``log pmf(j) = j log lam - lam - lgamma(j + 1)``.
+    """
+    if lam <= 0.0:
+        return 2
+    llam = math.log(lam)
+    if lam >= 1.0:
+        z = -float(_ndtri(math.exp(max(log_q, _LOG_TINY))))
+        s = math.sqrt(lam)
+        c = math.ceil(lam + z * s + (z * z - 1.0) / 6.0 + (z - z**3) / (72.0 * s))
+    if lam < 5.0:
+        k = max(2, math.ceil(lam), c if lam >= 1.0 else 2)
+        lp = k * llam - lam - math.lgamma(k + 1.0)  # log pmf(k)
+        while lp - math.log1p(-lam / (k + 1.0)) > log_q:
+            k += 1
+            lp += llam - math.log(k)
+    else:
+        k = c + 2
+    while True:
+        tail = float(_gammainc(k, lam))
+        if tail > 0.0:
+            lt = math.log(tail)
+        else:  # below 1e-300: the geometric bound (k is then far above lam)
+            lt = k * llam - lam - math.lgamma(k + 1.0) - math.log1p(-lam / (k + 1.0))
+        if lt <= log_q:
+            break
+        k += 2 + math.ceil(math.sqrt(lam))
+    lp = (k - 1) * llam - lam - math.lgamma(k)  # log pmf(k - 1)
+    while k > 2:
+        d = lp - lt
+        lt1 = lt + math.log1p(math.exp(d)) if d < 0.0 else lp + math.log1p(math.exp(-d))
+        if lt1 > log_q:
+            break
+        lt = lt1
+        k -= 1
+        lp += math.log(k) - llam  # pmf(k - 1) = pmf(k) k / lam
+    return k
+
+
+@functools.lru_cache(maxsize=4096)
+def _chance_extra(n_free: int, p: float, hypotheses: int) -> int:
+    """Fewest extra agreeing points (``>= 2``) chance explains with probability
+    ``<= SIGNIFICANCE / hypotheses`` when each of ``n_free`` points agrees with probability
+    ``p`` (cached: the estimator asks for the same ``(n, hypotheses)`` up to 3 times a call,
+    and a tracker keeps ``n`` nearly constant)."""
+    return poisson_upper(n_free * p, math.log(SIGNIFICANCE) - math.log(hypotheses))
 
 
 # --------------------------------------------------------------------------------------------
@@ -484,34 +563,81 @@ class RobustEstimator:
         s = np.sort(idx, axis=1)
         return idx[np.all(s[:, 1:] != s[:, :-1], axis=1)]
 
-    def needed_inliers(self, n: int, hypotheses: int) -> int:
-        """Fewest inliers accepted for ``n`` points after testing ``hypotheses`` models.
-
-        With ``min_inliers`` unset: a random correspondence lies within the threshold ``tau``
-        (normalized units, image extent ~1) of a given model with probability about
-        ``p = 8 tau`` (measured: ~6.4 tau), so the chance support of one model beyond its own
-        ``m`` sample points is about Poisson(``lambda = (n - m) p``); the consensus must have
-        ``k`` extra points with ``H * P(Poisson(lambda) >= k) <= 0.05``, ``k >= 2``, ``H`` the
-        hypotheses tested (at most 4 per distinct sample). The result is at least
-        ``ceil(min_inlier_ratio * n)``.
-        """
+    def _consensus_need(self, n: int, hypotheses: int) -> tuple[int, int]:
+        """``(significance part, min_inlier_ratio part)`` of the required inliers, either
+        possibly above ``n`` (see :meth:`needed_inliers`)."""
         m = self._strategy.m
-        if self.min_inliers is not None:
-            base = self.min_inliers
+        if self.min_inliers is None:
+            h = hypotheses if hypotheses > 1 else 1
+            if h > 4 * n:  # 4 comb(n, m) >= 4 n for n > m (n = m gives lambda = 0)
+                h = min(h, 4 * math.comb(n, m))  # at most 4 solutions per distinct sample
+            sig = m + _chance_extra(n - m if n > m else 0, min(0.5, 8.0 * self.threshold), h)
         else:
-            lam = max(n - m, 0) * min(0.5, 8.0 * self.threshold)
-            distinct = 4 * math.comb(n, m)  # at most 4 solutions per distinct sample
-            target = 0.05 / max(1, min(hypotheses, distinct))
-            k, pmf = 0, math.exp(-lam)
-            tail = 1.0  # P(X >= k)
-            while k < 2 or tail > target:
-                tail -= pmf
-                k += 1
-                pmf *= lam / k
-                if k > n:
-                    break
-            base = m + k
-        return max(base, int(math.ceil(self.min_inlier_ratio * n)))
+            sig = self.min_inliers
+        return sig, math.ceil(self.min_inlier_ratio * n)
+
+    def needed_inliers(self, n: int, hypotheses: int) -> int:
+        r"""Fewest inliers accepted for ``n`` points after testing ``hypotheses`` models.
+
+        With ``min_inliers`` unset: a correspondence outside a model's ``m``-point sample lies
+        within its threshold by chance with probability ``p = min(0.5, 8 tau)`` (image extent
+        ~1 normalized unit; measured ~6.4 tau), so the chance support beyond the sample is
+        about Poisson(``lambda = (n - m) p``); the consensus must have ``k >= 2`` extra points
+        with ``H * P(Poisson(lambda) >= k) <= SIGNIFICANCE`` (0.05), ``H`` the hypotheses
+        tested (at most ``4 comb(n, m)``). ``k`` comes from :func:`poisson_upper` (log space,
+        constant time, exact for any ``n``), so the result is non-decreasing in ``n``. It is at
+        least ``ceil(min_inlier_ratio * n)`` and never more than ``n``: when even all ``n``
+        points agreeing would not be significant (e.g. ``n <= m + 1``), a call raises
+        :class:`NoConsensusError` saying so.
+        """
+        sig, ratio = self._consensus_need(n, hypotheses)
+        return min(max(sig, ratio), n)
+
+    def _no_consensus(self, method: str, n_in: int, n: int) -> NoConsensusError:
+        """The error for a best model with ``n_in`` inliers of ``n``: which requirement failed,
+        and the fix that helps for that one."""
+        sig, ratio = self._consensus_need(n, self._tested)
+        need = max(sig, ratio)
+        m = self._strategy.m
+        p = min(0.5, 8.0 * self.threshold)
+        head = (
+            f"{method} RANSAC: best model has {n_in} inliers of {n} (threshold "
+            f"{self.threshold:.3g} normalized = {self.threshold * DEFAULT_FOCAL_PX:.2f} px at "
+            "640 px)"
+        )
+        chance = (
+            f"a random correspondence falls within the threshold of a model with probability "
+            f"~{p:.2g} (8 x threshold), ~{max(n - m, 0) * p:.3g} of the {n} by chance, over "
+            f"{max(1, self._tested)} hypotheses tested"
+        )
+        if need > n:
+            if self.min_inliers is not None and sig > n:
+                why = "lower min_inliers or give more correspondences"
+                what = f"min_inliers={self.min_inliers} exceeds the {n} correspondences"
+            else:
+                what = f"even all {n} agreeing would not be significant"
+                why = (
+                    f"{chance}, so a consensus needs the {m}-point sample and {sig - m} more; "
+                    "give more correspondences, or a smaller threshold if the noise allows"
+                )
+            return NoConsensusError(f"{head}: {what}: {why}")
+        if ratio >= sig:
+            why = (
+                f"min_inlier_ratio={self.min_inlier_ratio:g} of the points; the correspondences "
+                "may be mostly wrong (lower min_inlier_ratio if that many outliers are expected)"
+            )
+        elif self.min_inliers is not None:
+            why = (
+                f"min_inliers={self.min_inliers}; the correspondences may be mostly wrong (or "
+                "lower min_inliers)"
+            )
+        else:
+            why = (
+                f"significance: {chance}; the correspondences may be mostly wrong. Keep the "
+                "threshold at 2-3 times the matching noise: a smaller one drops true inliers, a "
+                "larger one lets chance explain more points and raises the count required"
+            )
+        return NoConsensusError(f"{head}, fewer than the {need} required by {why}")
 
     def _bound(self, n_inl: int, n: int, m: int) -> float:
         w = n_inl / n
@@ -740,14 +866,8 @@ class RobustEstimator:
         thr2 = self.threshold**2
         inliers = d2 <= thr2
         n_in = int(np.count_nonzero(inliers))
-        need = self.needed_inliers(n, self._tested)
-        if n_in < need:
-            raise NoConsensusError(
-                f"{method} RANSAC: best model has {n_in} inliers of {n} (threshold "
-                f"{self.threshold:.3g} normalized = {self.threshold * DEFAULT_FOCAL_PX:.2f} px "
-                f"at 640 px), fewer than the {need} required; the correspondences may be "
-                "mostly wrong, or raise the threshold / lower min_inliers, min_inlier_ratio"
-            )
+        if n_in < max(self._consensus_need(n, self._tested)):  # also when above n
+            raise self._no_consensus(method, n_in, n)
         E = E / math.sqrt(float(np.sum(E * E)))
         res = np.sqrt(d2)
         for a in (E, inliers, res):  # fresh arrays: hand them over read-only, no copies
