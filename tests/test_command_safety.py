@@ -160,6 +160,7 @@ def test_robust_paper_observer_rate_limits_its_scale():
         obs.update(m, -0.12, 0.0, 1 / 12)
         ys.append(obs.scale)
     ys = np.array([y for y in ys if y is not None])
+    assert len(ys) > 100  # it samples the scale nearly every period
     rel = np.abs(np.diff(ys)) / ys[:-1]
     assert np.all(rel <= obs.max_rate / 12 + 1e-12)
     assert math.isfinite(obs.scale_sigma)

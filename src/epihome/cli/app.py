@@ -98,6 +98,14 @@ def _example(param: click.Parameter | None, example: str | None) -> str:
     return ""
 
 
+def _as_float(value: Any) -> float:
+    """``float(value)``, or NaN for what is not a number (refused by the caller)."""
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        return math.nan
+
+
 class FiniteFloat(click.FloatRange):
     """A finite float, optionally bounded (``min``/``max``, open or closed); NaN and inf are
     refused with a one-line error naming the option, the value and the range."""
@@ -115,15 +123,6 @@ class FiniteFloat(click.FloatRange):
         super().__init__(min=min, max=max, min_open=min_open, max_open=max_open)
         self.example = example
 
-    def _describe_range(self) -> str:
-        lo = None if self.min is None else f"{self.min:.3g}{'<' if self.min_open else '<='}"
-        hi = None if self.max is None else f"{'<' if self.max_open else '<='}{self.max:.3g}"
-        if lo is None and hi is None:
-            return ""
-        if hi is None:
-            return f"x{'>' if self.min_open else '>='}{self.min:.3g}"
-        return f"{lo or ''}x{hi}"
-
     def expected(self) -> str:
         """``a finite number > 0`` and the like."""
         bounds = []
@@ -136,10 +135,7 @@ class FiniteFloat(click.FloatRange):
     def convert(
         self, value: Any, param: click.Parameter | None, ctx: click.Context | None
     ) -> float:
-        try:
-            number = float(value)
-        except (TypeError, ValueError):
-            number = math.nan
+        number = _as_float(value)
         ok = math.isfinite(number)
         if ok and self.min is not None:
             ok = number > self.min if self.min_open else number >= self.min
@@ -210,24 +206,27 @@ class Resolution(click.ParamType):
         return f"{w}x{h}"
 
 
+#: mm: half the reference 6 x 6 mm sensor (``epihome.world.room.SENSOR_MM``; not imported,
+#: the world module loads MuJoCo)
+_HALF_SENSOR_MM = 3.0
+
+
 class LensMm(FiniteFloat):
     """Focal length (mm) of the rendered camera on the reference 6 x 6 mm sensor, refused when
     its field of view is outside :data:`FOV_RANGE_DEG` (the image would show nothing)."""
 
     def __init__(self) -> None:
-        half = 3.0  # mm: half the reference sensor (epihome.world.room.SENSOR_MM)
-        lo, hi = (half / math.tan(math.radians(fov / 2.0)) for fov in reversed(FOV_RANGE_DEG))
+        lo, hi = (
+            _HALF_SENSOR_MM / math.tan(math.radians(fov / 2.0)) for fov in reversed(FOV_RANGE_DEG)
+        )
         super().__init__(min=lo, max=hi, example="3")
 
     def convert(
         self, value: Any, param: click.Parameter | None, ctx: click.Context | None
     ) -> float:
-        try:
-            number = float(value)
-        except (TypeError, ValueError):
-            number = math.nan
+        number = _as_float(value)
         if math.isfinite(number) and number > 0:
-            fov = math.degrees(2.0 * math.atan(3.0 / number))
+            fov = math.degrees(2.0 * math.atan(_HALF_SENSOR_MM / number))
             lo_fov, hi_fov = FOV_RANGE_DEG
             if not lo_fov <= fov <= hi_fov:
                 fail(

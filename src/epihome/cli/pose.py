@@ -10,7 +10,7 @@ import click
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from epihome.cli.app import app, fail
+from epihome.cli.app import FiniteFloat, app, fail
 from epihome.errors import EpihomeError
 from epihome.estimation import check_parallax, decompose_essential, make_estimator
 from epihome.io import to_jsonable
@@ -176,10 +176,14 @@ def _vec(v: np.ndarray | None, undefined: str = "undefined (no rotation)") -> st
 @app.command()
 @click.argument("image1")
 @click.argument("image2")
-@click.option("--fx", type=float, required=True, help="Focal length along u (px).")
-@click.option("--fy", type=float, required=True, help="Focal length along v (px).")
-@click.option("--cx", type=float, required=True, help="Principal point u (px, from the left).")
-@click.option("--cy", type=float, required=True, help="Principal point v (px, from the top).")
+@click.option("--fx", type=FiniteFloat(min=0, min_open=True, example="525"), required=True,
+              help="Focal length along u (px).")  # fmt: skip
+@click.option("--fy", type=FiniteFloat(min=0, min_open=True, example="525"), required=True,
+              help="Focal length along v (px).")  # fmt: skip
+@click.option("--cx", type=FiniteFloat(example="319.5"), required=True,
+              help="Principal point u (px, from the left).")  # fmt: skip
+@click.option("--cy", type=FiniteFloat(example="239.5"), required=True,
+              help="Principal point v (px, from the top).")  # fmt: skip
 @click.option(
     "--features",
     type=click.Choice(METHODS),
@@ -187,10 +191,11 @@ def _vec(v: np.ndarray | None, undefined: str = "undefined (no rotation)") -> st
     show_default=True,
     help="Keypoint detector and descriptor.",
 )
-@click.option("--ratio", type=float, default=0.75, show_default=True, help="Lowe's ratio.")
+@click.option("--ratio", type=FiniteFloat(min=0, max=1, min_open=True, example="0.75"),
+              default=0.75, show_default=True, help="Lowe's ratio.")  # fmt: skip
 @click.option(
     "--threshold-px",
-    type=float,
+    type=FiniteFloat(min=0, min_open=True, example="1"),
     default=1.0,
     show_default=True,
     help="Inlier threshold on the Sampson distance (px; divided by fx).",
@@ -249,22 +254,12 @@ def pose(
     (median derotated bearing change), matches, inliers, in_front, keypoints1, keypoints2,
     features, threshold_px, estimator ("rotation" without a baseline), warnings.
     """
-    if not 0.0 < ratio <= 1.0:
-        fail(f"--ratio {ratio:g}: must be in (0, 1]")
-    if not (math.isfinite(threshold_px) and threshold_px > 0.0):
-        fail(f"--threshold-px {threshold_px:g}: must be a finite positive number of pixels")
     if not 1 <= max_features <= MAX_FEATURES:
         fail(
             f"--max-features {max_features}: must be from 1 to {MAX_FEATURES:,} (brute-force "
             f"matching compares every pair: {MAX_FEATURES:,} keypoints per image are already "
             "10^10 descriptor distances)"
         )
-    for name, value in (("--fx", fx), ("--fy", fy), ("--cx", cx), ("--cy", cy)):
-        if not math.isfinite(value):
-            fail(f"{name} {value}: must be a finite number of pixels")
-    for name, value in (("--fx", fx), ("--fy", fy)):
-        if not value > 0.0:
-            fail(f"{name} {value:g}: a focal length must be > 0 px")
     try:
         img1 = _load_gray(image1)
         img2 = _load_gray(image2)

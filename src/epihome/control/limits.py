@@ -118,11 +118,6 @@ class CommandLimiter:
         if t is not None and math.isfinite(t):
             self._t = t
 
-    @property
-    def last(self) -> tuple[float, float]:
-        """The last command sent (m/s, rad/s)."""
-        return self._v, self._omega
-
     def limit(self, v: float, omega: float, t: float) -> LimitedCommand:
         """The command to send at time ``t`` (s) for the law's ``(v, omega)``."""
         lim = self.limits

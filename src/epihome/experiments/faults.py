@@ -94,7 +94,6 @@ class FaultResult:
     final_heading_deg: float
     peak_v: float  # m/s
     v_bound: float  # m/s: min(v_max, V_FACTOR x truth peak + V_MARGIN)
-    limited_steps: int = 0
     extra: dict = field(default_factory=dict)
 
     @property

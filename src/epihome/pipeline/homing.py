@@ -298,6 +298,8 @@ def _points(value: ArrayLike, name: str) -> NDArray:
         )
     try:
         return as_homogeneous(value, name)
+    except InvalidParameterError:
+        raise
     except DegenerateInputError as exc:  # NaN/inf or points at infinity: bad input here
         raise InvalidParameterError(str(exc)) from None
     except (TypeError, ValueError) as exc:
@@ -544,10 +546,9 @@ class VisualHomingController:
             rho_bar, alpha, phi, xc[ep_ok], xt[ep_ok], self.config.min_angle_deg
         )
         new_ids = ids[ep_ok][idx]
-        all_ids = np.concatenate([self._virtual_ids, new_ids])
-        order = np.argsort(all_ids, kind="stable")
-        self._virtual_ids = all_ids[order]
-        self._virtual_pts = np.concatenate([self._virtual_pts, pts])[order]
+        self._virtual_ids, self._virtual_pts = _merge(
+            self._virtual_ids, self._virtual_pts, new_ids, pts
+        )
         return Replenishment(
             n_candidates=len(ids),
             n_epipolar_rejected=int(np.count_nonzero(~ep_ok)),
@@ -557,10 +558,9 @@ class VisualHomingController:
 
     def _add_target(self, ids: NDArray, x_t: NDArray) -> None:
         new = ~np.isin(ids, self._target_ids)
-        all_ids = np.concatenate([self._target_ids, ids[new]])
-        order = np.argsort(all_ids, kind="stable")
-        self._target_ids = all_ids[order]
-        self._target_pts = np.concatenate([self._target_pts, x_t[new]])[order]
+        self._target_ids, self._target_pts = _merge(
+            self._target_ids, self._target_pts, ids[new], x_t[new]
+        )
 
     # ------------------------------------------------------------------ the control step
     def correspondences(self, x_c: NDArray, ids: ArrayLike) -> tuple[NDArray, NDArray]:
@@ -658,6 +658,8 @@ class VisualHomingController:
 
     def _send(self, v: float, omega: float, t: float, message: str = "", **kw: Any) -> Command:
         """The law's command through the limits: what the robot is sent (and remembered)."""
+        if not (math.isfinite(v) and math.isfinite(omega)):  # with or without limits
+            return self._stop(ESTIMATE_FAILED, f"non-finite command ({v!r}, {omega!r})", t=t)
         limited = False
         if self.limiter is not None:
             lim = self.limiter.limit(v, omega, t)
@@ -665,8 +667,6 @@ class VisualHomingController:
             if limited:
                 note = f"limited ({lim.reason})"
                 message = f"{message}; {note}" if message else note
-        elif not (math.isfinite(v) and math.isfinite(omega)):
-            return self._stop(ESTIMATE_FAILED, f"non-finite command ({v!r}, {omega!r})", t=t)
         self._last_cmd = (v, omega)
         scale_kw = {"scale_m": self._y_scale, "sigma_scale_m": self._scale_sigma()}
         return Command(v, omega, message=message, limited=limited, **scale_kw, **kw)
@@ -898,6 +898,15 @@ class VisualHomingController:
 #: The arrival check's bound on the heading read from the image (rad): the terminal phase
 #: already aligns ``phi`` to 0.05 deg; the image must agree within this.
 ARRIVE_CHECK_HEADING_RAD = math.radians(1.0)
+
+
+def _merge(
+    ids: NDArray, pts: NDArray, new_ids: NDArray, new_pts: NDArray
+) -> tuple[NDArray, NDArray]:
+    """A sorted id table ``(ids, pts)`` with the rows ``(new_ids, new_pts)`` added, sorted."""
+    all_ids = np.concatenate([ids, new_ids])
+    order = np.argsort(all_ids, kind="stable")
+    return all_ids[order], np.concatenate([pts, new_pts])[order]
 
 
 def _lookup(sorted_ids: NDArray, ids: NDArray) -> tuple[NDArray, NDArray]:

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -147,6 +147,8 @@ def simulate_vision(
     E_ct_hat, E_ct_true, E_cv_hat, E_cv_true = [], [], [], []
     stop_reason, converged, converge_time = "time limit", False, None
     dt = sim.dt
+    if drop_points_at_s is not None:  # a blackout that never ends
+        faults = replace(faults or Faults(), blackout=(drop_points_at_s, math.inf))
     fault_rng = faults.rng() if faults is not None else None
     patience = Patience(patience_s)
     cmd = None
@@ -162,8 +164,7 @@ def simulate_vision(
             robot.step(np.array([v]), np.array([w]), dt)
             continue
         tic = time.perf_counter()
-        blind = faults is not None and faults.blind(t)
-        if blind or (drop_points_at_s is not None and t >= drop_points_at_s):
+        if faults is not None and faults.blind(t):
             uv_c, ids_c = np.empty((0, 2)), np.empty(0, dtype=np.int64)
         else:
             uv_c, ids_c = _observe(cam, pts, np.array([x, 0.0, z]), phi, vision, rng)
