@@ -21,6 +21,7 @@ from epihome.pipeline.homing import (
     ARRIVED,
     BAD_INPUT,
     CLOSED,
+    INCONSISTENT,
     OK,
     HomingConfig,
     VisualHomingController,
@@ -170,7 +171,8 @@ def test_robust_paper_observer_rate_limits_its_scale():
 def test_wrong_focal_length_no_longer_commands_hundreds_of_m_s(limits):
     # issue #10: --ctrl-focal-mm 3 from (-4, -6, -50): v = 407 m/s (rho_hat 18,720 m) before
     ctrl = CAM.with_errors(focal_mm=3.0)
-    homing = HomingConfig(focal_px=CAM.fx, limits=limits)
+    # the scale estimator on its own (the consistency stop would end this run at 7.5 s)
+    homing = HomingConfig(focal_px=CAM.fx, limits=limits, min_inlier_retention=None)
     run = simulate_vision(
         pose(-4, -6, -50), SCENE.points, homing, VisionConfig(camera=CAM, ctrl_camera=ctrl),
         SimConfig(duration=12),
@@ -181,6 +183,24 @@ def test_wrong_focal_length_no_longer_commands_hundreds_of_m_s(limits):
     assert np.max(np.abs(tr.v)) < 0.3  # the law at the true rho gives 0.21 m/s at most
     if limits is not None:
         assert np.all(np.abs(np.diff(tr.v)) <= limits.a_max * tr.dt + 1e-9)
+
+
+def test_tracks_that_stop_fitting_one_motion_stop_the_robot():
+    # the campaign's focal 3 mm from (3, -8, 40): the inlier fraction fell 1.00 -> 0.18, the
+    # scale fit followed the wrong geometry (rho_hat 30 m for 5.6 m) and v reached 0.705 m/s
+    # against the campaign's bound of 0.413 (1.5 x the true law's 0.242 + 0.05)
+    ctrl = CAM.with_errors(focal_mm=3.0)
+    vis = VisionConfig(camera=CAM, ctrl_camera=ctrl)
+    tr = simulate_vision(pose(3, -8, 40), SCENE.points, HomingConfig(focal_px=CAM.fx), vis,
+                         SimConfig(duration=30)).trajectory  # fmt: skip
+    assert tr.stop_reason.startswith(INCONSISTENT)
+    assert "inlier fraction fell from 1.00" in tr.stop_reason
+    assert np.max(np.abs(tr.v)) < 0.3
+    assert tr.t[-1] < 10.0
+    # the same run without the check is the one that sped up
+    off = HomingConfig(focal_px=CAM.fx, min_inlier_retention=None)
+    tr = simulate_vision(pose(3, -8, 40), SCENE.points, off, vis, SimConfig(duration=12))
+    assert np.max(np.abs(tr.trajectory.v)) > 0.5
 
 
 def test_noise_alone_no_longer_makes_v_jump():

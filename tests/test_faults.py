@@ -10,12 +10,14 @@ import math
 import pytest
 
 from epihome.control.law import Gains
+from epihome.errors import InvalidParameterError
 from epihome.experiments.faults import (
     ARRIVE_BOUND_M,
     CASES,
     STARTS,
     FaultResult,
     fault_table,
+    run_campaign,
     run_case,
 )
 
@@ -53,19 +55,39 @@ POINT_FAULTS = [n for n, c in BY_NAME.items() if c.loop == "points" and n != "fo
 def test_fault_points(name):
     r = run_case(BY_NAME[name], STARTS[QUICK[name]], FAST, duration_s=150.0)
     _check(r)
+    if name.startswith("focal"):  # found by the inlier fraction, long before the goal
+        assert r.reason.startswith("tracks inconsistent"), r
+    if name.startswith(("x0", "y0")):
+        # x0 off by 10 px: 1-2 cm from the goal the bearing swung, the robot turned 137-144
+        # deg and lost the scene ("too few"); the alignment now starts on the image
+        assert r.outcome in ("arrived", "converged"), r
 
 
 def test_focal_9_mm_is_no_longer_a_false_arrival():
-    r = run_case(BY_NAME["focal 9 mm"], STARTS[QUICK["focal 9 mm"]], FAST, duration_s=150.0)
+    case, start = BY_NAME["focal 9 mm"], STARTS[QUICK["focal 9 mm"]]
+    # the arrival check alone (without the consistency stop, which ends this run first)
+    r = run_case(case, start, FAST, duration_s=150.0, min_inlier_retention=None)
     _check(r)
     assert r.outcome == "stopped" and r.reason.startswith("arrival not confirmed"), r
     assert r.final_error_m > ARRIVE_BOUND_M  # the state estimate converged away from the goal
+    r = run_case(case, start, FAST, duration_s=150.0)
+    _check(r)
+    assert r.reason.startswith("tracks inconsistent"), r
 
 
 def test_fault_all_tracks_lost_for_one_second_images():
     r = run_case(BY_NAME["all tracks lost 1 s"], STARTS[0], FAST, duration_s=150.0)
     _check(r)
     assert r.outcome == "arrived" and r.extra["points_reacquired"] > 0  # it found them again
+
+
+def test_campaign_runs_in_processes_as_in_one():
+    cases, starts = [BY_NAME["one stamp 1 s back"]], STARTS[:2]
+    one = run_campaign(cases, starts, FAST, duration_s=12.0)
+    two = run_campaign(cases, starts, FAST, duration_s=12.0, jobs=2)
+    assert one == two and [r.start for r in two] == list(starts)
+    with pytest.raises(InvalidParameterError, match="jobs"):
+        run_campaign(cases, starts, jobs=0)
 
 
 def test_fault_table_has_one_row_per_run():
@@ -79,19 +101,8 @@ def test_fault_table_has_one_row_per_run():
     assert "stopped: too few correspondences" in table[3]
 
 
-#: Measured failures of the campaign at the reference gains (issue #10 note): the scale fitted
-#: under a 50 % focal-length error drifts to 0.705 m/s (bound 0.413); with a 25 % error the
-#: robot is still 0.76 m away after 450 s, neither arrived nor stopped.
-KNOWN_FAILURES = {
-    ("focal 3 mm", STARTS[2]): "peak |v| 0.705 m/s above the 0.413 m/s bound",
-    ("focal 4.5 mm", STARTS[0]): "time limit 0.76 m from the goal",
-}
-
-
 @pytest.mark.slow
 @pytest.mark.parametrize("start", STARTS)
 @pytest.mark.parametrize("name", list(BY_NAME))
 def test_fault_campaign_reference_gains(name, start):
-    if (name, start) in KNOWN_FAILURES:
-        pytest.xfail(KNOWN_FAILURES[name, start])
     _check(run_case(BY_NAME[name], start, Gains(), duration_s=450.0))

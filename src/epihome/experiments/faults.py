@@ -23,12 +23,14 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
 from epihome.control.law import Gains, PolarLaw
 from epihome.control.limits import RobotLimits
 from epihome.control.terminal import ARRIVED
+from epihome.errors import InvalidParameterError
 from epihome.perception.camera import PinholeCamera
 from epihome.perception.scene import reference_scene
 from epihome.pipeline.homing import HomingConfig
@@ -126,8 +128,11 @@ def run_case(
     duration_s: float = 450.0,
     seed: int = 0,
     limits: RobotLimits | None = None,
+    **homing: Any,
 ) -> FaultResult:
-    """Run one case from ``start = (x m, z m, phi deg)`` and judge it."""
+    """Run one case from ``start = (x m, z m, phi deg)`` and judge it; ``homing`` overrides
+    fields of :class:`~epihome.pipeline.homing.HomingConfig` (e.g. to switch one safety check
+    off and see what it prevents)."""
     gains = gains or Gains()
     limits = limits or RobotLimits.p3dx()
     pose = np.array([start[0], start[1], math.radians(start[2])])
@@ -135,9 +140,9 @@ def run_case(
     truth = simulate_truth(pose, PolarLaw(gains), sim)
     v_bound = min(limits.v_max, V_FACTOR * float(np.max(np.abs(truth.v))) + V_MARGIN)
     if case.loop == "images":
-        tr, extra = _run_images(case, pose, gains, limits, sim)
+        tr, extra = _run_images(case, pose, gains, limits, sim, homing)
     else:
-        tr, extra = _run_points(case, pose, gains, limits, sim, seed)
+        tr, extra = _run_points(case, pose, gains, limits, sim, seed, homing)
     outcome, reason = _outcome(tr)
     return FaultResult(
         case=case.name,
@@ -154,7 +159,7 @@ def run_case(
 
 def _run_points(
     case: FaultCase, pose: np.ndarray, gains: Gains, limits: RobotLimits, sim: SimConfig,
-    seed: int,
+    seed: int, homing_kw: dict[str, Any],
 ) -> tuple[Trajectory, dict]:  # fmt: skip
     from epihome.sim.vision import VisionConfig, simulate_vision
 
@@ -162,7 +167,7 @@ def _run_points(
     ctrl = cam.with_errors(focal_mm=case.focal_mm, x0=case.dx0_px, y0=case.dy0_px)
     homing = HomingConfig(
         gains=gains, limits=limits, focal_px=cam.fx, seed=seed,
-        threshold_px=max(1.0, 3.0 * case.noise_px),
+        threshold_px=max(1.0, 3.0 * case.noise_px), **homing_kw,
     )  # fmt: skip
     vis = VisionConfig(
         camera=cam, ctrl_camera=ctrl, noise_px=case.noise_px, outliers=case.outliers, seed=seed
@@ -175,8 +180,9 @@ def _run_points(
 
 
 def _run_images(
-    case: FaultCase, pose: np.ndarray, gains: Gains, limits: RobotLimits, sim: SimConfig
-) -> tuple[Trajectory, dict]:
+    case: FaultCase, pose: np.ndarray, gains: Gains, limits: RobotLimits, sim: SimConfig,
+    homing_kw: dict[str, Any],
+) -> tuple[Trajectory, dict]:  # fmt: skip
     from epihome.pipeline.image_homing import ImageHomingController
     from epihome.sim.image_loop import simulate_images
     from epihome.world.room import RoomWorld
@@ -188,7 +194,7 @@ def _run_images(
             x0=None if case.dx0_px is None else cam.cx + case.dx0_px,
             y0=None if case.dy0_px is None else cam.cy + case.dy0_px,
         )
-        homing = HomingConfig(gains=gains, limits=limits)
+        homing = HomingConfig(gains=gains, limits=limits, **homing_kw)
         with ImageHomingController(ctrl, homing) as ctl:
             run = simulate_images(
                 pose, world, sim=sim, controller=ctl, faults=case.faults, patience_s=PATIENCE_S
@@ -201,9 +207,20 @@ def run_campaign(
     starts: Iterable[Sequence[float]] = STARTS,
     gains: Gains | None = None,
     duration_s: float = 450.0,
+    jobs: int = 1,
 ) -> list[FaultResult]:
-    """Every case from every start."""
-    return [run_case(c, s, gains, duration_s) for c in cases for s in starts]
+    """Every case from every start, in that order; ``jobs`` > 1 runs them in that many
+    processes (each run is independent and seeded)."""
+    if not (isinstance(jobs, int) and jobs >= 1):
+        raise InvalidParameterError(f"jobs must be an integer >= 1, got {jobs!r}")
+    runs = [(c, tuple(s)) for c in cases for s in starts]
+    if jobs == 1:
+        return [run_case(c, s, gains, duration_s) for c, s in runs]
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(max_workers=jobs) as pool:
+        futures = [pool.submit(run_case, c, s, gains, duration_s) for c, s in runs]
+        return [f.result() for f in futures]
 
 
 def fault_table(results: Sequence[FaultResult]) -> str:
@@ -215,8 +232,10 @@ def fault_table(results: Sequence[FaultResult]) -> str:
     for r in results:
         x, z, p = r.start
         what = r.outcome if not r.reason else f"stopped: {r.reason.split(':')[0]}"
+        e = r.final_error_m
+        dist = f"{e:.2f} m" if e >= 1 else f"{100 * e:.1f} cm"
         rows.append(
-            f"| {r.case} | ({x:g}, {z:g}, {p:g} deg) | {what} | {100 * r.final_error_m:.1f} cm, "
+            f"| {r.case} | ({x:g}, {z:g}, {p:g} deg) | {what} | {dist}, "
             f"{r.final_heading_deg:+.2f} deg | {r.peak_v:.3f} / {r.v_bound:.3f} m/s | "
             f"{'yes' if r.passed else 'NO'} |"
         )

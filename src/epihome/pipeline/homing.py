@@ -39,6 +39,11 @@ Safety of the command (always on, published scheme included, except the speed li
   positions in the target image (:func:`~epihome.state.target_view.compare_with_target`); else
   the robot stops with ``"arrival not confirmed"`` (a calibration or scale error can make the
   state estimate converge away from the goal);
+- *the tracks must fit one motion*: if the RANSAC inlier fraction (pooled over 5 frames)
+  falls below ``min_inlier_retention`` (0.5) of the run's first 12 frames, the robot stops with
+  ``"tracks inconsistent"`` (:class:`~epihome.estimation.consistency.InlierConsistency`): with a
+  wrong camera model the misfit grows with the baseline, and the scale fit follows the wrong
+  geometry (a 50 % focal error drove at 0.71 m/s, 3 x the true law's peak);
 - *already there*: if the first current view already matches the target view (no parallax
   after derotation), :meth:`initialize` builds no virtual target (``E_ct`` has no baseline);
   the controller aligns the heading in place and reports ``"arrived"``.
@@ -66,6 +71,7 @@ from epihome.errors import (
 )
 from epihome.estimation import decompose_essential, make_estimator
 from epihome.estimation.base import EssentialEstimate, as_homogeneous, sampson_distance
+from epihome.estimation.consistency import InlierConsistency
 from epihome.estimation.decompose import triangulate_depths
 from epihome.observer.scale import ScaleObserver, make_observer
 from epihome.state.essential import essential_ct, essential_cv
@@ -85,6 +91,7 @@ NOT_INITIALIZED = "not initialized"
 CLOSED = "closed"
 UNCONFIRMED = "arrival not confirmed"
 NO_BASELINE = "no baseline"
+INCONSISTENT = "tracks inconsistent"
 
 
 @dataclass(frozen=True)
@@ -140,6 +147,10 @@ class HomingConfig:
     # scale observers refuse and rate-limit implausible scale samples (the paper observer does
     # not, as published)
     robust_scale: bool = True
+    # stop when the RANSAC inlier fraction (last 5 frames) falls below this fraction of the
+    # run's first frames: the tracks no longer fit one camera motion, the signature of a
+    # calibration error (:class:`~epihome.estimation.consistency.InlierConsistency`); None = off
+    min_inlier_retention: float | None = 0.5
 
     @classmethod
     def published(cls, **kw: Any) -> HomingConfig:
@@ -149,6 +160,7 @@ class HomingConfig:
         kw.setdefault("y_ratio", 1.0)
         kw.setdefault("limits", None)
         kw.setdefault("robust_scale", False)
+        kw.setdefault("min_inlier_retention", None)
         return cls(
             state_filter=False, terminal_phase=False, coast_s=0.0, prior_hypothesis=False, **kw
         )
@@ -191,6 +203,8 @@ class HomingConfig:
             raise InvalidParameterError(
                 f"arrive_match_px must be a positive number of pixels or None, got {match!r}"
             )
+        if self.min_inlier_retention is not None:
+            InlierConsistency(self.min_inlier_retention)  # its check names the value
         if self.limits is not None and not isinstance(self.limits, RobotLimits):
             raise InvalidParameterError(
                 f"limits must be a RobotLimits or None, got {type(self.limits).__name__}; "
@@ -367,6 +381,8 @@ class VisualHomingController:
         radius = {} if floor is None else {"min_radius_m": floor}
         self.terminal = TerminalPhase(**radius) if cfg.terminal_phase else None
         self.limiter = CommandLimiter(cfg.limits) if cfg.limits is not None else None
+        retention = cfg.min_inlier_retention
+        self.consistency = InlierConsistency(retention) if retention is not None else None
         self.init: Initialization | None = None
         self._virtual_ids: NDArray | None = None
         self._virtual_pts: NDArray | None = None
@@ -383,6 +399,7 @@ class VisualHomingController:
         self._first_frame = False
         self._closed = False
         self._at_goal = False
+        self._view_aligned = False  # the terminal alignment was entered on the image
         self.n_prior_chosen = 0  # frames whose E_cv came from the prediction, not sampling
 
     # ------------------------------------------------------------------ lifecycle
@@ -467,6 +484,7 @@ class VisualHomingController:
     def _reset_run(self, t: float) -> None:
         self.init = None
         self._at_goal = False
+        self._view_aligned = False
         self._virtual_ids = np.empty(0, dtype=np.int64)
         self._virtual_pts = np.empty((0, 3))
         self._prev = None
@@ -475,6 +493,8 @@ class VisualHomingController:
             self.terminal.reset()
         if self.limiter is not None:
             self.limiter.reset(t)
+        if self.consistency is not None:
+            self.consistency.reset()
         self._last_t = self._clock = t
         self._refused_t = None
         self._first_frame = True
@@ -706,6 +726,13 @@ class VisualHomingController:
             if restart or not self._can_coast(t):
                 raise failure
             return self._coast_step(t, f"{type(failure).__name__}: {failure}", len(xc))
+        if self.consistency is not None:
+            why = self.consistency.update(est.n_inliers, len(xc))
+            if why is not None:  # nothing from this frame reaches the observer or filter
+                self._restart = restart
+                return self._stop(
+                    INCONSISTENT, why, t=t, n_correspondences=len(xc), n_inliers=est.n_inliers
+                )
         inl = est.inliers
         c = self._coast
         # the commands held since the last measurement, averaged over the gap (one period
@@ -741,6 +768,8 @@ class VisualHomingController:
         self._y_scale = y_scale
         if restart and self.terminal is not None:
             self.terminal.reset()
+        if self.terminal is not None:
+            self._align_on_view(x_c, ids, rho_bar, alpha)
         v, omega, mode, status = self._command(rho_hat, alpha, phi)
         message, offset = "", math.nan
         if status == ARRIVED:
@@ -761,6 +790,33 @@ class VisualHomingController:
             n_inliers=est.n_inliers, E_cv=state.E, sigma_pos_m=sigma_pos,
             sigma_phi=sigma_phi, mode=mode, inlier_ids=used[inl], view_offset_px=offset,
         )  # fmt: skip
+
+    def _align_on_view(self, x_c: NDArray, ids: NDArray, rho_bar: float, alpha: float) -> None:
+        """Enter the terminal alignment on the image when the bearing is lost near the goal.
+
+        A calibration error leaves the position estimate a bias its uncertainty does not show;
+        inside that bias the bearing ``alpha`` swings and the law turns (``x0`` off by 10 px:
+        alpha 179 -> 87 deg in 5 s 1 cm from the goal, the robot turned 140 deg and lost the
+        scene). If ``alpha`` is off ``alpha*`` by more than ``BEARING_LOST_RAD`` this close
+        (``rho_bar < NEAR_RHO_BAR``) and the view already matches the target view, stop
+        translating and align; leave when the view no longer matches (2 x the bound)."""
+        term = self.terminal
+        assert term is not None
+        bound = self.config.match_px
+        if term.mode == APPROACH:
+            if rho_bar >= NEAR_RHO_BAR:
+                return
+            if abs(math.remainder(alpha - self._alpha_star, 2 * math.pi)) <= BEARING_LOST_RAD:
+                return
+            match = self.view_match(x_c, ids)
+            if match is not None and match.offset * self.config.focal_px <= bound:
+                term.start_aligned(r_enter_m=math.inf)  # no exit on the biased rho_hat
+                self._view_aligned = True
+        elif self._view_aligned and term.mode != ARRIVED:
+            match = self.view_match(x_c, ids)
+            if match is None or match.offset * self.config.focal_px > 2 * bound:
+                term.reset()
+                self._view_aligned = False
 
     def _confirm_arrival(self, x_c: NDArray, ids: NDArray) -> tuple[str, str, float]:
         """``(status, message, offset px)``: "arrived" only if the image agrees."""
@@ -895,6 +951,10 @@ class VisualHomingController:
         )  # fmt: skip
 
 
+#: Near the goal (rho / Y below NEAR_RHO_BAR) a bearing this far from alpha* means the position
+#: is inside its own (calibration) bias: align on the image (see ``_align_on_view``).
+NEAR_RHO_BAR = 0.1
+BEARING_LOST_RAD = math.radians(20.0)
 #: The arrival check's bound on the heading read from the image (rad): the terminal phase
 #: already aligns ``phi`` to 0.05 deg; the image must agree within this.
 ARRIVE_CHECK_HEADING_RAD = math.radians(1.0)
