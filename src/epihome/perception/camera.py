@@ -21,19 +21,30 @@ point, so the reference 640 x 480 image spans ``u in [-320, 320)``, ``v in [-240
 camera can be given another image origin (``origin_px``, e.g. ``(0, 0)`` for the usual corner
 origin) without changing any formula.
 
+Lens distortion (optional, :mod:`epihome.perception.lens`): a camera with a
+:class:`~epihome.perception.lens.Distortion` ``D`` images the normalized point ``xn = (X_x / X_z,
+X_y / X_z)`` at ``(u, v, 1) ~ K (D.distort(xn), 1)``, and :meth:`PinholeCamera.normalize` inverts
+this (``K^-1``, then ``D.undistort``). Without distortion (the default) every formula above
+holds as written. Real calibrations come from ROS ``camera_info`` (:meth:`PinholeCamera.
+from_camera_info`, :func:`load_camera_info_yaml`) or OpenCV files
+(:func:`load_opencv_calibration`); they use the corner pixel origin ``(0, 0)``.
+
 Random functions take an ``np.random.Generator`` or an integer seed; there is no hidden global
 state.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Literal
+from pathlib import Path
+from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from epihome.errors import InvalidParameterError
+from epihome.perception.lens import Distortion, canonical_model
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -121,6 +132,9 @@ class PinholeCamera:
         origin_px: pixel coordinates ``(u_min, v_min)`` of the image corner; ``None`` (default)
             means the method's centred convention ``(-width / 2, -height / 2)``. The image spans
             ``u in [u_min, u_min + width)``, ``v in [v_min, v_min + height)``.
+        distortion: lens distortion (:class:`~epihome.perception.lens.Distortion`) applied in
+            normalized coordinates between the pinhole ray and ``K``; ``None`` (default): an
+            ideal pinhole, bit-identical to a camera without this attribute.
     """
 
     K: FloatArray
@@ -128,6 +142,7 @@ class PinholeCamera:
     height: float
     focal_mm: float | None = None
     origin_px: tuple[float, float] | None = field(default=None)
+    distortion: Distortion | None = None
 
     def __post_init__(self) -> None:
         K = np.array(self.K, dtype=float)
@@ -160,6 +175,11 @@ class PinholeCamera:
                 _finite(self.origin_px[1], "origin_px[1] (v_min)", "px"),
             )
         object.__setattr__(self, "origin_px", origin)
+        if self.distortion is not None and not isinstance(self.distortion, Distortion):
+            raise InvalidParameterError(
+                "distortion must be an epihome.perception.lens.Distortion or None, got "
+                f"{self.distortion!r}; build it with Distortion('plumb_bob', (k1, k2, p1, p2, k3))"
+            )
 
     # ----------------------------------------------------------------------------- constructors
     @classmethod
@@ -175,6 +195,7 @@ class PinholeCamera:
         width: float,
         height: float,
         origin_px: tuple[float, float] | None = None,
+        distortion: Distortion | None = None,
     ) -> PinholeCamera:
         """Camera from the focal length ``f`` (mm) and pixel densities ``mx, my`` (px/mm).
 
@@ -187,7 +208,7 @@ class PinholeCamera:
         cx = _finite(x0, "x0", "px")
         cy = _finite(y0, "y0", "px")
         K = np.array([[f * mx, s, cx], [0.0, f * my, cy], [0.0, 0.0, 1.0]])
-        return cls(K, width, height, focal_mm=f, origin_px=origin_px)
+        return cls(K, width, height, focal_mm=f, origin_px=origin_px, distortion=distortion)
 
     @classmethod
     def from_intrinsics(
@@ -201,6 +222,7 @@ class PinholeCamera:
         skew: float = 0.0,
         *,
         origin_px: tuple[float, float] | None = None,
+        distortion: Distortion | None = None,
     ) -> PinholeCamera:
         """Camera from ``fx, fy`` (px), principal point ``cx, cy`` (px) and skew (px)."""
         fx = _positive_finite(fx, "fx", "px")
@@ -212,7 +234,85 @@ class PinholeCamera:
                 [0.0, 0.0, 1.0],
             ]
         )
-        return cls(K, width, height, origin_px=origin_px)
+        return cls(K, width, height, origin_px=origin_px, distortion=distortion)
+
+    @classmethod
+    def from_camera_info(
+        cls,
+        K: ArrayLike,
+        D: ArrayLike,
+        distortion_model: str,
+        width: float,
+        height: float,
+        *,
+        origin_px: tuple[float, float] = (0.0, 0.0),
+    ) -> PinholeCamera:
+        """Camera from the fields of a ROS ``sensor_msgs/CameraInfo``.
+
+        ``K``: the 9 numbers of ``camera_info.K`` (row-major ``[fx, s, cx, 0, fy, cy, 0, 0,
+        1]``, px; a 3 x 3 array is accepted too); ``D``, ``distortion_model``: the distortion
+        (``plumb_bob``, ``rational_polynomial``, ``equidistant``, ``none``; an empty model with
+        no or all-zero coefficients means ``none``); ``width``, ``height``: image size (px).
+        The pixel origin is the image corner ``(0, 0)`` as in ROS (override with
+        ``origin_px``). ``R`` and ``P`` of the message (rectification, stereo) are not used: the
+        camera images raw (unrectified) pixels. An uncalibrated ``camera_info`` (``K`` all
+        zero, ``fx = 0`` or ``fy = 0``) is refused.
+        """
+        try:
+            k = np.asarray(K, dtype=float)
+        except (TypeError, ValueError):
+            raise InvalidParameterError(
+                f"camera_info K must be 9 numbers (row-major 3 x 3), got {K!r}"
+            ) from None
+        if k.size != 9 or k.ndim not in (1, 2) or (k.ndim == 2 and k.shape != (3, 3)):
+            raise InvalidParameterError(
+                f"camera_info K must be 9 numbers (row-major 3 x 3), got shape {k.shape}: "
+                f"{k.tolist()}"
+            )
+        k = k.reshape(3, 3)
+        if not np.all(np.isfinite(k)):
+            raise InvalidParameterError(
+                f"camera_info K must be finite, got {k.reshape(-1).tolist()}; recalibrate"
+            )
+        if k[0, 0] == 0.0 or k[1, 1] == 0.0:
+            raise InvalidParameterError(
+                f"camera_info K has fx = K[0] = {k[0, 0]:g}, fy = K[4] = {k[1, 1]:g}: the camera "
+                "is uncalibrated (drivers publish K = 0 until a calibration is loaded); calibrate "
+                "it (ROS camera_calibration) and load the YAML with load_camera_info_yaml"
+            )
+        for value, name in ((width, "width"), (height, "height")):
+            try:
+                ok = float(value) > 0.0 and np.isfinite(float(value))
+            except (TypeError, ValueError):
+                ok = False
+            if not ok:
+                raise InvalidParameterError(
+                    f"camera_info {name} must be the image {name} in px (> 0), got {value!r}; "
+                    f"set image_{name} to the size of the calibrated images"
+                )
+        return cls(
+            k,
+            width,
+            height,
+            origin_px=origin_px,
+            distortion=_camera_info_distortion(distortion_model, D),
+        )
+
+    @classmethod
+    def from_camera_info_msg(cls, msg: Any) -> PinholeCamera:
+        """:meth:`from_camera_info` of a ``sensor_msgs/CameraInfo`` message object (ROS 2
+        fields ``k, d, distortion_model, width, height`` or ROS 1 ``K, D, ...``)."""
+        try:
+            k = msg.k if hasattr(msg, "k") else msg.K
+            d = msg.d if hasattr(msg, "d") else msg.D
+            return cls.from_camera_info(
+                k, d, msg.distortion_model, float(msg.width), float(msg.height)
+            )
+        except AttributeError as exc:
+            raise InvalidParameterError(
+                f"not a sensor_msgs/CameraInfo message ({exc}); pass one with fields k (or K), "
+                "d (or D), distortion_model, width, height"
+            ) from None
 
     @classmethod
     def reference(cls) -> PinholeCamera:
@@ -235,7 +335,7 @@ class PinholeCamera:
         ``focal_mm`` replaces the focal length at the same pixel densities (``fx -> fx f'/f``,
         ``fy -> fy f'/f``; needs a camera with a known ``focal_mm``); ``x0``, ``y0`` (px) replace
         the principal point (absolute values, e.g. ``x0 = 10`` while the truth is 0). Skew, image
-        size and image origin are kept (same sensor).
+        size, image origin and lens distortion are kept (same sensor).
         """
         K = np.array(self.K)
         f_new = self.focal_mm
@@ -252,7 +352,14 @@ class PinholeCamera:
             K[0, 2] = _finite(x0, "x0", "px")
         if y0 is not None:
             K[1, 2] = _finite(y0, "y0", "px")
-        return PinholeCamera(K, self.width, self.height, focal_mm=f_new, origin_px=self.origin_px)
+        return PinholeCamera(
+            K,
+            self.width,
+            self.height,
+            focal_mm=f_new,
+            origin_px=self.origin_px,
+            distortion=self.distortion,
+        )
 
     # ----------------------------------------------------------------------------- properties
     @property
@@ -312,8 +419,16 @@ class PinholeCamera:
         u0, v0 = self.origin_px  # type: ignore[misc]
         return (u0, u0 + self.width, v0, v0 + self.height)
 
+    @property
+    def _lens(self) -> Distortion | None:
+        """The distortion if it changes anything (None for no / identity distortion)."""
+        d = self.distortion
+        return None if d is None or d.is_identity else d
+
     def __repr__(self) -> str:
         f = "" if self.focal_mm is None else f", focal_mm={self.focal_mm:g}"
+        if self.distortion is not None:
+            f += f", distortion={self.distortion.model}{list(self.distortion.coefficients)}"
         return (
             f"PinholeCamera(fx={self.fx:g}, fy={self.fy:g}, cx={self.cx:g}, cy={self.cy:g}, "
             f"skew={self.skew:g}, size={self.width:g}x{self.height:g}{f})"
@@ -329,7 +444,10 @@ class PinholeCamera:
         cx``, ``v = fy X_y/X_z + cy``, and ``depth = X_z`` (N,) metres. The position may have any
         height (e.g. the virtual view at ``(0, Y, 0)``). Points behind the camera get a (mirrored)
         projection and a negative depth: filter with :meth:`visible`. ``uv`` is NaN where the
-        depth is exactly 0.
+        depth is exactly 0. With a distortion the normalized point is distorted before ``K``:
+        ``(u, v, 1) ~ K (distort(X_x/X_z, X_y/X_z), 1)``, and ``uv`` is NaN outside the model's
+        valid domain (:meth:`~epihome.perception.lens.Distortion.in_domain`, where the
+        polynomial folds back and would image the point at a wrong place).
         """
         P = _as_points(points_world, 3, "points_world")
         C = np.asarray(position, dtype=float)
@@ -342,6 +460,9 @@ class PinholeCamera:
         depth = X[:, 2]
         with np.errstate(divide="ignore", invalid="ignore"):
             xy = X[:, :2] / np.where(depth == 0.0, np.nan, depth)[:, None]
+        lens = self._lens
+        if lens is not None:
+            xy = lens.distort(xy, strict=True)
         uv = xy @ self.K[:2, :2].T + self.K[:2, 2]
         return uv, depth
 
@@ -355,10 +476,19 @@ class PinholeCamera:
         return self.project(points_world, np.array([p[0], 0.0, p[1]]), float(p[2]))
 
     def normalize(self, uv: ArrayLike) -> FloatArray:
-        """Normalized homogeneous points ``K^-1 (u, v, 1)^T`` (N, 3), third coordinate 1."""
+        """Normalized homogeneous points ``K^-1 (u, v, 1)^T`` (N, 3), third coordinate 1.
+
+        With a distortion the result is undistorted: ``(undistort(K^-1 (u, v, 1)^T), 1)``, the
+        ideal pinhole ray of the pixel; rows are NaN for pixels the model cannot invert
+        (:meth:`~epihome.perception.lens.Distortion.undistort`: no convergence or outside
+        the valid domain): filter them with ``np.isfinite(p).all(axis=1)``.
+        """
         q = _as_points(uv, 2, "uv")
         homog = np.column_stack([q, np.ones(len(q))])
         out = homog @ self.K_inv.T
+        lens = self._lens
+        if lens is not None:
+            out[:, :2] = lens.undistort(out[:, :2])
         out[:, 2] = 1.0
         return out
 
@@ -366,6 +496,8 @@ class PinholeCamera:
         """Pixels ``uv`` (N, 2) of normalized points: ``(u, v, 1) ~ K p``.
 
         ``points`` is (N, 3) homogeneous (divided by its third coordinate) or (N, 2) ``(x, y)``.
+        With a distortion: ``(u, v, 1) ~ K (distort(x, y), 1)``, NaN outside the model's valid
+        domain (as :meth:`project`).
         """
         p = np.asarray(points, dtype=float)
         if p.ndim == 2 and p.shape[1] == 3:
@@ -373,6 +505,9 @@ class PinholeCamera:
                 xy = p[:, :2] / p[:, 2:3]
         else:
             xy = _as_points(p, 2, "points")
+        lens = self._lens
+        if lens is not None:
+            xy = lens.distort(xy, strict=True)
         return xy @ self.K[:2, :2].T + self.K[:2, 2]
 
     def in_image(self, uv: ArrayLike) -> BoolArray:
@@ -443,3 +578,326 @@ class PinholeCamera:
         out[idx, 0] = gen.uniform(u_min, u_max, size=n_out)
         out[idx, 1] = gen.uniform(v_min, v_max, size=n_out)
         return out, mask
+
+
+# --------------------------------------------------------------------------------- calibrations
+#: Accepted key names in OpenCV calibration files (first found wins).
+OPENCV_CAMERA_MATRIX_KEYS = ("camera_matrix", "K", "cameraMatrix")
+OPENCV_DISTORTION_KEYS = ("distortion_coefficients", "D", "distCoeffs")
+
+
+def _camera_info_distortion(model: Any, coefficients: ArrayLike) -> Distortion:
+    """The :class:`Distortion` of ``camera_info`` ``distortion_model`` and ``D``."""
+    if model is None:
+        model = ""
+    if not isinstance(model, str):
+        raise InvalidParameterError(
+            f"distortion_model must be a string (plumb_bob, rational_polynomial, equidistant), "
+            f"got {model!r}"
+        )
+    try:
+        d = np.asarray(coefficients, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        raise InvalidParameterError(
+            f"camera_info D must be a sequence of numbers, got {coefficients!r}"
+        ) from None
+    if model.strip() == "":
+        if np.all(d == 0.0):  # also empty; NaN fails here and below
+            return Distortion("none")
+        raise InvalidParameterError(
+            f"camera_info distortion_model is empty but D = {d.tolist()}; set distortion_model "
+            "(plumb_bob for 5 coefficients, rational_polynomial for 8, equidistant for fisheye)"
+        )
+    return Distortion(model, d)
+
+
+def _existing_file(path: str | Path, what: str) -> Path:
+    p = Path(path)
+    if not p.is_file():
+        raise InvalidParameterError(
+            f"{what} file {str(path)!r} does not exist (or is not a file); check the path"
+        )
+    return p
+
+
+def _yaml_matrix(node: Any, key: str, shape: tuple[int, int] | None, source: str) -> FloatArray:
+    """A ``{rows, cols, data}`` matrix of a camera_info YAML; ``shape=None``: a vector."""
+    if not isinstance(node, dict) or "data" not in node:
+        raise InvalidParameterError(
+            f"{source}: {key} must be a mapping with rows, cols and data (as written by ROS "
+            f"camera_calibration), got {node!r}"
+        )
+    try:
+        data = np.asarray(node["data"] if node["data"] is not None else [], dtype=float)
+    except (TypeError, ValueError):
+        raise InvalidParameterError(
+            f"{source}: {key}.data must be a list of numbers, got {node['data']!r}"
+        ) from None
+    data = data.reshape(-1)
+    rows, cols = node.get("rows"), node.get("cols")
+    if rows is not None and cols is not None:
+        if not (isinstance(rows, int) and isinstance(cols, int)) or rows * cols != data.size:
+            raise InvalidParameterError(
+                f"{source}: {key} has rows = {rows!r}, cols = {cols!r} but {data.size} data "
+                "values; fix rows/cols or data"
+            )
+    if shape is not None:
+        if data.size != shape[0] * shape[1] or (
+            rows is not None and cols is not None and (rows, cols) != shape
+        ):
+            raise InvalidParameterError(
+                f"{source}: {key} must be {shape[0]} x {shape[1]} ({shape[0] * shape[1]} values), "
+                f"got rows = {rows!r}, cols = {cols!r}, {data.size} values"
+            )
+        data = data.reshape(shape)
+    elif rows is not None and cols is not None and min(rows, cols) > 1:
+        raise InvalidParameterError(
+            f"{source}: {key} must be a vector (rows or cols = 1), got {rows} x {cols}"
+        )
+    if not np.all(np.isfinite(data)):
+        raise InvalidParameterError(
+            f"{source}: {key} must be finite, got {data.reshape(-1).tolist()}; recalibrate"
+        )
+    return data
+
+
+def _image_size(value: Any, key: str, source: str) -> float:
+    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and value > 0
+    if not ok or not np.isfinite(value):
+        raise InvalidParameterError(
+            f"{source}: {key} must be the image size in px (a positive number), got {value!r}; "
+            "set it to the size of the calibrated images"
+        )
+    return float(value)
+
+
+def load_camera_info_yaml(path: str | Path) -> PinholeCamera:
+    """Camera of a ROS ``camera_info`` YAML (``camera_calibration`` / ``camera_info_manager``).
+
+    Keys: ``image_width``, ``image_height``, ``camera_matrix`` ``{rows: 3, cols: 3, data: [9
+    numbers, row-major]}`` (required); ``distortion_model`` and ``distortion_coefficients``
+    ``{rows: 1, cols: n, data: [...]}`` (a missing model is inferred from the number of
+    coefficients as :meth:`Distortion.from_opencv`; both missing: no distortion);
+    ``camera_name``, ``rectification_matrix`` (3 x 3) and ``projection_matrix`` (3 x 4) are
+    checked for size when present but not used (see :meth:`PinholeCamera.from_camera_info`).
+    Pixel origin ``(0, 0)`` (image corner), as ROS.
+    """
+    import yaml
+
+    p = _existing_file(path, "camera_info YAML")
+    source = p.name
+    try:
+        data = yaml.safe_load(p.read_text())
+    except yaml.YAMLError as exc:
+        hint = ""
+        if "opencv-matrix" in str(exc) or "%YAML:1.0" in str(exc):
+            hint = "; this looks like an OpenCV FileStorage file: use load_opencv_calibration"
+        raise InvalidParameterError(f"{source} is not valid YAML ({exc}){hint}") from None
+    if not isinstance(data, dict):
+        raise InvalidParameterError(
+            f"{source} must be a YAML mapping with image_width, image_height, camera_matrix, "
+            f"distortion_model, distortion_coefficients; got {type(data).__name__}"
+        )
+    missing = [k for k in ("image_width", "image_height", "camera_matrix") if k not in data]
+    if missing:
+        raise InvalidParameterError(
+            f"{source} lacks {', '.join(missing)}; a ROS camera_info YAML has image_width, "
+            "image_height, camera_matrix {rows, cols, data}, distortion_model, "
+            "distortion_coefficients (write it with ROS camera_calibration)"
+        )
+    width = _image_size(data["image_width"], "image_width", source)
+    height = _image_size(data["image_height"], "image_height", source)
+    K = _yaml_matrix(data["camera_matrix"], "camera_matrix", (3, 3), source)
+    for key, shape in (("rectification_matrix", (3, 3)), ("projection_matrix", (3, 4))):
+        if data.get(key) is not None:
+            _yaml_matrix(data[key], key, shape, source)
+    model = data.get("distortion_model")
+    if data.get("distortion_coefficients") is None:
+        if model not in (None, "", "none"):
+            raise InvalidParameterError(
+                f"{source}: distortion_model is {model!r} but distortion_coefficients is "
+                "missing; add distortion_coefficients {rows: 1, cols: n, data: [...]}"
+            )
+        D: FloatArray = np.zeros(0)
+        model = ""
+    else:
+        D = _yaml_matrix(data["distortion_coefficients"], "distortion_coefficients", None, source)
+    try:
+        if model is None:  # not written: infer from the number of coefficients
+            distortion = Distortion.from_opencv(D)
+            model, D = distortion.model, np.array(distortion.coefficients)
+        return PinholeCamera.from_camera_info(K.reshape(-1), D, model, width, height)
+    except InvalidParameterError as exc:
+        raise InvalidParameterError(f"{source}: {exc}") from None
+
+
+def _fs_vector(node: Any, key: str, source: str) -> FloatArray:
+    """Numbers of a cv2.FileNode: an ``opencv-matrix``, a sequence, or a ROS-style map."""
+    import cv2
+
+    try:
+        if node.isMap() and "dt" in node.keys():
+            m = node.mat()
+            if m is None:
+                raise ValueError("empty matrix")
+            return np.asarray(m, dtype=float)
+        if node.isMap() and "data" in node.keys():  # a ROS {rows, cols, data} matrix
+            rows, cols = node.getNode("rows"), node.getNode("cols")
+            values = _fs_vector(node.getNode("data"), key, source).reshape(-1)
+            if not rows.empty() and not cols.empty():
+                r, c = int(rows.real()), int(cols.real())
+                if r * c != values.size:
+                    raise InvalidParameterError(
+                        f"{source}: {key} has rows = {r}, cols = {c} but {values.size} values"
+                    )
+                return values.reshape(r, c)
+            return values
+        if node.isSeq():
+            return np.array([node.at(i).real() for i in range(node.size())], dtype=float)
+        if node.isInt() or node.isReal():
+            return np.array([node.real()], dtype=float)
+    except (cv2.error, ValueError) as exc:
+        raise InvalidParameterError(f"{source}: cannot read {key} as a matrix ({exc})") from None
+    raise InvalidParameterError(f"{source}: {key} must be a matrix or a list of numbers")
+
+
+def load_opencv_calibration(
+    path: str | Path,
+    *,
+    model: str | None = None,
+    width: float | None = None,
+    height: float | None = None,
+) -> PinholeCamera:
+    """Camera of an OpenCV calibration file (YAML, XML or JSON written by ``cv2.FileStorage``).
+
+    Keys: the camera matrix ``camera_matrix`` (or ``K``, ``cameraMatrix``; 3 x 3), the
+    distortion ``distortion_coefficients`` (or ``D``, ``distCoeffs``; optional, none if
+    missing), ``image_width`` and ``image_height`` (px; ``width``/``height`` supply them for a
+    file without, and must agree with the file otherwise). Pixel origin ``(0, 0)`` (image
+    corner), as OpenCV.
+
+    The distortion model is chosen, in this order: the ``model`` argument (``plumb_bob``,
+    ``rational_polynomial``, ``equidistant``/``fisheye``, ``none``); a string
+    ``distortion_model`` in the file; the ``fisheye_model`` flag written by OpenCV's
+    calibration sample (non-zero: ``equidistant``, 0: not fisheye); else the number of
+    coefficients (:meth:`Distortion.from_opencv`: 5 plumb_bob, 8 rational_polynomial). A
+    ``cv2.fisheye`` calibration writes 4 coefficients, which a 4-term plumb_bob ``(k1, k2, p1,
+    p2)`` also has: such a file without a model in it is refused; pass ``model="equidistant"``
+    (or ``"plumb_bob"``). A ``model`` that contradicts the file's own is refused.
+    """
+    import cv2
+
+    p = _existing_file(path, "OpenCV calibration")
+    source = p.name
+    try:
+        fs = cv2.FileStorage(str(p), cv2.FILE_STORAGE_READ)
+    except (cv2.error, SystemError) as exc:
+        raise InvalidParameterError(
+            f"{source} is not a readable OpenCV FileStorage file (YAML/XML/JSON): {exc}"
+        ) from None
+    if not fs.isOpened():
+        raise InvalidParameterError(f"{source} cannot be opened by cv2.FileStorage")
+    try:
+        node = _first_node(fs, OPENCV_CAMERA_MATRIX_KEYS)
+        if node is None:
+            raise InvalidParameterError(
+                f"{source} has no camera matrix: expected one of "
+                f"{', '.join(OPENCV_CAMERA_MATRIX_KEYS)} (3 x 3); keys found: "
+                f"{', '.join(fs.root().keys()) or 'none'}"
+            )
+        key_k, k_node = node
+        K = _fs_vector(k_node, key_k, source)
+        if K.size != 9 or (K.ndim == 2 and K.shape != (3, 3)):
+            raise InvalidParameterError(
+                f"{source}: {key_k} must be 3 x 3, got shape {K.shape}: {K.tolist()}"
+            )
+        d_node = _first_node(fs, OPENCV_DISTORTION_KEYS)
+        if d_node is None:
+            D = np.zeros(0)
+        else:
+            D = _fs_vector(d_node[1], d_node[0], source)
+            if D.ndim == 2 and min(D.shape) > 1:
+                raise InvalidParameterError(
+                    f"{source}: {d_node[0]} must be a vector (1 x n or n x 1), got {D.shape}"
+                )
+        size = {}
+        for key, given in (("image_width", width), ("image_height", height)):
+            n = fs.getNode(key)
+            in_file = None if n.empty() else float(_fs_vector(n, key, source).reshape(-1)[0])
+            if in_file is not None and given is not None and float(given) != in_file:
+                raise InvalidParameterError(
+                    f"{source}: {key} = {in_file:g} but {key.split('_')[1]} = {given!r} was "
+                    "given; drop the argument or fix the file"
+                )
+            value = in_file if in_file is not None else given
+            if value is None:
+                raise InvalidParameterError(
+                    f"{source} has no {key}; pass {key.split('_')[1]}=... (px, the size of "
+                    "the calibrated images)"
+                )
+            size[key] = _image_size(value, key, source)
+        chosen = _opencv_model(fs, model, D.size, source)
+    finally:
+        fs.release()
+    try:
+        distortion = Distortion.from_opencv(D, chosen)
+        return PinholeCamera.from_camera_info(
+            K.reshape(-1),
+            distortion.coefficients,
+            distortion.model,
+            size["image_width"],
+            size["image_height"],
+        )
+    except InvalidParameterError as exc:
+        raise InvalidParameterError(f"{source}: {exc}") from None
+
+
+def _first_node(fs: Any, keys: Sequence[str]) -> tuple[str, Any] | None:
+    for key in keys:
+        node = fs.getNode(key)
+        if not node.empty():
+            return key, node
+    return None
+
+
+def _opencv_model(fs: Any, model: str | None, n_coefficients: int, source: str) -> str | None:
+    """The model of :func:`load_opencv_calibration` (None: infer from the count)."""
+    declared: str | None = None
+    fisheye_flag: bool | None = None
+    node = fs.getNode("distortion_model")
+    if not node.empty():
+        if not node.isString():
+            raise InvalidParameterError(
+                f"{source}: distortion_model must be a string such as plumb_bob"
+            )
+        try:
+            declared = canonical_model(node.string())
+        except InvalidParameterError as exc:
+            raise InvalidParameterError(f"{source}: {exc}") from None
+    flag = fs.getNode("fisheye_model")
+    if not flag.empty() and (flag.isInt() or flag.isReal()):
+        fisheye_flag = flag.real() != 0.0
+        flagged = "equidistant" if fisheye_flag else None
+        if declared is not None and fisheye_flag != (declared == "equidistant"):
+            raise InvalidParameterError(
+                f"{source}: distortion_model {declared!r} contradicts fisheye_model = "
+                f"{int(flag.real())}; fix the file"
+            )
+        declared = declared or flagged
+    if model is not None:
+        chosen = canonical_model(model)
+        contradicts = (declared is not None and declared != chosen) or (
+            fisheye_flag is not None and fisheye_flag != (chosen == "equidistant")
+        )
+        if contradicts:
+            in_file = declared or "a non-fisheye model (fisheye_model = 0)"
+            raise InvalidParameterError(
+                f"{source} declares {in_file} but model={model!r} was given; drop model= or "
+                "fix the file"
+            )
+        return chosen
+    if declared is not None:
+        return declared
+    if fisheye_flag is False and n_coefficients == 4:
+        return "plumb_bob"
+    return None

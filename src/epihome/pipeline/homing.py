@@ -615,8 +615,9 @@ class VisualHomingController:
 
         Accepted: finite, and ``0 < t - t_prev <= max_gap_s`` for ``t_prev`` the previous
         accepted frame's time or, right after a refusal, the refused frame's (so a clock that
-        jumped for good is followed from its second frame on). After a refusal the next
-        accepted frame restarts the observer and the filter."""
+        jumped for good is followed from its second frame on); the first frame after
+        :meth:`initialize` may be up to ``FIRST_FRAME_GAP_S`` after its time (the robot has not
+        moved). After a refusal the next accepted frame restarts the observer and the filter."""
         if self._closed:
             return self._stop(CLOSED, "the controller is closed: build a new one")
         try:
@@ -627,11 +628,13 @@ class VisualHomingController:
             return self._refuse(None, f"t = {t!r} s is not finite: the clock is broken")
         gap = self.config.max_gap_s
         refs = [r for r in (self._clock, self._refused_t) if r is not None]
-        # the first frame may carry the time of initialize() (its image may be the first image)
+        # the first frame may carry the time of initialize() (its image may be the first
+        # image), and may come up to FIRST_FRAME_GAP_S later: feature matching in initialize()
+        # takes long (0.9 s measured on a ROS 2 stream) and the robot stood still meanwhile
         if (
             not refs
             or any(0.0 < t - r <= gap for r in refs)
-            or (self._first_frame and 0.0 <= t - refs[0] <= gap)
+            or (self._first_frame and 0.0 <= t - refs[0] <= max(gap, FIRST_FRAME_GAP_S))
         ):
             self._clock, self._refused_t, self._first_frame = t, None, False
             return None
@@ -955,6 +958,8 @@ class VisualHomingController:
 #: is inside its own (calibration) bias: align on the image (see ``_align_on_view``).
 NEAR_RHO_BAR = 0.1
 BEARING_LOST_RAD = math.radians(20.0)
+#: The first frame after initialize() may come this long (s) after its time.
+FIRST_FRAME_GAP_S = 5.0
 #: The arrival check's bound on the heading read from the image (rad): the terminal phase
 #: already aligns ``phi`` to 0.05 deg; the image must agree within this.
 ARRIVE_CHECK_HEADING_RAD = math.radians(1.0)

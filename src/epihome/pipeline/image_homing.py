@@ -321,7 +321,11 @@ class ImageHomingController:
 
     def _detect(self, gray: NDArray[np.uint8], mask: NDArray | None = None) -> Features:
         c = self.image_config
-        return detect_features(gray, c.features, c.max_features, mask)
+        f = detect_features(gray, c.features, c.max_features, mask)
+        if self.camera.distortion is None or not len(f):
+            return f
+        # a pixel the lens model cannot invert (beyond its valid radius) has no ray
+        return f.subset(np.flatnonzero(np.isfinite(self.camera.normalize(f.uv)).all(axis=1)))
 
     # ------------------------------------------------------------------ initialization
     def initialize(
@@ -436,7 +440,13 @@ class ImageHomingController:
                 TOO_FEW, f"{len(self._ids)} tracked points with a virtual partner, fewer than "
                 f"min_tracks = {self.image_config.min_tracks}", tic,
             )  # fmt: skip
-        cmd = self.core.control(self.camera.normalize(self._uv), self._ids, t)
+        x_c = self.camera.normalize(self._uv)
+        if self.camera.distortion is not None:  # tracked beyond the lens model's valid radius
+            ok = np.isfinite(x_c).all(axis=1)
+            if not ok.all():
+                self._uv, self._ids, self._misses = self._uv[ok], self._ids[ok], self._misses[ok]
+                x_c = x_c[ok]
+        cmd = self.core.control(x_c, self._ids, t)
         t_ctrl = time.perf_counter()
         inlier = np.zeros(len(self._ids), dtype=bool)
         if cmd.inlier_ids is not None:
@@ -538,6 +548,9 @@ class ImageHomingController:
         cam = self.camera
         size = (int(cam.width), int(cam.height))
         x_c = cam.normalize(uv)
+        finite = np.isfinite(x_c).all(axis=1)  # a lens model's valid radius
+        if not finite.all():
+            uv, i_t, x_c = uv[finite], i_t[finite], x_c[finite]
         known = np.isin(i_t, self.core.virtual_ids)
         # re-acquire: the target feature has a virtual point; check it against E_cv now
         n_reacq = 0

@@ -1,0 +1,138 @@
+"""Latency of ``epihome node``: from an image published to the ``cmd_vel`` it caused.
+
+    python benchmarks/node_latency.py [--frames N] [--rate HZ] [--json]
+
+Starts ``epihome node --stamped`` as its own process on a random domain over loopback (Cyclone
+restricted to ``lo``), then publishes ``N`` pre-rendered 640 x 480 ``rgb8`` frames of the room
+(the camera moving from (-0.2, -0.8, -5 deg) towards the goal, so the controller tracks up to
+300 points) with ``camera_info`` at ``--rate``. The node stamps its ``TwistStamped`` with the
+image's stamp, so each command names the frame it came from; the latency is its receive time
+minus that frame's publish time (both on this machine's monotonic clock). Frames the node
+dropped (still busy) have no command. The first 24 commands (initialization, the first
+replenishment) are left out. ``--json`` prints ``{"latency_ms_median", "latency_ms_p95",
+"latency_ms_max", "commands", "frames", "dropped", "node_frame_ms_median"}``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import random
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from epihome.ros import msgs
+from epihome.ros.dds import RosPeer, loopback_xml
+from epihome.ros.images import array_to_image
+from epihome.ros.sim_robot import camera_info_msg
+from epihome.world.room import RoomWorld
+
+FLOOR_MS = 15.0  # issue #11: median at most 15 ms
+WARMUP = 24
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--frames", type=int, default=300)
+    ap.add_argument("--rate", type=float, default=12.0)
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args(argv)
+    os.environ["CYCLONEDDS_URI"] = loopback_xml()
+    domain = random.SystemRandom().randint(1, 232)
+    start, goal = np.array([-0.2, -0.8, math.radians(-5)]), np.array([0.0, -0.5, 0.0])
+    with RoomWorld() as world:
+        target = world.render((0.0, 0.0, 0.0))
+        poses = start + np.linspace(0, 1, args.frames)[:, None] * (goal - start)
+        frames = [world.render(p) for p in poses]
+        camera = world.camera
+    with tempfile.TemporaryDirectory() as tmp:
+        target_png = Path(tmp) / "target.png"
+        cv2.imwrite(str(target_png), cv2.cvtColor(target, cv2.COLOR_RGB2BGR))
+        node = subprocess.Popen(
+            [sys.executable, "-m", "epihome.cli", "node", "--target", str(target_png),
+             "--stamped", "--domain-id", str(domain)],
+            stderr=subprocess.DEVNULL,
+        )  # fmt: skip
+        try:
+            result = _measure(domain, frames, camera, args.rate)
+        finally:
+            node.terminate()
+            node.wait(timeout=10)
+    if args.json:
+        print(json.dumps(result))
+    else:
+        print(
+            f"latency median {result['latency_ms_median']:.2f} ms, p95 "
+            f"{result['latency_ms_p95']:.2f} ms, max {result['latency_ms_max']:.2f} ms over "
+            f"{result['commands']} commands ({result['dropped']} of {result['frames']} frames "
+            f"without one); in the node {result['node_frame_ms_median']:.2f} ms; floor "
+            f"{FLOOR_MS:g} ms"
+        )
+    return 0
+
+
+def _measure(domain: int, frames: list, camera, rate: float) -> dict:  # noqa: ANN001
+    peer = RosPeer(domain)
+    sent: dict[tuple[int, int], float] = {}
+    got: dict[tuple[int, int], float] = {}
+    lock = threading.Lock()
+
+    def on_cmd(m: msgs.TwistStamped) -> None:
+        key = (int(m.header.stamp.sec), int(m.header.stamp.nanosec))
+        now = time.monotonic()
+        with lock:
+            got.setdefault(key, now)
+
+    frame_ms: list[float] = []
+
+    def on_status(m: msgs.DiagnosticArray) -> None:
+        v = {kv.key: kv.value for kv in m.status[0].values}
+        if "frame_ms" in v:
+            with lock:
+                frame_ms.append(float(v["frame_ms"]))
+
+    peer.subscribe("/cmd_vel", msgs.TwistStamped, on_cmd)
+    peer.subscribe("/epihome/status", msgs.DiagnosticArray, on_status)
+    image_w = peer.publisher("/camera/image_raw", msgs.Image, sensor=True)
+    info_w = peer.publisher("/camera/camera_info", msgs.CameraInfo, sensor=True)
+    msgs_out = [array_to_image(f, msgs.Time()) for f in frames]
+    time.sleep(3.0)  # the node process starts and discovers us
+    t0 = time.monotonic()
+    for k, m in enumerate(msgs_out):
+        stamp = msgs.time_from_s(time.time())
+        m.header.stamp = stamp
+        info_w.write(camera_info_msg(camera, stamp, "camera"))
+        key = (int(stamp.sec), int(stamp.nanosec))
+        with lock:
+            sent[key] = time.monotonic()
+        image_w.write(m)
+        delay = t0 + (k + 1) / rate - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)
+    time.sleep(1.0)
+    peer.close()
+    keys = sorted(sent)[WARMUP:]
+    lat = np.array([1e3 * (got[k] - sent[k]) for k in keys if k in got])
+    return {
+        "latency_ms_median": float(np.median(lat)) if lat.size else math.nan,
+        "latency_ms_p95": float(np.percentile(lat, 95)) if lat.size else math.nan,
+        "latency_ms_max": float(lat.max()) if lat.size else math.nan,
+        "commands": int(lat.size),
+        "frames": len(keys),
+        "dropped": len(keys) - int(lat.size),
+        # the node's own time per frame (conversion + controller), the rest is transport
+        "node_frame_ms_median": float(np.median(frame_ms[WARMUP:])) if frame_ms else math.nan,
+    }
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,226 @@
+"""``epihome node`` and ``epihome sim-robot``: ROS 2 on the wire through Cyclone DDS.
+
+No math here: the node is :class:`~epihome.ros.node.HomingNode`, the robot
+:class:`~epihome.ros.sim_robot.SimRobot`; this module parses, checks and wires them.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import click
+import numpy as np
+
+from epihome.cli.app import (
+    FiniteFloat,
+    LensMm,
+    Resolution,
+    app,
+    check_out_dir,
+    fail,
+    given,
+    parse_triple,
+)
+from epihome.errors import EpihomeError
+
+LOOPBACK_HELP = (
+    "Restrict Cyclone DDS to this machine (interface lo, no multicast, peer 127.0.0.1), unless "
+    "CYCLONEDDS_URI is already set."
+)
+
+
+def _use_loopback() -> None:
+    from epihome.ros.dds import loopback_xml
+
+    os.environ.setdefault("CYCLONEDDS_URI", loopback_xml())
+
+
+def _signals(stop: threading.Event) -> None:
+    def handler(signum: int, frame: Any) -> None:
+        stop.set()
+
+    signal.signal(signal.SIGINT, handler)
+    signal.signal(signal.SIGTERM, handler)
+
+
+def _read_rgb(path: Path) -> np.ndarray:
+    import cv2
+
+    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if img is None:
+        fail(f"--target {str(path)!r}: not an image file OpenCV can read (png, jpg, ...)")
+    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+
+
+@app.command("node")
+@click.option("--target", "target", type=click.Path(path_type=Path),
+              help="The target image (taken at the goal pose).")  # fmt: skip
+@click.option(
+    "--camera-info",
+    type=click.Path(path_type=Path),
+    help="camera_info YAML (camera_calibration's); overrides the camera_info topic.",
+)
+@click.option(
+    "--params",
+    type=click.Path(path_type=Path),
+    help="ROS 2 parameters YAML: 'epihome: {ros__parameters: {...}}'.",
+)
+@click.option("--k-rho", type=FiniteFloat(min=0, min_open=True), help="Gain on rho (1/s).")
+@click.option("--k-phi", type=FiniteFloat(min=0, min_open=True), help="Gain on phi (1/s).")
+@click.option("--k-alpha", type=FiniteFloat(min=0, min_open=True), help="Gain on alpha (1/s).")
+@click.option("--limits", default=None, metavar="p3dx|none|V,W,A,ALPHA",
+              help="Command limits (m/s, deg/s, m/s^2, deg/s^2) [p3dx].")  # fmt: skip
+@click.option("--domain-id", type=click.IntRange(0, 232), default=None,
+              help="ROS 2 domain id [ROS_DOMAIN_ID or 0].")  # fmt: skip
+@click.option("--duration", type=FiniteFloat(min=0, min_open=True), default=None,
+              help="Stop after this long (s) [until SIGINT/SIGTERM].")  # fmt: skip
+@click.option("--stamped", is_flag=True, help="Publish geometry_msgs/TwistStamped on cmd_vel.")
+@click.option("--compressed", is_flag=True,
+              help="Subscribe /camera/image_raw/compressed (jpeg, png).")  # fmt: skip
+@click.option("--remap", multiple=True, metavar="FROM:=TO", help="Rename a topic (repeatable).")
+@click.option("--capture-target", is_flag=True,
+              help="The first image (or the first after std_msgs/Empty on "
+              "/epihome/capture_target) becomes the target.")  # fmt: skip
+@click.option("--debug-image", is_flag=True, help="Publish /epihome/debug_image (tracks drawn).")
+@click.option("--loopback", is_flag=True, help=LOOPBACK_HELP)
+@click.pass_context
+def node(
+    ctx: click.Context, target: Path | None, camera_info: Path | None, params: Path | None,
+    k_rho: float | None, k_phi: float | None, k_alpha: float | None, limits: str | None,
+    domain_id: int | None, duration: float | None, stamped: bool, compressed: bool,
+    remap: tuple[str, ...], capture_target: bool, debug_image: bool, loopback: bool,
+) -> None:  # fmt: skip
+    """Run the image controller as a ROS 2 node (cmd_vel out, camera images in)."""
+    from epihome.perception.camera import load_camera_info_yaml
+    from epihome.ros.dds import Remaps, RosPeer
+    from epihome.ros.node import HomingNode, NodeConfig
+    from epihome.ros.params import configs_from_params, parse_limits, read_params
+
+    if target is None and not capture_target:
+        fail("give the goal image with --target IMG, or --capture-target to take it live")
+    if target is not None and capture_target:
+        fail("--target and --capture-target exclude each other: drop one")
+    try:
+        flat = read_params(params) if params is not None else {}
+        gains = {"k_rho": k_rho, "k_phi": k_phi, "k_alpha": k_alpha}
+        homing, image, node_kw = configs_from_params(flat, gains)
+        if given(ctx, "limits"):
+            from dataclasses import replace
+
+            homing = replace(homing, limits=parse_limits(limits))
+        remaps = Remaps(remap)
+        camera = load_camera_info_yaml(camera_info) if camera_info is not None else None
+        node_kw.update(
+            {
+                k: True
+                for k, v in (
+                    ("stamped", stamped),
+                    ("compressed", compressed),
+                    ("capture_target", capture_target),
+                    ("debug_image", debug_image),
+                )
+                if v
+            }
+        )
+        config = NodeConfig(homing=homing, image=image, **node_kw)  # fmt: skip
+    except EpihomeError as exc:
+        fail(str(exc))
+    rgb = _read_rgb(target) if target is not None else None
+    if loopback:
+        _use_loopback()
+    stop = threading.Event()
+    _signals(stop)
+    with RosPeer(domain_id, remaps) as peer:
+        n = HomingNode(peer, config, rgb, camera)
+        n.start()
+        click.echo(f"epihome node: domain {peer.domain_id}, {remaps!r}; Ctrl-C stops the robot",
+                   err=True)  # fmt: skip
+        t0 = time.monotonic()
+        last = ""
+        try:
+            while not stop.wait(0.1):
+                s = n.stats
+                if s.last_status != last:
+                    last = s.last_status
+                    click.echo(f"[epihome] {s.last_status}: {s.last_message}", err=True)
+                if duration is not None and time.monotonic() - t0 >= duration:
+                    break
+        finally:
+            n.stop(why="SIGINT/SIGTERM" if stop.is_set() else "duration reached")
+        s = n.stats
+        click.echo(
+            f"epihome node: stopped; {s.frames_received} frames received, {s.frames_dropped} "
+            f"dropped, {s.commands_sent} commands sent ({s.zero_commands_sent} zero)",
+            err=True,
+        )
+
+
+@app.command("sim-robot")
+@click.option("--start", required=True, help="Start pose X,Z,PHI_DEG (m, m, deg).")
+@click.option("--rate", type=FiniteFloat(min=0, min_open=True, max=200), default=12.0,
+              show_default=True, help="Frame rate (Hz).")  # fmt: skip
+@click.option("--resolution", type=Resolution(), default="640x480", show_default=True)
+@click.option("--lens-mm", type=LensMm(), default=3.0, show_default=True,
+              help="Focal length on the 6 x 6 mm sensor (mm), as capture-target's.")  # fmt: skip
+@click.option("--distortion", default=None, metavar="K1,K2,P1,P2,K3",
+              help="plumb_bob distortion of the lens (stated in camera_info).")  # fmt: skip
+@click.option("--domain-id", type=click.IntRange(0, 232), default=None,
+              help="ROS 2 domain id [ROS_DOMAIN_ID or 0].")  # fmt: skip
+@click.option("--duration", type=FiniteFloat(min=0, min_open=True), default=120.0,
+              show_default=True, help="Run time (s).")  # fmt: skip
+@click.option("--out", type=click.Path(path_type=Path), default=None,
+              help="Folder for trajectory.csv and summary.json.")  # fmt: skip
+@click.option("--loopback", is_flag=True, help=LOOPBACK_HELP)
+def sim_robot(
+    start: str, rate: float, resolution: tuple[int, int], lens_mm: float,
+    distortion: str | None, domain_id: int | None, duration: float, out: Path | None,
+    loopback: bool,
+) -> None:  # fmt: skip
+    """The rendered room as a ROS 2 robot: camera out, cmd_vel in, in real time."""
+    from dataclasses import replace
+
+    from epihome.perception.lens import Distortion
+    from epihome.ros.dds import RosPeer
+    from epihome.ros.sim_robot import SimRobot, SimRobotConfig
+    from epihome.world.room import RoomWorld, world_camera
+
+    x, z, phi_deg = parse_triple(start, "--start")
+    out_dir = check_out_dir(out) if out is not None else None
+    try:
+        cam = world_camera(resolution, lens_mm)
+        published = cam
+        if distortion is not None:
+            coeffs = [float(c) for c in distortion.split(",")]
+            published = replace(cam, distortion=Distortion("plumb_bob", coeffs))
+        config = SimRobotConfig(start=(x, z, math.radians(phi_deg)), rate_hz=rate)
+    except ValueError:
+        fail(f"--distortion {distortion!r}: expected K1,K2,P1,P2,K3 (numbers)")
+    except EpihomeError as exc:
+        fail(str(exc))
+    if loopback:
+        _use_loopback()
+    stop = threading.Event()
+    _signals(stop)
+    with RoomWorld(cam) as world, RosPeer(domain_id) as peer:
+        robot = SimRobot(peer, world, published, config)
+        click.echo(f"epihome sim-robot: domain {peer.domain_id}, {rate:g} Hz, {duration:g} s",
+                   err=True)  # fmt: skip
+        result = robot.run(duration, stop)
+    summary = result.summary()
+    if out_dir is not None:
+        result.write(out_dir)
+    click.echo(
+        f"epihome sim-robot: {summary['frames_published']} frames, "
+        f"{summary['commands_received']} commands; final error "
+        f"{100 * summary['final_position_error_m']:.1f} cm, "
+        f"{summary['final_heading_error_deg']:+.2f} deg"
+        + (f"; {out_dir}" if out_dir is not None else ""), err=True,
+    )  # fmt: skip
+    sys.stdout.flush()

@@ -1,0 +1,114 @@
+"""``sensor_msgs/Image`` and ``CompressedImage`` to and from NumPy arrays.
+
+The controller takes ``(H, W)`` grey or ``(H, W, 3)`` RGB uint8 arrays. Encodings read
+(``sensor_msgs/image_encodings``): ``mono8``, ``rgb8``, ``bgr8``, ``rgba8``, ``bgra8`` and
+``mono16`` (scaled to 8 bits by its high byte, a fixed mapping so that a feature looks the
+same from frame to frame); rows may be padded (``step`` > ``width x bytes per pixel``). Any
+other encoding is refused with an error naming it. Compressed images: ``jpeg`` and ``png``
+(image_transport's ``format`` field, e.g. ``"rgb8; jpeg compressed bgr8"``), decoded by OpenCV.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from epihome.errors import InvalidParameterError
+
+#: encoding -> (channels, bytes per channel)
+ENCODINGS: dict[str, tuple[int, int]] = {
+    "mono8": (1, 1),
+    "rgb8": (3, 1),
+    "bgr8": (3, 1),
+    "rgba8": (4, 1),
+    "bgra8": (4, 1),
+    "mono16": (1, 2),
+}
+COMPRESSED_FORMATS = ("jpeg", "png")
+
+
+def image_to_array(msg: Any) -> NDArray[np.uint8]:
+    """A ``sensor_msgs/Image`` as ``(H, W)`` grey or ``(H, W, 3)`` RGB uint8 (a view of the
+    message's buffer where no conversion is needed)."""
+    enc = str(msg.encoding)
+    if enc not in ENCODINGS:
+        raise InvalidParameterError(
+            f"image encoding {enc!r} is not supported: publish one of {', '.join(ENCODINGS)} "
+            "(or use --compressed for jpeg/png)"
+        )
+    channels, depth = ENCODINGS[enc]
+    h, w, step = int(msg.height), int(msg.width), int(msg.step)
+    row = w * channels * depth
+    data = msg.data
+    buf = np.frombuffer(data if isinstance(data, bytes | bytearray) else bytes(data), np.uint8)
+    if h <= 0 or w <= 0 or step < row or buf.size < step * (h - 1) + row:
+        raise InvalidParameterError(
+            f"image {w}x{h} {enc} with step {step} needs at least {step * max(h - 1, 0) + row} "
+            f"bytes of data, got {buf.size}: the message is malformed"
+        )
+    rows = np.lib.stride_tricks.as_strided(buf, shape=(h, row), strides=(step, 1))
+    if depth == 2:
+        px = rows.reshape(h, w, 2)
+        high = px[..., 0] if msg.is_bigendian else px[..., 1]
+        return np.ascontiguousarray(high)
+    img = rows.reshape(h, w, channels) if channels > 1 else rows.reshape(h, w)
+    if enc == "bgr8":
+        return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+    if enc == "rgba8":
+        return cv2.cvtColor(img, cv2.COLOR_RGBA2RGB)
+    if enc == "bgra8":
+        return cv2.cvtColor(img, cv2.COLOR_BGRA2RGB)
+    return img
+
+
+def compressed_to_array(msg: Any) -> NDArray[np.uint8]:
+    """A ``sensor_msgs/CompressedImage`` (jpeg or png) as ``(H, W)`` or ``(H, W, 3)`` RGB."""
+    fmt = str(msg.format).lower()
+    if not any(f in fmt for f in COMPRESSED_FORMATS):
+        raise InvalidParameterError(
+            f"compressed image format {msg.format!r} is not supported: use jpeg or png"
+        )
+    data = msg.data
+    buf = np.frombuffer(data if isinstance(data, bytes | bytearray) else bytes(data), np.uint8)
+    img = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED) if buf.size else None
+    if img is None:
+        raise InvalidParameterError(
+            f"compressed image ({msg.format!r}, {buf.size} bytes) could not be decoded"
+        )
+    if img.dtype == np.uint16:
+        img = (img >> 8).astype(np.uint8)
+    if img.ndim == 3:
+        code = cv2.COLOR_BGR2RGB if img.shape[2] == 3 else cv2.COLOR_BGRA2RGB
+        img = cv2.cvtColor(img, code)
+    return img
+
+
+def array_to_image(img: NDArray[np.uint8], stamp: Any, frame_id: str = "camera") -> Any:
+    """An ``(H, W, 3)`` RGB (``rgb8``) or ``(H, W)`` (``mono8``) uint8 array as a
+    ``sensor_msgs/Image`` with ``stamp`` (a ``builtin_interfaces/Time``)."""
+    from epihome.ros.msgs import Header, Image
+
+    img = np.ascontiguousarray(img)
+    if img.dtype != np.uint8 or img.ndim not in (2, 3) or (img.ndim == 3 and img.shape[2] != 3):
+        raise InvalidParameterError(
+            f"array_to_image takes (H, W) or (H, W, 3) uint8, got {img.shape} {img.dtype}"
+        )
+    h, w = img.shape[:2]
+    channels = 1 if img.ndim == 2 else 3
+    return Image(
+        header=Header(stamp=stamp, frame_id=frame_id), height=h, width=w,
+        encoding="mono8" if channels == 1 else "rgb8", is_bigendian=0, step=w * channels,
+        data=img.tobytes(),
+    )  # fmt: skip
+
+
+__all__ = [
+    "COMPRESSED_FORMATS",
+    "ENCODINGS",
+    "array_to_image",
+    "compressed_to_array",
+    "image_to_array",
+]

@@ -1,0 +1,453 @@
+"""``epihome node``: the image controller as a ROS 2 node, on the wire through Cyclone DDS.
+
+Data flow (each arrow a ROS 2 topic, names remappable)::
+
+    /camera/image_raw (Image; or .../compressed)  --> worker thread --> /cmd_vel (Twist or
+    /camera/camera_info (CameraInfo)                                     TwistStamped)
+    /epihome/capture_target (Empty)                                 --> /epihome/status
+                                                                        (DiagnosticArray)
+                                                                    --> /epihome/pose
+                                                                        (PoseStamped)
+                                                                    --> /epihome/debug_image
+
+Threads. Cyclone's listener thread only stores the newest image in a one-frame slot; a frame
+that arrives while the previous one is still being processed is dropped and counted (never
+queued: the robot must act on the newest view). One worker thread converts and runs
+:class:`~epihome.pipeline.image_homing.ImageHomingController`; a watchdog thread sends a zero
+command when no image has arrived for ``watchdog_s`` (0.5 s), so a slow frame never delays the
+stop. Every stop status, an arrival, a bad message, a missing camera model or target, and
+:meth:`HomingNode.stop` (SIGINT/SIGTERM in the CLI: sent 3 times) publish a zero command; the
+node never raises on a message.
+
+Status: ``diagnostic_msgs/DiagnosticArray`` with one ``DiagnosticStatus`` ("epihome homing"):
+level OK (moving, aligning, arrived) / WARN (stopped: the message says why) / ERROR (no camera
+model, no target, bad input) / STALE (watchdog); ``values`` carry the controller's state
+(``rho_hat_m``, ``alpha_deg``, ``phi_deg``, ``psi_deg``, ``scale_m``, ``v_m_s``,
+``omega_rad_s``, ``n_tracks``, ``n_inliers``, ``frame_ms``, ``frames_dropped``,
+``stamp_source``, ...). Standard tools show it (``rqt_runtime_monitor``, Foxglove's diagnostics
+panel, ``ros2 topic echo``).
+
+Time. ``t`` is the image header stamp; a zero stamp is replaced by the receive time (wall
+clock) and ``stamp_source`` says ``"receive time"``.
+
+Pose. ``/epihome/pose`` is the estimated camera pose in the target camera's frame
+(``frame_id`` ``epihome_target``; axes as a ROS optical frame: x right, y down, z forward):
+position ``(-rho sin psi, 0, rho cos psi)`` m, orientation the rotation by ``-phi`` about y.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from epihome.errors import EpihomeError, InvalidParameterError
+from epihome.perception.camera import PinholeCamera
+from epihome.pipeline.homing import ARRIVED, BAD_INPUT, OK, Command, HomingConfig
+from epihome.pipeline.image_homing import ImageConfig, ImageHomingController
+from epihome.ros import msgs
+from epihome.ros.dds import RosPeer, check_topic
+from epihome.ros.images import compressed_to_array, image_to_array
+
+#: DiagnosticStatus levels (diagnostic_msgs/DiagnosticStatus).
+LEVEL_OK, LEVEL_WARN, LEVEL_ERROR, LEVEL_STALE = 0, 1, 2, 3
+#: Node statuses beyond the controller's.
+NO_CAMERA = "no camera model"
+NO_TARGET = "no target"
+NOT_INITIALIZED = "not initialized"
+WATCHDOG = "watchdog"
+TARGET_CAPTURED = "target captured"
+SHUTDOWN = "shutdown"
+#: An initialization that failed is retried at most this often (s).
+INIT_RETRY_S = 1.0
+
+
+@dataclass(frozen=True)
+class NodeTopics:
+    """ROS 2 topic names the node uses (before remapping)."""
+
+    image: str = "/camera/image_raw"
+    compressed: str = "/camera/image_raw/compressed"
+    camera_info: str = "/camera/camera_info"
+    capture: str = "/epihome/capture_target"
+    cmd_vel: str = "/cmd_vel"
+    status: str = "/epihome/status"
+    pose: str = "/epihome/pose"
+    debug_image: str = "/epihome/debug_image"
+
+    def __post_init__(self) -> None:
+        for name in self.__dataclass_fields__:
+            check_topic(getattr(self, name))
+
+
+@dataclass(frozen=True)
+class NodeConfig:
+    """Settings of :class:`HomingNode` (the controller's in ``homing`` and ``image``)."""
+
+    homing: HomingConfig = field(default_factory=HomingConfig)
+    image: ImageConfig = field(default_factory=ImageConfig)
+    stamped: bool = False  # TwistStamped on cmd_vel
+    compressed: bool = False  # subscribe .../compressed (jpeg, png)
+    capture_target: bool = False  # the first image (or the next after Empty) is the target
+    debug_image: bool = False
+    watchdog_s: float = 0.5
+    frame_id: str = "epihome_target"
+    base_frame_id: str = "base_link"
+    topics: NodeTopics = field(default_factory=NodeTopics)
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.watchdog_s, int | float) and 0 < self.watchdog_s < math.inf):
+            raise InvalidParameterError(
+                f"watchdog_s must be a positive duration (s), got {self.watchdog_s!r}"
+            )
+
+
+@dataclass
+class NodeStats:
+    """Counters of a node's life (read by the CLI and the tests)."""
+
+    frames_received: int = 0
+    frames_processed: int = 0
+    frames_dropped: int = 0
+    commands_sent: int = 0
+    zero_commands_sent: int = 0
+    watchdog_stops: int = 0
+    last_status: str = ""
+    last_message: str = ""
+
+
+def pose_from_state(rho: float, psi: float, phi: float) -> tuple[NDArray, NDArray]:
+    """Camera position (m) and orientation quaternion ``(x, y, z, w)`` in the target frame."""
+    position = np.array([-rho * math.sin(psi), 0.0, rho * math.cos(psi)])
+    quat = np.array([0.0, math.sin(-phi / 2.0), 0.0, math.cos(-phi / 2.0)])
+    return position, quat
+
+
+class HomingNode:
+    """The image controller on ROS 2 topics (see the module docstring).
+
+    ``target``: the target image (``(H, W)`` or ``(H, W, 3)`` RGB uint8), or None with
+    ``config.capture_target``. ``camera``: the camera model (OpenCV pixels), or None to take it
+    from the first ``camera_info``. Call :meth:`start`, then :meth:`stop` (or use ``with``).
+    """
+
+    def __init__(
+        self,
+        peer: RosPeer,
+        config: NodeConfig | None = None,
+        target: NDArray[np.uint8] | None = None,
+        camera: PinholeCamera | None = None,
+    ) -> None:
+        self.peer = peer
+        self.config = config or NodeConfig()
+        cfg = self.config
+        if target is None and not cfg.capture_target:
+            raise InvalidParameterError(
+                "no target image: pass one (--target IMG) or capture it (--capture-target)"
+            )
+        self.stats = NodeStats()
+        self._target = None if target is None else np.asarray(target)
+        self._camera = camera
+        self._camera_from_topic = camera is None
+        self._ctl: ImageHomingController | None = None
+        self._initialized = False
+        self._last_init_try = -math.inf
+        self._capture_next = cfg.capture_target and target is None
+        self._lock = threading.Lock()
+        self._pub_lock = threading.Lock()
+        self._slot: tuple[Any, float, float] | None = None  # (msg, wall s, monotonic s)
+        self._busy = False
+        self._wake = threading.Event()
+        self._stop = threading.Event()
+        self._stopping = False
+        self._last_image_mono: float | None = None
+        self._timed_out = False
+        self._last_zero_mono = -math.inf
+        self._threads: list[threading.Thread] = []
+        t = cfg.topics
+        twist_type = msgs.TwistStamped if cfg.stamped else msgs.Twist
+        self._cmd_writer = peer.publisher(t.cmd_vel, twist_type)
+        self._status_writer = peer.publisher(t.status, msgs.DiagnosticArray)
+        self._pose_writer = peer.publisher(t.pose, msgs.PoseStamped)
+        self._debug_writer = (
+            peer.publisher(t.debug_image, msgs.Image, sensor=True) if cfg.debug_image else None
+        )
+        if cfg.compressed:
+            peer.subscribe(t.compressed, msgs.CompressedImage, self._on_image, sensor=True)
+        else:
+            peer.subscribe(t.image, msgs.Image, self._on_image, sensor=True)
+        peer.subscribe(t.camera_info, msgs.CameraInfo, self._on_camera_info, sensor=True)
+        peer.subscribe(t.capture, msgs.Empty, self._on_capture)
+
+    # ------------------------------------------------------------------ lifecycle
+    def start(self) -> None:
+        """Start the worker and the watchdog threads."""
+        for fn, name in ((self._work, "epihome-worker"), (self._watch, "epihome-watchdog")):
+            th = threading.Thread(target=fn, name=name, daemon=True)
+            th.start()
+            self._threads.append(th)
+
+    def stop(self, zero_repeats: int = 3, why: str = "the node is shutting down") -> None:
+        """Publish a zero command ``zero_repeats`` times (50 ms apart) and stop the threads;
+        nothing else is published after it."""
+        with self._pub_lock:
+            self._stopping = True
+        self._stop.set()
+        self._wake.set()
+        for th in self._threads:
+            th.join(timeout=2.0)
+        for i in range(max(1, zero_repeats)):
+            self._write_cmd(0.0, 0.0, force=True)
+            if i + 1 < zero_repeats:
+                time.sleep(0.05)
+        self._publish_status(SHUTDOWN, why, LEVEL_WARN, force=True)
+        if self._ctl is not None:
+            self._ctl.close()
+
+    def __enter__(self) -> HomingNode:
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    # ------------------------------------------------------------------ DDS callbacks
+    def _on_image(self, msg: Any) -> None:
+        wall, mono = time.time(), time.monotonic()
+        with self._lock:
+            self.stats.frames_received += 1
+            self._last_image_mono = mono
+            if self._busy or self._slot is not None:
+                self.stats.frames_dropped += 1
+                if self._busy:
+                    return
+            self._slot = (msg, wall, mono)
+        self._wake.set()
+
+    def _on_camera_info(self, msg: Any) -> None:
+        if not self._camera_from_topic:
+            return
+        try:
+            cam = PinholeCamera.from_camera_info(
+                msg.k, msg.d, msg.distortion_model, int(msg.width), int(msg.height)
+            )
+        except EpihomeError as exc:
+            self._publish_status(NO_CAMERA, f"camera_info refused: {exc}", LEVEL_ERROR)
+            return
+        with self._lock:
+            if self._camera is None:
+                self._camera = cam
+
+    def _on_capture(self, msg: Any) -> None:
+        with self._lock:
+            self._capture_next = True
+
+    # ------------------------------------------------------------------ threads
+    def _work(self) -> None:
+        while not self._stop.is_set():
+            self._wake.wait(timeout=0.1)
+            self._wake.clear()
+            with self._lock:
+                item, self._slot = self._slot, None
+                self._busy = item is not None
+            if item is None:
+                continue
+            try:
+                self._process(*item)
+            except Exception as exc:  # noqa: BLE001 (a message must never kill the node)
+                self._zero(BAD_INPUT, f"unexpected {type(exc).__name__}: {exc}", LEVEL_ERROR)
+            finally:
+                with self._lock:
+                    self._busy = False
+                    self.stats.frames_processed += 1
+
+    def _watch(self) -> None:
+        period = min(0.05, self.config.watchdog_s / 5)
+        while not self._stop.wait(period):
+            now = time.monotonic()
+            with self._lock:
+                last = self._last_image_mono
+            if last is None or now - last <= self.config.watchdog_s:
+                self._timed_out = False
+                continue
+            # first at the timeout, then every watchdog_s while no image comes
+            if not self._timed_out or now - self._last_zero_mono >= self.config.watchdog_s:
+                if not self._timed_out:
+                    self.stats.watchdog_stops += 1
+                self._timed_out = True
+                self._zero(
+                    WATCHDOG, f"no image for {now - last:.2f} s (> {self.config.watchdog_s:g} s)",
+                    LEVEL_STALE,
+                )  # fmt: skip
+
+    # ------------------------------------------------------------------ one frame
+    def _process(self, msg: Any, wall: float, mono: float) -> None:
+        tic = time.perf_counter()
+        try:
+            img = compressed_to_array(msg) if self.config.compressed else image_to_array(msg)
+        except InvalidParameterError as exc:
+            self._zero(BAD_INPUT, str(exc), LEVEL_ERROR)
+            return
+        t, source = msgs.stamp_to_s(msg.header.stamp), "header"
+        if t == 0.0:
+            t, source = wall, "receive time"
+        with self._lock:
+            camera, capture = self._camera, self._capture_next
+            self._capture_next = False
+        if camera is None:
+            self._zero(NO_CAMERA, f"waiting for camera_info on {self.config.topics.camera_info} "
+                       "(or pass --camera-info YAML)", LEVEL_ERROR)  # fmt: skip
+            return
+        if capture:
+            self._target = np.array(img, copy=True)
+            self._initialized = False
+            self._last_init_try = -math.inf
+            self._zero(TARGET_CAPTURED, f"target captured at t = {t:.3f} s ({source})", LEVEL_OK)
+            return
+        if self._target is None:
+            self._zero(NO_TARGET, f"no target: publish std_msgs/Empty on "
+                       f"{self.config.topics.capture} to capture one", LEVEL_ERROR)  # fmt: skip
+            return
+        if self._ctl is None:
+            try:
+                self._ctl = ImageHomingController(camera, self.config.homing, self.config.image)
+            except EpihomeError as exc:
+                self._zero(NO_CAMERA, f"camera model refused: {exc}", LEVEL_ERROR)
+                return
+        if not self._initialized:
+            self._initialize(img, t, mono)
+            return
+        cmd = self._ctl.step(img, t)
+        frame = self._ctl.last_frame
+        frame_ms = 1e3 * (time.perf_counter() - tic)
+        v, w = (cmd.v, cmd.omega) if cmd.ok and cmd.status != ARRIVED else (0.0, 0.0)
+        self._write_cmd(v, w, stamp=msg.header.stamp)
+        level = LEVEL_OK if cmd.ok else (LEVEL_ERROR if cmd.status == BAD_INPUT else LEVEL_WARN)
+        self._publish_status(
+            cmd.status, cmd.message, level, cmd=cmd, t=t, source=source, frame_ms=frame_ms,
+            n_tracks=frame.n_tracked if frame is not None else 0,
+        )  # fmt: skip
+        if cmd.ok and math.isfinite(cmd.rho_hat) and math.isfinite(cmd.psi):
+            self._publish_pose(cmd, msg.header.stamp)
+        if self._debug_writer is not None and frame is not None:
+            self._publish_debug(img, frame, t, msg.header.stamp)
+
+    def _initialize(self, img: NDArray, t: float, mono: float) -> None:
+        if mono - self._last_init_try < INIT_RETRY_S:
+            self._zero(NOT_INITIALIZED, "waiting to retry the initialization", LEVEL_WARN)
+            return
+        self._last_init_try = mono
+        assert self._ctl is not None and self._target is not None
+        try:
+            init = self._ctl.initialize(self._target, img, t)
+        except EpihomeError as exc:
+            self._zero(NOT_INITIALIZED, f"{type(exc).__name__}: {exc} (retried every "
+                       f"{INIT_RETRY_S:g} s)", LEVEL_ERROR)  # fmt: skip
+            return
+        self._initialized = True
+        self._zero(OK, f"initialized: {init.n_matches} target matches, {init.n_tracks} tracks",
+                   LEVEL_OK)  # fmt: skip
+
+    # ------------------------------------------------------------------ publishing
+    def _zero(self, status: str, message: str, level: int) -> None:
+        self._write_cmd(0.0, 0.0)
+        self._publish_status(status, message, level)
+
+    def _write_cmd(self, v: float, omega: float, stamp: Any = None, force: bool = False) -> None:
+        with self._pub_lock:
+            if self._stopping and not force:
+                return
+            twist = msgs.Twist(
+                linear=msgs.Vector3(x=float(v), y=0.0, z=0.0),
+                angular=msgs.Vector3(x=0.0, y=0.0, z=float(omega)),
+            )
+            if self.config.stamped:
+                header = msgs.Header(stamp=stamp or msgs.time_from_s(time.time()),
+                                     frame_id=self.config.base_frame_id)  # fmt: skip
+                self._cmd_writer.write(msgs.TwistStamped(header=header, twist=twist))
+            else:
+                self._cmd_writer.write(twist)
+            self.stats.commands_sent += 1
+            if v == 0.0 and omega == 0.0:
+                self.stats.zero_commands_sent += 1
+                self._last_zero_mono = time.monotonic()
+
+    def _publish_status(
+        self, status: str, message: str, level: int, cmd: Command | None = None,
+        t: float | None = None, source: str = "", frame_ms: float = math.nan,
+        n_tracks: int = 0, force: bool = False,
+    ) -> None:  # fmt: skip
+        values = {"status": status, "frames_received": self.stats.frames_received,
+                  "frames_dropped": self.stats.frames_dropped}  # fmt: skip
+        if t is not None:
+            values.update(t_s=f"{t:.6f}", stamp_source=source, frame_ms=f"{frame_ms:.2f}",
+                          n_tracks=n_tracks)  # fmt: skip
+        if cmd is not None:
+            deg = math.degrees
+            values.update(
+                v_m_s=f"{cmd.v:.4f}", omega_rad_s=f"{cmd.omega:.4f}",
+                rho_hat_m=f"{cmd.rho_hat:.4f}", rho_bar=f"{cmd.rho_bar:.5f}",
+                alpha_deg=f"{deg(cmd.alpha):.3f}", phi_deg=f"{deg(cmd.phi):.3f}",
+                psi_deg=f"{deg(cmd.psi):.3f}", scale_m=f"{cmd.scale_m:.4f}",
+                sigma_scale_m=f"{cmd.sigma_scale_m:.4f}", sigma_pos_m=f"{cmd.sigma_pos_m:.4f}",
+                n_correspondences=cmd.n_correspondences, n_inliers=cmd.n_inliers,
+                mode=cmd.mode, limited=str(cmd.limited).lower(),
+            )  # fmt: skip
+        text = f"{status}: {message}" if message else status
+        entry = msgs.DiagnosticStatus(
+            level=level, name="epihome homing", message=text, hardware_id="epihome",
+            values=[msgs.KeyValue(key=k, value=str(v)) for k, v in values.items()],
+        )  # fmt: skip
+        array = msgs.DiagnosticArray(
+            header=msgs.Header(stamp=msgs.time_from_s(time.time()), frame_id=""), status=[entry]
+        )
+        with self._pub_lock:
+            if self._stopping and not force:
+                return
+            self._status_writer.write(array)
+            self.stats.last_status, self.stats.last_message = status, message
+
+    def _publish_pose(self, cmd: Command, stamp: Any) -> None:
+        pos, q = pose_from_state(cmd.rho_hat, cmd.psi, cmd.phi)
+        pose = msgs.PoseStamped(
+            header=msgs.Header(stamp=stamp, frame_id=self.config.frame_id),
+            pose=msgs.Pose(
+                position=msgs.Point(x=float(pos[0]), y=float(pos[1]), z=float(pos[2])),
+                orientation=msgs.Quaternion(
+                    x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3])
+                ),  # fmt: skip
+            ),
+        )
+        with self._pub_lock:
+            if not self._stopping:
+                self._pose_writer.write(pose)
+
+    def _publish_debug(self, img: NDArray, frame: Any, t: float, stamp: Any) -> None:
+        import cv2
+
+        from epihome.plotting.camera_view import draw_camera_view
+        from epihome.ros.images import array_to_image
+
+        rgb = img if img.ndim == 3 else cv2.cvtColor(img, cv2.COLOR_GRAY2RGB)
+        target = self._target
+        if target is not None and target.ndim == 2:
+            target = cv2.cvtColor(target, cv2.COLOR_GRAY2RGB)
+        bgr = draw_camera_view(rgb, frame, target, t)
+        out = array_to_image(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), stamp, "camera")
+        with self._pub_lock:
+            if not self._stopping and self._debug_writer is not None:
+                self._debug_writer.write(out)
+
+
+__all__ = [
+    "HomingNode",
+    "NodeConfig",
+    "NodeStats",
+    "NodeTopics",
+    "pose_from_state",
+]

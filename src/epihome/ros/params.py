@@ -1,0 +1,137 @@
+"""The node's ROS 2 parameters file: ``epihome: {ros__parameters: {...}}``.
+
+As ``ros2 run ... --ros-args --params-file FILE.yaml`` reads it: the node's name (``epihome``)
+or ``/**`` at the top, then ``ros__parameters``; nested mappings are dotted names. Keys::
+
+    epihome:
+      ros__parameters:
+        k_rho: 0.12            # gains of the law (1/s)
+        k_phi: 0.4
+        k_alpha: 0.8
+        limits: p3dx           # or none, or [v_max m/s, omega_max deg/s, a_max m/s^2,
+                               #            alpha_max deg/s^2]
+        stamped: false         # node settings (NodeConfig)
+        compressed: false
+        capture_target: false
+        debug_image: false
+        watchdog_s: 0.5
+        homing:                # HomingConfig fields (numbers, strings, booleans)
+          threshold_px: 1.0
+          solver: upright
+        image:                 # ImageConfig fields
+          max_tracks: 300
+
+An unknown key is an error naming it and the keys allowed (a typo must not pass silently).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Any
+
+from epihome.control.law import Gains
+from epihome.control.limits import RobotLimits
+from epihome.errors import InvalidParameterError
+from epihome.pipeline.homing import HomingConfig
+from epihome.pipeline.image_homing import ImageConfig
+
+NODE_KEYS = ("stamped", "compressed", "capture_target", "debug_image", "watchdog_s")
+GAIN_KEYS = ("k_rho", "k_phi", "k_alpha")
+_SCALAR = (bool, int, float, str)
+
+
+def _fields(cls: type, skip: tuple[str, ...]) -> dict[str, Any]:
+    out = {}
+    for f in dataclasses.fields(cls):
+        if f.name in skip:
+            continue
+        default = f.default if f.default is not dataclasses.MISSING else None
+        if default is None or isinstance(default, _SCALAR):
+            out[f.name] = f
+    return out
+
+
+HOMING_KEYS = _fields(HomingConfig, ("gains", "saturation", "limits", "observer"))
+HOMING_KEYS["observer"] = None  # a name ("lsq", "paper", "none")
+IMAGE_KEYS = _fields(ImageConfig, ("tracker", "grid"))
+
+
+def _flatten(tree: dict, prefix: str = "") -> dict[str, Any]:
+    flat: dict[str, Any] = {}
+    for key, value in tree.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, dict):
+            flat.update(_flatten(value, name + "."))
+        else:
+            flat[name] = value
+    return flat
+
+
+def read_params(path: str | Path, node_name: str = "epihome") -> dict[str, Any]:
+    """The node's parameters as a flat dict of dotted names (checked against the keys)."""
+    import yaml
+
+    p = Path(path)
+    if not p.is_file():
+        raise InvalidParameterError(f"parameters file {str(path)!r} does not exist")
+    try:
+        doc = yaml.safe_load(p.read_text())
+    except yaml.YAMLError as exc:
+        raise InvalidParameterError(f"parameters file {p.name}: not YAML ({exc})") from None
+    if not isinstance(doc, dict):
+        raise InvalidParameterError(
+            f"parameters file {p.name}: expected '{node_name}: {{ros__parameters: {{...}}}}'"
+        )
+    section = doc.get(node_name, doc.get(f"/{node_name}", doc.get("/**")))
+    if not isinstance(section, dict) or not isinstance(section.get("ros__parameters"), dict):
+        raise InvalidParameterError(
+            f"parameters file {p.name}: no '{node_name}' (or '/**') section with "
+            f"'ros__parameters' (top-level keys: {', '.join(map(str, doc)) or 'none'})"
+        )
+    flat = _flatten(section["ros__parameters"])
+    allowed = (
+        set(GAIN_KEYS) | set(NODE_KEYS) | {"limits"}
+        | {f"homing.{k}" for k in HOMING_KEYS} | {f"image.{k}" for k in IMAGE_KEYS}
+    )  # fmt: skip
+    unknown = sorted(set(flat) - allowed)
+    if unknown:
+        raise InvalidParameterError(
+            f"parameters file {p.name}: unknown parameter(s) {', '.join(unknown)}; allowed: "
+            f"{', '.join(sorted(allowed))}"
+        )
+    return flat
+
+
+def parse_limits(value: Any) -> RobotLimits | None:
+    """``"p3dx"``, ``"none"`` or ``[v_max, omega_max_deg, a_max, alpha_max_deg]``."""
+    if isinstance(value, list | tuple):
+        value = ",".join(str(v) for v in value)
+    return RobotLimits.parse(str(value))
+
+
+def configs_from_params(
+    flat: dict[str, Any], gains: dict[str, float] | None = None
+) -> tuple[HomingConfig, ImageConfig, dict[str, Any]]:
+    """``(HomingConfig, ImageConfig, node settings)`` from :func:`read_params`'s dict;
+    ``gains`` (from the command line) override the file's."""
+    g = {k: float(flat[k]) for k in GAIN_KEYS if k in flat}
+    g.update({k: v for k, v in (gains or {}).items() if v is not None})
+    homing_kw = {k.split(".", 1)[1]: v for k, v in flat.items() if k.startswith("homing.")}
+    image_kw = {k.split(".", 1)[1]: v for k, v in flat.items() if k.startswith("image.")}
+    if "limits" in flat:
+        homing_kw["limits"] = parse_limits(flat["limits"])
+    base = Gains()
+    homing_kw["gains"] = Gains(
+        g.get("k_rho", base.k_rho), g.get("k_phi", base.k_phi), g.get("k_alpha", base.k_alpha)
+    )
+    try:
+        homing = HomingConfig(**homing_kw)
+        image = ImageConfig(**image_kw)
+    except TypeError as exc:  # a value of the wrong kind for a field
+        raise InvalidParameterError(f"parameters: {exc}") from None
+    node = {k: flat[k] for k in NODE_KEYS if k in flat}
+    return homing, image, node
+
+
+__all__ = ["configs_from_params", "parse_limits", "read_params"]

@@ -1,0 +1,242 @@
+"""The node's inputs: image encodings, parameters, names, and bad messages over real DDS."""
+
+from __future__ import annotations
+
+import math
+import random
+import threading
+import time
+
+import cv2
+import numpy as np
+import pytest
+
+from epihome.errors import InvalidParameterError
+from epihome.ros import msgs
+from epihome.ros.dds import Remaps, RosPeer, check_domain_id, loopback_xml
+from epihome.ros.images import array_to_image, compressed_to_array, image_to_array
+from epihome.ros.params import configs_from_params, read_params
+
+RNG = np.random.default_rng(0)
+RGB = RNG.integers(0, 256, size=(6, 5, 3), dtype=np.uint8)
+
+
+def image(enc: str, data: bytes, w: int = 5, h: int = 6, step: int | None = None, be: int = 0):
+    per = {"mono8": 1, "rgb8": 3, "bgr8": 3, "rgba8": 4, "bgra8": 4, "mono16": 2}.get(enc, 3)
+    return msgs.Image(
+        header=msgs.Header(stamp=msgs.Time(sec=1, nanosec=5), frame_id="cam"), height=h,
+        width=w, encoding=enc, is_bigendian=be, step=step or w * per, data=data,
+    )  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    "enc,arr",
+    [
+        ("rgb8", RGB),
+        ("bgr8", RGB[..., ::-1]),
+        ("rgba8", np.dstack([RGB, np.full(RGB.shape[:2], 255, np.uint8)])),
+        ("bgra8", np.dstack([RGB[..., ::-1], np.zeros(RGB.shape[:2], np.uint8)])),
+    ],
+)
+def test_colour_encodings_give_rgb(enc, arr):
+    out = image_to_array(image(enc, np.ascontiguousarray(arr).tobytes()))
+    assert out.dtype == np.uint8 and np.array_equal(out, RGB)
+
+
+def test_mono8_with_padded_rows_and_mono16_both_byte_orders():
+    grey = RNG.integers(0, 256, size=(6, 5), dtype=np.uint8)
+    padded = np.zeros((6, 8), np.uint8)
+    padded[:, :5] = grey
+    assert np.array_equal(image_to_array(image("mono8", padded.tobytes(), step=8)), grey)
+    deep = RNG.integers(0, 65536, size=(6, 5), dtype=np.uint16)
+    want = (deep >> 8).astype(np.uint8)
+    assert np.array_equal(image_to_array(image("mono16", deep.astype("<u2").tobytes())), want)
+    be = image("mono16", deep.astype(">u2").tobytes(), be=1)
+    assert np.array_equal(image_to_array(be), want)
+
+
+def test_unknown_encoding_and_short_data_are_named():
+    with pytest.raises(InvalidParameterError, match="'yuv422' is not supported"):
+        image_to_array(image("yuv422", bytes(60)))
+    with pytest.raises(InvalidParameterError, match="needs at least 90 bytes.*got 10"):
+        image_to_array(image("rgb8", bytes(10)))
+
+
+@pytest.mark.parametrize("ext,fmt", [(".png", "png"), (".jpg", "rgb8; jpeg compressed bgr8")])
+def test_compressed_png_and_jpeg(ext, fmt):
+    big = cv2.resize(RGB, (40, 48), interpolation=cv2.INTER_NEAREST)
+    ok, buf = cv2.imencode(ext, cv2.cvtColor(big, cv2.COLOR_RGB2BGR))
+    assert ok
+    out = compressed_to_array(msgs.CompressedImage(format=fmt, data=buf.tobytes()))
+    tol = 0 if ext == ".png" else 40
+    assert out.shape == big.shape and np.abs(out.astype(int) - big).mean() <= tol
+    with pytest.raises(InvalidParameterError, match="'tiff' is not supported"):
+        compressed_to_array(msgs.CompressedImage(format="tiff", data=buf.tobytes()))
+    with pytest.raises(InvalidParameterError, match="could not be decoded"):
+        compressed_to_array(msgs.CompressedImage(format="png", data=b"\x00" * 10))
+
+
+def test_array_to_image_round_trips():
+    msg = array_to_image(RGB, msgs.Time(sec=3, nanosec=0))
+    assert (msg.encoding, msg.width, msg.height, msg.step) == ("rgb8", 5, 6, 15)
+    back = msgs.Image.deserialize(msg.serialize())
+    assert np.array_equal(image_to_array(back), RGB)
+
+
+def test_params_file_sets_gains_limits_and_configs(tmp_path):
+    p = tmp_path / "p.yaml"
+    p.write_text(
+        "epihome:\n  ros__parameters:\n    k_rho: 0.12\n    k_phi: 0.4\n    k_alpha: 0.8\n"
+        "    limits: [0.5, 90, 0.4, 120]\n    stamped: true\n"
+        "    homing:\n      threshold_px: 1.5\n    image:\n      max_tracks: 200\n"
+    )
+    homing, image_cfg, node = configs_from_params(read_params(p), {"k_rho": 0.2})
+    assert homing.gains.k_rho == 0.2 and homing.gains.k_alpha == 0.8  # the flag wins
+    assert homing.limits.v_max == 0.5 and math.isclose(homing.limits.omega_max, math.pi / 2)
+    assert homing.threshold_px == 1.5 and image_cfg.max_tracks == 200 and node == {"stamped": True}
+
+
+@pytest.mark.parametrize(
+    "text,match",
+    [
+        ("epihome:\n  ros__parameters:\n    k_roh: 0.1\n", "unknown parameter.*k_roh"),
+        ("other:\n  ros__parameters: {}\n", "no 'epihome'"),
+        ("epihome:\n  ros__parameters:\n    homing:\n      solver: magic\n", "solver"),
+        ("[1, 2", "not YAML"),
+    ],
+)
+def test_params_file_errors_name_the_problem(tmp_path, text, match):
+    p = tmp_path / "p.yaml"
+    p.write_text(text)
+    with pytest.raises(InvalidParameterError, match=match):
+        configs_from_params(read_params(p))
+
+
+def test_remaps_and_domain_ids():
+    r = Remaps(["/cmd_vel:=/base/cmd_vel"])
+    assert r("/cmd_vel") == "/base/cmd_vel" and r("/odom") == "/odom"
+    for bad in ["/cmd_vel=/x", "cmd_vel:=/x", "/a:=/b//c"]:
+        with pytest.raises(InvalidParameterError):
+            Remaps([bad])
+    assert check_domain_id("7") == 7
+    for bad in [-1, 233, "x", True]:
+        with pytest.raises(InvalidParameterError, match="domain id"):
+            check_domain_id(bad)
+
+
+# ---------------------------------------------------------------- bad messages over DDS
+class Rig:
+    """A HomingNode on its own participant; the test publishes and listens on another."""
+
+    def __init__(self, target: np.ndarray, **config) -> None:  # noqa: ANN003
+        from epihome.pipeline.homing import HomingConfig
+        from epihome.ros.node import HomingNode, NodeConfig
+
+        domain = random.SystemRandom().randint(1, 232)
+        self.node_peer, self.peer = RosPeer(domain), RosPeer(domain)
+        cfg = NodeConfig(homing=HomingConfig(), **config)
+        self.node = HomingNode(self.node_peer, cfg, target)
+        self.status: list[str] = []
+        self.values: list[dict[str, str]] = []
+        self.cmds: list[msgs.Twist] = []
+        self.lock = threading.Lock()
+        self.peer.subscribe("/epihome/status", msgs.DiagnosticArray, self._on_status)
+        self.peer.subscribe("/cmd_vel", msgs.Twist, self._on_cmd)
+        self.image = self.peer.publisher("/camera/image_raw", msgs.Image, sensor=True)
+        self.info = self.peer.publisher("/camera/camera_info", msgs.CameraInfo, sensor=True)
+        self.node.start()
+        time.sleep(0.5)  # discovery
+
+    def _on_status(self, m: msgs.DiagnosticArray) -> None:
+        with self.lock:
+            self.status.append(m.status[0].message)
+            self.values.append({kv.key: kv.value for kv in m.status[0].values})
+
+    def _on_cmd(self, m: msgs.Twist) -> None:
+        with self.lock:
+            self.cmds.append(m)
+
+    def until(self, prefix: str, timeout: float = 5.0) -> str:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            with self.lock:
+                hit = [s for s in self.status if s.startswith(prefix)]
+            if hit:
+                return hit[-1]
+            time.sleep(0.05)
+        raise AssertionError(f"no status {prefix!r} in {self.status[-5:]}")
+
+    def close(self) -> None:
+        self.node.stop(zero_repeats=1)
+        self.peer.close()
+        self.node_peer.close()
+
+
+def info_msg(world, k_scale: float = 1.0, size: tuple[int, int] | None = None):
+    from epihome.ros.sim_robot import camera_info_msg
+
+    msg = camera_info_msg(world.camera, msgs.Time(sec=1), "camera")
+    if k_scale != 1.0:
+        msg.k = [v * k_scale for v in msg.k]
+    if size is not None:
+        msg.width, msg.height = size
+    return msg
+
+
+@pytest.fixture
+def rig(world, monkeypatch):
+    monkeypatch.setenv("CYCLONEDDS_URI", loopback_xml())
+    rigs: list[Rig] = []
+
+    def make(target: np.ndarray | None = None, **config) -> Rig:  # noqa: ANN003
+        r = Rig(world.render((0.0, 0.0, 0.0)) if target is None else target, **config)
+        rigs.append(r)
+        return r
+
+    yield make
+    for r in rigs:
+        r.close()
+
+
+def test_bad_messages_give_zero_and_a_status_naming_the_problem(rig, world):
+    r = rig()
+    frame = world.render((-0.1, -0.5, 0.0))
+    stamp = msgs.time_from_s(time.time())
+    r.image.write(array_to_image(frame, stamp))
+    assert "waiting for camera_info" in r.until("no camera model")
+    r.info.write(info_msg(world, k_scale=0.0))  # an uncalibrated camera: K = 0
+    assert "camera_info refused" in r.until("no camera model: camera_info refused")
+    r.info.write(info_msg(world, size=(320, 240)))  # camera_info of another size
+    time.sleep(0.3)
+    r.image.write(array_to_image(frame, msgs.time_from_s(time.time())))
+    assert "320x240" in r.until("not initialized")
+    bad = array_to_image(frame, msgs.time_from_s(time.time()))
+    bad.encoding = "yuv422"
+    r.image.write(bad)
+    assert "'yuv422' is not supported" in r.until("bad input")
+    with r.lock:
+        assert r.cmds and all(c.linear.x == 0.0 and c.angular.z == 0.0 for c in r.cmds)
+    assert r.node.stats.frames_received >= 3  # the node is alive and counting
+
+
+def test_a_target_that_does_not_match_the_camera_is_named(rig, world):
+    r = rig(target=np.zeros((100, 100, 3), np.uint8))
+    r.info.write(info_msg(world))
+    time.sleep(0.3)
+    r.image.write(array_to_image(world.render((-0.1, -0.5, 0.0)), msgs.time_from_s(time.time())))
+    assert "image has shape (100, 100, 3), the camera model is 640x480" in r.until(
+        "not initialized"
+    )
+
+
+def test_a_zero_stamp_uses_the_receive_time_and_says_so(rig, world):
+    r = rig()
+    r.info.write(info_msg(world))
+    time.sleep(0.3)
+    for k in range(6):
+        r.image.write(array_to_image(world.render((-0.1, -0.5, 0.0)), msgs.Time(sec=0)))
+        time.sleep(0.3 if k == 0 else 0.1)
+    r.until("ok")
+    with r.lock:
+        sources = {v.get("stamp_source") for v in r.values}
+    assert "receive time" in sources, r.values[-3:]

@@ -1,0 +1,251 @@
+"""``epihome node`` and ``epihome sim-robot`` as real processes over real DDS (issue #11).
+
+Cyclone DDS is restricted to loopback (``loopback_xml``) and every test takes a random domain
+id, so parallel runs never meet. The test process joins the domain as a third participant to
+watch ``/cmd_vel``, ``/epihome/status`` and the images; what it receives is compared with
+``rosbags``' ROS 2 serializer. No mocks: the node runs the real image controller on the room
+rendered by the simulated robot, in real time.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import random
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from epihome.ros import msgs
+from epihome.ros.dds import RosPeer, loopback_xml
+
+FAST = ("--k-rho", "0.12", "--k-phi", "0.4", "--k-alpha", "0.8")
+START = "--start=-0.4,-1.6,-10"
+CLI = [sys.executable, "-m", "epihome.cli"]
+
+
+@pytest.fixture
+def domain(monkeypatch: pytest.MonkeyPatch) -> int:
+    monkeypatch.setenv("CYCLONEDDS_URI", loopback_xml())
+    return random.SystemRandom().randint(1, 232)
+
+
+@pytest.fixture(scope="module")
+def target_png(tmp_path_factory: pytest.TempPathFactory, world) -> Path:
+    path = tmp_path_factory.mktemp("target") / "target.png"
+    cv2.imwrite(str(path), cv2.cvtColor(world.render((0.0, 0.0, 0.0)), cv2.COLOR_RGB2BGR))
+    return path
+
+
+def start(args: list[str], domain: int) -> subprocess.Popen:
+    env = dict(os.environ, CYCLONEDDS_URI=loopback_xml(), MPLBACKEND="Agg")
+    return subprocess.Popen(
+        [*CLI, *args, "--domain-id", str(domain)], env=env, stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+
+
+def finish(proc: subprocess.Popen, timeout: float = 30.0) -> str:
+    try:
+        _, err = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        _, err = proc.communicate()
+    return err
+
+
+class Watcher:
+    """The test's own participant: every cmd_vel, status and image with its receive time."""
+
+    def __init__(self, domain: int) -> None:
+        self.peer = RosPeer(domain)
+        self.lock = threading.Lock()
+        self.cmds: list[tuple[float, msgs.Twist]] = []
+        self.status: list[msgs.DiagnosticArray] = []
+        self.images: list[float] = []
+        self.peer.subscribe("/cmd_vel", msgs.Twist, self._on(self.cmds, True))
+        self.peer.subscribe("/epihome/status", msgs.DiagnosticArray, self._on(self.status))
+        self.peer.subscribe("/camera/image_raw", msgs.Image, self._on_image, sensor=True)
+
+    def _on(self, into: list, timed: bool = False):  # noqa: ANN202
+        def cb(msg) -> None:  # noqa: ANN001
+            with self.lock:
+                into.append((time.monotonic(), msg) if timed else msg)
+
+        return cb
+
+    def _on_image(self, msg) -> None:  # noqa: ANN001
+        with self.lock:
+            self.images.append(time.monotonic())
+
+    def wait_for(self, what, timeout: float) -> bool:  # noqa: ANN001
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            with self.lock:
+                if what():
+                    return True
+            time.sleep(0.05)
+        return False
+
+    def close(self) -> None:
+        self.peer.close()
+
+
+def moving(w: Watcher) -> bool:
+    return any(abs(c.linear.x) > 1e-3 for _, c in w.cmds[-5:])
+
+
+def test_sim_robot_and_node_drive_to_the_goal(tmp_path, domain, target_png):
+    from rosbags.typesys import Stores, get_typestore
+
+    watcher = Watcher(domain)
+    robot = start(["sim-robot", START, "--duration", "75", "--out", str(tmp_path / "robot")],
+                  domain)  # fmt: skip
+    node = start(["node", "--target", str(target_png), *FAST, "--duration", "90"], domain)
+    try:
+        err = finish(robot, timeout=120)
+        assert robot.returncode == 0, err
+    finally:
+        node.send_signal(signal.SIGTERM)
+        node_err = finish(node)
+        watcher.close()
+    summary = json.loads((tmp_path / "robot" / "summary.json").read_text())
+    assert summary["commands_received"] > 300, (summary, node_err)
+    assert summary["final_position_error_m"] < 0.05, (summary, node_err)
+    assert abs(summary["final_heading_error_deg"]) < 2.0, summary
+    rows = (tmp_path / "robot" / "trajectory.csv").read_text().splitlines()
+    assert rows[0] == "t_s,x_m,z_m,phi_deg,v_m_s,omega_rad_s" and len(rows) > 500
+    # what went over the wire is ROS 2 CDR as rosbags writes it
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    _, twist = next((t, c) for t, c in watcher.cmds if c.linear.x != 0.0)
+    R = ts.types
+    ref = R["geometry_msgs/msg/Twist"](
+        R["geometry_msgs/msg/Vector3"](twist.linear.x, 0.0, 0.0),
+        R["geometry_msgs/msg/Vector3"](0.0, 0.0, twist.angular.z),
+    )
+    assert twist.serialize() == bytes(ts.serialize_cdr(ref, "geometry_msgs/msg/Twist"))
+    statuses = {s.status[0].message.split(":")[0] for s in watcher.status}
+    assert "ok" in statuses and "arrived" in statuses, statuses
+    frames = [{kv.key for kv in s.status[0].values} for s in watcher.status]
+    assert any({"rho_hat_m", "phi_deg", "n_inliers", "frame_ms", "frames_dropped"} <= v
+               for v in frames)  # fmt: skip
+
+
+def test_cut_image_stream_stops_within_0_6_s_and_sigterm_leaves_zero(domain, target_png):
+    watcher = Watcher(domain)
+    robot = start(["sim-robot", START, "--duration", "60"], domain)
+    node = start(["node", "--target", str(target_png), *FAST], domain)
+    try:
+        assert watcher.wait_for(lambda: moving(watcher), timeout=30), finish(node, 1)
+        robot.kill()  # the camera dies: no more images
+        robot.wait()
+        with watcher.lock:
+            last_image = watcher.images[-1]
+        assert watcher.wait_for(
+            lambda: any(t > last_image and c.linear.x == 0.0 for t, c in watcher.cmds), 3.0
+        )
+        with watcher.lock:
+            first_zero = next(t for t, c in watcher.cmds if t > last_image and c.linear.x == 0.0)
+            moving_after = [c for t, c in watcher.cmds if last_image < t < first_zero]
+        assert first_zero - last_image <= 0.6, first_zero - last_image
+        assert all(abs(c.linear.x) <= 0.75 for c in moving_after)
+        with watcher.lock:
+            reasons = [s.status[0].message for s in watcher.status]
+        assert any(r.startswith("watchdog: no image for") for r in reasons)
+        # the robot is back: it moves again, then SIGTERM leaves a zero command last
+        robot = start(["sim-robot", "--start=-0.3,-1.2,-8", "--duration", "30"], domain)
+        n_before = len(watcher.cmds)
+        assert watcher.wait_for(lambda: len(watcher.cmds) > n_before + 24, timeout=20)
+        node.send_signal(signal.SIGTERM)
+        err = finish(node)
+        assert node.returncode == 0, err
+        time.sleep(0.5)
+        with watcher.lock:
+            last = watcher.cmds[-1][1]
+        assert last.linear.x == 0.0 and last.angular.z == 0.0
+        assert "stopped;" in err
+    finally:
+        for p in (robot, node):
+            if p.poll() is None:
+                p.kill()
+        watcher.close()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("ignore", [False, True])
+def test_distorted_lens_stated_in_camera_info(tmp_path, domain, target_png, ignore):
+    # k1 = -0.25: used from camera_info the robot arrives; ignored (a pinhole camera_info
+    # YAML given to the node) it ends measurably worse
+    distorted = tmp_path / "distorted.png"
+    robot_args = ["sim-robot", START, "--duration", "75", "--distortion", "-0.25,0,0,0,0"]
+    node_args = ["node", "--target", str(distorted), *FAST, "--duration", "90"]
+    _write_distorted_target(distorted)
+    if ignore:
+        yaml = tmp_path / "pinhole.yaml"
+        _write_pinhole_yaml(yaml)
+        node_args += ["--camera-info", str(yaml)]
+    robot = start([*robot_args, "--out", str(tmp_path / "robot")], domain)
+    node = start(node_args, domain)
+    try:
+        finish(robot, timeout=120)
+    finally:
+        node.send_signal(signal.SIGTERM)
+        finish(node)
+    s = json.loads((tmp_path / "robot" / "summary.json").read_text())
+    if ignore:
+        assert s["final_position_error_m"] > 0.05 or abs(s["final_heading_error_deg"]) > 2, s
+    else:
+        assert s["final_position_error_m"] < 0.05 and abs(s["final_heading_error_deg"]) < 2, s
+
+
+def _write_distorted_target(path: Path) -> None:
+    import dataclasses
+
+    from epihome.perception.lens import Distortion
+    from epihome.ros.sim_robot import distortion_maps
+    from epihome.world.room import RoomWorld, world_camera
+
+    cam = world_camera()
+    lens = dataclasses.replace(cam, distortion=Distortion("plumb_bob", (-0.25, 0, 0, 0, 0)))
+    mx, my = distortion_maps(lens)
+    with RoomWorld(cam) as w:
+        img = cv2.remap(w.render((0.0, 0.0, 0.0)), mx, my, cv2.INTER_LINEAR)
+    cv2.imwrite(str(path), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
+
+
+def _write_pinhole_yaml(path: Path) -> None:
+    from epihome.world.room import world_camera
+
+    c = world_camera()
+    k = [c.fx, 0.0, c.cx, 0.0, c.fy, c.cy, 0.0, 0.0, 1.0]
+    p = [c.fx, 0.0, c.cx, 0.0, 0.0, c.fy, c.cy, 0.0, 0.0, 0.0, 1.0, 0.0]
+    path.write_text(
+        f"image_width: {int(c.width)}\nimage_height: {int(c.height)}\ncamera_name: pinhole\n"
+        f"camera_matrix:\n  rows: 3\n  cols: 3\n  data: {k}\n"
+        "distortion_model: plumb_bob\ndistortion_coefficients:\n  rows: 1\n  cols: 5\n"
+        "  data: [0.0, 0.0, 0.0, 0.0, 0.0]\n"
+        "rectification_matrix:\n  rows: 3\n  cols: 3\n  data: [1, 0, 0, 0, 1, 0, 0, 0, 1]\n"
+        f"projection_matrix:\n  rows: 3\n  cols: 4\n  data: {p}\n"
+    )
+
+
+def test_pose_from_state_matches_the_kinematics():
+    from epihome.robot.kinematics import polar_to_cartesian
+    from epihome.ros.node import pose_from_state
+
+    rho, psi, phi = 2.0, math.radians(30), math.radians(-20)
+    pos, q = pose_from_state(rho, psi, phi)
+    x, z, _ = polar_to_cartesian(np.array([rho, phi - psi, phi]))
+    assert np.allclose(pos, [x, 0.0, z])
+    # the quaternion rotates the target frame's z (optical axis) onto the camera's
+    w, qy = q[3], q[1]
+    R = np.array([[1 - 2 * qy**2, 0, 2 * w * qy], [0, 1, 0], [-2 * w * qy, 0, 1 - 2 * qy**2]])
+    assert np.allclose(R @ [0, 0, 1], [-math.sin(phi), 0, math.cos(phi)])
