@@ -240,3 +240,89 @@ def test_a_zero_stamp_uses_the_receive_time_and_says_so(rig, world):
     with r.lock:
         sources = {v.get("stamp_source") for v in r.values}
     assert "receive time" in sources, r.values[-3:]
+
+
+def test_capture_target_compressed_stamped_remapped_with_debug_image(world, monkeypatch):
+    # one node with every option: the target is captured on std_msgs/Empty, images come
+    # compressed on a remapped topic, commands are TwistStamped with the image's stamp
+    from epihome.ros.dds import Remaps
+    from epihome.ros.node import HomingNode, NodeConfig
+
+    monkeypatch.setenv("CYCLONEDDS_URI", loopback_xml())
+    domain = random.SystemRandom().randint(1, 232)
+    remaps = Remaps(["/camera/image_raw/compressed:=/front/compressed", "/cmd_vel:=/base/cmd"])
+    node_peer, peer = RosPeer(domain, remaps), RosPeer(domain)
+    cfg = NodeConfig(capture_target=True, compressed=True, stamped=True, debug_image=True)
+    node = HomingNode(node_peer, cfg)
+    got: dict[str, list] = {"cmd": [], "debug": [], "status": []}
+    lock = threading.Lock()
+
+    def keep(key: str):  # noqa: ANN202
+        def cb(m) -> None:  # noqa: ANN001
+            with lock:
+                got[key].append(m)
+
+        return cb
+
+    peer.subscribe("/base/cmd", msgs.TwistStamped, keep("cmd"))
+    peer.subscribe("/epihome/debug_image", msgs.Image, keep("debug"), sensor=True)
+    peer.subscribe("/epihome/status", msgs.DiagnosticArray, keep("status"))
+    img_w = peer.publisher("/front/compressed", msgs.CompressedImage, sensor=True)
+    info_w = peer.publisher("/camera/camera_info", msgs.CameraInfo, sensor=True)
+    capture_w = peer.publisher("/epihome/capture_target", msgs.Empty)
+    node.start()
+    time.sleep(0.5)
+    try:
+        info_w.write(info_msg(world))
+        time.sleep(0.2)
+
+        def send(pose: tuple[float, float, float]) -> msgs.Time:
+            stamp = msgs.time_from_s(time.time())
+            bgr = cv2.cvtColor(world.render(pose), cv2.COLOR_RGB2BGR)
+            data = cv2.imencode(".png", bgr)[1].tobytes()
+            img_w.write(msgs.CompressedImage(header=msgs.Header(stamp=stamp), format="png",
+                                             data=data))  # fmt: skip
+            time.sleep(0.15)
+            return stamp
+
+        send((0.0, 0.0, 0.0))  # the first image is captured as the target
+        time.sleep(0.3)
+        capture_w.write(msgs.Empty())  # capture again: the next image replaces it
+        time.sleep(0.3)
+        send((0.0, 0.0, 0.0))
+        for k in range(1, 12):
+            stamp = send((-0.01 * k, -0.4 - 0.01 * k, 0.0))
+        time.sleep(1.5)  # the first frame after the target initializes (feature matching)
+        with lock:
+            messages = [s.status[0].message for s in got["status"]]
+            stamps = {(c.header.stamp.sec, c.header.stamp.nanosec) for c in got["cmd"]}
+            n_debug = len(got["debug"])
+        assert sum(m.startswith("target captured") for m in messages) == 2, messages
+        assert any(m.startswith("ok: initialized") for m in messages), messages[-5:]
+        assert (stamp.sec, stamp.nanosec) in stamps  # a command names its image
+        assert n_debug >= 1
+    finally:
+        node.stop(zero_repeats=1)
+        peer.close()
+        node_peer.close()
+
+
+@pytest.mark.parametrize(
+    "args,match",
+    [
+        ([], "--target IMG, or --capture-target"),
+        (["--target", "x.png", "--capture-target"], "exclude each other"),
+        (["--target", "x.png", "--remap", "/a=/b"], "FROM:=TO"),
+        (["--target", "x.png", "--params", "nope.yaml"], "does not exist"),
+        (["--target", "missing.png"], "not an image file"),
+    ],
+)
+def test_node_cli_refuses_bad_arguments_in_one_line(tmp_path, monkeypatch, capsys, args, match):
+    from epihome.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    if "x.png" in args:
+        cv2.imwrite(str(tmp_path / "x.png"), np.zeros((4, 4, 3), np.uint8))
+    assert main(["node", *args]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and match in err[0], err

@@ -179,7 +179,6 @@ def test_cut_image_stream_stops_within_0_6_s_and_sigterm_leaves_zero(domain, tar
         watcher.close()
 
 
-@pytest.mark.slow
 @pytest.mark.parametrize("ignore", [False, True])
 def test_distorted_lens_stated_in_camera_info(tmp_path, domain, target_png, ignore):
     # k1 = -0.25: used from camera_info the robot arrives; ignored (a pinhole camera_info
@@ -200,6 +199,7 @@ def test_distorted_lens_stated_in_camera_info(tmp_path, domain, target_png, igno
         node.send_signal(signal.SIGTERM)
         finish(node)
     s = json.loads((tmp_path / "robot" / "summary.json").read_text())
+    print(f"distortion {'ignored' if ignore else 'stated'}: {s}")
     if ignore:
         assert s["final_position_error_m"] > 0.05 or abs(s["final_heading_error_deg"]) > 2, s
     else:

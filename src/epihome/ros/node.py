@@ -230,8 +230,8 @@ class HomingNode:
         self._wake.set()
 
     def _on_camera_info(self, msg: Any) -> None:
-        if not self._camera_from_topic:
-            return
+        if not self._camera_from_topic or self._camera is not None:
+            return  # the first valid camera_info is the model for the whole run
         try:
             cam = PinholeCamera.from_camera_info(
                 msg.k, msg.d, msg.distortion_model, int(msg.width), int(msg.height)
