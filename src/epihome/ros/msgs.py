@@ -517,6 +517,16 @@ def quaternion_from_axis_angle(axis: Sequence[float], angle: float) -> Quaternio
     )
 
 
+def planar_pose(x: float, z: float, phi: float) -> Pose:
+    """The pose of a camera at ``(x, 0, z)`` m with heading ``phi`` (rad, epihome's
+    convention) in an optical frame (x right, y down, z forward): its orientation
+    ``R_wc(phi)`` is the rotation by ``-phi`` about y."""
+    return Pose(
+        position=Point(x=float(x), y=0.0, z=float(z)),
+        orientation=quaternion_from_axis_angle((0.0, 1.0, 0.0), -float(phi)),
+    )
+
+
 def quaternion_from_yaw(yaw: float, axis: Sequence[float] = (0.0, 0.0, 1.0)) -> Quaternion:
     """The heading ``yaw`` (rad) about ``axis``, by default ``+z`` (ROS REP 103: z up)."""
     return quaternion_from_axis_angle(axis, yaw)

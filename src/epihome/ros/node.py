@@ -50,12 +50,14 @@ from epihome.errors import EpihomeError, InvalidParameterError
 from epihome.perception.camera import PinholeCamera
 from epihome.pipeline.homing import ARRIVED, BAD_INPUT, OK, Command, HomingConfig
 from epihome.pipeline.image_homing import ImageConfig, ImageHomingController
+from epihome.robot.kinematics import polar_to_cartesian
 from epihome.ros import msgs
 from epihome.ros.dds import RosPeer, check_topic
 from epihome.ros.images import compressed_to_array, image_to_array
 
 #: DiagnosticStatus levels (diagnostic_msgs/DiagnosticStatus).
-LEVEL_OK, LEVEL_WARN, LEVEL_ERROR, LEVEL_STALE = 0, 1, 2, 3
+_D = msgs.DiagnosticStatus
+LEVEL_OK, LEVEL_WARN, LEVEL_ERROR, LEVEL_STALE = _D.OK, _D.WARN, _D.ERROR, _D.STALE
 #: Node statuses beyond the controller's.
 NO_CAMERA = "no camera model"
 NO_TARGET = "no target"
@@ -123,9 +125,14 @@ class NodeStats:
 
 def pose_from_state(rho: float, psi: float, phi: float) -> tuple[NDArray, NDArray]:
     """Camera position (m) and orientation quaternion ``(x, y, z, w)`` in the target frame."""
-    position = np.array([-rho * math.sin(psi), 0.0, rho * math.cos(psi)])
-    quat = np.array([0.0, math.sin(-phi / 2.0), 0.0, math.cos(-phi / 2.0)])
-    return position, quat
+    pose = _pose_msg(rho, psi, phi)
+    p, q = pose.position, pose.orientation
+    return np.array([p.x, p.y, p.z]), np.array([q.x, q.y, q.z, q.w])
+
+
+def _pose_msg(rho: float, psi: float, phi: float) -> msgs.Pose:
+    x, z, _ = polar_to_cartesian(np.array([rho, phi - psi, phi]))
+    return msgs.planar_pose(x, z, phi)
 
 
 class HomingNode:
@@ -413,15 +420,9 @@ class HomingNode:
             self.stats.last_status, self.stats.last_message = status, message
 
     def _publish_pose(self, cmd: Command, stamp: Any) -> None:
-        pos, q = pose_from_state(cmd.rho_hat, cmd.psi, cmd.phi)
         pose = msgs.PoseStamped(
             header=msgs.Header(stamp=stamp, frame_id=self.config.frame_id),
-            pose=msgs.Pose(
-                position=msgs.Point(x=float(pos[0]), y=float(pos[1]), z=float(pos[2])),
-                orientation=msgs.Quaternion(
-                    x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3])
-                ),  # fmt: skip
-            ),
+            pose=_pose_msg(cmd.rho_hat, cmd.psi, cmd.phi),
         )
         with self._pub_lock:
             if not self._stopping:

@@ -162,12 +162,9 @@ class SimRobot:
         """Integrate from monotonic ``t0`` to ``t1`` over the commands received."""
         with self._lock:
             cmds, self._cmds = self._cmds, []
-        segments = []
-        last = self._last_cmd
-        for c in cmds:
-            segments.append((max(c[0], t0), c))
-        t = t0
-        for start, c in segments:
+        t, last = t0, self._last_cmd
+        for c in cmds:  # each command holds from its arrival until the next one
+            start = max(c[0], t0)
             pose = self._hold(pose, last, t, start)
             t, last = start, c
         pose = self._hold(pose, last, t, t1)
@@ -235,15 +232,7 @@ class SimRobot:
         return msgs.Odometry(
             header=msgs.Header(stamp=stamp, frame_id=self.config.frame_id),
             child_frame_id=self.config.camera_frame_id,
-            pose=msgs.PoseWithCovariance(
-                pose=msgs.Pose(
-                    position=msgs.Point(x=x, y=0.0, z=z),
-                    orientation=msgs.Quaternion(
-                        x=0.0, y=math.sin(-phi / 2), z=0.0, w=math.cos(-phi / 2)
-                    ),
-                ),
-                covariance=[0.0] * 36,
-            ),
+            pose=msgs.PoseWithCovariance(pose=msgs.planar_pose(x, z, phi), covariance=[0.0] * 36),
             twist=msgs.TwistWithCovariance(
                 twist=msgs.Twist(
                     linear=msgs.Vector3(x=0.0, y=0.0, z=v),
