@@ -157,6 +157,10 @@ def test_cut_image_stream_stops_within_0_6_s_and_sigterm_leaves_zero(domain, tar
             moving_after = [c for t, c in watcher.cmds if last_image < t < first_zero]
         assert first_zero - last_image <= 0.6, first_zero - last_image
         assert all(abs(c.linear.x) <= 0.75 for c in moving_after)
+        # the status follows its zero command on another topic: give it a moment
+        watcher.wait_for(
+            lambda: any(s.status[0].message.startswith("watchdog") for s in watcher.status), 2.0
+        )
         with watcher.lock:
             reasons = [s.status[0].message for s in watcher.status]
         assert any(r.startswith("watchdog: no image for") for r in reasons)
