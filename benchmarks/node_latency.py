@@ -10,7 +10,8 @@ image's stamp, so each command names the frame it came from; the latency is its 
 minus that frame's publish time (both on this machine's monotonic clock). Frames the node
 dropped (still busy) have no command. The first 24 commands (initialization, the first
 replenishment) are left out. ``--json`` prints ``{"latency_ms_median", "latency_ms_p95",
-"latency_ms_max", "commands", "frames", "dropped", "node_frame_ms_median"}``.
+"latency_ms_max", "commands", "frames", "dropped", "node_image_age_ms_median",
+"node_wait_ms_median", "node_frame_ms_median"}`` (the last three from the node's status).
 """
 
 from __future__ import annotations
@@ -74,8 +75,9 @@ def main(argv: list[str] | None = None) -> int:
             f"latency median {result['latency_ms_median']:.2f} ms, p95 "
             f"{result['latency_ms_p95']:.2f} ms, max {result['latency_ms_max']:.2f} ms over "
             f"{result['commands']} commands ({result['dropped']} of {result['frames']} frames "
-            f"without one); in the node {result['node_frame_ms_median']:.2f} ms; floor "
-            f"{FLOOR_MS:g} ms"
+            f"without one); image age on arrival {result['node_image_age_ms_median']:.2f} ms, "
+            f"wait {result['node_wait_ms_median']:.2f} ms, in the node "
+            f"{result['node_frame_ms_median']:.2f} ms; floor {FLOOR_MS:g} ms"
         )
     return 0
 
@@ -92,13 +94,14 @@ def _measure(domain: int, frames: list, camera, rate: float) -> dict:  # noqa: A
         with lock:
             got.setdefault(key, now)
 
-    frame_ms: list[float] = []
+    parts: dict[str, list[float]] = {"frame_ms": [], "wait_ms": [], "image_age_ms": []}
 
     def on_status(m: msgs.DiagnosticArray) -> None:
         v = {kv.key: kv.value for kv in m.status[0].values}
         if "frame_ms" in v:
             with lock:
-                frame_ms.append(float(v["frame_ms"]))
+                for key, values in parts.items():
+                    values.append(float(v.get(key, "nan")))
 
     peer.subscribe("/cmd_vel", msgs.TwistStamped, on_cmd)
     peer.subscribe("/epihome/status", msgs.DiagnosticArray, on_status)
@@ -129,8 +132,15 @@ def _measure(domain: int, frames: list, camera, rate: float) -> dict:  # noqa: A
         "commands": int(lat.size),
         "frames": len(keys),
         "dropped": len(keys) - int(lat.size),
-        # the node's own time per frame (conversion + controller), the rest is transport
-        "node_frame_ms_median": float(np.median(frame_ms[WARMUP:])) if frame_ms else math.nan,
+        # where the time goes: the image's age when the node received it (serialization and
+        # transport), its wait for the worker, the node's work (conversion + controller); the
+        # rest is the command's way back
+        **{
+            f"node_{key[:-3]}_ms_median": float(np.nanmedian(values[WARMUP:]))
+            if len(values) > WARMUP
+            else math.nan
+            for key, values in parts.items()
+        },
     }
 
 

@@ -240,6 +240,27 @@ def test_a_zero_stamp_uses_the_receive_time_and_says_so(rig, world):
     with r.lock:
         sources = {v.get("stamp_source") for v in r.values}
     assert "receive time" in sources, r.values[-3:]
+    with r.lock:
+        timed = [v for v in r.values if v.get("stamp_source") == "receive time"]
+    # no age without a stamp; the wait for the worker is measured
+    assert all(v["image_age_ms"] == "nan" and float(v["wait_ms"]) >= 0.0 for v in timed)
+
+
+def test_the_status_gives_the_image_age_and_the_wait(rig, world):
+    r = rig()
+    r.info.write(info_msg(world))
+    time.sleep(0.3)
+    for k in range(6):
+        stamp = msgs.time_from_s(time.time() - 0.25)  # a camera whose stamps lag by 250 ms
+        r.image.write(array_to_image(world.render((-0.1, -0.5, 0.0)), stamp))
+        time.sleep(0.3 if k == 0 else 0.1)
+    r.until("ok")
+    with r.lock:
+        timed = [v for v in r.values if v.get("stamp_source") == "header"]
+    assert timed
+    for v in timed:
+        assert 250.0 <= float(v["image_age_ms"]) < 500.0, v
+        assert 0.0 <= float(v["wait_ms"]) < 250.0, v
 
 
 def test_capture_target_compressed_stamped_remapped_with_debug_image(world, monkeypatch):

@@ -334,7 +334,8 @@ def test_image_fast_path_640x480_rgb() -> None:
     ref = JAZZY.serialize_cdr(to_rosbags("sensor_msgs/msg/Image", msg), "sensor_msgs/msg/Image")
     assert bytes(ref) == wire
     back = Image.deserialize(wire)
-    assert isinstance(back.data, bytes) and back.data == img.tobytes()
+    assert isinstance(back.data, memoryview) and back.data == img.tobytes()
+    assert back.data.readonly and back.data.obj is wire  # a view of the sample, not a copy
     view = np.frombuffer(back.data, np.uint8).reshape(480, 640, 3)
     assert np.array_equal(view, img)
     # the same bytes from bytes, bytearray, memoryview and a non-contiguous array
@@ -344,6 +345,24 @@ def test_image_fast_path_640x480_rgb() -> None:
                      data=data).serialize() == wire  # fmt: skip
     flipped = img[:, ::-1]
     assert Image.deserialize(Image(data=flipped).serialize()).data == flipped.tobytes()
+
+
+@pytest.mark.parametrize("name", ["sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage"])
+@settings(max_examples=25, deadline=None)
+@given(data=st.data())
+def test_one_copy_codec_agrees_with_the_generic_one(name: str, data: st.DataObject) -> None:
+    # the image types bypass cyclonedds' machinery: same bytes both ways, both endiannesses
+    cls = MESSAGE_TYPES[name]
+    msg = data.draw(message(name))
+    wire = msg.serialize()
+    assert wire == cls.__idl__.serialize(msg)
+    assert cls.deserialize(wire) == cls.__idl__.deserialize(wire)
+    big = bytes(JAZZY.serialize_cdr(to_rosbags(name, msg), name, little_endian=False))
+    assert big[:2] == b"\x00\x00"
+    assert plain(name, cls.deserialize(big)) == plain(name, msg)
+    for cut in (len(wire) - 1, 10, 5):
+        with pytest.raises(InvalidParameterError, match="truncated"):
+            cls.deserialize(wire[:cut])
 
 
 def test_octets_refuse_wrong_values() -> None:

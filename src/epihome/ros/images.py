@@ -42,8 +42,7 @@ def image_to_array(msg: Any) -> NDArray[np.uint8]:
     channels, depth = ENCODINGS[enc]
     h, w, step = int(msg.height), int(msg.width), int(msg.step)
     row = w * channels * depth
-    data = msg.data
-    buf = np.frombuffer(data if isinstance(data, bytes | bytearray) else bytes(data), np.uint8)
+    buf = _octets(msg.data)
     if h <= 0 or w <= 0 or step < row or buf.size < step * (h - 1) + row:
         raise InvalidParameterError(
             f"image {w}x{h} {enc} with step {step} needs at least {step * max(h - 1, 0) + row} "
@@ -71,8 +70,7 @@ def compressed_to_array(msg: Any) -> NDArray[np.uint8]:
         raise InvalidParameterError(
             f"compressed image format {msg.format!r} is not supported: use jpeg or png"
         )
-    data = msg.data
-    buf = np.frombuffer(data if isinstance(data, bytes | bytearray) else bytes(data), np.uint8)
+    buf = _octets(msg.data)
     img = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED) if buf.size else None
     if img is None:
         raise InvalidParameterError(
@@ -84,6 +82,13 @@ def compressed_to_array(msg: Any) -> NDArray[np.uint8]:
         code = cv2.COLOR_BGR2RGB if img.shape[2] == 3 else cv2.COLOR_BGRA2RGB
         img = cv2.cvtColor(img, code)
     return img
+
+
+def _octets(data: Any) -> NDArray[np.uint8]:
+    """A message's ``data`` as a flat uint8 array, without a copy where it is bytes-like."""
+    if isinstance(data, bytes | bytearray | memoryview):
+        return np.frombuffer(data, np.uint8)
+    return np.frombuffer(bytes(data), np.uint8)  # a list of ints (a hand-made message)
 
 
 def array_to_image(img: NDArray[np.uint8], stamp: Any, frame_id: str = "camera") -> Any:

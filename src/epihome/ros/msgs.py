@@ -9,14 +9,17 @@ type here) and ``Cls.deserialize(data)`` reads them. Fields are in ROS 2 order w
 types and defaults (zeros, empty strings, ``Quaternion.w = 1.0``).
 
 ``sequence<uint8>`` fields (``Image.data``, ``CompressedImage.data``) take ``bytes``,
-``bytearray``, ``memoryview``, a uint8 NumPy array of any shape, or a list of ints, are copied
-in one block, and read back as ``bytes``. Fixed-size ``float64`` arrays and ``float64``
+``bytearray``, ``memoryview``, a uint8 NumPy array of any shape, or a list of ints, and are
+copied once into the sample. Received, they are a read-only ``memoryview`` of the sample (no
+copy: ``np.frombuffer(msg.data, np.uint8)`` reads the pixels, ``bytes(msg.data)`` copies them;
+it compares equal to ``bytes``). Fixed-size ``float64`` arrays and ``float64``
 sequences also take NumPy arrays (flattened, so a 3x3 ``K`` goes straight into
 ``CameraInfo.k``); they read back as lists.
 """
 
 import math
 import re
+import struct
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -165,6 +168,110 @@ def _tune(machine: Any) -> Any:
         return machine
     tuned.__dict__.update(machine.__dict__)
     return tuned
+
+
+_U32, _I32 = struct.Struct("<I"), struct.Struct("<i")
+_ENCAPSULATION_LE = b"\x00\x01\x00\x00"  # XCDR1, little endian
+
+
+def _one_copy_cdr(*fields: tuple[str, str]) -> Callable[[_T], _T]:
+    """Plain CDR of an image message in one pass: ``serialize`` copies the pixels once (the
+    generic machinery copies them four times), ``deserialize`` reads a little- or big-endian
+    XCDR1 sample without copying them. ``fields``: those after ``header`` as ``(name, kind)``, kind
+    ``"I"`` uint32, ``"B"`` uint8, ``"s"`` string; the message ends with the
+    ``sequence<uint8>`` ``data``. Other requests (a buffer, XCDR2, big endian out, no header)
+    take the generic path; the byte tests check both against rosbags. (Methods set on the
+    class, not a mixin base: cyclonedds reads a struct's first base as IDL inheritance.)"""
+
+    def decorate(cls: _T) -> _T:
+        generic_serialize, generic_deserialize = cls.serialize, cls.deserialize
+
+        def serialize(
+            self: Any, buffer: Any = None, endianness: Any = None,
+            use_version_2: bool | None = None,
+        ) -> bytes:  # fmt: skip
+            if (
+                buffer is not None
+                or use_version_2
+                or getattr(endianness, "name", "Little") != "Little"
+            ):
+                return generic_serialize(self, buffer, endianness, use_version_2)
+            head = bytearray(_ENCAPSULATION_LE)
+            try:
+                head += _I32.pack(self.header.stamp.sec) + _U32.pack(self.header.stamp.nanosec)
+                _put_string(head, self.header.frame_id)
+                for name, kind in fields:
+                    value = getattr(self, name)
+                    if kind == "s":
+                        _put_string(head, value)
+                    elif kind == "B":
+                        head += struct.pack("<B", value)
+                    else:
+                        head += bytes(-(len(head) - 4) % 4) + _U32.pack(value)
+            except struct.error as exc:
+                raise InvalidParameterError(f"{cls.__name__}: {exc}") from None
+            try:
+                data = _octets(self.data)
+            except (InvalidParameterError, TypeError, ValueError) as exc:
+                raise InvalidParameterError(f"{cls.__name__}.data: {exc}") from exc
+            head += bytes(-(len(head) - 4) % 4) + _U32.pack(len(data))
+            return b"".join((head, data))
+
+        def deserialize(
+            data: bytes, has_header: bool = True, use_version_2: bool | None = None
+        ) -> Any:
+            if (not has_header or use_version_2 is not None or len(data) < 4 or data[0] != 0
+                    or data[1] not in (0, 1)):  # fmt: skip
+                return generic_deserialize(data, has_header, use_version_2)
+            reader = _CdrReader(data, "<" if data[1] == 1 else ">")
+            stamp = Time(sec=reader.read("i"), nanosec=reader.read("I"))
+            values: dict[str, Any] = {"header": Header(stamp=stamp, frame_id=reader.string())}
+            for name, kind in fields:
+                values[name] = reader.string() if kind == "s" else reader.read(kind)
+            values["data"] = reader.octets()
+            return cls(**values)
+
+        cls.serialize = serialize
+        cls.deserialize = staticmethod(deserialize)
+        return cls
+
+    return decorate
+
+
+def _put_string(head: bytearray, text: str) -> None:
+    raw = text.encode("utf-8") + b"\0"
+    head += bytes(-(len(head) - 4) % 4) + _U32.pack(len(raw)) + raw
+
+
+class _CdrReader:
+    """Reads XCDR1 primitives from ``data`` (alignment counted after the 4-byte header)."""
+
+    def __init__(self, data: bytes, endian: str) -> None:
+        self.data, self.endian, self.pos = data, endian, 4
+
+    def _take(self, size: int, align: int) -> int:
+        start = self.pos + (-(self.pos - 4) % align)
+        if start + size > len(self.data):
+            raise InvalidParameterError(
+                f"CDR sample of {len(self.data)} bytes ends before its field at byte {start}: "
+                "the message is truncated"
+            )
+        self.pos = start + size
+        return start
+
+    def read(self, code: str) -> int:
+        size = struct.calcsize(code)
+        return struct.unpack_from(self.endian + code, self.data, self._take(size, size))[0]
+
+    def string(self) -> str:
+        n = self.read("I")
+        start = self._take(n, 1)
+        return bytes(self.data[start : start + max(n - 1, 0)]).decode("utf-8")
+
+    def octets(self) -> memoryview:
+        n = self.read("I")
+        start = self._take(n, 1)
+        return memoryview(self.data)[start : start + n].toreadonly()  # no copy of the pixels
 
 
 @dataclass_transform()
@@ -321,6 +428,8 @@ class Odometry(IdlStruct, typename=dds_type_name("nav_msgs/msg/Odometry")):
 # sensor_msgs
 
 
+@_one_copy_cdr(("height", "I"), ("width", "I"), ("encoding", "s"), ("is_bigendian", "B"),
+               ("step", "I"))  # fmt: skip
 @_message
 class Image(IdlStruct, typename=dds_type_name("sensor_msgs/msg/Image")):
     """``sensor_msgs/msg/Image`` (``data``: ``step * height`` bytes, see the module doc)."""
@@ -334,6 +443,7 @@ class Image(IdlStruct, typename=dds_type_name("sensor_msgs/msg/Image")):
     data: sequence[uint8] = b""
 
 
+@_one_copy_cdr(("format", "s"))
 @_message
 class CompressedImage(IdlStruct, typename=dds_type_name("sensor_msgs/msg/CompressedImage")):
     """``sensor_msgs/msg/CompressedImage`` (``format`` e.g. ``"jpeg"``)."""

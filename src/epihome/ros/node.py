@@ -23,9 +23,12 @@ Status: ``diagnostic_msgs/DiagnosticArray`` with one ``DiagnosticStatus`` ("epih
 level OK (moving, aligning, arrived) / WARN (stopped: the message says why) / ERROR (no camera
 model, no target, bad input) / STALE (watchdog); ``values`` carry the controller's state
 (``rho_hat_m``, ``alpha_deg``, ``phi_deg``, ``psi_deg``, ``scale_m``, ``v_m_s``,
-``omega_rad_s``, ``n_tracks``, ``n_inliers``, ``frame_ms``, ``frames_dropped``,
-``stamp_source``, ...). Standard tools show it (``rqt_runtime_monitor``, Foxglove's diagnostics
-panel, ``ros2 topic echo``).
+``omega_rad_s``, ``n_tracks``, ``n_inliers``, ``frames_dropped``, ``stamp_source``, ...) and
+where a frame's time went: ``image_age_ms`` (receive time minus the header stamp: the camera
+driver's and the transport's delay, ``nan`` without a stamp; both clocks are wall clocks, so
+across machines it also holds their offset), ``wait_ms`` (receive to the worker's start) and
+``frame_ms`` (conversion and controller, up to the command). Standard tools show it
+(``rqt_runtime_monitor``, Foxglove's diagnostics panel, ``ros2 topic echo``).
 
 Time. ``t`` is the image header stamp; a zero stamp is replaced by the receive time (wall
 clock) and ``stamp_source`` says ``"receive time"``.
@@ -295,6 +298,7 @@ class HomingNode:
     # ------------------------------------------------------------------ one frame
     def _process(self, msg: Any, wall: float, mono: float) -> None:
         tic = time.perf_counter()
+        wait_ms = 1e3 * (time.monotonic() - mono)
         try:
             img = compressed_to_array(msg) if self.config.compressed else image_to_array(msg)
         except InvalidParameterError as exc:
@@ -337,7 +341,8 @@ class HomingNode:
         level = LEVEL_OK if cmd.ok else (LEVEL_ERROR if cmd.status == BAD_INPUT else LEVEL_WARN)
         self._publish_status(
             cmd.status, cmd.message, level, cmd=cmd, t=t, source=source, frame_ms=frame_ms,
-            n_tracks=frame.n_tracked if frame is not None else 0,
+            n_tracks=frame.n_tracked if frame is not None else 0, wait_ms=wait_ms,
+            age_ms=1e3 * (wall - t) if source == "header" else math.nan,
         )  # fmt: skip
         if cmd.ok and math.isfinite(cmd.rho_hat) and math.isfinite(cmd.psi):
             self._publish_pose(cmd, msg.header.stamp)
@@ -387,12 +392,14 @@ class HomingNode:
     def _publish_status(
         self, status: str, message: str, level: int, cmd: Command | None = None,
         t: float | None = None, source: str = "", frame_ms: float = math.nan,
-        n_tracks: int = 0, force: bool = False,
+        n_tracks: int = 0, wait_ms: float = math.nan, age_ms: float = math.nan,
+        force: bool = False,
     ) -> None:  # fmt: skip
         values = {"status": status, "frames_received": self.stats.frames_received,
                   "frames_dropped": self.stats.frames_dropped}  # fmt: skip
         if t is not None:
             values.update(t_s=f"{t:.6f}", stamp_source=source, frame_ms=f"{frame_ms:.2f}",
+                          wait_ms=f"{wait_ms:.2f}", image_age_ms=f"{age_ms:.2f}",
                           n_tracks=n_tracks)  # fmt: skip
         if cmd is not None:
             deg = math.degrees
