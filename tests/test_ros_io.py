@@ -128,14 +128,14 @@ def test_remaps_and_domain_ids():
 class Rig:
     """A HomingNode on its own participant; the test publishes and listens on another."""
 
-    def __init__(self, target: np.ndarray, **config) -> None:  # noqa: ANN003
+    def __init__(self, target: np.ndarray, recorder=None, **config) -> None:  # noqa: ANN001, ANN003
         from epihome.pipeline.homing import HomingConfig
         from epihome.ros.node import HomingNode, NodeConfig
 
         domain = random.SystemRandom().randint(1, 232)
         self.node_peer, self.peer = RosPeer(domain), RosPeer(domain)
         cfg = NodeConfig(homing=HomingConfig(), **config)
-        self.node = HomingNode(self.node_peer, cfg, target)
+        self.node = HomingNode(self.node_peer, cfg, target, recorder=recorder)
         self.status: list[str] = []
         self.values: list[dict[str, str]] = []
         self.cmds: list[msgs.Twist] = []
@@ -347,3 +347,40 @@ def test_node_cli_refuses_bad_arguments_in_one_line(tmp_path, monkeypatch, capsy
     assert main(["node", *args]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and match in err[0], err
+
+
+class _FullDisk:
+    """A recorder that fails on its third frame, as a log on a full disk would."""
+
+    def __init__(self) -> None:
+        self.steps = 0
+
+    def step(self, *args, **kw) -> None:  # noqa: ANN002, ANN003
+        self.steps += 1
+        if self.steps == 3:
+            raise OSError(28, "No space left on device")
+
+    def command(self, *args) -> None:  # noqa: ANN002
+        pass
+
+    def status(self, *args) -> None:  # noqa: ANN002
+        pass
+
+
+def test_a_failing_recorder_is_dropped_and_the_node_goes_on(rig, world):
+    rec = _FullDisk()
+    r = rig(recorder=rec)
+    r.info.write(info_msg(world))
+    time.sleep(0.3)
+    img = world.render((-0.1, -0.5, 0.0))
+    end = time.monotonic() + 20.0
+    while time.monotonic() < end:  # frames at 10 Hz until 10 have been processed after it
+        r.image.write(array_to_image(img, msgs.time_from_s(time.time())))
+        time.sleep(0.1)
+        if r.node.record_error and r.node.stats.frames_processed >= 14:
+            break
+    assert rec.steps == 3  # dropped at its failure, never called again
+    assert r.node.record_error == "recording stopped: OSError: [Errno 28] No space left on device"
+    with r.lock:
+        moving = [c for c in r.cmds if c.linear.x != 0.0 or c.angular.z != 0.0]
+    assert len(moving) >= 8, r.status[-5:]  # the commands went on after the failure

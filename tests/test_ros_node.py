@@ -107,9 +107,10 @@ def test_sim_robot_and_node_drive_to_the_goal(tmp_path, domain, target_png):
     from rosbags.typesys import Stores, get_typestore
 
     watcher = Watcher(domain)
-    robot = start(["sim-robot", START, "--duration", "75", "--out", str(tmp_path / "robot")],
-                  domain)  # fmt: skip
-    node = start(["node", "--target", str(target_png), *FAST, "--duration", "90"], domain)
+    robot = start(["sim-robot", START, "--duration", "75", "--out", str(tmp_path / "robot"),
+                   "--record", str(tmp_path / "robot.mcap")], domain)  # fmt: skip
+    node = start(["node", "--target", str(target_png), *FAST, "--duration", "90",
+                  "--record", str(tmp_path / "node.mcap")], domain)  # fmt: skip
     try:
         err = finish(robot, timeout=120)
         assert robot.returncode == 0, err
@@ -137,6 +138,23 @@ def test_sim_robot_and_node_drive_to_the_goal(tmp_path, domain, target_png):
     frames = [{kv.key for kv in s.status[0].values} for s in watcher.status]
     assert any({"rho_hat_m", "phi_deg", "n_inliers", "frame_ms", "frames_dropped"} <= v
                for v in frames)  # fmt: skip
+    # --record: both logs open with the mcap reader, one message a frame (issue #12)
+    node_log, robot_log = _topics(tmp_path / "node.mcap"), _topics(tmp_path / "robot.mcap")
+    assert node_log["/epihome/state"] > 300 and node_log["/camera/tracks"] > 300, node_log
+    assert node_log["/camera/image/compressed"] == node_log["/epihome/state"]
+    assert node_log["/epihome/cmd"] >= node_log["/epihome/state"], node_log
+    assert robot_log["/pose/true"] == summary["frames_published"], robot_log
+    assert robot_log["/epihome/cmd"] == summary["commands_received"], robot_log
+
+
+def _topics(path: Path) -> dict[str, int]:
+    from mcap.reader import make_reader
+
+    counts: dict[str, int] = {}
+    with path.open("rb") as fh:
+        for _, channel, _ in make_reader(fh).iter_messages():
+            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+    return counts
 
 
 def test_cut_image_stream_stops_within_0_6_s_and_sigterm_leaves_zero(domain, target_png):

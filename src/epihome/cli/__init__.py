@@ -10,6 +10,7 @@ import click
 from epihome.cli import certify as _certify  # noqa: F401  (registers the command)
 from epihome.cli import figure as _figure  # noqa: F401
 from epihome.cli import pose as _pose  # noqa: F401
+from epihome.cli import replay as _replay  # noqa: F401
 from epihome.cli import reproduce as _reproduce  # noqa: F401
 from epihome.cli import ros as _ros  # noqa: F401
 from epihome.cli import simulate as _simulate  # noqa: F401

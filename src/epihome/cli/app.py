@@ -361,3 +361,13 @@ def parse_triple(text: str, option: str, names: str = "X,Z,PHI_DEG") -> tuple[fl
 def default_out_dir(root: str = "runs") -> Path:
     """``runs/<timestamp>/`` (local time, to the second)."""
     return Path(root) / _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+
+
+def read_rgb(path: Path, option: str = "--target") -> Any:
+    """An image file as ``(H, W, 3)`` RGB uint8, or a one-line error naming ``option``."""
+    import cv2
+
+    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if img is None:
+        fail(f"{option} {str(path)!r}: not an image file OpenCV can read (png, jpg, ...)")
+    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)

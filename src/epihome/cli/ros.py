@@ -6,17 +6,18 @@ No math here: the node is :class:`~epihome.ros.node.HomingNode`, the robot
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import signal
 import sys
 import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import click
-import numpy as np
 
 from epihome.cli.app import (
     FiniteFloat,
@@ -24,9 +25,11 @@ from epihome.cli.app import (
     Resolution,
     app,
     check_out_dir,
+    check_out_file,
     fail,
     given,
     parse_triple,
+    read_rgb,
 )
 from epihome.errors import EpihomeError
 
@@ -50,13 +53,27 @@ def _signals(stop: threading.Event) -> None:
     signal.signal(signal.SIGTERM, handler)
 
 
-def _read_rgb(path: Path) -> np.ndarray:
-    import cv2
+def _open_recorder(path: Path | None, camera: Any = None) -> Any:
+    """``--record``: an MCAP recorder (its folder made), or None."""
+    if path is None:
+        return None
+    from epihome.io.mcap_log import McapRecorder
 
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if img is None:
-        fail(f"--target {str(path)!r}: not an image file OpenCV can read (png, jpg, ...)")
-    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+    check_out_file(path, "--record")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        return McapRecorder(path, camera=camera)
+    except EpihomeError as exc:
+        fail(str(exc))
+
+
+@contextlib.contextmanager
+def _closing(recorder: Any) -> Iterator[None]:
+    try:
+        yield
+    finally:
+        if recorder is not None:
+            recorder.close()
 
 
 @app.command("node")
@@ -90,12 +107,15 @@ def _read_rgb(path: Path) -> np.ndarray:
               "/epihome/capture_target) becomes the target.")  # fmt: skip
 @click.option("--debug-image", is_flag=True, help="Publish /epihome/debug_image (tracks drawn).")
 @click.option("--loopback", is_flag=True, help=LOOPBACK_HELP)
+@click.option("--record", type=click.Path(path_type=Path), default=None,
+              help="Also log every frame to an MCAP file for Foxglove.")  # fmt: skip
 @click.pass_context
 def node(
     ctx: click.Context, target: Path | None, camera_info: Path | None, params: Path | None,
     k_rho: float | None, k_phi: float | None, k_alpha: float | None, limits: str | None,
     domain_id: int | None, duration: float | None, stamped: bool, compressed: bool,
     remap: tuple[str, ...], capture_target: bool, debug_image: bool, loopback: bool,
+    record: Path | None,
 ) -> None:  # fmt: skip
     """Run the image controller as a ROS 2 node (cmd_vel out, camera images in)."""
     from epihome.perception.camera import load_camera_info_yaml
@@ -132,13 +152,14 @@ def node(
         config = NodeConfig(homing=homing, image=image, **node_kw)  # fmt: skip
     except EpihomeError as exc:
         fail(str(exc))
-    rgb = _read_rgb(target) if target is not None else None
+    rgb = read_rgb(target) if target is not None else None
+    recorder = _open_recorder(record, camera)
     if loopback:
         _use_loopback()
     stop = threading.Event()
     _signals(stop)
-    with RosPeer(domain_id, remaps) as peer:
-        n = HomingNode(peer, config, rgb, camera)
+    with RosPeer(domain_id, remaps) as peer, _closing(recorder):
+        n = HomingNode(peer, config, rgb, camera, recorder=recorder)
         n.start()
         click.echo(f"epihome node: domain {peer.domain_id}, {remaps!r}; Ctrl-C stops the robot",
                    err=True)  # fmt: skip
@@ -160,6 +181,8 @@ def node(
             f"dropped, {s.commands_sent} commands sent ({s.zero_commands_sent} zero)",
             err=True,
         )
+        if n.record_error:
+            click.echo(f"epihome node: {n.record_error}", err=True)
 
 
 @app.command("sim-robot")
@@ -178,10 +201,13 @@ def node(
 @click.option("--out", type=click.Path(path_type=Path), default=None,
               help="Folder for trajectory.csv and summary.json.")  # fmt: skip
 @click.option("--loopback", is_flag=True, help=LOOPBACK_HELP)
+@click.option("--record", type=click.Path(path_type=Path), default=None,
+              help="Also log the images, the true pose and the commands received to an MCAP "
+              "file for Foxglove.")  # fmt: skip
 def sim_robot(
     start: str, rate: float, resolution: tuple[int, int], lens_mm: float,
     distortion: str | None, domain_id: int | None, duration: float, out: Path | None,
-    loopback: bool,
+    loopback: bool, record: Path | None,
 ) -> None:  # fmt: skip
     """The rendered room as a ROS 2 robot: camera out, cmd_vel in, in real time."""
     from dataclasses import replace
@@ -208,11 +234,14 @@ def sim_robot(
         _use_loopback()
     stop = threading.Event()
     _signals(stop)
-    with RoomWorld(cam) as world, RosPeer(domain_id) as peer:
-        robot = SimRobot(peer, world, published, config)
+    recorder = _open_recorder(record, published)
+    with RoomWorld(cam) as world, RosPeer(domain_id) as peer, _closing(recorder):
+        robot = SimRobot(peer, world, published, config, recorder=recorder)
         click.echo(f"epihome sim-robot: domain {peer.domain_id}, {rate:g} Hz, {duration:g} s",
                    err=True)  # fmt: skip
         result = robot.run(duration, stop)
+        if robot.record_error:
+            click.echo(f"epihome sim-robot: {robot.record_error}", err=True)
     summary = result.summary()
     if out_dir is not None:
         result.write(out_dir)

@@ -9,9 +9,11 @@ be written. Gains that fail a stability certificate are run with a one-line warn
 
 from __future__ import annotations
 
+import contextlib
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Any
 
 import click
 import numpy as np
@@ -27,6 +29,7 @@ from epihome.cli.app import (
     Resolution,
     app,
     check_out_dir,
+    check_out_file,
     check_steps,
     default_out_dir,
     fail,
@@ -43,6 +46,7 @@ from epihome.experiments.report import write_run
 from epihome.perception.camera import PinholeCamera
 from epihome.perception.scene import reference_scene
 from epihome.pipeline.homing import HomingConfig
+from epihome.sim.recording import StepSink
 from epihome.sim.truth import DEFAULT_DT, SimConfig, simulate_truth
 from epihome.sim.vision import VisionConfig, simulate_vision
 
@@ -62,6 +66,7 @@ APPLIES_TO: dict[str, tuple[str, ...]] = {
     "vision": _VISION, "observer": _VISION, "l_rho": _VISION, "published": _VISION,
     "y_ratio": _VISION, "threshold_px": _VISION, "solver": _VISION, "ctrl_focal_mm": _VISION,
     "ctrl_x0": _VISION, "ctrl_y0": _VISION, "seed": _VISION, "limits": _VISION,
+    "record": _VISION,
     "fov": ("points",), "noise_px": ("points",), "outliers": ("points",),
     "n_points": ("points",),
     "resolution": ("images",), "lens_mm": ("images",), "video": ("images",),
@@ -268,6 +273,12 @@ _MODE = {"truth": "--truth", "points": "--vision points", "images": "--vision im
     help="Convergence: heading error (deg).",
 )
 @click.option("--out", type=click.Path(path_type=Path), help="Output folder [runs/<timestamp>].")
+@click.option(
+    "--record",
+    type=click.Path(path_type=Path),
+    help="Also write the run as an MCAP file for Foxglove (images, tracks, true and estimated "
+    "poses, state, commands, status, timings).",
+)
 @click.pass_context
 def simulate(
     ctx: click.Context, start: str, truth: bool, vision: str, resolution: str, lens_mm: float,
@@ -277,6 +288,7 @@ def simulate(
     ctrl_focal_mm: float | None, ctrl_x0: float | None, ctrl_y0: float | None, alpha_star: str,
     duration: float, dt: float, k_rho: float, k_phi: float, k_alpha: float, saturation: str,
     limits: str | None, position_tol: float, heading_tol: float, out: Path | None,
+    record: Path | None,
 ) -> None:  # fmt: skip
     """Run one closed loop to the target; write trajectory.csv, summary.json, trajectory.png."""
     x, z, phi_deg = parse_triple(start, "--start")
@@ -303,6 +315,7 @@ def simulate(
         check_steps(duration, dt)
     robot_limits = None if truth else _limits(limits, published)
     out_dir = check_out_dir(out or default_out_dir())
+    record_path = check_out_file(record, "--record") if record is not None else None
     _warn_if_not_certified(law.gains, observer)
 
     start_pose = np.array([x, z, math.radians(phi_deg)])
@@ -326,7 +339,7 @@ def simulate(
             summary = _run_images(
                 start_pose, out_dir, where, scheme, common, context, resolution, lens_mm,
                 video, no_replenish or published, threshold_px, config,
-                (ctrl_focal_mm, ctrl_x0, ctrl_y0),
+                (ctrl_focal_mm, ctrl_x0, ctrl_y0), record_path,
             )  # fmt: skip
         else:
             try:
@@ -337,7 +350,10 @@ def simulate(
                 vis = VisionConfig(camera=cam, ctrl_camera=ctrl, noise_px=noise_px,
                                    outliers=outliers, fov=fov, seed=seed)  # fmt: skip
                 scene = reference_scene(seed, n_points=n_points)
-                run = simulate_vision(start_pose, scene.points, homing, vis, config)
+                with _recorder(record_path, ctrl) as on_step:
+                    run = simulate_vision(
+                        start_pose, scene.points, homing, vis, config, on_step=on_step
+                    )
             except EpihomeError as exc:
                 fail(str(exc))
             context.update({
@@ -350,6 +366,23 @@ def simulate(
             summary = write_run(run.trajectory, out_dir, f"vision in the loop {where}", **context)
     print_summary(summary)
     click.echo(f"report: {out_dir}")
+
+
+@contextlib.contextmanager
+def _recorder(path: Path | None, camera: PinholeCamera) -> Iterator[StepSink | None]:
+    """``--record``: an MCAP recorder's ``step`` as the loop's ``on_step`` (None without)."""
+    if path is None:
+        yield None
+        return
+    from epihome.io.mcap_log import McapRecorder
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with McapRecorder(path, camera=camera) as rec:
+
+        def on_step(t: float, pose: np.ndarray, cmd: Any, info: Any, image: Any) -> None:
+            rec.step(t, cmd, frame=info, image=image, true_pose=pose)
+
+        yield on_step
 
 
 def _refuse_unused(ctx: click.Context, mode: str) -> None:
@@ -407,7 +440,7 @@ def _run_images(
     start_pose: np.ndarray, out_dir: Path, where: str, scheme: Callable[..., HomingConfig],
     common: dict, context: dict, resolution: str, lens_mm: float, video: bool,
     no_replenish: bool, threshold_px: float | None, config: SimConfig,
-    ctrl_errors: tuple[float | None, float | None, float | None],
+    ctrl_errors: tuple[float | None, float | None, float | None], record: Path | None = None,
 ) -> dict:  # fmt: skip
     """``--vision images``: the rendered room, the image controller, frames or video."""
     from epihome.pipeline.image_homing import ImageConfig, ImageHomingController
@@ -427,10 +460,15 @@ def _run_images(
         homing = scheme(threshold_px=threshold_px or 1.0, **common)
         image = ImageConfig(replenish=not no_replenish)
         writer = FrameWriter(out_dir, video=video, fps=1.0 / config.dt)
-        with RoomWorld(cam) as world, ImageHomingController(ctrl, homing, image) as controller:
+        with (
+            RoomWorld(cam) as world,
+            ImageHomingController(ctrl, homing, image) as controller,
+            _recorder(record, ctrl) as on_step,
+        ):
             run = simulate_images(
-                start_pose, world, sim=config, controller=controller, frame_sink=writer
-            )
+                start_pose, world, sim=config, controller=controller, frame_sink=writer,
+                on_step=on_step,
+            )  # fmt: skip
     except EpihomeError as exc:
         fail(str(exc))
     finally:

@@ -151,6 +151,9 @@ class HomingConfig:
     # run's first frames: the tracks no longer fit one camera motion, the signature of a
     # calibration error (:class:`~epihome.estimation.consistency.InlierConsistency`); None = off
     min_inlier_retention: float | None = 0.5
+    # the camera's distance ahead of the robot's rotation axis (m): the state filter's motion
+    # model swings it sideways when the robot turns (0: on the axis, as in the method)
+    camera_offset_m: float = 0.0
 
     @classmethod
     def published(cls, **kw: Any) -> HomingConfig:
@@ -193,6 +196,13 @@ class HomingConfig:
         if not (isinstance(self.coast_s, int | float) and 0 <= self.coast_s < math.inf):
             raise InvalidParameterError(
                 f"coast_s must be a duration >= 0 s (0: no coasting), got {self.coast_s!r}"
+            )
+        if not (
+            isinstance(self.camera_offset_m, int | float) and math.isfinite(self.camera_offset_m)
+        ):
+            raise InvalidParameterError(
+                f"camera_offset_m must be a distance (m ahead of the rotation axis), got "
+                f"{self.camera_offset_m!r}"
             )
         for name in ("threshold_px", "focal_px", "L_rho", "max_gap_s"):
             value = getattr(self, name)
@@ -376,7 +386,11 @@ class VisualHomingController:
         else:
             self.observer = cfg.observer
         floor = cfg.position_floor_m
-        self.filter = StateFilter(min_sigma_m=floor or 0.0) if cfg.state_filter else None
+        self.filter = (
+            StateFilter(min_sigma_m=floor or 0.0, camera_offset_m=cfg.camera_offset_m)
+            if cfg.state_filter
+            else None
+        )
         self.last_filtered = None
         radius = {} if floor is None else {"min_radius_m": floor}
         self.terminal = TerminalPhase(**radius) if cfg.terminal_phase else None
@@ -601,14 +615,22 @@ class VisualHomingController:
             return None
         return compare_with_target(x_c[found], self._target_pts[pos[found]])
 
-    def step(self, x_c: ArrayLike, ids: ArrayLike, t: float) -> Command:
+    def step(
+        self, x_c: ArrayLike, ids: ArrayLike, t: float,
+        motion: tuple[float, float] | None = None,
+    ) -> Command:  # fmt: skip
         """One control period: current points (normalized, with ids) at time ``t`` (s) ->
         command. Never raises; ``status`` not ``"ok"``/``"arrived"`` means stop (the command is
-        zero) and ``message`` says why."""
+        zero) and ``message`` says why.
+
+        ``motion``: the robot's measured mean velocity ``(v m/s, omega rad/s)`` since the
+        previous frame, for the observer and the filter's prediction. None (closed loop): the
+        command last sent, which the robot executed. Open loop (replay: the robot moved by
+        itself) pass odometry, or ``(0, 0)`` to predict no motion."""
         refused = self.admit(t)
         if refused is not None:
             return refused
-        return self.control(x_c, ids, float(t))
+        return self.control(x_c, ids, float(t), motion)
 
     def admit(self, t: float) -> Command | None:
         """Check a frame's timestamp (s): None if it is accepted, else the stop command.
@@ -657,9 +679,14 @@ class VisualHomingController:
         self._restart = True
         return self._stop(BAD_INPUT, why)
 
-    def control(self, x_c: ArrayLike, ids: ArrayLike, t: float) -> Command:
+    def control(
+        self, x_c: ArrayLike, ids: ArrayLike, t: float,
+        motion: tuple[float, float] | None = None,
+    ) -> Command:  # fmt: skip
         """:meth:`step` after :meth:`admit` accepted ``t``. Never raises."""
         try:
+            if motion is not None:
+                self._last_cmd = _motion(motion)  # what moved the robot since the last frame
             return self._step(x_c, ids, t)
         except InvalidParameterError as exc:
             return self._stop(BAD_INPUT, str(exc), t=t)
@@ -952,6 +979,21 @@ class VisualHomingController:
             n_correspondences=n_corr, sigma_pos_m=f.sigma_pos_m, sigma_phi=f.sigma_phi,
             mode=mode, coasting=True,
         )  # fmt: skip
+
+
+def _motion(motion: tuple[float, float]) -> tuple[float, float]:
+    try:
+        v, omega = (float(m) for m in motion)
+    except (TypeError, ValueError):
+        raise InvalidParameterError(
+            f"motion must be (v m/s, omega rad/s), got {motion!r}"
+        ) from None
+    if not (math.isfinite(v) and math.isfinite(omega)):
+        raise InvalidParameterError(
+            f"motion ({v!r}, {omega!r}) is not finite: the odometry is broken; pass (0, 0) to "
+            "predict no motion"
+        )
+    return v, omega
 
 
 #: Near the goal (rho / Y below NEAR_RHO_BAR) a bearing this far from alpha* means the position

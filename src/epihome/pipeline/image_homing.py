@@ -378,15 +378,19 @@ class ImageHomingController:
         return self.init
 
     # ------------------------------------------------------------------ the control step
-    def step(self, image: ArrayLike, t: float) -> Command:
+    def step(
+        self, image: ArrayLike, t: float, motion: tuple[float, float] | None = None
+    ) -> Command:
         """One frame at time ``t`` (s) -> command. Never raises; ``status`` says why a
-        command is zero."""
+        command is zero. ``motion``: the robot's measured mean ``(v, omega)`` since the last
+        frame when the commands are not what moved it (open loop; see
+        :meth:`VisualHomingController.step`)."""
         tic = time.perf_counter()
         refused = self.core.admit(t)  # closed, or a timestamp that is not usable
         if refused is not None:
             return self._stopped(refused, tic)
         try:
-            return self._step(image, float(t), tic)
+            return self._step(image, float(t), tic, motion)
         except InvalidParameterError as exc:
             return self._stop(BAD_INPUT, str(exc), tic)
         except EpihomeError as exc:
@@ -408,7 +412,9 @@ class ImageHomingController:
         )  # fmt: skip
         return cmd
 
-    def _step(self, image: ArrayLike, t: float, tic: float) -> Command:
+    def _step(
+        self, image: ArrayLike, t: float, tic: float, motion: tuple[float, float] | None = None
+    ) -> Command:
         if self.init is None:
             return self._stop(NOT_INITIALIZED, "call initialize() with the target image first", tic)
         gray = self._gray(image)
@@ -446,7 +452,7 @@ class ImageHomingController:
             if not ok.all():
                 self._uv, self._ids, self._misses = self._uv[ok], self._ids[ok], self._misses[ok]
                 x_c = x_c[ok]
-        cmd = self.core.control(x_c, self._ids, t)
+        cmd = self.core.control(x_c, self._ids, t, motion)
         t_ctrl = time.perf_counter()
         inlier = np.zeros(len(self._ids), dtype=bool)
         if cmd.inlier_ids is not None:

@@ -50,6 +50,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from epihome.errors import EpihomeError, InvalidParameterError
+from epihome.io.mcap_log import GuardedRecorder
 from epihome.perception.camera import PinholeCamera
 from epihome.pipeline.homing import ARRIVED, BAD_INPUT, OK, Command, HomingConfig
 from epihome.pipeline.image_homing import ImageConfig, ImageHomingController
@@ -143,7 +144,9 @@ class HomingNode:
 
     ``target``: the target image (``(H, W)`` or ``(H, W, 3)`` RGB uint8), or None with
     ``config.capture_target``. ``camera``: the camera model (OpenCV pixels), or None to take it
-    from the first ``camera_info``. Call :meth:`start`, then :meth:`stop` (or use ``with``).
+    from the first ``camera_info``. ``recorder``: an MCAP log
+    (:class:`~epihome.io.mcap_log.McapRecorder`; the caller closes it after :meth:`stop`).
+    Call :meth:`start`, then :meth:`stop` (or use ``with``).
     """
 
     def __init__(
@@ -152,6 +155,7 @@ class HomingNode:
         config: NodeConfig | None = None,
         target: NDArray[np.uint8] | None = None,
         camera: PinholeCamera | None = None,
+        recorder: Any = None,
     ) -> None:
         self.peer = peer
         self.config = config or NodeConfig()
@@ -179,6 +183,9 @@ class HomingNode:
         self._timed_out = False
         self._last_zero_mono = -math.inf
         self._threads: list[threading.Thread] = []
+        # an MCAP log (epihome.io.mcap_log.McapRecorder): each frame after its command, and
+        # every zero command; a failing recorder is dropped, never the robot's commands
+        self._record = GuardedRecorder(recorder)  # a no-op without a recorder
         t = cfg.topics
         twist_type = msgs.TwistStamped if cfg.stamped else msgs.Twist
         self._cmd_writer = peer.publisher(t.cmd_vel, twist_type)
@@ -348,6 +355,7 @@ class HomingNode:
             self._publish_pose(cmd, msg.header.stamp)
         if self._debug_writer is not None and frame is not None:
             self._publish_debug(img, frame, t, msg.header.stamp)
+        self._record("step", t, cmd, frame=frame, image=img)
 
     def _initialize(self, img: NDArray, t: float, mono: float) -> None:
         if mono - self._last_init_try < INIT_RETRY_S:
@@ -369,6 +377,14 @@ class HomingNode:
     def _zero(self, status: str, message: str, level: int) -> None:
         self._write_cmd(0.0, 0.0)
         self._publish_status(status, message, level)
+        now = time.time()
+        self._record("command", now, 0.0, 0.0)
+        self._record("status", now, status, message)
+
+    @property
+    def record_error(self) -> str:
+        """Why the MCAP log stopped ("" while it records, or without one)."""
+        return self._record.error
 
     def _write_cmd(self, v: float, omega: float, stamp: Any = None, force: bool = False) -> None:
         with self._pub_lock:

@@ -31,6 +31,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from epihome.errors import InvalidParameterError
+from epihome.io.mcap_log import GuardedRecorder
 from epihome.perception.camera import PinholeCamera
 from epihome.robot.kinematics import integrate_exact, wrap_angle
 from epihome.ros import msgs
@@ -134,9 +135,11 @@ class SimRobot:
 
     def __init__(
         self, peer: RosPeer, world: Any, camera: PinholeCamera | None = None,
-        config: SimRobotConfig | None = None,
+        config: SimRobotConfig | None = None, recorder: Any = None,
     ) -> None:  # fmt: skip
         self.peer = peer
+        # an MCAP log: the rendered image and the true pose per frame, every command received
+        self._record = GuardedRecorder(recorder)  # a no-op without a recorder
         self.world = world
         self.camera = camera or world.camera
         self.config = config or SimRobotConfig()
@@ -157,6 +160,12 @@ class SimRobot:
         with self._lock:
             self._cmds.append((time.monotonic(), v, w))
             self.result.commands_received += 1
+        self._record("command", time.time(), v, w)
+
+    @property
+    def record_error(self) -> str:
+        """Why the MCAP log stopped ("" while it records, or without one)."""
+        return self._record.error
 
     def _advance(self, pose: NDArray, t0: float, t1: float) -> tuple[NDArray, float, float]:
         """Integrate from monotonic ``t0`` to ``t1`` over the commands received."""
@@ -215,6 +224,9 @@ class SimRobot:
             self._info_writer.write(camera_info_msg(self.camera, stamp, cfg.camera_frame_id))
             self._image_writer.write(array_to_image(rgb, stamp, cfg.camera_frame_id))
             self._odom_writer.write(self._odom(pose, v, w, stamp))
+            t_wall = msgs.stamp_to_s(stamp)
+            self._record("image", t_wall, rgb)
+            self._record("poses", t_wall, true=pose)
             r = self.result
             r.t.append(now - t_start)
             r.pose.append((float(pose[0]), float(pose[1]), float(pose[2])))

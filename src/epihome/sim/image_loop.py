@@ -31,7 +31,7 @@ from epihome.pipeline.homing import HomingConfig
 from epihome.pipeline.image_homing import FrameInfo, ImageConfig, ImageHomingController
 from epihome.robot.kinematics import UnicycleBatch
 from epihome.sim.faults import Faults
-from epihome.sim.recording import Patience, StepRecorder
+from epihome.sim.recording import Patience, StepRecorder, StepSink
 from epihome.sim.truth import SimConfig, Trajectory
 from epihome.world.room import RoomWorld
 
@@ -95,13 +95,15 @@ def simulate_images(
     frame_sink: FrameSink | None = None,
     faults: Faults | None = None,
     patience_s: float = 0.0,
+    on_step: StepSink | None = None,
 ) -> ImageRun:
     """One image-based run from ``start = (x m, z m, phi rad)`` in ``world``.
 
     ``controller`` may be given pre-built (e.g. with a wrong camera model, or a custom
     observer); by default it uses the world's true camera. ``faults`` are applied between the
     camera and the controller (:mod:`epihome.sim.faults`); a stop status ends the run once it
-    has lasted more than ``patience_s`` (0: at once).
+    has lasted more than ``patience_s`` (0: at once). ``on_step(t, true_pose, cmd, frame_info,
+    image)`` is called after every step (e.g. :meth:`epihome.io.mcap_log.McapRecorder.step`).
     """
     sim = sim or SimConfig()
     start = np.asarray(start, dtype=float)
@@ -115,7 +117,7 @@ def simulate_images(
     own = controller is None
     ctl = controller or ImageHomingController(world.camera, homing, image)
     try:
-        return _run(start, world, sim, ctl, frame_sink, faults, Patience(patience_s))
+        return _run(start, world, sim, ctl, frame_sink, faults, Patience(patience_s), on_step)
     finally:
         if own:
             ctl.close()
@@ -129,6 +131,7 @@ def _run(
     frame_sink: FrameSink | None,
     faults: Faults | None = None,
     patience: Patience | None = None,
+    on_step: StepSink | None = None,
 ) -> ImageRun:
     target = world.render(TARGET_POSE)
     first = world.render(start)
@@ -186,6 +189,8 @@ def _run(
             repl_t.append(round(t, 4))
         if frame_sink is not None:
             frame_sink(k, t, rgb, info, target)
+        if on_step is not None:
+            on_step(t, pose, cmd, info, rgb)
         if done:
             stop_reason, converged, converge_time = "converged", True, t
             break

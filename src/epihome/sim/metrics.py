@@ -53,3 +53,19 @@ def run_metrics(
         "peak_abs_v_m_s": float(np.max(np.abs(v), initial=0.0)),
         "peak_abs_omega_rad_s": float(np.max(np.abs(omega), initial=0.0)),
     }
+
+
+def settled_from(t: ArrayLike, values: ArrayLike, rel_tol: float) -> float | None:
+    """The first time from which every finite ``values`` sample stays within ``rel_tol`` of
+    the last finite one (e.g. when a scale estimate has converged); None if there is none."""
+    t, x = np.asarray(t, dtype=float), np.asarray(values, dtype=float)
+    ok = np.isfinite(x)
+    if not ok.any():
+        return None
+    t, x = t[ok], x[ok]
+    final = x[-1]
+    outside = np.abs(x - final) > rel_tol * abs(final)
+    if not outside.any():
+        return float(t[0])
+    last_out = int(np.flatnonzero(outside)[-1])
+    return float(t[last_out + 1]) if last_out + 1 < t.size else None

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -13,7 +15,11 @@ from epihome.pipeline.homing import Command
 from epihome.robot.kinematics import cartesian_to_polar, wrap_angle
 from epihome.sim.truth import Trajectory
 
-_MODES = {APPROACH: 0, ALIGN: 1, ARRIVED: 2}  # terminal_mode column codes
+_MODES = {APPROACH: 0, ALIGN: 1, ARRIVED: 2}
+
+#: Called after every control step of a closed loop: ``(t_s, true_pose, cmd, frame_info,
+#: image)`` (the last two None without images), e.g. an MCAP recorder's ``step``.
+StepSink = Callable[[float, NDArray, Command, Any, Any], None]  # terminal_mode column codes
 
 #: The controller's view of each step, as ``trajectory.csv`` columns.
 COMMAND_COLUMNS = (
@@ -86,4 +92,4 @@ class Patience:
         return t - self._since >= self.seconds
 
 
-__all__ = ["COMMAND_COLUMNS", "Patience", "StepRecorder"]
+__all__ = ["COMMAND_COLUMNS", "Patience", "StepRecorder", "StepSink"]

@@ -26,7 +26,7 @@ from epihome.perception.camera import PinholeCamera
 from epihome.pipeline.homing import HomingConfig, VisualHomingController
 from epihome.robot.kinematics import UnicycleBatch, cartesian_to_polar
 from epihome.sim.faults import Faults
-from epihome.sim.recording import Patience, StepRecorder
+from epihome.sim.recording import Patience, StepRecorder, StepSink
 from epihome.sim.truth import SimConfig, Trajectory
 from epihome.state.essential import essential_ct, essential_cv
 
@@ -109,6 +109,7 @@ def simulate_vision(
     drop_points_at_s: float | None = None,
     faults: Faults | None = None,
     patience_s: float = 0.0,
+    on_step: StepSink | None = None,
 ) -> VisionRun:
     """One run from ``start = (x m, z m, phi rad)`` in the scene ``points`` (N, 3) metres.
 
@@ -116,7 +117,8 @@ def simulate_vision(
     makes every point vanish from that time on (a loss-of-sight test); ``faults`` are applied
     between the camera and the controller (:mod:`epihome.sim.faults`). A stop status ends the
     run once it has lasted more than ``patience_s`` (0: at once), as a robot driver that keeps
-    the controller running would see.
+    the controller running would see. ``on_step(t, true_pose, cmd, None, None)`` is called
+    after every step (e.g. an MCAP recorder).
     """
     homing = homing or HomingConfig()
     vision = vision or VisionConfig()
@@ -174,6 +176,8 @@ def simulate_vision(
         step_ms.append(1e3 * (time.perf_counter() - tic))
         v, w = (0.0, 0.0) if done else (cmd.v, cmd.omega)
         rec.record(pose, v, w, cmd)
+        if on_step is not None:
+            on_step(t, pose, cmd, None, None)
         if vision.diagnostics:
             st = cartesian_to_polar(pose, alpha_star)
             E_ct_true.append(essential_ct(st[0], st[1], st[2]))

@@ -7,7 +7,11 @@ velocities held over the period (exact arc, as :func:`~epihome.robot.integrate_e
     q_{k+1}   = q_k + w d(phi_k),     phi_{k+1} = phi_k + 2 h,
     d = v dt sinc(h) (-sin(phi_k + h), cos(phi_k + h)),     h = omega dt / 2
 
-with ``w = 1/Y`` (1/m) from the scale observer. :class:`StateFilter` is the extended Kalman
+with ``w = 1/Y`` (1/m) from the scale observer. A camera mounted ``l = camera_offset_m`` ahead
+of the rotation axis (a car, most robots) also swings sideways when the platform turns; its
+step gains ``2 l sin(h) (-cos(phi_k + h), -sin(phi_k + h))`` (the offset vector rotated by
+``2 h``), with ``(v, omega)`` the platform's velocities (odometry). ``l = 0``: the camera is on
+the axis, as in the method. :class:`StateFilter` is the extended Kalman
 filter of this model on ``s = (q_x, q_z, phi)`` with measurement ``z = s + noise``.
 
 The measurement noise is not modelled from the pixels: it is *estimated online* from the
@@ -68,6 +72,7 @@ class StateFilter:
     r_init: tuple[float, float, float] = (1e-6, 1e-6, 1e-6)
     r_floor: float = 1e-14
     min_sigma_m: float = 0.0  # floor of one frame's position noise, metres (0: none)
+    camera_offset_m: float = 0.0  # camera ahead of the rotation axis, metres (module doc)
     s: np.ndarray = field(default_factory=lambda: np.zeros(3), init=False)
     P: np.ndarray = field(default_factory=lambda: np.eye(3), init=False)
     R: np.ndarray = field(default_factory=lambda: np.eye(3), init=False)
@@ -81,6 +86,11 @@ class StateFilter:
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise InvalidParameterError(f"{name} must be >= 0, got {value!r}")
+        if not math.isfinite(self.camera_offset_m):
+            raise InvalidParameterError(
+                "camera_offset_m must be finite (m ahead of the axle), got "
+                f"{self.camera_offset_m!r}"
+            )
         if self.noise_window < 2 or self.max_rejects < 1:
             raise InvalidParameterError("noise_window must be >= 2 and max_rejects >= 1")
 
@@ -116,10 +126,13 @@ class StateFilter:
         sinc = 1.0 if abs(h) < 1e-9 else math.sin(h) / h
         chord = v * dt * sinc
         m = self.s[2] + h
-        dx, dz = -chord * math.sin(m), chord * math.cos(m)
+        sin_m, cos_m = math.sin(m), math.cos(m)
+        dx, dz = -chord * sin_m, chord * cos_m
+        swing = 2.0 * self.camera_offset_m * math.sin(h)  # sideways arc of an offset camera
+        dx, dz = dx - swing * cos_m, dz - swing * sin_m
         step = np.array([w * dx, w * dz, 2.0 * h])
         F = np.eye(3)
-        F[0, 2] = -w * dz  # d(w dx)/dphi
+        F[0, 2] = -w * dz  # d(w dx)/dphi (the swing term rotates with phi like the chord)
         F[1, 2] = w * dx
         var_d = (self.speed_noise**2 + self.scale_rel_sigma**2) * (w * chord) ** 2
         Q = np.diag([var_d + 1e-16, var_d + 1e-16, (self.turn_noise * dt) ** 2 + 1e-16])
