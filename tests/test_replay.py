@@ -266,6 +266,7 @@ def test_record_writes_an_mcap_foxglove_opens(tmp_path, sim):
         ("corrupt", "corrupt"),
         ("short truth", "10 poses"),
         ("no camera", "no camera intrinsics"),
+        ("no images", "has no images"),
     ],
 )
 def test_bad_sources_end_in_one_line_and_exit_2(tmp_path, sim, capsys, case, expect):
@@ -290,8 +291,29 @@ def test_bad_sources_end_in_one_line_and_exit_2(tmp_path, sim, capsys, case, exp
         cv2.imwrite(str(folder / "a.png"), sim.frames[0])
         cv2.imwrite(str(folder / "b.png"), sim.frames[1])
         args[1:2] = [str(folder), "--rate", "12"]
+    elif case == "no images":
+        (tmp_path / "empty").mkdir()
+        args[1:2] = [str(tmp_path / "empty"), "--rate", "12"]
     capsys.readouterr()
     assert main(args) == 2
     err = capsys.readouterr().err.strip().splitlines()
     errors = [line for line in err if line.startswith("epihome: error:")]
     assert len(errors) == 1 and errors[0] == err[-1] and expect in errors[0], err
+
+
+def test_a_camera_offset_is_carried_through_the_motion_model(tmp_path, sim):
+    # the truth is the camera's pose; told the camera rides 0.3 m ahead of the axle, replay
+    # derives the axle's velocities and the filter swings the camera back onto the truth
+    bag = _write_bag(tmp_path / "bag", sim, odometry=False)
+    target, truth = str(_target_png(tmp_path, sim)), str(_truth_csv(tmp_path, sim))
+    common = ["--truth", truth, "--velocities-from", "truth"]
+    on_axis, rows0 = _replay(tmp_path, str(bag), "--target", target, *common, name="axis")
+    ahead, rows1 = _replay(tmp_path, str(bag), "--target", target, *common,
+                           "--camera-offset-m", "0.3", name="ahead")  # fmt: skip
+    # the same gate decisions (measured 6 and 6 in 73 frames)
+    assert on_axis["filter_rejections"] == ahead["filter_rejections"]
+    # measured 1.6e-4 deg apart; the bearing error 0.144 and 0.179 deg (the scale observer
+    # takes the camera as on the axis)
+    d = np.abs(_col(rows1, "phi_deg") - _col(rows0, "phi_deg"))
+    assert np.nanmax(d) < 0.01
+    assert ahead["psi_err_deg_median"] < on_axis["psi_err_deg_median"] + 0.1

@@ -461,3 +461,22 @@ def test_axis_angle() -> None:
     for axis, angle in [((0, 0, 0), 1.0), ((1, 0), 1.0), ((0, 0, 1), math.nan)]:
         with pytest.raises(InvalidParameterError, match="axis"):
             quaternion_from_axis_angle(axis, angle)
+
+
+@pytest.mark.parametrize("phi", [0.0, 0.7, -2.0, math.pi])
+def test_base_link_pose_follows_rep_103(phi):
+    # base x (forward) is the camera's forward axis, base z (up) is optical -y, base y (left)
+    # is minus the camera's x (right)
+    q = msgs.planar_base_pose(1.0, 2.0, phi).orientation
+    x, y, z, w = q.x, q.y, q.z, q.w
+    R = np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ])  # fmt: skip
+    np.testing.assert_allclose(R[:, 0], [-math.sin(phi), 0.0, math.cos(phi)], atol=1e-12)
+    np.testing.assert_allclose(R[:, 2], [0.0, -1.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(R[:, 1], [-math.cos(phi), 0.0, -math.sin(phi)], atol=1e-12)
+    assert msgs.yaw_from_quaternion(msgs.quaternion_multiply(msgs.Quaternion(), q)) == (
+        pytest.approx(msgs.yaw_from_quaternion(q))
+    )

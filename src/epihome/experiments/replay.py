@@ -146,6 +146,8 @@ def replay(
             rows.append(_row(t, cmd, info))
             if on_frame is not None:
                 on_frame(k, frame, cmd, info)
+        core_filter = ctl.core.filter
+        rejections = core_filter.n_rejected if core_filter is not None else None
     finally:
         ctl.close()
     elapsed = time.perf_counter() - tic
@@ -181,6 +183,9 @@ def replay(
         ),
         "scale_m_final": _last_finite(arr["scale"]),
         "scale_settled_from_s": settled_from(arr["t"], arr["scale"], SCALE_SETTLED_REL),
+        # measurements the state filter's gate refused since its last (re)initialization: a
+        # motion model that disagrees with the recording (a camera offset, bad odometry) shows
+        "filter_rejections": rejections,
     }
     return result
 

@@ -637,6 +637,31 @@ def planar_pose(x: float, z: float, phi: float) -> Pose:
     )
 
 
+#: ``base_link`` (REP 103: x forward, y left, z up) in a camera's optical frame (x right, y
+#: down, z forward): base x = optical z, base y = optical -x, base z = optical -y.
+BASE_IN_OPTICAL = Quaternion(x=0.5, y=-0.5, z=0.5, w=0.5)
+
+
+def quaternion_multiply(a: Quaternion, b: Quaternion) -> Quaternion:
+    """The Hamilton product ``a b`` (rotate by ``b``, then by ``a``)."""
+    return Quaternion(
+        x=a.w * b.x + a.x * b.w + a.y * b.z - a.z * b.y,
+        y=a.w * b.y - a.x * b.z + a.y * b.w + a.z * b.x,
+        z=a.w * b.z + a.x * b.y - a.y * b.x + a.z * b.w,
+        w=a.w * b.w - a.x * b.x - a.y * b.y - a.z * b.z,
+    )
+
+
+def planar_base_pose(x: float, z: float, phi: float) -> Pose:
+    """The pose of the robot's ``base_link`` (REP 103 axes) in the optical target frame, for a
+    camera on the rotation axis at ``(x, 0, z)`` m with heading ``phi`` (see
+    :func:`planar_pose`): the camera's orientation composed with :data:`BASE_IN_OPTICAL`."""
+    cam = planar_pose(x, z, phi)
+    return Pose(
+        position=cam.position, orientation=quaternion_multiply(cam.orientation, BASE_IN_OPTICAL)
+    )
+
+
 def quaternion_from_yaw(yaw: float, axis: Sequence[float] = (0.0, 0.0, 1.0)) -> Quaternion:
     """The heading ``yaw`` (rad) about ``axis``, by default ``+z`` (ROS REP 103: z up)."""
     return quaternion_from_axis_angle(axis, yaw)
@@ -676,7 +701,10 @@ __all__ = [
     "Vector3",
     "dds_type_name",
     "message_type",
+    "BASE_IN_OPTICAL",
+    "planar_base_pose",
     "quaternion_from_axis_angle",
+    "quaternion_multiply",
     "quaternion_from_yaw",
     "ros_type_name",
     "stamp_to_ns",

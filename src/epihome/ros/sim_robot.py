@@ -2,9 +2,10 @@
 
 At ``rate_hz`` the robot's camera image is rendered (:class:`~epihome.world.room.RoomWorld`)
 and published as ``/camera/image_raw`` (``rgb8``) with ``/camera/camera_info`` and ``/odom``
-(``nav_msgs/Odometry``: the true camera pose in the target camera's frame, ``epihome_target``,
-axes as a ROS optical frame, x right, y down, z forward; twist in the child frame ``camera``:
-``linear.z = v``, ``angular.y = -omega``). Commands come on ``/cmd_vel`` (``Twist``:
+(``nav_msgs/Odometry`` as REP 105: the true pose of the child frame ``base_link`` in the
+target camera's frame ``epihome_target``, whose axes are a ROS optical frame, x right, y down,
+z forward; the camera is on the rotation axis; twist in ``base_link``: ``linear.x = v``,
+``angular.z = omega``). Commands come on ``/cmd_vel`` (``Twist``:
 ``linear.x = v`` m/s forward, ``angular.z = omega`` rad/s, positive to the left, as REP 103's
 ``base_link``). Between two frames the unicycle is integrated exactly
 (:func:`~epihome.robot.kinematics.integrate_exact`), piecewise over the commands in the order
@@ -48,6 +49,7 @@ class SimRobotConfig:
     watchdog_s: float = 0.5
     frame_id: str = "epihome_target"
     camera_frame_id: str = "camera"
+    base_frame_id: str = "base_link"  # /odom's child frame (REP 105)
 
     def __post_init__(self) -> None:
         if not (isinstance(self.rate_hz, int | float) and 0 < self.rate_hz <= 200):
@@ -243,12 +245,14 @@ class SimRobot:
         x, z, phi = (float(p) for p in pose)
         return msgs.Odometry(
             header=msgs.Header(stamp=stamp, frame_id=self.config.frame_id),
-            child_frame_id=self.config.camera_frame_id,
-            pose=msgs.PoseWithCovariance(pose=msgs.planar_pose(x, z, phi), covariance=[0.0] * 36),
+            child_frame_id=self.config.base_frame_id,
+            pose=msgs.PoseWithCovariance(
+                pose=msgs.planar_base_pose(x, z, phi), covariance=[0.0] * 36
+            ),
             twist=msgs.TwistWithCovariance(
                 twist=msgs.Twist(
-                    linear=msgs.Vector3(x=0.0, y=0.0, z=v),
-                    angular=msgs.Vector3(x=0.0, y=-w, z=0.0),
+                    linear=msgs.Vector3(x=v, y=0.0, z=0.0),
+                    angular=msgs.Vector3(x=0.0, y=0.0, z=w),
                 ),
                 covariance=[0.0] * 36,
             ),
