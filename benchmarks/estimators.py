@@ -1,25 +1,29 @@
-"""Compare essential-matrix estimators on upright motion (method.md section 6).
+"""Compare essential-matrix estimators on upright and general motion (method.md section 6).
 
-Run as ``python benchmarks/estimators.py [--trials N] [--json]``.
+Run as ``python benchmarks/estimators.py [--trials N] [--motion upright|general|both] [--json]``.
 
 Methods, all on the same data and timed from correspondences to a relative pose ``(R, t)``:
 
 - ``upright``: :class:`epihome.estimation.RobustEstimator` with the 3-point upright solver,
   then :func:`epihome.estimation.decompose_essential`;
 - ``8point``: the same wrapper with the normalized 8-point solver;
+- ``5point``: the same wrapper with the five-point solver (LO, then Levenberg-Marquardt on the
+  essential manifold);
 - ``opencv_ransac`` / ``opencv_magsac``: ``cv2.findEssentialMat`` (``cv2.RANSAC`` /
   ``cv2.USAC_MAGSAC``, normalized points, ``K = I``) followed by ``cv2.recoverPose``;
 - ``poselib``: ``poselib.estimate_relative_pose`` (pixel points, pinhole camera, ``success_prob``
   0.999, ``min_iterations`` 10) when the optional ``poselib`` package is importable.
 
 Data: a 640 x 480 pinhole camera (focal 640 px), points at depths 3-10 in front of both
-cameras, rotation about the vertical axis (|theta| <= 40 deg) and a unit translation with a
-clear vertical component (|t_y| >= 0.5); N = 30, 100, 300 correspondences, Gaussian pixel
-noise 0.5 / 1 px, 0 / 20 / 40 % outliers (x2 uniform in the image); threshold 1 px
-(1 / 640 in normalized units). All methods get the same data; each runs over all trials of a
-setting in turn (``--interleave``: round-robin on each trial, which leaves every method with
-caches cooled by the others), each estimate ``--repeats`` times identically (the fastest run is
-its time: interference from other processes removed), one thread everywhere, after a warm-up.
+cameras; ``upright`` motion: rotation about the vertical axis (|theta| <= 40 deg) and a unit
+translation with a clear vertical component (|t_y| >= 0.5); ``general`` motion: a rotation of
+up to 30 deg about a random axis and a unit translation in a random direction (every record
+has its ``motion``); N = 30, 100, 300 correspondences, Gaussian pixel noise 0.5 / 1 px, 0 / 20
+/ 40 % outliers (x2 uniform in the image); threshold 1 px (1 / 640 in normalized units). All
+methods get the same data; each runs over all trials of a setting in turn (``--interleave``:
+round-robin on each trial, which leaves every method with caches cooled by the others), each
+estimate ``--repeats`` times identically (the fastest run is its time: interference from other
+processes removed), one thread everywhere, after a warm-up.
 Metrics per setting: median time per estimate (ms), median rotation and translation-direction
 errors (deg; an exception counts as 180), failure rate (an error above 5 deg or an exception).
 """
@@ -61,16 +65,26 @@ OUTLIERS = (0.0, 0.2, 0.4)
 PoseFn = Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
 
 
+def _rotation(axis: np.ndarray, angle: float) -> np.ndarray:
+    k = axis / np.linalg.norm(axis)
+    K = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    return np.eye(3) + np.sin(angle) * K + (1.0 - np.cos(angle)) * K @ K
+
+
 def make_trial(
-    rng: np.random.Generator, n: int, noise_px: float, outliers: float
+    rng: np.random.Generator, n: int, noise_px: float, outliers: float, motion: str = "upright"
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Normalized correspondences ``(x1, x2)`` and the true ``(R, t)`` (``X2 = R X1 + t``)."""
-    theta = np.radians(rng.uniform(-40.0, 40.0))
-    t = np.array(
-        [rng.uniform(-1, 1), rng.choice([-1.0, 1.0]) * rng.uniform(0.5, 1.0), rng.uniform(-1, 1)]
-    )
+    if motion == "general":
+        R = _rotation(rng.normal(size=3), np.radians(rng.uniform(0.0, 30.0)))
+        t = rng.normal(size=3)
+    else:
+        R = rotation_y(np.radians(rng.uniform(-40.0, 40.0)))
+        t = np.array(
+            [rng.uniform(-1, 1), rng.choice([-1.0, 1.0]) * rng.uniform(0.5, 1.0),
+             rng.uniform(-1, 1)]
+        )  # fmt: skip
     t /= np.linalg.norm(t)
-    R = rotation_y(theta)
     rows = []
     while sum(len(r) for r in rows) < n:
         m = 4 * n
@@ -143,6 +157,7 @@ def methods() -> dict[str, PoseFn]:
     out: dict[str, PoseFn] = {
         "upright": Ours("upright"),
         "8point": Ours("8point"),
+        "5point": Ours("5point"),
         "opencv_ransac": opencv(cv2.RANSAC),
         "opencv_magsac": opencv(cv2.USAC_MAGSAC),
     }
@@ -173,8 +188,9 @@ def timed(
 
 
 def run(
-    trials: int, seed: int, repeats: int, interleave: bool, progress: bool
-) -> list[dict[str, object]]:
+    trials: int, seed: int, repeats: int, interleave: bool, progress: bool,
+    motions: tuple[str, ...] = ("upright", "general"),
+) -> list[dict[str, object]]:  # fmt: skip
     meth = methods()
     rng = np.random.default_rng(seed)
     warm = [make_trial(rng, 100, 0.5, 0.2) for _ in range(10)]
@@ -185,43 +201,43 @@ def run(
             except Exception:  # noqa: BLE001 - a failure is a result, not an error
                 pass
     records = []
-    for n in SIZES:
-        for noise in NOISES:
-            for outl in OUTLIERS:
-                data = [make_trial(rng, n, noise, outl) for _ in range(trials)]
-                res: dict[str, list[tuple[float, float, float]]] = {k: [] for k in meth}
-                if interleave:  # round-robin: every method on each trial in turn
-                    order = [(tr, name) for tr in range(trials) for name in meth]
-                else:  # each method over all trials of the setting (warm caches for all)
-                    order = [(tr, name) for name in meth for tr in range(trials)]
-                for trial, name in order:
-                    x1, x2, R, t = data[trial]
-                    t0 = time.perf_counter()
-                    try:
-                        ms, Re, te = timed(meth[name], x1, x2, seed + trial, repeats)
-                        rot, tr_err = relative_pose_error(Re, te, R, t)
-                    except Exception:  # noqa: BLE001
-                        ms = (time.perf_counter() - t0) * 1e3 / repeats
-                        rot = tr_err = 180.0
-                    res[name].append((ms, rot, tr_err))
-                for name, vals in res.items():
-                    v = np.array(vals)
-                    records.append(
-                        {
-                            "method": name,
-                            "n": n,
-                            "noise_px": noise,
-                            "outliers": outl,
-                            "median_ms": float(np.median(v[:, 0])),
-                            "rot_err_deg": float(np.median(v[:, 1])),
-                            "trans_err_deg": float(np.median(v[:, 2])),
-                            "fail_rate": float(
-                                np.mean((v[:, 1] > FAIL_DEG) | (v[:, 2] > FAIL_DEG))
-                            ),
-                        }
-                    )
-                if progress:
-                    print(f"  done N={n} noise={noise} outliers={outl}", file=sys.stderr)
+    settings = [
+        (mo, n, no, ou) for mo in motions for n in SIZES for no in NOISES for ou in OUTLIERS
+    ]
+    for motion, n, noise, outl in settings:
+        data = [make_trial(rng, n, noise, outl, motion) for _ in range(trials)]
+        res: dict[str, list[tuple[float, float, float]]] = {k: [] for k in meth}
+        if interleave:  # round-robin: every method on each trial in turn
+            order = [(tr, name) for tr in range(trials) for name in meth]
+        else:  # each method over all trials of the setting (warm caches for all)
+            order = [(tr, name) for name in meth for tr in range(trials)]
+        for trial, name in order:
+            x1, x2, R, t = data[trial]
+            t0 = time.perf_counter()
+            try:
+                ms, Re, te = timed(meth[name], x1, x2, seed + trial, repeats)
+                rot, tr_err = relative_pose_error(Re, te, R, t)
+            except Exception:  # noqa: BLE001
+                ms = (time.perf_counter() - t0) * 1e3 / repeats
+                rot = tr_err = 180.0
+            res[name].append((ms, rot, tr_err))
+        for name, vals in res.items():
+            v = np.array(vals)
+            records.append(
+                {
+                    "method": name,
+                    "motion": motion,
+                    "n": n,
+                    "noise_px": noise,
+                    "outliers": outl,
+                    "median_ms": float(np.median(v[:, 0])),
+                    "rot_err_deg": float(np.median(v[:, 1])),
+                    "trans_err_deg": float(np.median(v[:, 2])),
+                    "fail_rate": float(np.mean((v[:, 1] > FAIL_DEG) | (v[:, 2] > FAIL_DEG))),
+                }
+            )
+        if progress:
+            print(f"  done {motion} N={n} noise={noise} outliers={outl}", file=sys.stderr)
     return records
 
 
@@ -253,8 +269,51 @@ def machine() -> dict[str, str]:
 
 def floors(records: list[dict[str, object]]) -> list[tuple[str, bool, str]]:
     """The required relations between ``upright`` and OpenCV (see benchmarks/README.md)."""
-    idx = {(r["method"], r["n"], r["noise_px"], r["outliers"]): r for r in records}
+    idx = {
+        (r["method"], r["n"], r["noise_px"], r["outliers"]): r
+        for r in records
+        if r.get("motion", "upright") == "upright"
+    }
+    gen = {
+        (r["method"], r["n"], r["noise_px"], r["outliers"]): r
+        for r in records
+        if r.get("motion") == "general"
+    }
     out = []
+    five = gen.get(("5point", 100, 0.5, 0.2))
+    for ref in ("poselib", "opencv_magsac"):
+        other = gen.get((ref, 100, 0.5, 0.2))
+        if five and other:
+            out.append(
+                (
+                    f"general, N=100, 0.5 px, 20 %: 5point median errors <= {ref}'s",
+                    five["rot_err_deg"] <= other["rot_err_deg"]
+                    and five["trans_err_deg"] <= other["trans_err_deg"],
+                    f"rot {five['rot_err_deg']:.3f} vs {other['rot_err_deg']:.3f}, "
+                    f"trans {five['trans_err_deg']:.3f} vs {other['trans_err_deg']:.3f} deg",
+                )
+            )
+    pl = gen.get(("poselib", 100, 0.5, 0.2))
+    if five and pl:
+        out.append(
+            (
+                "general, N=100, 0.5 px, 20 %: 5point time <= 2x poselib's",
+                five["median_ms"] <= 2.0 * pl["median_ms"],
+                f"{five['median_ms']:.3f} vs {pl['median_ms']:.3f} ms "
+                f"(ratio {five['median_ms'] / pl['median_ms']:.2f})",
+            )
+        )
+    hard = gen.get(("5point", 30, 1.0, 0.4))
+    for ref in ("poselib", "opencv_magsac"):
+        other = gen.get((ref, 30, 1.0, 0.4))
+        if hard and other:
+            out.append(
+                (
+                    f"general, N=30, 1 px, 40 %: 5point failure rate <= {ref}'s",
+                    hard["fail_rate"] <= other["fail_rate"],
+                    f"{hard['fail_rate']:.2f} vs {other['fail_rate']:.2f}",
+                )
+            )
     a = [idx.get((m, 100, 0.5, 0.2)) for m in ("upright", "opencv_magsac", "opencv_ransac")]
     if all(a):
         up, mg, rs = a
@@ -298,12 +357,14 @@ def floors(records: list[dict[str, object]]) -> list[tuple[str, bool, str]]:
 
 def table(records: list[dict[str, object]], trials: int, repeats: int, interleave: bool) -> str:
     lines = [
-        "| N | noise px | outliers | method | median ms | rot err deg | trans err deg | fail |",
-        "|---:|---:|---:|---|---:|---:|---:|---:|",
+        "| motion | N | noise px | outliers | method | median ms | rot err deg | trans err deg "
+        "| fail |",
+        "|---|---:|---:|---:|---|---:|---:|---:|---:|",
     ]
     for r in records:
         lines.append(
-            f"| {r['n']} | {r['noise_px']} | {r['outliers']:.0%} | {r['method']} | "
+            f"| {r.get('motion', 'upright')} | {r['n']} | {r['noise_px']} | {r['outliers']:.0%} | "
+            f"{r['method']} | "
             f"{r['median_ms']:.3f} | {r['rot_err_deg']:.3f} | {r['trans_err_deg']:.3f} | "
             f"{r['fail_rate']:.2f} |"
         )
@@ -334,11 +395,22 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="run the methods round-robin on each trial instead of one after the other",
     )
+    p.add_argument(
+        "--motion", choices=["upright", "general", "both"], default="both",
+        help="motion of the trials (default both)",
+    )  # fmt: skip
+    p.add_argument("--only", default=None, metavar="N,NOISE,OUTLIERS",
+                   help="one setting only, e.g. 100,0.5,0.2")  # fmt: skip
     p.add_argument("--json", action="store_true", help="print the records as JSON")
     args = p.parse_args(argv)
     if args.trials < 1 or args.repeats < 1:
         p.error("--trials and --repeats must be >= 1")
-    records = run(args.trials, args.seed, args.repeats, args.interleave, not args.json)
+    motions = ("upright", "general") if args.motion == "both" else (args.motion,)
+    global SIZES, NOISES, OUTLIERS
+    if args.only:
+        n, no, ou = args.only.split(",")
+        SIZES, NOISES, OUTLIERS = (int(n),), (float(no),), (float(ou),)
+    records = run(args.trials, args.seed, args.repeats, args.interleave, not args.json, motions)
     if args.json:
         print(json.dumps(records, indent=1))
     else:

@@ -134,7 +134,7 @@ def test_seeded_and_reusing_an_essential_estimate():
     tau = threshold(0.5)
     a, b = check_parallax(x1, x2, tau, seed=3), check_parallax(x1, x2, tau, seed=3)
     assert np.array_equal(a.R, b.R) and a.reason == b.reason
-    est = make_estimator("8point", threshold=tau, seed=3)(x1, x2)
+    est = make_estimator("5point", threshold=tau, seed=3)(x1, x2)
     c = check_parallax(x1, x2, tau, seed=3, essential=est)
     assert c.reason == a.reason and not c.no_baseline
     with pytest.raises(InvalidParameterError, match="residuals"):

@@ -296,12 +296,14 @@ def test_principal_point_outside_the_image(runner, pair):
     assert any("principal point" in w and "-5000" in w and "outside" in w for w in warnings)
     text = runner.invoke(app, ["pose", str(p1), str(p2), *off])
     assert any(ln.startswith("warning: principal point") for ln in text.stdout.splitlines())
-    # far enough off that no pose fits: the error says why it may have failed
+    # far off (every bearing nearly 90 deg off the axis): the 8-point solver found no
+    # consensus there; the five-point solver fits one, and the warnings say not to trust it
     far = ["--fx", str(FX), "--fy", str(FY), "--cx", "1e6", "--cy", str(CY)]
-    assert_one_line_error(
-        runner.invoke(app, ["pose", str(p1), str(p2), *far]), "pose estimation failed",
-        "principal point", "outside",
-    )  # fmt: skip
+    res = runner.invoke(app, ["pose", str(p1), str(p2), *far, "--json"])
+    assert res.exit_code == 0, res.output
+    warnings = json.loads(res.stdout)["warnings"]
+    assert any("principal point" in w and "outside" in w for w in warnings), warnings
+    assert any("little parallax" in w for w in warnings), warnings
 
 
 CAM = PinholeCamera.from_intrinsics(FX, FY, CX, CY, W, H, origin_px=(0.0, 0.0))

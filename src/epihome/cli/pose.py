@@ -18,7 +18,8 @@ from epihome.perception.camera import PinholeCamera
 from epihome.perception.features import DEFAULT_MAX_FEATURES, METHODS, Matches, detect_and_match
 from epihome.perception.features import load_gray as _load_gray
 
-#: Fewest matches worth handing to the estimator (the minimal sample of the 8-point solver).
+#: Fewest matches worth handing to the estimator (the five-point solver's local optimization
+#: refits with the 8-point least squares).
 MIN_MATCHES = 8
 #: Most keypoints per image: brute-force matching compares every pair, and 100,000 keypoints
 #: per image are already 10^10 descriptor distances (minutes); a 24 MP photograph gives fewer.
@@ -64,8 +65,9 @@ def principal_point_warning(camera: PinholeCamera) -> str | None:
 def relative_pose(matches: Matches, camera: PinholeCamera, threshold_px: float) -> dict[str, Any]:
     """Relative pose of the two views of ``matches`` (pixels, origin at the top-left corner).
 
-    Normalizes with ``camera.K^-1`` and fits ``E`` with the robust general 8-point solver
-    (Sampson threshold ``tau = threshold_px / fx``, seed 0), next to a robust pure rotation
+    Normalizes with ``camera.K^-1`` and fits ``E`` with the robust general five-point solver
+    (LO-MSAC, then Levenberg-Marquardt on the essential manifold; Sampson threshold ``tau =
+    threshold_px / fx``, seed 0), next to a robust pure rotation
     :func:`~epihome.estimation.parallax.check_parallax` (seed 0), which decides by GRIC
     whether the matches show a baseline at all.
 
@@ -92,7 +94,7 @@ def relative_pose(matches: Matches, camera: PinholeCamera, threshold_px: float) 
     tau = threshold_px / camera.fx
     failure: EpihomeError | None = None
     try:
-        estimate = make_estimator("8point", threshold=tau, seed=0)(x1, x2)
+        estimate = make_estimator("5point", threshold=tau, seed=0)(x1, x2)
     except EpihomeError as exc:
         estimate, failure = None, exc
     check = check_parallax(x1, x2, tau, seed=0, essential=estimate or failure)
@@ -235,7 +237,8 @@ def pose(
     axes are turned by the same angle about the opposite axis.
 
     Features are matched with Lowe's ratio test both ways and a mutual check; E is fitted by
-    the robust general 8-point solver and decomposed by cheirality on its inliers.
+    the robust general five-point solver (then refined on the essential manifold) and
+    decomposed by cheirality on its inliers.
 
     No baseline. The same image twice, or a camera turning about its centre, has no
     translation to measure (and no unique E). A robust pure rotation x2 ~ R x1 is fitted next

@@ -178,7 +178,7 @@ _MODE = {"truth": "--truth", "points": "--vision points", "images": "--vision im
 )
 @click.option(
     "--solver",
-    type=click.Choice(["upright", "8point", "opencv"]),
+    type=click.Choice(["upright", "5point", "8point", "opencv"]),
     default="upright",
     show_default=True,
     help="Estimator of E_cv (robust).",

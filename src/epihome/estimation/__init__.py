@@ -5,6 +5,9 @@ Convention ``x2^T E x1 = 0`` with ``x = K^-1 (u, v, 1)``, ``E = [t]_x R``, ``X2 
 - :mod:`.base`: :class:`EssentialEstimate`, the :class:`EssentialEstimator` protocol, input
   validation, Sampson distances, Hartley normalization.
 - :mod:`.linear`: general normalized 8-point (least squares and batched minimal).
+- :mod:`.fivepoint`: general five-point minimal solver (Nister / Stewenius), batched.
+- :mod:`.refine`: Levenberg-Marquardt of ``(R, t)`` on the general, upright and planar
+  manifolds, robust loss on the Sampson error.
 - :mod:`.upright`: 3-point minimal solver for rotation about y (the method's ``E_cv``),
   structured least squares and exact projection.
 - :mod:`.planar`: 2-point minimal solver for planar motion (``E_ct``), structured least
@@ -34,6 +37,7 @@ from epihome.estimation.decompose import (
     rotation_angle_deg,
     skew,
 )
+from epihome.estimation.fivepoint import essential_5point, essential_5point_batch
 from epihome.estimation.linear import (
     essential_8point,
     essential_8point_batch,
@@ -47,6 +51,13 @@ from epihome.estimation.planar import (
     project_planar,
     refine_planar,
     solve_planar_2pt,
+)
+from epihome.estimation.refine import (
+    RefineResult,
+    refine_essential,
+    refine_planar_lm,
+    refine_pose,
+    refine_upright_lm,
 )
 from epihome.estimation.robust import (
     DEFAULT_THRESHOLD,
@@ -71,12 +82,15 @@ __all__ = [
     "EssentialEstimator",
     "OpenCVEstimator",
     "ParallaxCheck",
+    "RefineResult",
     "Ransac",
     "RobustEstimator",
     "as_correspondences",
     "as_homogeneous",
     "check_parallax",
     "decompose_essential",
+    "essential_5point",
+    "essential_5point_batch",
     "essential_8point",
     "essential_8point_batch",
     "essential_from_pose",
@@ -91,6 +105,10 @@ __all__ = [
     "project_planar",
     "project_to_essential",
     "project_upright",
+    "refine_essential",
+    "refine_planar_lm",
+    "refine_pose",
+    "refine_upright_lm",
     "refine_planar",
     "refine_upright",
     "relative_pose_error",

@@ -28,7 +28,7 @@ Rotation model. Bearings ``b = x / |x|`` with ``x = (u, v, 1) = K^-1 (u_px, v_px
   up to 3 least-squares refits (Kabsch by SVD of ``sum b2 b1^T`` over the inliers), each kept
   only if it lowers the MSAC cost.
 
-Essential model: ``make_estimator("8point", threshold=tau, seed=seed)`` (its Sampson residuals
+Essential model: ``make_estimator("5point", threshold=tau, seed=seed)`` (its Sampson residuals
 ``d_E``). It fails (rank deficiency) when every match is identical in both views, or for a
 noise-free pure rotation.
 
@@ -294,7 +294,7 @@ def check_parallax(
     failure: str | EpihomeError | None = None
     if essential is None:
         try:
-            essential = make_estimator("8point", threshold=tau, seed=seed)(h1, h2)
+            essential = make_estimator("5point", threshold=tau, seed=seed)(h1, h2)
         except EpihomeError as exc:
             essential = exc
     if isinstance(essential, EpihomeError):

@@ -1,0 +1,612 @@
+r"""Non-linear refinement of a relative pose on its manifold (Levenberg-Marquardt + IRLS).
+
+The final step of current robust estimators (PoseLib, MAGSAC++ / OpenCV USAC): starting from
+a pose ``(R, t)`` (``X2 = R X1 + t``, ``|t| = 1``, ``E = [t]_x R``, ``x2^T E x1 = 0``), minimize
+a robust cost of the Sampson residuals over the pose manifold itself, so that every iterate is
+an exact essential matrix of the chosen structure.
+
+Residual. For a correspondence ``(x1, x2)`` (homogeneous, third coordinate 1) let
+``a = x2^T E x1``, ``u = E x1``, ``v = E^T x2``, ``P = diag(1, 1, 0)`` and
+``g = u1^2 + u2^2 + v1^2 + v2^2 = |P u|^2 + |P v|^2``. The signed Sampson residual is::
+
+    r = a / sqrt(g)            (r^2 = squared Sampson distance, normalized image units)
+
+Its derivative with respect to ``E`` is a 3x3 matrix per point (``da/dE = x2 x1^T``,
+``dg/dE = 2 (P u x1^T + x2 (P v)^T)``)::
+
+    dr/dE = (x2 x1^T - (a / g) (P u x1^T + x2 (P v)^T)) / sqrt(g)
+
+``r`` is homogeneous of degree 0 in ``E``, so ``<dr/dE, E> = 0``: the scale of ``E`` is not a
+direction of the problem. With ``dE/dp_k`` the derivative of ``E`` along the k-th local
+parameter, the Jacobian is ``J_ik = <dr_i/dE, dE/dp_k>_F``: one ``(N, 9) @ (9, K)`` product.
+
+Manifolds (local parameters ``p`` around the current point, retraction, ``dE/dp`` at 0;
+``e_y = (0, 1, 0)``, ``R_y(theta) = exp(theta [e_y]_x)``, ``B = (b1, b2)`` an orthonormal basis
+of the tangent plane of the unit sphere at ``t``):
+
+- general (5 dof), ``p = (w, beta) in R^3 x R^2``: ``R <- exp([w]_x) R`` (Rodrigues),
+  ``t <- normalize(t + B beta)``;
+  ``dE/dw_k = [t]_x [e_k]_x R``, ``dE/dbeta_j = [b_j]_x R``.
+- upright (3 dof; rotation about y, any ``t``: ``E22 = 0``, ``E11 = E33``, ``E13 = -E31``, see
+  :mod:`epihome.estimation.upright`), ``p = (dtheta, beta)``: ``theta <- theta + dtheta``,
+  ``t <- normalize(t + B beta)``; ``dE/dtheta = [t]_x [e_y]_x R_y``, ``dE/dbeta_j = [b_j]_x R_y``.
+- planar (2 dof; upright with ``t_y = 0``: only ``E12, E21, E23, E32`` non-zero, see
+  :mod:`epihome.estimation.planar`), ``t = (sin phi, 0, cos phi)``, ``p = (dtheta, dphi)``:
+  additive; ``dE/dtheta = [t]_x [e_y]_x R_y``, ``dE/dphi = [(cos phi, 0, -sin phi)]_x R_y``.
+
+The structured matrices are built entry by entry from ``(theta, t)``, so their zero and equal
+entries hold exactly (not only to rounding) at every iterate.
+
+Robust cost and IRLS. ``C = sum_i w_i rho(r_i^2)`` with user weights ``w_i`` (default 1) and
+``c`` = ``scale`` (the inlier threshold, normalized units). Each iteration solves the
+Gauss-Newton system of the reweighted least squares with ``omega_i = w_i rho'(r_i^2)`` (the
+``rho''`` term is dropped, as PoseLib and Ceres do)::
+
+    loss        rho(s)                                  rho'(s)  (IRLS weight)
+    none        s                                       1
+    huber       s if s <= c^2 else 2 c sqrt(s) - c^2    1 if s <= c^2 else c / sqrt(s)
+    cauchy      c^2 log(1 + s / c^2)                    1 / (1 + s / c^2)
+    truncated   min(s, c^2)           (MSAC)            1 if s < c^2 else 0
+
+Levenberg-Marquardt: ``(H + lambda diag(H)) delta = -J^T Omega r`` with ``H = J^T Omega J``; a
+step is kept only if it lowers ``C`` (then ``lambda /= 10`` and the Jacobian is recomputed),
+else ``lambda *= 10``. One iteration is one linear solve and one cost evaluation. It stops
+(``converged``) when a step is shorter than ``1e-8`` (radians) or lowers ``C`` by less than
+``1e-10`` relative, when the gradient or the cost vanishes or no step length descends, else
+after ``max_iter`` iterations. Only cost-decreasing steps are taken, so the result is never
+worse than the start, and it is the start itself when no step helped.
+
+The losses are not convex: from a start far outside ``scale`` (most inliers beyond it) the
+truncated loss sees too few inliers and may stop in a wrong minimum. It is meant for a start
+from a robust estimator (a RANSAC / LO winner); the Cauchy loss with ``scale`` near the noise
+level has the widest basin.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from epihome.errors import DegenerateInputError, InvalidParameterError, TooFewPointsError
+from epihome.estimation.base import FloatArray, as_correspondences, normalize_essential
+from epihome.estimation.decompose import decompose_essential, skew
+from epihome.estimation.planar import _planar_from_cs
+from epihome.estimation.upright import _upright_from_cs, rotation_y
+
+__all__ = [
+    "LOSSES",
+    "MANIFOLDS",
+    "RefineResult",
+    "refine_essential",
+    "refine_planar_lm",
+    "refine_pose",
+    "refine_upright_lm",
+    "robust_cost",
+    "sampson_residuals",
+]
+
+LOSSES = ("cauchy", "huber", "truncated", "none")
+MANIFOLDS = ("general", "upright", "planar")
+
+_P = np.array([1.0, 1.0, 0.0])  # diag(1, 1, 0): the Sampson gradient uses two image rows
+_EY = np.array([0.0, 1.0, 0.0])
+_SKEW_E = skew(np.eye(3))  # [e_k]_x, (3, 3, 3)
+_SKEW_EY = skew(_EY)
+_STEP_TOL = 1e-8  # radians (2e-6 deg): far below any noise level
+_LAMBDA0 = 1e-3
+_LAMBDA_MAX = 1e12
+_RTOL = 1e-10  # relative cost decrease that counts as converged
+
+
+class _TooFewPoints(InvalidParameterError, TooFewPointsError):
+    """Too few correspondences: an :class:`InvalidParameterError` and a TooFewPointsError."""
+
+
+class _BadPoints(InvalidParameterError, DegenerateInputError):
+    """NaN/inf or identical points: an :class:`InvalidParameterError` and a
+    DegenerateInputError (so callers of either convention catch it)."""
+
+
+@dataclass(frozen=True)
+class RefineResult:
+    """Result of a manifold refinement.
+
+    Attributes:
+        E: ``(3, 3)`` ``[t]_x R`` at unit Frobenius norm (exact structure of the manifold).
+        R: ``(3, 3)`` rotation, ``X2 = R X1 + t``.
+        t: ``(3,)`` unit translation direction.
+        cost_before: robust cost ``sum w_i rho(r_i^2)`` at the start pose (for an ``E0``
+            start: its decomposition, projected onto the manifold).
+        cost_after: the same at the result (``<= cost_before``).
+        iterations: LM iterations run (linear solves, accepted or not).
+        converged: True when a stopping tolerance was met before ``max_iter``.
+    """
+
+    E: FloatArray
+    R: FloatArray
+    t: FloatArray
+    cost_before: float
+    cost_after: float
+    iterations: int
+    converged: bool
+
+
+# --------------------------------------------------------------------------------------------
+# residuals, Jacobian, losses
+# --------------------------------------------------------------------------------------------
+def _residuals(E: FloatArray, x1: FloatArray, x2: FloatArray) -> FloatArray:
+    u = x1 @ E.T  # rows E x1
+    v = x2 @ E  # rows E^T x2
+    a = np.einsum("ni,ni->n", u, x2)
+    g = u[:, 0] ** 2 + u[:, 1] ** 2 + v[:, 0] ** 2 + v[:, 1] ** 2
+    return a / np.sqrt(np.maximum(g, 1e-300))
+
+
+def _residuals_jacobian(
+    E: FloatArray, dE: FloatArray, x1: FloatArray, x2: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """Signed Sampson residuals ``(N,)`` and ``J = dr/dp`` ``(N, K)`` for tangents ``(K,3,3)``."""
+    u = x1 @ E.T
+    v = x2 @ E
+    a = np.einsum("ni,ni->n", u, x2)
+    g = np.maximum(u[:, 0] ** 2 + u[:, 1] ** 2 + v[:, 0] ** 2 + v[:, 1] ** 2, 1e-300)
+    s = 1.0 / np.sqrt(g)
+    k = a / g
+    # dr/dE = s ((x2 - k P u) x1^T - k x2 (P v)^T), one 3x3 per point
+    G = (x2 - k[:, None] * (u * _P))[:, :, None] * x1[:, None, :]
+    G -= (k[:, None] * x2)[:, :, None] * (v * _P)[:, None, :]
+    G *= s[:, None, None]
+    return a * s, G.reshape(-1, 9) @ dE.reshape(-1, 9).T
+
+
+def _check_loss(loss: str, scale: float | None) -> float:
+    if loss not in LOSSES:
+        raise InvalidParameterError(f"loss={loss!r} is not one of {LOSSES}")
+    if loss == "none":
+        return 1.0
+    if scale is None:
+        raise InvalidParameterError(
+            f"loss={loss!r} needs scale (the inlier threshold in normalized units, e.g. "
+            "threshold_px / focal_px); pass scale=... or loss='none'"
+        )
+    c = float(scale)
+    if not (math.isfinite(c) and c > 0):
+        raise InvalidParameterError(f"scale must be finite and > 0, got {scale}")
+    return c
+
+
+def _rho(s: FloatArray, loss: str, c: float) -> FloatArray:
+    c2 = c * c
+    if loss == "cauchy":
+        return c2 * np.log1p(s / c2)
+    if loss == "huber":
+        return np.where(s <= c2, s, 2.0 * c * np.sqrt(s) - c2)
+    if loss == "truncated":
+        return np.minimum(s, c2)
+    return s
+
+
+def _rho_prime(s: FloatArray, loss: str, c: float) -> FloatArray:
+    c2 = c * c
+    if loss == "cauchy":
+        return 1.0 / (1.0 + s / c2)
+    if loss == "huber":
+        return np.where(s <= c2, 1.0, c / np.sqrt(np.maximum(s, c2)))
+    if loss == "truncated":
+        return (s < c2).astype(float)
+    return np.ones_like(s)
+
+
+def _cost(r: FloatArray, w: FloatArray | None, loss: str, c: float) -> float:
+    rho = _rho(r * r, loss, c)
+    return float(np.sum(rho) if w is None else w @ rho)
+
+
+# --------------------------------------------------------------------------------------------
+# manifolds (strategies of the LM core): E(state), dE/dp at 0, retraction, pose
+# --------------------------------------------------------------------------------------------
+class _Manifold(Protocol):
+    name: str
+    dof: int
+    min_points: int
+
+    def essential(self, state: Any) -> FloatArray: ...
+
+    def tangent(self, state: Any) -> FloatArray: ...
+
+    def retract(self, state: Any, delta: FloatArray) -> Any: ...
+
+    def pose(self, state: Any) -> tuple[FloatArray, FloatArray]: ...
+
+
+def _sphere_basis(t: FloatArray) -> FloatArray:
+    """``(2, 3)`` orthonormal basis of the tangent plane of the unit sphere at ``t``."""
+    x, y, z = t.tolist()
+    # cross t with the axis least aligned with it (well-conditioned); plain floats: np.cross
+    # costs more than the rest of an iteration
+    ax, ay, az = abs(x), abs(y), abs(z)
+    if ax <= ay and ax <= az:
+        b = (0.0, z, -y)  # t x e_x
+    elif ay <= az:
+        b = (-z, 0.0, x)  # t x e_y
+    else:
+        b = (y, -x, 0.0)  # t x e_z
+    n = math.sqrt(b[0] * b[0] + b[1] * b[1] + b[2] * b[2])
+    b1 = (b[0] / n, b[1] / n, b[2] / n)
+    b2 = (y * b1[2] - z * b1[1], z * b1[0] - x * b1[2], x * b1[1] - y * b1[0])  # t x b1
+    return np.array((b1, b2))
+
+
+def _so3_exp(w: FloatArray) -> FloatArray:
+    th = math.sqrt(float(w @ w))
+    K = skew(w)
+    if th < 1e-8:  # series: the closed form loses precision
+        return np.eye(3) + K + 0.5 * (K @ K)
+    return np.eye(3) + (math.sin(th) / th) * K + ((1.0 - math.cos(th)) / (th * th)) * (K @ K)
+
+
+def _unit(t: FloatArray) -> FloatArray:
+    return t / np.linalg.norm(t)
+
+
+class _General:
+    """``(R, t)`` in SO(3) x S^2."""
+
+    name, dof, min_points = "general", 5, 5
+
+    def essential(self, state: tuple[FloatArray, FloatArray]) -> FloatArray:
+        R, t = state
+        return skew(t) @ R
+
+    def tangent(self, state: tuple[FloatArray, FloatArray]) -> FloatArray:
+        R, t = state
+        return np.concatenate((skew(t) @ _SKEW_E @ R, skew(_sphere_basis(t)) @ R))
+
+    def retract(
+        self, state: tuple[FloatArray, FloatArray], delta: FloatArray
+    ) -> tuple[FloatArray, FloatArray]:
+        R, t = state
+        return _so3_exp(delta[:3]) @ R, _unit(t + delta[3:] @ _sphere_basis(t))
+
+    def pose(self, state: tuple[FloatArray, FloatArray]) -> tuple[FloatArray, FloatArray]:
+        return state[0].copy(), state[1].copy()
+
+
+class _Upright:
+    """``(theta, t)``: ``R = R_y(theta)``, ``t`` in S^2."""
+
+    name, dof, min_points = "upright", 3, 3
+
+    def essential(self, state: tuple[float, FloatArray]) -> FloatArray:
+        th, t = state
+        # entry by entry: E22 = 0, E11 = E33, E13 = -E31 hold exactly
+        return _upright_from_cs(np.float64(math.cos(th)), np.float64(math.sin(th)), t, False)
+
+    def tangent(self, state: tuple[float, FloatArray]) -> FloatArray:
+        th, t = state
+        R = rotation_y(th)
+        dth = skew(t) @ _SKEW_EY @ R
+        return np.concatenate((dth[None], skew(_sphere_basis(t)) @ R))
+
+    def retract(self, state: tuple[float, FloatArray], delta: FloatArray) -> tuple[float, Any]:
+        th, t = state
+        return th + float(delta[0]), _unit(t + delta[1:] @ _sphere_basis(t))
+
+    def pose(self, state: tuple[float, FloatArray]) -> tuple[FloatArray, FloatArray]:
+        return rotation_y(state[0]), state[1].copy()
+
+
+class _Planar:
+    """``(theta, phi)``: ``R = R_y(theta)``, ``t = (sin phi, 0, cos phi)``."""
+
+    name, dof, min_points = "planar", 2, 2
+
+    def essential(self, state: tuple[float, float]) -> FloatArray:
+        th, ph = state
+        c, s = np.float64(math.cos(th)), np.float64(math.sin(th))
+        return _planar_from_cs(c, s, np.float64(math.sin(ph)), np.float64(math.cos(ph)), False)
+
+    def tangent(self, state: tuple[float, float]) -> FloatArray:
+        th, ph = state
+        R = rotation_y(th)
+        t = np.array([math.sin(ph), 0.0, math.cos(ph)])
+        dt = np.array([math.cos(ph), 0.0, -math.sin(ph)])
+        return np.stack((skew(t) @ _SKEW_EY @ R, skew(dt) @ R))
+
+    def retract(self, state: tuple[float, float], delta: FloatArray) -> tuple[float, float]:
+        return state[0] + float(delta[0]), state[1] + float(delta[1])
+
+    def pose(self, state: tuple[float, float]) -> tuple[FloatArray, FloatArray]:
+        th, ph = state
+        return rotation_y(th), np.array([math.sin(ph), 0.0, math.cos(ph)])
+
+
+_MANIFOLD_TYPES: dict[str, type] = {"general": _General, "upright": _Upright, "planar": _Planar}
+
+
+# --------------------------------------------------------------------------------------------
+# LM core (one for all manifolds)
+# --------------------------------------------------------------------------------------------
+def _lm(
+    man: _Manifold,
+    state: Any,
+    x1: FloatArray,
+    x2: FloatArray,
+    w: FloatArray | None,
+    loss: str,
+    c: float,
+    max_iter: int,
+) -> tuple[Any, float, float, int, bool]:
+    """``(state, cost_before, cost_after, iterations, converged)``; the cost never increases.
+
+    Converged: an accepted step shorter than ``_STEP_TOL`` or lowering the cost by less than
+    ``_RTOL`` (relative), a zero gradient or cost, or no descending step length left.
+    """
+    E = man.essential(state)
+    cost0 = cost = _cost(_residuals(E, x1, x2), w, loss, c)
+    lam = _LAMBDA0
+    it = 0
+    converged = not cost > 0  # exact fit (or a NaN start, on which nothing can be done)
+    need_jac = True
+    H = g = np.zeros(0)
+    while not converged and it < max_iter:
+        if need_jac:
+            r, J = _residuals_jacobian(E, man.tangent(state), x1, x2)
+            om = _rho_prime(r * r, loss, c)
+            if w is not None:
+                om = om * w
+            Jw = J * om[:, None]
+            H = J.T @ Jw
+            g = Jw.T @ r
+            need_jac = False
+            if not np.any(g):  # stationary (e.g. every point beyond the truncation)
+                converged = True
+                break
+        it += 1
+        d = np.diag(H)
+        A = H + lam * np.diag(np.maximum(d, 1e-12 * max(float(d.max()), 1e-300)))
+        try:
+            delta = np.linalg.solve(A, -g)
+        except np.linalg.LinAlgError:
+            lam *= 10.0
+            continue
+        step = float(np.linalg.norm(delta))
+        if not math.isfinite(step):
+            lam *= 10.0
+            continue
+        cand = man.retract(state, delta)
+        Ec = man.essential(cand)
+        cc = _cost(_residuals(Ec, x1, x2), w, loss, c)
+        if cc < cost:  # False for NaN: never accept a worse or undefined point
+            # the step is taken before testing it, so a zero-residual fit ends at full precision
+            converged = step < _STEP_TOL or not cc > 0 or cost - cc <= _RTOL * cost
+            state, E, cost = cand, Ec, cc
+            lam = max(lam * 0.1, 1e-12)
+            need_jac = True
+        else:
+            lam *= 10.0
+            # no descent at this resolution, or at any step length: a minimum
+            converged = step < _STEP_TOL or lam > _LAMBDA_MAX
+    return state, cost0, cost, it, converged
+
+
+# --------------------------------------------------------------------------------------------
+# public API
+# --------------------------------------------------------------------------------------------
+def _prepare(
+    x1: ArrayLike, x2: ArrayLike, weights: ArrayLike | None, min_points: int, name: str
+) -> tuple[FloatArray, FloatArray, FloatArray | None]:
+    try:
+        h1, h2 = as_correspondences(x1, x2, min_points, name)
+    except TooFewPointsError as e:
+        raise _TooFewPoints(str(e)) from e
+    except DegenerateInputError as e:
+        raise _BadPoints(str(e)) from e
+    if weights is None:
+        return h1, h2, None
+    w = np.asarray(weights, dtype=float)
+    n = h1.shape[0]
+    if w.shape != (n,) or not np.all(np.isfinite(w)) or np.any(w < 0):
+        raise InvalidParameterError(
+            f"weights must be ({n},) finite and >= 0, got shape {w.shape}; pass one "
+            "non-negative weight per correspondence"
+        )
+    if np.count_nonzero(w) < min_points:
+        raise _TooFewPoints(
+            f"{name} needs at least {min_points} points with weight > 0, got {np.count_nonzero(w)}"
+        )
+    return h1, h2, w
+
+
+def _as_rotation(R0: ArrayLike) -> FloatArray:
+    R = np.asarray(R0, dtype=float)
+    if R.shape != (3, 3) or not np.all(np.isfinite(R)):
+        raise InvalidParameterError(f"R0 must be a finite (3, 3) rotation, got shape {R.shape}")
+    U, s, Vt = np.linalg.svd(R)
+    if np.max(np.abs(s - 1.0)) > 1e-6 or np.linalg.det(R) < 0:
+        raise InvalidParameterError(
+            f"R0 is not a rotation (singular values {s.tolist()}, det {np.linalg.det(R):.3g}); "
+            "pass an orthonormal matrix with det +1"
+        )
+    return U @ Vt  # exactly orthonormal to rounding
+
+
+def _initial_state(man_name: str, R: FloatArray, t: FloatArray) -> Any:
+    if man_name == "general":
+        return R, t
+    # nearest R_y(theta): maximizes tr(R_y^T R) = cos (R11 + R33) + sin (R13 - R31) + R22
+    th = math.atan2(R[0, 2] - R[2, 0], R[0, 0] + R[2, 2])
+    if man_name == "upright":
+        return th, t
+    if math.hypot(t[0], t[2]) < 1e-9:
+        raise InvalidParameterError(
+            f"t0 = {t.tolist()} is vertical: it has no direction in the x-z plane of planar "
+            "motion; use manifold='upright' or 'general'"
+        )
+    return th, math.atan2(t[0], t[2])
+
+
+def refine_pose(
+    R0: ArrayLike,
+    t0: ArrayLike,
+    x1: ArrayLike,
+    x2: ArrayLike,
+    *,
+    manifold: str = "general",
+    weights: ArrayLike | None = None,
+    loss: str = "cauchy",
+    scale: float | None = None,
+    max_iter: int = 20,
+) -> RefineResult:
+    """Refine a relative pose ``(R0, t0)`` by LM on its manifold (see the module docstring).
+
+    Args:
+        R0: ``(3, 3)`` start rotation (``X2 = R X1 + t``).
+        t0: ``(3,)`` start translation (any non-zero length; only its direction is used).
+        x1, x2: ``(N, 2)`` or ``(N, 3)`` normalized matched points, ``x2^T E x1 = 0``.
+        manifold: ``"general"`` (5 dof), ``"upright"`` (rotation about y, 3 dof) or
+            ``"planar"`` (upright with ``t_y = 0``, 2 dof). For the structured ones the start
+            is first projected (nearest ``R_y``; ``t`` onto the x-z plane).
+        weights: optional ``(N,)`` non-negative per-correspondence weights.
+        loss: ``"cauchy"``, ``"huber"``, ``"truncated"`` (MSAC) or ``"none"``.
+        scale: loss scale in normalized units (the inlier threshold); required unless
+            ``loss="none"``.
+        max_iter: maximum LM iterations (0 returns the start).
+
+    Raises:
+        InvalidParameterError: bad arguments; fewer than ``dof`` correspondences (with weight
+            > 0) or NaN/inf/identical points (these are also TooFewPointsError /
+            DegenerateInputError).
+    """
+    if manifold not in _MANIFOLD_TYPES:
+        raise InvalidParameterError(f"manifold={manifold!r} is not one of {MANIFOLDS}")
+    if int(max_iter) != max_iter or max_iter < 0:
+        raise InvalidParameterError(f"max_iter must be an integer >= 0, got {max_iter}")
+    c = _check_loss(loss, scale)
+    man: _Manifold = _MANIFOLD_TYPES[manifold]()
+    h1, h2, w = _prepare(x1, x2, weights, man.min_points, f"{manifold} refinement")
+    R = _as_rotation(R0)
+    t = np.asarray(t0, dtype=float).reshape(-1)
+    nt = float(np.linalg.norm(t)) if t.shape == (3,) else 0.0
+    if not (math.isfinite(nt) and nt > 0):
+        raise InvalidParameterError(
+            f"t0 must be a finite non-zero (3,) vector, got {np.asarray(t0).tolist()}; a pure "
+            "rotation has no essential matrix"
+        )
+    state = _initial_state(manifold, R, t / nt)
+    state, cost0, cost, it, conv = _lm(man, state, h1, h2, w, loss, c, int(max_iter))
+    Rr, tr = man.pose(state)
+    return RefineResult(
+        E=normalize_essential(man.essential(state)),
+        R=Rr,
+        t=tr,
+        cost_before=cost0,
+        cost_after=cost,
+        iterations=it,
+        converged=conv,
+    )
+
+
+def _refine_from_e(
+    E0: ArrayLike, x1: ArrayLike, x2: ArrayLike, manifold: str, **kw: Any
+) -> RefineResult:
+    man = _MANIFOLD_TYPES[manifold]()
+    _prepare(x1, x2, None, man.min_points, f"{manifold} refinement")  # errors before decompose
+    R0, t0, _ = decompose_essential(E0, x1, x2)  # cheirality on all points: a majority vote
+    return refine_pose(R0, t0, x1, x2, manifold=manifold, **kw)
+
+
+def refine_essential(
+    E0: ArrayLike,
+    x1: ArrayLike,
+    x2: ArrayLike,
+    *,
+    weights: ArrayLike | None = None,
+    loss: str = "cauchy",
+    scale: float | None = None,
+    max_iter: int = 20,
+) -> RefineResult:
+    """Refine a general essential matrix ``E0`` over ``SO(3) x S^2`` (5 dof, ``N >= 5``).
+
+    The start pose is ``decompose_essential(E0, x1, x2)`` (cheirality on all points); see
+    :func:`refine_pose` for the arguments. The returned ``E`` is ``[t]_x R`` at unit norm
+    (``+-E0`` normalized when ``E0`` is essential and no step lowered the cost).
+
+    Raises:
+        InvalidParameterError: see :func:`refine_pose`.
+        DegenerateInputError: ``E0`` of rank < 2 or with no point in front of both cameras.
+    """
+    return _refine_from_e(
+        E0, x1, x2, "general", weights=weights, loss=loss, scale=scale, max_iter=max_iter
+    )
+
+
+def refine_upright_lm(
+    E0: ArrayLike,
+    x1: ArrayLike,
+    x2: ArrayLike,
+    *,
+    weights: ArrayLike | None = None,
+    loss: str = "cauchy",
+    scale: float | None = None,
+    max_iter: int = 20,
+) -> RefineResult:
+    """Refine on the upright manifold (``R_y(theta)``, any ``t``; 3 dof, ``N >= 3``).
+
+    (:func:`epihome.estimation.upright.refine_upright` is the structured linear fit.) The
+    start is the pose of ``E0`` (need not be upright) projected to the nearest ``R_y``.
+    """
+    return _refine_from_e(
+        E0, x1, x2, "upright", weights=weights, loss=loss, scale=scale, max_iter=max_iter
+    )
+
+
+def refine_planar_lm(
+    E0: ArrayLike,
+    x1: ArrayLike,
+    x2: ArrayLike,
+    *,
+    weights: ArrayLike | None = None,
+    loss: str = "cauchy",
+    scale: float | None = None,
+    max_iter: int = 20,
+) -> RefineResult:
+    """Refine on the planar manifold (``R_y(theta)``, ``t = (sin phi, 0, cos phi)``; 2 dof).
+
+    (:func:`epihome.estimation.planar.refine_planar` is the structured linear fit.) The start
+    is the pose of ``E0`` projected to the nearest ``R_y`` and ``t`` to the x-z plane.
+    """
+    return _refine_from_e(
+        E0, x1, x2, "planar", weights=weights, loss=loss, scale=scale, max_iter=max_iter
+    )
+
+
+def sampson_residuals(E: ArrayLike, x1: ArrayLike, x2: ArrayLike) -> FloatArray:
+    """Signed Sampson residuals ``x2^T E x1 / |grad|`` ``(N,)`` (their squares: Sampson errors)."""
+    Ea = np.asarray(E, dtype=float)
+    if Ea.shape != (3, 3):
+        raise InvalidParameterError(f"E must be (3, 3), got {Ea.shape}")
+    h1, h2 = _prepare(x1, x2, None, 1, "sampson_residuals")[:2]
+    return _residuals(Ea, h1, h2)
+
+
+def robust_cost(
+    E: ArrayLike,
+    x1: ArrayLike,
+    x2: ArrayLike,
+    *,
+    weights: ArrayLike | None = None,
+    loss: str = "cauchy",
+    scale: float | None = None,
+) -> float:
+    """The cost ``sum w_i rho(r_i^2)`` the refinement minimizes, for any ``(3, 3)`` ``E``."""
+    c = _check_loss(loss, scale)
+    Ea = np.asarray(E, dtype=float)
+    if Ea.shape != (3, 3):
+        raise InvalidParameterError(f"E must be (3, 3), got {Ea.shape}")
+    h1, h2, w = _prepare(x1, x2, weights, 1, "robust_cost")
+    return _cost(_residuals(Ea, h1, h2), w, loss, c)

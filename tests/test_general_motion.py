@@ -1,0 +1,136 @@
+"""General 6-DoF two-view geometry: the five-point solver in LO-MSAC with the non-linear
+refinement on the essential manifold (issue #13)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from epihome.errors import TooFewPointsError
+from epihome.estimation import (
+    RobustEstimator,
+    decompose_essential,
+    make_estimator,
+    relative_pose_error,
+)
+from epihome.estimation.upright import rotation_y
+
+F_PX = 640.0
+
+
+def _rotation(axis: np.ndarray, angle: float) -> np.ndarray:
+    k = axis / np.linalg.norm(axis)
+    K = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    return np.eye(3) + np.sin(angle) * K + (1.0 - np.cos(angle)) * K @ K
+
+
+def _pair(rng, n: int, noise_px: float, outliers: float, upright: bool = False):  # noqa: ANN001, ANN202
+    if upright:
+        R = rotation_y(np.radians(rng.uniform(-30, 30)))
+    else:
+        R = _rotation(rng.normal(size=3), np.radians(rng.uniform(0.0, 30.0)))
+    t = rng.normal(size=3)
+    t /= np.linalg.norm(t)
+    X = np.column_stack([rng.uniform(-3, 3, 4 * n), rng.uniform(-2, 2, 4 * n),
+                         rng.uniform(3, 10, 4 * n)])  # fmt: skip
+    X2 = X @ R.T + t
+    keep = X2[:, 2] > 0.5
+    X, X2 = X[keep][:n], X2[keep][:n]
+    x1 = X[:, :2] / X[:, 2:] + rng.normal(scale=noise_px / F_PX, size=(n, 2))
+    x2 = X2[:, :2] / X2[:, 2:] + rng.normal(scale=noise_px / F_PX, size=(n, 2))
+    k = int(round(outliers * n))
+    x2[:k] = rng.uniform(-0.5, 0.5, (k, 2))
+    return x1, x2, R, t, k
+
+
+def _errors(solver: str, trials: int, n: int, noise: float, outl: float, **kw):  # noqa: ANN003, ANN202
+    rng = np.random.default_rng(11)
+    out = []
+    for trial in range(trials):
+        x1, x2, R, t, _ = _pair(rng, n, noise, outl)
+        est = RobustEstimator(solver, threshold_px=1.0, focal_px=F_PX, seed=trial, **kw)
+        try:
+            e = est(x1, x2)
+            Rh, th, _ = decompose_essential(e.E, x1[e.inliers], x2[e.inliers])
+            out.append(relative_pose_error(Rh, th, R, t))
+        except Exception:  # noqa: BLE001 (a failure is a result here)
+            out.append((180.0, 180.0))
+    return np.array(out)
+
+
+def test_five_point_recovers_general_motion_under_noise_and_outliers():
+    err = _errors("5point", 40, 100, 0.5, 0.2)
+    rot, tra = np.median(err, axis=0)
+    # measured 0.086 / 0.26 deg (OpenCV's MAGSAC on the same setting: 0.27 / 0.87 deg)
+    assert rot < 0.15 and tra < 0.5, (rot, tra)
+    assert np.mean(np.max(err, axis=1) > 5.0) == 0.0
+
+
+def test_the_manifold_refinement_lowers_the_errors():
+    with_lm = _errors("5point", 40, 100, 0.5, 0.2)
+    without = _errors("5point", 40, 100, 0.5, 0.2, final_refinement=False)
+    assert np.median(with_lm[:, 0]) < 0.9 * np.median(without[:, 0])
+    assert np.median(with_lm[:, 1]) < 0.9 * np.median(without[:, 1])
+
+
+def test_five_point_on_few_points_and_many_outliers():
+    # a threshold at the noise level drops about half the inliers: measured 17.5 % failures
+    # over these 40 pairs (the 8-point solver: 92.5 %; see benchmarks/README.md for MAGSAC
+    # and PoseLib)
+    err = _errors("5point", 40, 30, 1.0, 0.4)
+    assert np.mean(np.max(err, axis=1) > 5.0) <= 0.25
+
+
+def test_five_point_finds_the_inliers_and_names_itself():
+    rng = np.random.default_rng(5)
+    x1, x2, _, _, k = _pair(rng, 120, 0.5, 0.25)
+    e = make_estimator("5point", threshold=1.0 / F_PX, seed=0)(x1, x2)
+    assert e.method == "5point" and e.structure_ok
+    assert not e.inliers[:k].any() or e.inliers[:k].mean() < 0.05  # the outliers are out
+    assert e.inliers[k:].mean() > 0.9
+    with pytest.raises(TooFewPointsError):
+        RobustEstimator("5point")(x1[:4], x2[:4])
+
+
+def test_upright_refinement_keeps_the_structure():
+    rng = np.random.default_rng(2)
+    x1, x2, R, t, _ = _pair(rng, 100, 0.5, 0.1, upright=True)
+    e = RobustEstimator("upright", threshold_px=1.0, focal_px=F_PX, seed=0,
+                        final_refinement=True)(x1, x2)  # fmt: skip
+    E = e.E
+    # the upright form [[a, b, c], [d, 0, e], [-c, f, a]]
+    assert E[1, 1] == pytest.approx(0.0, abs=1e-12)
+    assert E[0, 0] == pytest.approx(E[2, 2], abs=1e-12)
+    assert E[0, 2] == pytest.approx(-E[2, 0], abs=1e-12)
+    Rh, th, _ = decompose_essential(E, x1[e.inliers], x2[e.inliers])
+    assert max(relative_pose_error(Rh, th, R, t)) < 1.0
+
+
+def test_a_real_rectified_stereo_pair_beats_magsac():
+    # scikit-image's Middlebury 2014 motorcycle pair (Nesic, Westling, Wang, Kitajima,
+    # Krathwohl, Scharstein; shipped with scikit-image, calibration from its docstring):
+    # rectified, so R = I and the right camera sits along +x (t = (-1, 0, 0))
+    import cv2
+    from skimage import data
+
+    from epihome.perception.camera import PinholeCamera
+    from epihome.perception.features import detect_and_match
+
+    left, right, _ = data.stereo_motorcycle()
+    f, cx, cy, dcx = 994.978, 311.193, 254.877, 31.086
+    cam0 = PinholeCamera.from_intrinsics(f, f, cx, cy, 741, 500, origin_px=(0.0, 0.0))
+    cam1 = PinholeCamera.from_intrinsics(f, f, cx + dcx, cy, 741, 500, origin_px=(0.0, 0.0))
+    gray = [cv2.cvtColor(im, cv2.COLOR_RGB2GRAY) for im in (left, right)]
+    m = detect_and_match(*gray)
+    x1, x2 = cam0.normalize(m.uv1), cam1.normalize(m.uv2)
+    R_true, t_true = np.eye(3), np.array([-1.0, 0.0, 0.0])
+    ours = []
+    for seed in range(3):  # the answer must not hang on the seed
+        e = make_estimator("5point", threshold=1.0 / f, seed=seed)(x1, x2)
+        R, t, _ = decompose_essential(e.E, x1[e.inliers], x2[e.inliers])
+        ours.append(relative_pose_error(R, t, R_true, t_true))
+    E, mask = cv2.findEssentialMat(x1[:, :2], x2[:, :2], np.eye(3), cv2.USAC_MAGSAC, 0.999, 1 / f)
+    _, R, t, _ = cv2.recoverPose(E[:3], x1[:, :2], x2[:, :2], np.eye(3), mask=mask)
+    magsac = relative_pose_error(R, t.ravel(), R_true, t_true)
+    worst = np.max(ours, axis=0)
+    assert worst[0] <= max(magsac[0], 0.1) and worst[1] <= max(magsac[1], 1.0), (ours, magsac)
