@@ -492,8 +492,8 @@ class RobustEstimator:
         seed: seed or ``np.random.Generator``; the generator persists across calls, so two
             estimators built with the same seed give the same sequence of results.
         final_refinement: after LO, refine ``(R, t)`` on the solver's manifold
-            (Levenberg-Marquardt, Cauchy loss on the Sampson error, :mod:`.refine`), kept if
-            it lowers the MSAC cost. Default: on for ``"5point"``, off for the others.
+            (Levenberg-Marquardt, Cauchy loss at the threshold on the Sampson error of all
+            points, :mod:`.refine`). Default: on for ``"5point"``, off for the others.
 
     Calling it with ``(x1, x2)`` (``(N, 2)``/``(N, 3)`` normalized points, ``x2^T E x1 = 0``)
     returns an :class:`EssentialEstimate`.
@@ -883,24 +883,25 @@ class RobustEstimator:
     def _polish(
         self, strategy: Any, d: _Data, E: FloatArray, d2: FloatArray, cost: float
     ) -> tuple[FloatArray, FloatArray, float]:
-        """Levenberg-Marquardt on the solver's manifold (general, upright or planar) of the
-        MSAC cost itself (truncated quadratic at the threshold, over all points: IRLS weights
-        zero beyond it); kept only if the cost went down. Measured on general motion (N = 100,
-        0.5 px, 20 % outliers, 40 pairs): median errors 0.101 / 0.323 deg without, 0.087 /
-        0.222 deg with; a Cauchy loss at half the threshold on the inliers gave 0.119 / 0.278."""
+        """Levenberg-Marquardt on the solver's manifold (general, upright or planar) over all
+        points with a Cauchy loss at the threshold: inliers beyond the threshold still count
+        (softly), outliers hardly. Kept when it lowered its own robust cost (LM accepts only
+        such steps). Measured on general motion, 100 pairs each: N = 100, 0.5 px, 20 %
+        outliers: median errors 0.130 / 0.342 deg (the MSAC cost refined: 0.134 / 0.344);
+        N = 30, 1 px, 40 %: 24 % failures (MSAC cost refined: 31 %; a Cauchy loss at half the
+        threshold: 25 %)."""
         thr2 = self.threshold**2
         if np.count_nonzero(d2 <= thr2) < max(strategy.lsq_min, 8):
             return E, d2, cost
         refine = _MANIFOLD_REFINE[strategy.name]
         try:
-            res = refine(E, d.h1, d.h2, loss="truncated", scale=self.threshold, max_iter=20)
+            res = refine(E, d.h1, d.h2, loss="cauchy", scale=self.threshold, max_iter=20)
         except EpihomeError:
             return E, d2, cost
+        if not res.cost_after < res.cost_before:
+            return E, d2, cost
         d2n, _ = _score1(res.E, d)
-        costn = float(np.minimum(d2n, thr2).sum())
-        if costn < cost:
-            return res.E, d2n, costn
-        return E, d2, cost
+        return res.E, d2n, float(np.minimum(d2n, thr2).sum())
 
     def __call__(self, x1: ArrayLike, x2: ArrayLike) -> EssentialEstimate:
         """Estimate ``E`` (``x2^T E x1 = 0``) robustly; see the class docstring."""
