@@ -143,6 +143,7 @@ def test_pose_recovers_known_motion(runner, pair, features, rot_tol, trans_tol, 
     d = json.loads(result.stdout)
     assert JSON_KEYS <= d.keys()
     assert d["features"] == features
+    assert d["matching"] == "two-way"  # plenty of matches: no fall back
     assert d["no_baseline"] is False and d["warnings"] == []
     assert d["parallax_rad"] > 3.0 / FX  # 0.3 m at 3-8 m
     assert min_inliers <= d["inliers"] <= d["matches"]
@@ -456,3 +457,17 @@ def test_detect_and_match_validation(pair):
     blank = np.zeros((64, 64), np.uint8)
     m = detect_and_match(blank, blank, "orb")
     assert len(m) == 0 and m.uv1.shape == (0, 2) and m.n_keypoints1 == 0
+
+
+def test_matching_strategies_are_chosen_and_reported(runner, pair):
+    p1, p2, _, _ = pair
+    counts = {}
+    for matching in ("two-way", "mutual", "one-way"):
+        res = run_pose(runner, p1, p2, "--matching", matching, "--json")
+        assert res.exit_code == 0, res.output
+        d = json.loads(res.stdout)
+        assert d["matching"] == matching
+        counts[matching] = d["matches"]
+    assert counts["two-way"] <= counts["mutual"] <= counts["one-way"]
+    text = run_pose(runner, p1, p2, "--matching", "one-way")
+    assert "one-way matching" in text.stdout.splitlines()[0]

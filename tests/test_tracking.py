@@ -81,8 +81,9 @@ def test_match_features_finds_the_shift():
         match_features(fa, detect_features(a, "orb"))
 
 
-def _bf_reference(f1, f2, ratio: float) -> set[tuple[int, int]]:
-    """Ratio test + mutual check with OpenCV's brute-force matcher (the reference)."""
+def _bf_reference(f1, f2, ratio: float, matching: str = "two-way") -> set[tuple[int, int]]:
+    """Ratio test (+ cross check, + backward ratio test) with OpenCV's brute-force matcher
+    (the reference)."""
     norm = cv2.NORM_L2 if f1.method == "sift" else cv2.NORM_HAMMING
     bf = cv2.BFMatcher(norm)
 
@@ -94,7 +95,11 @@ def _bf_reference(f1, f2, ratio: float) -> set[tuple[int, int]]:
 
     fwd, ok = nearest(f1.descriptors, f2.descriptors)
     bwd, bok = nearest(f2.descriptors, f1.descriptors)
-    keep = ok & bok[fwd] & (bwd[fwd] == np.arange(len(f1)))
+    keep = ok.copy()
+    if matching != "one-way":
+        keep &= bwd[fwd] == np.arange(len(f1))
+    if matching == "two-way":
+        keep &= bok[fwd]
     return {(int(i), int(fwd[i])) for i in np.flatnonzero(keep)}
 
 
@@ -115,6 +120,34 @@ def test_matches_equal_opencv_brute_force(world, method, block, monkeypatch):
     assert set(zip(ia.tolist(), ib.tolist(), strict=True)) == ref
     one_way, _ = match_features(fa, fb, ratio=0.8, mutual=False)
     assert len(one_way) > len(ia)  # the mutual check removes some
+    sizes = {}
+    for matching in ("two-way", "mutual", "one-way"):
+        i1, i2 = match_features(fa, fb, ratio=0.8, matching=matching)
+        assert set(zip(i1.tolist(), i2.tolist(), strict=True)) == _bf_reference(
+            fa, fb, 0.8, matching
+        ), matching
+        sizes[matching] = len(i1)
+    assert sizes["two-way"] < sizes["mutual"] < sizes["one-way"]
+
+
+def test_auto_matching_falls_back_and_says_so(world):
+    from epihome.perception.features import match_features_with
+
+    a = world.render_gray(np.array([0.0, 0.0, 0.0]))
+    b = world.render_gray(np.array([-1.0, -3.0, -0.3]))
+    fa, fb = detect_features(b, "sift", 1500), detect_features(a, "sift", 1500)
+    n = {m: len(match_features(fa, fb, 0.8, matching=m)[0]) for m in ("two-way", "mutual",
+                                                                      "one-way")}  # fmt: skip
+    # enough two-way matches: two-way; asking for more than two-way keeps: the next looser
+    assert match_features_with(fa, fb, 0.8, matching="auto", min_matches=n["two-way"])[2] == (
+        "two-way"
+    )
+    i1, _, used = match_features_with(fa, fb, 0.8, matching="auto", min_matches=n["two-way"] + 1)
+    assert used == "mutual" and len(i1) == n["mutual"]
+    i1, _, used = match_features_with(fa, fb, 0.8, matching="auto", min_matches=10**6)
+    assert used == "one-way" and len(i1) == n["one-way"]  # the loosest, even if still short
+    with pytest.raises(InvalidParameterError, match="unknown matching 'loose'"):
+        match_features(fa, fb, matching="loose")
 
 
 def test_spread_subset_covers_every_cell():

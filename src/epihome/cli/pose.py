@@ -15,7 +15,14 @@ from epihome.errors import EpihomeError
 from epihome.estimation import check_parallax, decompose_essential, make_estimator
 from epihome.io import to_jsonable
 from epihome.perception.camera import PinholeCamera
-from epihome.perception.features import DEFAULT_MAX_FEATURES, METHODS, Matches, detect_and_match
+from epihome.perception.features import (
+    AUTO_MIN_MATCHES,
+    DEFAULT_MAX_FEATURES,
+    MATCHINGS,
+    METHODS,
+    Matches,
+    detect_and_match,
+)
 from epihome.perception.features import load_gray as _load_gray
 
 #: Fewest matches worth handing to the estimator (the five-point solver's local optimization
@@ -163,6 +170,7 @@ def relative_pose(matches: Matches, camera: PinholeCamera, threshold_px: float) 
         "keypoints1": matches.n_keypoints1,
         "keypoints2": matches.n_keypoints2,
         "features": matches.method,
+        "matching": matches.matching,
         "threshold_px": float(threshold_px),
         "estimator": method,
         "warnings": warnings,
@@ -196,6 +204,15 @@ def _vec(v: np.ndarray | None, undefined: str = "undefined (no rotation)") -> st
 @click.option("--ratio", type=FiniteFloat(min=0, max=1, min_open=True, example="0.75"),
               default=0.75, show_default=True, help="Lowe's ratio.")  # fmt: skip
 @click.option(
+    "--matching",
+    type=click.Choice([*MATCHINGS, "auto"]),
+    default="auto",
+    show_default=True,
+    help="Ratio test both ways with a cross check (two-way), forward with a cross check "
+    f"(mutual) or forward only (one-way); auto: two-way, looser below {AUTO_MIN_MATCHES} "
+    "matches.",
+)
+@click.option(
     "--threshold-px",
     type=FiniteFloat(min=0, min_open=True, example="1"),
     default=1.0,
@@ -219,6 +236,7 @@ def pose(
     cy: float,
     features: str,
     ratio: float,
+    matching: str,
     threshold_px: float,
     max_features: int,
     as_json: bool,
@@ -236,9 +254,10 @@ def pose(
     axes. The rotation printed is that of R (camera-1 to camera-2 coordinates); camera 2's
     axes are turned by the same angle about the opposite axis.
 
-    Features are matched with Lowe's ratio test both ways and a mutual check; E is fitted by
-    the robust general five-point solver (then refined on the essential manifold) and
-    decomposed by cheirality on its inliers.
+    Features are matched with Lowe's ratio test both ways and a mutual check (--matching: or
+    looser, by default only when fewer than 30 such matches survive; the output says which);
+    E is fitted by the robust general five-point solver (then refined on the essential
+    manifold) and decomposed by cheirality on its inliers.
 
     No baseline. The same image twice, or a camera turning about its centre, has no
     translation to measure (and no unique E). A robust pure rotation x2 ~ R x1 is fitted next
@@ -280,11 +299,14 @@ def pose(
     except EpihomeError as exc:
         fail(f"invalid intrinsics: {_one_line(exc)}")
 
-    matches = detect_and_match(img1, img2, method=features, ratio=ratio, max_features=max_features)
+    matches = detect_and_match(
+        img1, img2, method=features, ratio=ratio, max_features=max_features, matching=matching
+    )
     if len(matches) < MIN_MATCHES:
         hint = "--features sift or a larger --ratio" if features == "orb" else "a larger --ratio"
         fail(
-            f"too few matches: {len(matches)} ({features}, keypoints {matches.n_keypoints1} and "
+            f"too few matches: {len(matches)} ({features}, {matches.matching} matching, keypoints "
+            f"{matches.n_keypoints1} and "
             f"{matches.n_keypoints2}), need at least {MIN_MATCHES}; are the images of the "
             f"same textured scene? try {hint}"
         )
@@ -303,8 +325,8 @@ def pose(
     n, k = result["matches"], result["inliers"]
     front = result["in_front"]
     click.echo(
-        f"matches: {n} ({features}; keypoints {result['keypoints1']} and "
-        f"{result['keypoints2']}), inliers: {k} ({100.0 * k / n:.1f}%), "
+        f"matches: {n} ({features}, {result['matching']} matching; keypoints "
+        f"{result['keypoints1']} and {result['keypoints2']}), inliers: {k} ({100.0 * k / n:.1f}%), "
         f"in front of both cameras: {'undefined (no baseline)' if front is None else front}"
     )
     click.echo(

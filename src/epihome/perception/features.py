@@ -10,12 +10,17 @@ Matching is brute force with the two nearest neighbours of every descriptor in b
 SIFT (L2): both directions are read off one squared-distance matrix from a BLAS matrix product,
 the same matches as ``cv2.BFMatcher.knnMatch(k=2)`` both ways in about a fifth of the time
 (18 against 113 ms for 1661 x 1722 features). ORB (Hamming): ``cv2.BFMatcher``, whose popcount
-is faster than a product of unpacked bits. A match ``i -> j`` is kept when
+is faster than a product of unpacked bits. A match ``i -> j`` (``j`` the nearest neighbour of
+``i``) is kept, by the ``matching`` strategy:
 
-- Lowe's ratio test passes forward: ``d1(i) < ratio * d2(i)`` (nearest and second-nearest
-  distance of descriptor ``i`` of image 1 among those of image 2), and, with ``mutual=True``,
-- the ratio test passes backward for ``j`` and ``i`` is the nearest neighbour of ``j``
-  (mutual / cross check).
+- ``"one-way"``: Lowe's ratio test passes forward, ``d1(i) < ratio * d2(i)`` (nearest and
+  second-nearest distance of descriptor ``i`` of image 1 among those of image 2);
+- ``"mutual"``: and ``i`` is the nearest neighbour of ``j`` (cross check);
+- ``"two-way"`` (default, the strictest): and the ratio test also passes backward for ``j``.
+
+``"auto"`` takes two-way and falls back to mutual, then to one-way, while fewer than
+``min_matches`` survive (wide baselines: the two-way test kept 2-29 matches of indoor pairs
+where the one-way test kept 13-200); :attr:`Matches.matching` says which was used.
 """
 
 from __future__ import annotations
@@ -49,6 +54,7 @@ class Matches:
             matches row ``k`` of ``uv2``.
         n_keypoints1, n_keypoints2: keypoints detected in each image.
         method: ``"sift"`` or ``"orb"``.
+        matching: the matching strategy used (``"two-way"``, ``"mutual"`` or ``"one-way"``).
     """
 
     uv1: FloatArray
@@ -56,6 +62,7 @@ class Matches:
     n_keypoints1: int
     n_keypoints2: int
     method: str
+    matching: str = "two-way"  # the strategy whose matches these are (module docstring)
 
     def __len__(self) -> int:
         return int(self.uv1.shape[0])
@@ -239,11 +246,41 @@ def detect_features(
     return Features(uv, desc, method)
 
 
+#: Matching strategies, strictest first (module docstring); ``"auto"`` falls back along it.
+MATCHINGS: tuple[str, ...] = ("two-way", "mutual", "one-way")
+#: ``"auto"`` matching falls back to a looser strategy below this many matches.
+AUTO_MIN_MATCHES = 30
+
+
+def _check_matching(matching: str) -> None:
+    if matching not in (*MATCHINGS, "auto"):
+        raise InvalidParameterError(
+            f"unknown matching {matching!r}; choose one of {', '.join(MATCHINGS)} or auto "
+            "(two-way, falling back to mutual and one-way when few matches survive)"
+        )
+
+
 def match_features(
-    f1: Features, f2: Features, ratio: float = 0.75, mutual: bool = True
-) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
-    """Indices ``(i1, i2)`` of matched keypoints (ratio test, optional mutual check; see the
-    module docstring)."""
+    f1: Features, f2: Features, ratio: float = 0.75, mutual: bool = True,
+    matching: str | None = None, min_matches: int = AUTO_MIN_MATCHES,
+) -> tuple[NDArray[np.intp], NDArray[np.intp]]:  # fmt: skip
+    """Indices ``(i1, i2)`` of matched keypoints (see the module docstring).
+
+    ``matching``: ``"two-way"``, ``"mutual"``, ``"one-way"`` or ``"auto"``; None keeps the
+    older switch: ``mutual=True`` is two-way, ``False`` one-way. :func:`match_features_with`
+    also says which strategy ``"auto"`` used."""
+    i1, i2, _ = match_features_with(f1, f2, ratio, mutual, matching, min_matches)
+    return i1, i2
+
+
+def match_features_with(
+    f1: Features, f2: Features, ratio: float = 0.75, mutual: bool = True,
+    matching: str | None = None, min_matches: int = AUTO_MIN_MATCHES,
+) -> tuple[NDArray[np.intp], NDArray[np.intp], str]:  # fmt: skip
+    """:func:`match_features` and the strategy used: ``(i1, i2, matching)``."""
+    if matching is None:
+        matching = "two-way" if mutual else "one-way"
+    _check_matching(matching)
     r = float(ratio)
     if not 0.0 < r <= 1.0:
         raise InvalidParameterError(f"ratio must be in (0, 1], got {ratio!r}")
@@ -255,23 +292,30 @@ def match_features(
     empty = np.empty(0, dtype=np.intp)
     # A ratio test needs two neighbours on each side.
     if len(f1) < 2 or len(f2) < 2:
-        return empty, empty.copy()
+        return empty, empty.copy(), "two-way" if matching == "auto" else matching
+    # the neighbours both ways once; each strategy is a mask over them
     if f1.method == "orb":
         matcher = cv2.BFMatcher(cv2.NORM_HAMMING, crossCheck=False)
-        fwd, keep = _knn_ratio(matcher, f1.descriptors, f2.descriptors, r)
-        if mutual:
-            bwd, bwd_ok = _knn_ratio(matcher, f2.descriptors, f1.descriptors, r)
-            j = np.where(keep, fwd, 0)
-            keep &= bwd_ok[j] & (bwd[j] == np.arange(len(f1)))
+        fwd, ratio_fwd = _knn_ratio(matcher, f1.descriptors, f2.descriptors, r)
+        bwd, ratio_bwd = _knn_ratio(matcher, f2.descriptors, f1.descriptors, r)
+        fwd = np.where(fwd >= 0, fwd, 0)
     else:
         q = np.ascontiguousarray(f1.descriptors, dtype=np.float32)
         t = np.ascontiguousarray(f2.descriptors, dtype=np.float32)
         fwd, d1, d2, bwd, e1, e2 = _nearest_two(q, t)
-        keep = d1 < r * r * d2  # squared distances: the ratio squared
-        if mutual:
-            keep &= (e1 < r * r * e2)[fwd] & (bwd[fwd] == np.arange(len(f1)))
-    i1 = np.flatnonzero(keep)
-    return i1, fwd[i1]
+        ratio_fwd, ratio_bwd = d1 < r * r * d2, e1 < r * r * e2  # squared: ratio squared
+    cross = bwd[fwd] == np.arange(len(f1))
+    masks = {
+        "one-way": ratio_fwd,
+        "mutual": ratio_fwd & cross,
+        "two-way": ratio_fwd & cross & ratio_bwd[fwd],
+    }
+    order = MATCHINGS if matching == "auto" else (matching,)
+    for used in order:
+        i1 = np.flatnonzero(masks[used])
+        if len(i1) >= min_matches:
+            break
+    return i1, fwd[i1], used
 
 
 def detect_and_match(
@@ -281,6 +325,8 @@ def detect_and_match(
     ratio: float = 0.75,
     mutual: bool = True,
     max_features: int = DEFAULT_MAX_FEATURES,
+    matching: str | None = None,
+    min_matches: int = AUTO_MIN_MATCHES,
 ) -> Matches:
     """Detect keypoints in both images and match their descriptors.
 
@@ -295,6 +341,9 @@ def detect_and_match(
             descriptors are each other's nearest neighbour. With ``False`` only the forward
             ratio test is applied (several matches may then share a keypoint of image 2).
         max_features: most keypoints kept per image (the strongest ones), ``>= 1``.
+        matching: ``"two-way"``, ``"mutual"``, ``"one-way"`` or ``"auto"`` (module
+            docstring; None: ``mutual`` decides, two-way or one-way); ``min_matches`` is
+            where ``"auto"`` falls back.
 
     Returns:
         :class:`Matches` in OpenCV pixel coordinates (origin at the top-left pixel centre).
@@ -312,12 +361,14 @@ def detect_and_match(
     g2 = _as_gray_u8(img2, "img2")
     f1 = detect_features(g1, method, max_features)
     f2 = detect_features(g2, method, max_features)
-    i1, i2 = match_features(f1, f2, ratio, mutual)
-    return Matches(f1.uv[i1], f2.uv[i2], len(f1), len(f2), method)
+    i1, i2, used = match_features_with(f1, f2, ratio, mutual, matching, min_matches)
+    return Matches(f1.uv[i1], f2.uv[i2], len(f1), len(f2), method, used)
 
 
 __all__ = [
+    "AUTO_MIN_MATCHES",
     "DEFAULT_MAX_FEATURES",
+    "MATCHINGS",
     "METHODS",
     "FeatureMethod",
     "Features",
@@ -326,4 +377,5 @@ __all__ = [
     "detect_features",
     "load_gray",
     "match_features",
+    "match_features_with",
 ]
