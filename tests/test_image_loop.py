@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from epihome.control.law import Gains
+from epihome.errors import InvalidParameterError
 from epihome.pipeline.homing import BAD_INPUT, NOT_INITIALIZED, HomingConfig
 from epihome.pipeline.image_homing import ImageConfig, ImageHomingController
 from epihome.sim.image_loop import simulate_images
@@ -219,3 +220,20 @@ def test_transfer_gate_relaxes_only_when_starved():
     assert c.may_transfer(22, 20) and not c.may_transfer(39, 35)
     with pytest.raises(ValueError, match="starved_min_inliers"):
         ImageConfig(starved_min_inliers=0)
+
+
+def test_initialization_matching_is_a_choice_and_is_reported(world):
+    target = world.render((0.0, 0.0, 0.0))
+    first = world.render(pose(-4.0, -6.0, -50.0))
+    n = {}
+    for matching in ("two-way", "mutual", "one-way", "auto"):
+        with ImageHomingController(world.camera, HomingConfig(),
+                                   ImageConfig(matching=matching)) as ctl:  # fmt: skip
+            init = ctl.initialize(target, first, 0.0)
+            n[matching] = init.n_matches
+            # auto: 80 two-way matches here, more than its fall-back point of 30
+            assert ctl.matching_used == ("two-way" if matching == "auto" else matching)
+    # measured 80, 104 and 106 (one-way without the target features claimed twice)
+    assert n["two-way"] < n["mutual"] <= n["one-way"] and n["auto"] == n["two-way"]
+    with pytest.raises(InvalidParameterError, match="matching must be one of"):
+        ImageConfig(matching="greedy")

@@ -55,7 +55,13 @@ from epihome.errors import (
 )
 from epihome.estimation.base import sampson_distance
 from epihome.perception.camera import PinholeCamera
-from epihome.perception.features import Features, detect_features, match_features
+from epihome.perception.features import (
+    MATCHINGS,
+    Features,
+    detect_features,
+    match_features,
+    match_features_with,
+)
 from epihome.perception.tracking import LKTracker, TrackerConfig
 from epihome.pipeline.homing import (
     BAD_INPUT,
@@ -80,7 +86,11 @@ IMAGE_POSITION_FLOOR_M = 0.01
 class ImageConfig:
     """Image stages of :class:`ImageHomingController`.
 
-    ``features``: ``"sift"`` or ``"orb"``; ``max_features`` per image; ``ratio`` of Lowe's test.
+    ``features``: ``"sift"`` or ``"orb"``; ``max_features`` per image; ``ratio`` of Lowe's test;
+    ``matching`` of the target matches at initialization (``"two-way"``, ``"mutual"``,
+    ``"one-way"`` or ``"auto"``: two-way, looser while fewer than 30 survive; see
+    :mod:`epihome.perception.features`; replenishment always matches two-way, as it adds points
+    to an estimate that already runs).
     ``max_tracks``: most points tracked at once (spread over a ``grid`` of cells);
     ``min_tracks``: fewer tracks with a virtual point than this stops the robot ("too few
     correspondences"; a robust E from fewer is not trustworthy).
@@ -101,6 +111,7 @@ class ImageConfig:
     features: str = "sift"
     max_features: int = 3000
     ratio: float = 0.8
+    matching: str = "two-way"
     max_tracks: int = 300
     min_tracks: int = 12
     grid: tuple[int, int] = (8, 6)
@@ -126,6 +137,10 @@ class ImageConfig:
                 raise InvalidParameterError(f"{name} must be an integer >= 1, got {value!r}")
         if not 0 < self.ratio <= 1:
             raise InvalidParameterError(f"ratio must be in (0, 1], got {self.ratio!r}")
+        if self.matching not in (*MATCHINGS, "auto"):
+            raise InvalidParameterError(
+                f"matching must be one of {', '.join(MATCHINGS)} or auto, got {self.matching!r}"
+            )
         lat = self.replenish_latency_frames
         if isinstance(lat, bool) or not (isinstance(lat, int) and lat >= 0):
             raise InvalidParameterError(
@@ -255,6 +270,8 @@ class ImageHomingController:
         self.tracker = LKTracker(self.image_config.tracker)
         self.init: ImageInitialization | None = None
         self.last_frame: FrameInfo | None = None
+        #: the matching strategy of the last initialization (ImageConfig.matching "auto" says)
+        self.matching_used: str | None = None
         self.n_added_total = 0
         self.n_reacquired_total = 0
         self.n_replenishments = 0  # attempts that added or re-acquired at least one track
@@ -340,7 +357,12 @@ class ImageHomingController:
         c = self.image_config
         f_t = self._detect(g_t)
         f_c = self._detect(g_c)
-        i_c, i_t = match_features(f_c, f_t, c.ratio, mutual=True)
+        i_c, i_t, used = match_features_with(f_c, f_t, c.ratio, matching=c.matching)
+        if used == "one-way":  # a target feature claimed twice is ambiguous: drop all its claims
+            ids, counts = np.unique(i_t, return_counts=True)
+            once = np.isin(i_t, ids[counts == 1])
+            i_c, i_t = i_c[once], i_t[once]
+        self.matching_used = used
         need = self.core.ct_estimator.min_points
         if len(i_c) < max(need, 8):
             raise TooFewPointsError(
