@@ -334,6 +334,25 @@ def test_warning_few_inliers():
     assert any("of the 400 matches" in w and "< 30 %" in w for w in out["warnings"])
 
 
+def test_warning_dominant_plane_with_the_homography_motions():
+    """Every point on one fronto-parallel wall 5 m away: E is poorly conditioned; pose says
+    so and gives the homography decomposition's motions (one of them the true one)."""
+    rng = np.random.default_rng(21)
+    R, t = rot_y(8.0), np.array([0.4, 0.05, 0.1])
+    m = synthetic_matches(rng, R, t, np.full(400, 5.0), outliers=0.1)
+    out = relative_pose(m, CAM, 1.0)
+    assert out["dominant_plane"] is True and out["plane_fraction"] > 0.9
+    assert any(w.startswith("dominant plane: ") for w in out["warnings"]), out["warnings"]
+    motions = out["homography_motions"]
+    assert motions
+    errs = [relative_pose_error(c["R"], c["translation_direction"], R, t) for c in motions]
+    assert min(max(e) for e in errs) < 1.0, errs
+    # a 3-D scene (depths 2-10 m): no plane
+    m3 = synthetic_matches(rng, R, t, rng.uniform(2, 10, 400), outliers=0.1)
+    out3 = relative_pose(m3, CAM, 1.0)
+    assert out3["dominant_plane"] is False and out3["homography_motions"] is None
+
+
 def test_warning_points_behind_a_camera():
     """A quarter of the points behind camera 1 (yet in front of camera 2, 5 m back): they
     satisfy the epipolar constraint but not cheirality."""

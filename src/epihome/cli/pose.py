@@ -12,7 +12,14 @@ from scipy.spatial.transform import Rotation
 
 from epihome.cli.app import FiniteFloat, app, fail
 from epihome.errors import EpihomeError
-from epihome.estimation import check_parallax, decompose_essential, make_estimator
+from epihome.estimation import (
+    check_parallax,
+    check_plane,
+    decompose_essential,
+    make_estimator,
+    relative_pose_error,
+    rotation_angle_deg,
+)
 from epihome.io import to_jsonable
 from epihome.perception.camera import PinholeCamera
 from epihome.perception.features import (
@@ -124,6 +131,7 @@ def relative_pose(matches: Matches, camera: PinholeCamera, threshold_px: float) 
     if pp is not None:
         warnings.append(pp)
 
+    plane = None
     if check.no_baseline:
         R = np.array(check.R)
         t = center = None
@@ -140,6 +148,18 @@ def relative_pose(matches: Matches, camera: PinholeCamera, threshold_px: float) 
         n_inl = int(inl.sum())
         in_front = int(np.count_nonzero(front))
         method = estimate.method
+        plane = check_plane(x1, x2, tau, essential=estimate, seed=0)
+        if plane.dominant_plane:
+            # a dominant plane conditions E poorly: say so, and give the homography's motions
+            alts = []
+            for Rc, tc in plane.candidates:
+                rot_c, tra_c = relative_pose_error(Rc, tc, R, t)
+                alts.append(f"{rotation_angle_deg(Rc):.2f} deg, t {_vec(tc)} ({rot_c:.2f} / "
+                            f"{tra_c:.2f} deg from E's)")  # fmt: skip
+            warnings.append(
+                f"dominant plane: {plane.reason}"
+                + (f"; the homography's motions: {'; '.join(alts)}" if alts else "")
+            )
         if in_front < MIN_IN_FRONT_RATIO * n_inl:
             warnings.append(
                 f"only {in_front} of the {n_inl} inliers ({100.0 * in_front / n_inl:.0f} %, "
@@ -173,8 +193,13 @@ def relative_pose(matches: Matches, camera: PinholeCamera, threshold_px: float) 
         "matching": matches.matching,
         "threshold_px": float(threshold_px),
         "estimator": method,
+        "dominant_plane": None if plane is None else bool(plane.dominant_plane),
+        "plane_fraction": None if plane is None else float(plane.plane_fraction),
+        "homography_motions": None if plane is None or not plane.dominant_plane else [
+            {"R": Rc, "translation_direction": tc} for Rc, tc in plane.candidates
+        ],
         "warnings": warnings,
-    }
+    }  # fmt: skip
 
 
 def _vec(v: np.ndarray | None, undefined: str = "undefined (no rotation)") -> str:

@@ -14,6 +14,8 @@ Convention ``x2^T E x1 = 0`` with ``x = K^-1 (u, v, 1)``, ``E = [t]_x R``, ``X2 
   squares and exact projection.
 - :mod:`.decompose`: ``(R, t)`` by cheirality, pose errors.
 - :mod:`.robust`: vectorized LO-MSAC (:class:`RobustEstimator`), OpenCV wrapper, factory.
+- :mod:`.degeneracy`: a dominant plane? A robust homography against the essential matrix
+  (:func:`check_plane`, GRIC), with the homography decomposition's motions.
 - :mod:`.parallax`: is there a baseline? A robust pure-rotation fit against an essential
   matrix (:func:`check_parallax`, GRIC).
 """
@@ -37,6 +39,7 @@ from epihome.estimation.decompose import (
     rotation_angle_deg,
     skew,
 )
+from epihome.estimation.degeneracy import PlaneCheck, check_plane
 from epihome.estimation.fivepoint import essential_5point, essential_5point_batch
 from epihome.estimation.linear import (
     essential_8point,
@@ -82,12 +85,14 @@ __all__ = [
     "EssentialEstimator",
     "OpenCVEstimator",
     "ParallaxCheck",
+    "PlaneCheck",
     "RefineResult",
     "Ransac",
     "RobustEstimator",
     "as_correspondences",
     "as_homogeneous",
     "check_parallax",
+    "check_plane",
     "decompose_essential",
     "essential_5point",
     "essential_5point_batch",
