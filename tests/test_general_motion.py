@@ -136,3 +136,19 @@ def test_a_real_rectified_stereo_pair_beats_magsac():
     magsac = relative_pose_error(R, t.ravel(), R_true, t_true)
     worst = np.max(ours, axis=0)
     assert worst[0] <= max(magsac[0], 0.1) and worst[1] <= max(magsac[1], 1.0), (ours, magsac)
+
+
+def test_refinement_tolerance_is_checked_and_loose_is_enough():
+    from epihome.errors import InvalidParameterError
+    from epihome.estimation import refine_essential
+
+    rng = np.random.default_rng(8)
+    x1, x2, R, t, k = _pair(rng, 150, 0.5, 0.0)
+    e0 = RobustEstimator("5point", threshold_px=1.0, focal_px=F_PX, seed=0,
+                         final_refinement=False)(x1, x2)  # fmt: skip
+    tight = refine_essential(e0.E, x1, x2, loss="cauchy", scale=1 / F_PX, rtol=1e-12)
+    loose = refine_essential(e0.E, x1, x2, loss="cauchy", scale=1 / F_PX, rtol=1e-6)
+    assert loose.iterations <= tight.iterations
+    assert loose.cost_after <= tight.cost_after * (1 + 1e-5)
+    with pytest.raises(InvalidParameterError, match="rtol"):
+        refine_essential(e0.E, x1, x2, loss="cauchy", scale=1 / F_PX, rtol=-1.0)

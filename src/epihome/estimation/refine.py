@@ -340,11 +340,12 @@ def _lm(
     loss: str,
     c: float,
     max_iter: int,
+    rtol: float = _RTOL,
 ) -> tuple[Any, float, float, int, bool]:
     """``(state, cost_before, cost_after, iterations, converged)``; the cost never increases.
 
     Converged: an accepted step shorter than ``_STEP_TOL`` or lowering the cost by less than
-    ``_RTOL`` (relative), a zero gradient or cost, or no descending step length left.
+    ``rtol`` (relative), a zero gradient or cost, or no descending step length left.
     """
     E = man.essential(state)
     cost0 = cost = _cost(_residuals(E, x1, x2), w, loss, c)
@@ -383,7 +384,7 @@ def _lm(
         cc = _cost(_residuals(Ec, x1, x2), w, loss, c)
         if cc < cost:  # False for NaN: never accept a worse or undefined point
             # the step is taken before testing it, so a zero-residual fit ends at full precision
-            converged = step < _STEP_TOL or not cc > 0 or cost - cc <= _RTOL * cost
+            converged = step < _STEP_TOL or not cc > 0 or cost - cc <= rtol * cost
             state, E, cost = cand, Ec, cc
             lam = max(lam * 0.1, 1e-12)
             need_jac = True
@@ -461,6 +462,7 @@ def refine_pose(
     loss: str = "cauchy",
     scale: float | None = None,
     max_iter: int = 20,
+    rtol: float = _RTOL,
 ) -> RefineResult:
     """Refine a relative pose ``(R0, t0)`` by LM on its manifold (see the module docstring).
 
@@ -476,6 +478,8 @@ def refine_pose(
         scale: loss scale in normalized units (the inlier threshold); required unless
             ``loss="none"``.
         max_iter: maximum LM iterations (0 returns the start).
+        rtol: converged when an accepted step lowers the cost by less than this fraction
+            (default 1e-10; a RANSAC polish needs far less: 1e-6 measured as accurate).
 
     Raises:
         InvalidParameterError: bad arguments; fewer than ``dof`` correspondences (with weight
@@ -486,6 +490,8 @@ def refine_pose(
         raise InvalidParameterError(f"manifold={manifold!r} is not one of {MANIFOLDS}")
     if int(max_iter) != max_iter or max_iter < 0:
         raise InvalidParameterError(f"max_iter must be an integer >= 0, got {max_iter}")
+    if not (math.isfinite(rtol) and 0.0 <= rtol < 1.0):
+        raise InvalidParameterError(f"rtol must be in [0, 1), got {rtol!r}")
     c = _check_loss(loss, scale)
     man: _Manifold = _MANIFOLD_TYPES[manifold]()
     h1, h2, w = _prepare(x1, x2, weights, man.min_points, f"{manifold} refinement")
@@ -498,7 +504,7 @@ def refine_pose(
             "rotation has no essential matrix"
         )
     state = _initial_state(manifold, R, t / nt)
-    state, cost0, cost, it, conv = _lm(man, state, h1, h2, w, loss, c, int(max_iter))
+    state, cost0, cost, it, conv = _lm(man, state, h1, h2, w, loss, c, int(max_iter), rtol)
     Rr, tr = man.pose(state)
     return RefineResult(
         E=normalize_essential(man.essential(state)),
@@ -529,6 +535,7 @@ def refine_essential(
     loss: str = "cauchy",
     scale: float | None = None,
     max_iter: int = 20,
+    rtol: float = _RTOL,
 ) -> RefineResult:
     """Refine a general essential matrix ``E0`` over ``SO(3) x S^2`` (5 dof, ``N >= 5``).
 
@@ -541,7 +548,15 @@ def refine_essential(
         DegenerateInputError: ``E0`` of rank < 2 or with no point in front of both cameras.
     """
     return _refine_from_e(
-        E0, x1, x2, "general", weights=weights, loss=loss, scale=scale, max_iter=max_iter
+        E0,
+        x1,
+        x2,
+        "general",
+        weights=weights,
+        loss=loss,
+        scale=scale,
+        max_iter=max_iter,
+        rtol=rtol,
     )
 
 
@@ -554,6 +569,7 @@ def refine_upright_lm(
     loss: str = "cauchy",
     scale: float | None = None,
     max_iter: int = 20,
+    rtol: float = _RTOL,
 ) -> RefineResult:
     """Refine on the upright manifold (``R_y(theta)``, any ``t``; 3 dof, ``N >= 3``).
 
@@ -561,7 +577,15 @@ def refine_upright_lm(
     start is the pose of ``E0`` (need not be upright) projected to the nearest ``R_y``.
     """
     return _refine_from_e(
-        E0, x1, x2, "upright", weights=weights, loss=loss, scale=scale, max_iter=max_iter
+        E0,
+        x1,
+        x2,
+        "upright",
+        weights=weights,
+        loss=loss,
+        scale=scale,
+        max_iter=max_iter,
+        rtol=rtol,
     )
 
 
@@ -574,6 +598,7 @@ def refine_planar_lm(
     loss: str = "cauchy",
     scale: float | None = None,
     max_iter: int = 20,
+    rtol: float = _RTOL,
 ) -> RefineResult:
     """Refine on the planar manifold (``R_y(theta)``, ``t = (sin phi, 0, cos phi)``; 2 dof).
 
@@ -581,7 +606,15 @@ def refine_planar_lm(
     is the pose of ``E0`` projected to the nearest ``R_y`` and ``t`` to the x-z plane.
     """
     return _refine_from_e(
-        E0, x1, x2, "planar", weights=weights, loss=loss, scale=scale, max_iter=max_iter
+        E0,
+        x1,
+        x2,
+        "planar",
+        weights=weights,
+        loss=loss,
+        scale=scale,
+        max_iter=max_iter,
+        rtol=rtol,
     )
 
 

@@ -895,7 +895,9 @@ class RobustEstimator:
             return E, d2, cost
         refine = _MANIFOLD_REFINE[strategy.name]
         try:
-            res = refine(E, d.h1, d.h2, loss="cauchy", scale=self.threshold, max_iter=20)
+            # rtol 1e-6: the same errors as 1e-10 on the benchmark's 200 pairs, 3.7 against
+            # 5.5 ms a call (N = 100)
+            res = refine(E, d.h1, d.h2, loss="cauchy", scale=self.threshold, max_iter=20, rtol=1e-6)
         except EpihomeError:
             return E, d2, cost
         if not res.cost_after < res.cost_before:
