@@ -81,3 +81,36 @@ def test_guarded_recorder_drops_a_failing_log_and_says_why():
     quiet = GuardedRecorder()
     quiet("step", 1.0)
     assert quiet.error == ""
+
+
+def test_image_run_logs_the_virtual_points(tmp_path, world):
+    # the controller's FrameInfo carries where the virtual camera sees the live tracks; the
+    # log's /camera/tracks gets them as a fourth (blue) point set
+    import math
+
+    import numpy as np
+    from test_io_mcap_log import VIRTUAL_RGBA, read, vec
+
+    from epihome.io.mcap_log import McapRecorder
+    from epihome.pipeline.homing import HomingConfig
+    from epihome.pipeline.image_homing import ImageHomingController
+
+    target = world.render((0.0, 0.0, 0.0))
+    poses = [(-0.4 + 0.01 * k, -1.6 + 0.02 * k, math.radians(-10)) for k in range(4)]
+    path = tmp_path / "run.mcap"
+    with (
+        ImageHomingController(world.camera, HomingConfig()) as ctl,
+        McapRecorder(path, camera=world.camera) as rec,
+    ):
+        ctl.initialize(target, world.render(poses[0]), 0.0)
+        for k, pose in enumerate(poses):
+            img = world.render(pose)
+            cmd = ctl.step(img, k / 12)
+            info = ctl.last_frame
+            assert info.virtual_uv is not None and np.isfinite(info.virtual_uv).all()
+            assert 20 <= len(info.virtual_uv) <= info.n_tracked
+            rec.step(k / 12, cmd, frame=info, image=img)
+    last = read(path)["/camera/tracks"]["messages"][-1]
+    sets = {tuple(np.round(vec(a["outline_color"], "rgba"), 6)): a for a in last["points"]}
+    virtual = sets[tuple(np.round(VIRTUAL_RGBA, 6))]
+    assert len(virtual["points"]) == len(info.virtual_uv)

@@ -565,7 +565,8 @@ class McapRecorder:
         if image is not None:
             self.image(t_s, image)
         if frame is not None:
-            self.tracks(t_s, frame.uv, frame.inlier, frame.lost_uv)
+            self.tracks(t_s, frame.uv, frame.inlier, frame.lost_uv,
+                        getattr(frame, "virtual_uv", None))  # fmt: skip
             self.timings(t_s, frame)
         self.poses(t_s, estimated=estimated_pose(cmd), true=true_pose)
         self.state(t_s, cmd)

@@ -187,7 +187,9 @@ class FrameInfo:
     replenishment this frame; times in ms: ``track_ms`` (LK + checks), ``control_ms``
     (estimation + state + observer + law), ``replenish_ms`` (in this step: starting or
     collecting a background replenishment, or a whole one run in the step), of which
-    ``replenish_wait_ms`` waiting for the background thread, ``total_ms``.
+    ``replenish_wait_ms`` waiting for the background thread, ``total_ms``; ``virtual_uv``:
+    where the virtual camera (the target's K) sees the tracks that have a virtual point (px;
+    None on a stop), for drawing.
     """
 
     uv: NDArray
@@ -201,6 +203,7 @@ class FrameInfo:
     replenish_ms: float = 0.0
     replenish_wait_ms: float = 0.0
     total_ms: float = 0.0
+    virtual_uv: NDArray | None = None
 
     @property
     def n_tracked(self) -> int:
@@ -507,9 +510,18 @@ class ImageHomingController:
             self._uv.copy(), self._ids.copy(), inlier, lost_uv, n_added, n_reacq,
             track_ms=1e3 * (t_track - tic), control_ms=1e3 * (t_ctrl - t_pre),
             replenish_ms=1e3 * (t_pre - t_track + t_end - t_ctrl), replenish_wait_ms=wait_ms,
-            total_ms=1e3 * (t_end - tic),
+            total_ms=1e3 * (t_end - tic), virtual_uv=self._virtual_uv(),
         )  # fmt: skip
         return cmd
+
+    def _virtual_uv(self) -> NDArray:
+        """Pixels of the live tracks' virtual points through the camera's K (pinhole: the
+        virtual view is a perfect camera)."""
+        _, x_v, _ = self.core.matched(self._uv, self._ids)
+        K = self.camera.K
+        with np.errstate(divide="ignore", invalid="ignore"):
+            xy = x_v[:, :2] / x_v[:, 2:3]
+        return xy @ K[:2, :2].T + K[:2, 2]
 
     # ------------------------------------------------------------------ replenishment
     def _detect_and_match(
