@@ -61,7 +61,7 @@ def _errors(solver: str, trials: int, n: int, noise: float, outl: float, **kw): 
 def test_five_point_recovers_general_motion_under_noise_and_outliers():
     err = _errors("5point", 40, 100, 0.5, 0.2)
     rot, tra = np.median(err, axis=0)
-    # measured 0.086 / 0.26 deg (OpenCV's MAGSAC on the same setting: 0.27 / 0.87 deg)
+    # measured 0.094 / 0.220 deg on these 40 pairs
     assert rot < 0.15 and tra < 0.5, (rot, tra)
     assert np.mean(np.max(err, axis=1) > 5.0) == 0.0
 
@@ -76,7 +76,7 @@ def test_the_manifold_refinement_lowers_the_errors():
 
 
 def test_five_point_on_few_points_and_many_outliers():
-    # a threshold at the noise level drops about half the inliers: measured 17.5 % failures
+    # a threshold at the noise level drops about half the inliers: measured 12.5 % failures
     # over these 40 pairs (the 8-point solver: 92.5 %; see benchmarks/README.md for MAGSAC
     # and PoseLib)
     err = _errors("5point", 40, 30, 1.0, 0.4)

@@ -138,7 +138,8 @@ def test_replay_with_bag_odometry_matches_the_closed_loop(tmp_path, sim):
     assert summary["motion_source"].startswith("odometry")
     traj = sim.traj
     # odometry sampled 10x a frame: its interval means differ from the commands by the ramp
-    # between samples across a frame time; measured 1e-3 relative on rho_hat
+    # between samples across a frame time; measured 1.3e-3 relative on rho_hat at most,
+    # 2.7e-6 rad on phi
     np.testing.assert_allclose(_col(rows, "rho_hat_m"), traj.extra["rho_hat_m"], rtol=5e-3)
     np.testing.assert_allclose(
         np.radians(_col(rows, "phi_deg")), traj.extra["phi_meas_rad"], atol=2e-3
@@ -301,19 +302,39 @@ def test_bad_sources_end_in_one_line_and_exit_2(tmp_path, sim, capsys, case, exp
     assert len(errors) == 1 and errors[0] == err[-1] and expect in errors[0], err
 
 
-def test_a_camera_offset_is_carried_through_the_motion_model(tmp_path, sim):
-    # the truth is the camera's pose; told the camera rides 0.3 m ahead of the axle, replay
-    # derives the axle's velocities and the filter swings the camera back onto the truth
-    bag = _write_bag(tmp_path / "bag", sim, odometry=False)
-    target, truth = str(_target_png(tmp_path, sim)), str(_truth_csv(tmp_path, sim))
-    common = ["--truth", truth, "--velocities-from", "truth"]
-    on_axis, rows0 = _replay(tmp_path, str(bag), "--target", target, *common, name="axis")
-    ahead, rows1 = _replay(tmp_path, str(bag), "--target", target, *common,
-                           "--camera-offset-m", "0.3", name="ahead")  # fmt: skip
-    # the same gate decisions (measured 6 and 6 in 73 frames)
-    assert on_axis["filter_rejections"] == ahead["filter_rejections"]
-    # measured 1.6e-4 deg apart; the bearing error 0.144 and 0.179 deg (the scale observer
-    # takes the camera as on the axis)
-    d = np.abs(_col(rows1, "phi_deg") - _col(rows0, "phi_deg"))
-    assert np.nanmax(d) < 0.01
-    assert ahead["psi_err_deg_median"] < on_axis["psi_err_deg_median"] + 0.1
+def test_a_camera_ahead_of_the_axle_needs_the_offset_model(tmp_path, world):
+    # a platform turning on an arc (an exact unicycle at its axle) with the camera 1.5 m
+    # ahead, rendered at the camera's poses; the truth is the camera's pose. Replay derives
+    # the axle's velocities from it; only with --camera-offset-m does the filter's motion
+    # model swing the camera sideways as it truly moved (measured: bearing error median 1.30
+    # against 2.31 deg, p90 3.00 against 5.52 deg, 18 against 20 gate rejections in 36 frames)
+    from epihome.io.truth import axle_to_camera_offset
+    from epihome.robot.kinematics import integrate_exact
+
+    offset, v, omega, n = 1.5, 0.15, 0.3, 36
+    cam0 = np.array([-0.5, -2.5, math.radians(-25)])
+    axle = [cam0 - offset * np.array([-math.sin(cam0[2]), math.cos(cam0[2]), 0.0])]
+    for _ in range(n - 1):
+        axle.append(integrate_exact(axle[-1], v, omega, 1 / 12))
+    cams = axle_to_camera_offset(np.array(axle), offset)
+    folder = tmp_path / "frames"
+    folder.mkdir()
+    for k, pose in enumerate(cams):
+        cv2.imwrite(
+            str(folder / f"{k:04d}.png"), cv2.cvtColor(world.render(pose), cv2.COLOR_RGB2BGR)
+        )
+    cv2.imwrite(str(tmp_path / "target.png"),
+                cv2.cvtColor(world.render((0.0, 0.0, 0.0)), cv2.COLOR_RGB2BGR))  # fmt: skip
+    t = T0 + np.arange(n) / 12
+    truth = write_csv(tmp_path / "truth.csv", t, cams)
+    (tmp_path / "times.txt").write_text("".join(f"{x:.9f}\n" for x in t))
+    cam = world.camera
+    common = [str(folder), "--target", str(tmp_path / "target.png"), "--times",
+              str(tmp_path / "times.txt"), "--fx", str(cam.fx), "--fy", str(cam.fy), "--cx",
+              str(cam.cx), "--cy", str(cam.cy), "--truth", str(truth), "--velocities-from",
+              "truth"]  # fmt: skip
+    ignored, _ = _replay(tmp_path, *common, "--camera-offset-m", "0", name="ignored")
+    modelled, _ = _replay(tmp_path, *common, "--camera-offset-m", str(offset), name="modelled")
+    assert modelled["frames"] == ignored["frames"] == n
+    assert modelled["psi_err_deg_median"] < 0.75 * ignored["psi_err_deg_median"]
+    assert modelled["psi_err_deg_p90"] < 0.75 * ignored["psi_err_deg_p90"]

@@ -53,6 +53,8 @@ class MotionTrack:
         object.__setattr__(self, "t_s", t)
         object.__setattr__(self, "v_m_s", v)
         object.__setattr__(self, "omega_rad_s", w)
+        # the trapezoid areas once: a replay asks for one interval a frame
+        object.__setattr__(self, "_areas", tuple(_areas(t, a) for a in (v, w)))
 
     @classmethod
     def per_interval(
@@ -81,8 +83,8 @@ class MotionTrack:
         if tf.ndim != 1 or np.any(np.diff(tf) <= 0):
             raise InvalidParameterError("frame times must be a 1-D increasing array (s)")
         out = []
-        for values in (self.v_m_s, self.omega_rad_s):
-            cum = _cumulative(self.t_s, values, tf)
+        for values, area in zip((self.v_m_s, self.omega_rad_s), self._areas, strict=True):
+            cum = _cumulative(self.t_s, values, area, tf)
             out.append(np.diff(cum) / np.diff(tf))
         return out[0], out[1]
 
@@ -90,13 +92,17 @@ class MotionTrack:
         return float(self.t_s[0]), float(self.t_s[-1])
 
 
-def _cumulative(t: FloatArray, values: FloatArray, at: FloatArray) -> FloatArray:
+def _areas(t: FloatArray, values: FloatArray) -> FloatArray:
+    """``V(t_i)``: the trapezoidal integral of ``values`` up to each sample."""
+    return np.concatenate([[0.0], np.cumsum(0.5 * (values[1:] + values[:-1]) * np.diff(t))])
+
+
+def _cumulative(t: FloatArray, values: FloatArray, area: FloatArray, at: FloatArray) -> FloatArray:
     """``V(at)``: the trapezoidal integral of ``values(t)``, held at the end values outside."""
-    area = np.concatenate([[0.0], np.cumsum(0.5 * (values[1:] + values[:-1]) * np.diff(t))])
-    inside = np.interp(at, t, area)
-    # linear between samples: add the part of the trapezoid up to ``at`` inside its interval
-    i = np.clip(np.searchsorted(t, at, side="right") - 1, 0, max(t.size - 2, 0))
+    inside = np.zeros_like(at)  # one sample: the value held (before/after below)
     if t.size >= 2:
+        # linear between samples: the trapezoid up to ``at`` inside its interval
+        i = np.clip(np.searchsorted(t, at, side="right") - 1, 0, t.size - 2)
         frac_t = np.clip(at, t[0], t[-1]) - t[i]
         slope = (values[i + 1] - values[i]) / (t[i + 1] - t[i])
         inside = area[i] + values[i] * frac_t + 0.5 * slope * frac_t**2
