@@ -25,7 +25,7 @@ demo: $(STAMP)
 test: $(STAMP_TEST)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
-	MPLBACKEND=Agg $(BIN)/python -m pytest -q -n auto
+	MPLBACKEND=Agg $(BIN)/python -m pytest -q -n auto --durations=15
 
 lint: $(STAMP_TEST)
 	$(BIN)/ruff check . && $(BIN)/ruff format --check .

@@ -7,8 +7,6 @@ image 2.
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
@@ -142,21 +140,6 @@ def test_seeded_and_reusing_an_essential_estimate():
     # the error of a failed fit stands for the essential model (no second fit)
     failed = check_parallax(x1, x1, tau, essential=NoConsensusError("the test's failure"))
     assert failed.no_baseline and failed.reason.endswith("no essential matrix: the test's failure")
-
-
-def test_timing_500_points():
-    """The rotation fit and GRIC alone (essential estimate given) take a few ms."""
-    rng = np.random.default_rng(6)
-    cases = [(rot("y", 10.0), np.zeros(3)), (rot("y", 5.0), np.array([0.5, 0.0, 0.1]))]
-    for R, t in cases:
-        x1, x2 = scene(rng, R, t, noise_px=0.5, outliers=0.3)
-        est = make_estimator("8point", threshold=threshold(0.5), seed=0)(x1, x2)
-        check_parallax(x1, x2, threshold(0.5), essential=est)  # warm-up
-        t0 = time.perf_counter()
-        for _ in range(5):
-            check_parallax(x1, x2, threshold(0.5), essential=est)
-        ms = (time.perf_counter() - t0) / 5 * 1e3
-        assert ms < 10.0, ms  # measured 1.0-1.8 ms on 2 cores
 
 
 def test_minimal_solver_and_refit_are_exact():

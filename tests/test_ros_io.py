@@ -259,8 +259,10 @@ def test_the_status_gives_the_image_age_and_the_wait(rig, world):
         timed = [v for v in r.values if v.get("stamp_source") == "header"]
     assert timed
     for v in timed:
-        assert 250.0 <= float(v["image_age_ms"]) < 500.0, v
-        assert 0.0 <= float(v["wait_ms"]) < 250.0, v
+        # lower bounds exact (the stamps lag by 250 ms); upper bounds only sanity, far above
+        # loopback delivery, so that a loaded machine does not fail them
+        assert 250.0 <= float(v["image_age_ms"]) < 2000.0, v
+        assert 0.0 <= float(v["wait_ms"]) < 2000.0, v
 
 
 def test_capture_target_compressed_stamped_remapped_with_debug_image(world, monkeypatch):

@@ -58,7 +58,7 @@ def finish(proc: subprocess.Popen, timeout: float = 30.0) -> str:
         _, err = proc.communicate(timeout=timeout)
     except subprocess.TimeoutExpired:
         proc.kill()
-        _, err = proc.communicate()
+        _, err = proc.communicate(timeout=10.0)
     return err
 
 

@@ -216,9 +216,9 @@ def run_campaign(
     runs = [(c, tuple(s)) for c in cases for s in starts]
     if jobs == 1:
         return [run_case(c, s, gains, duration_s) for c, s in runs]
-    from concurrent.futures import ProcessPoolExecutor
+    from epihome.experiments._pool import process_pool
 
-    with ProcessPoolExecutor(max_workers=jobs) as pool:
+    with process_pool(jobs) as pool:
         futures = [pool.submit(run_case, c, s, gains, duration_s) for c, s in runs]
         return [f.result() for f in futures]
 

@@ -10,7 +10,6 @@ from __future__ import annotations
 import math
 import os
 from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -18,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from epihome.errors import InvalidParameterError
+from epihome.experiments._pool import process_pool
 from epihome.experiments.law_grid import run_law_grid
 from epihome.observer import NoObserver
 from epihome.perception.camera import PinholeCamera
@@ -193,7 +193,7 @@ def reproduce(
     workers = workers or min(2, os.cpu_count() or 1)
     results: list[tuple[Job, VisionRun]] = []
     if workers > 1 and len(jobs) > 1:
-        with ProcessPoolExecutor(max_workers=workers) as pool:
+        with process_pool(workers) as pool:
             for res in pool.map(run_job, jobs):
                 results.append(res)
                 tick(f"{res[0].group}: {res[0].label}")
