@@ -25,7 +25,9 @@ demo: $(STAMP)
 test: $(STAMP_TEST)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
-	MPLBACKEND=Agg $(BIN)/python -m pytest -q -n auto --durations=15
+# a hang is interrupted after 30 min (the suite takes about 10): pytest then prints the
+# failures so far and the summary instead of CI killing it silently
+	MPLBACKEND=Agg timeout -s INT -k 60 1800 $(BIN)/python -m pytest -q -n auto --durations=15
 
 lint: $(STAMP_TEST)
 	$(BIN)/ruff check . && $(BIN)/ruff format --check .

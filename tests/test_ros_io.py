@@ -124,6 +124,43 @@ def test_remaps_and_domain_ids():
             check_domain_id(bad)
 
 
+def test_close_deletes_the_entities_now_even_in_reference_cycles(monkeypatch):
+    """close() deletes in the caller's thread; nothing is left for the cyclic collector to
+    delete later inside some other thread's write (the hang of issue #11's CI run)."""
+    import gc
+
+    from cyclonedds.core import Entity
+
+    monkeypatch.setenv("CYCLONEDDS_URI", loopback_xml())
+    domain = random.SystemRandom().randint(1, 232)
+    other, peer = RosPeer(domain), RosPeer(domain)
+    gc.disable()
+    try:
+        owner: dict = {}
+        owner["self"] = owner  # a callback that holds its owner: a cycle through the listener
+        owner["reader"] = peer.subscribe("/chatter", msgs.String, lambda m, o=owner: o.get(m))
+        owner["writer"] = peer.publisher("/chatter", msgs.String)
+        handles = [e._ref for e in peer._entities]
+        writer = other.publisher("/chatter", msgs.String)
+        end = time.monotonic() + 5.0
+        while not writer.get_matched_subscriptions() and time.monotonic() < end:
+            time.sleep(0.02)
+        assert len(writer.get_matched_subscriptions()) == 1
+        peer.close()
+        del owner
+        # the reader is gone for the other participant without any collection
+        end = time.monotonic() + 5.0
+        while writer.get_matched_subscriptions() and time.monotonic() < end:
+            time.sleep(0.02)
+        assert writer.get_matched_subscriptions() == []
+        assert not any(h in Entity._entities for h in handles)
+    finally:
+        gc.enable()
+        other.close()
+    gc.collect()  # the finalizers of the deleted entities now have nothing to do
+    peer.close()  # and a second close is a no-op
+
+
 # ---------------------------------------------------------------- bad messages over DDS
 class Rig:
     """A HomingNode on its own participant; the test publishes and listens on another."""
@@ -165,6 +202,20 @@ class Rig:
                 return hit[-1]
             time.sleep(0.05)
         raise AssertionError(f"no status {prefix!r} in {self.status[-5:]}")
+
+    def stream_until(self, make_image, wanted, timeout: float = 30.0) -> list[dict[str, str]]:  # noqa: ANN001
+        """Publish ``make_image()`` at 10 Hz until a frame's status values satisfy
+        ``wanted`` (the first frame initializes, which takes long on a loaded machine);
+        returns those values."""
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            self.image.write(make_image())
+            time.sleep(0.1)
+            with self.lock:
+                hit = [v for v in self.values if wanted(v)]
+            if hit:
+                return hit
+        raise AssertionError(f"no such frame status in {timeout:g} s: {self.values[-3:]}")
 
     def close(self) -> None:
         self.node.stop(zero_repeats=1)
@@ -233,15 +284,11 @@ def test_a_zero_stamp_uses_the_receive_time_and_says_so(rig, world):
     r = rig()
     r.info.write(info_msg(world))
     time.sleep(0.3)
-    for k in range(6):
-        r.image.write(array_to_image(world.render((-0.1, -0.5, 0.0)), msgs.Time(sec=0)))
-        time.sleep(0.3 if k == 0 else 0.1)
-    r.until("ok")
-    with r.lock:
-        sources = {v.get("stamp_source") for v in r.values}
-    assert "receive time" in sources, r.values[-3:]
-    with r.lock:
-        timed = [v for v in r.values if v.get("stamp_source") == "receive time"]
+    frame = world.render((-0.1, -0.5, 0.0))
+    timed = r.stream_until(
+        lambda: array_to_image(frame, msgs.Time(sec=0)),
+        lambda v: v.get("stamp_source") == "receive time",
+    )
     # no age without a stamp; the wait for the worker is measured
     assert all(v["image_age_ms"] == "nan" and float(v["wait_ms"]) >= 0.0 for v in timed)
 
@@ -250,14 +297,11 @@ def test_the_status_gives_the_image_age_and_the_wait(rig, world):
     r = rig()
     r.info.write(info_msg(world))
     time.sleep(0.3)
-    for k in range(6):
-        stamp = msgs.time_from_s(time.time() - 0.25)  # a camera whose stamps lag by 250 ms
-        r.image.write(array_to_image(world.render((-0.1, -0.5, 0.0)), stamp))
-        time.sleep(0.3 if k == 0 else 0.1)
-    r.until("ok")
-    with r.lock:
-        timed = [v for v in r.values if v.get("stamp_source") == "header"]
-    assert timed
+    frame = world.render((-0.1, -0.5, 0.0))
+    timed = r.stream_until(  # a camera whose stamps lag by 250 ms
+        lambda: array_to_image(frame, msgs.time_from_s(time.time() - 0.25)),
+        lambda v: v.get("stamp_source") == "header",
+    )
     for v in timed:
         # lower bounds exact (the stamps lag by 250 ms); upper bounds only sanity, far above
         # loopback delivery, so that a loaded machine does not fail them
@@ -386,3 +430,36 @@ def test_a_failing_recorder_is_dropped_and_the_node_goes_on(rig, world):
     with r.lock:
         moving = [c for c in r.cmds if c.linear.x != 0.0 or c.angular.z != 0.0]
     assert len(moving) >= 8, r.status[-5:]  # the commands went on after the failure
+
+
+def test_a_stalled_status_write_holds_back_no_zero_command(rig, world):
+    """The status writer stuck (its lock held, as by a write that never returns): the
+    watchdog's zero still reaches cmd_vel, and stop() still ends with zeros, in bounded time."""
+    r = rig()
+    r.info.write(info_msg(world))
+    time.sleep(0.3)
+    frame = world.render((-0.1, -0.5, 0.0))
+    r.stream_until(lambda: array_to_image(frame, msgs.Time(sec=0)), lambda v: "t_s" in v)
+    node = r.node
+    assert node._status_lock.acquire(timeout=5.0)  # the telemetry path is now stalled
+    try:
+        with r.lock:
+            n_cmds = len(r.cmds)
+        zeros_before = node.stats.zero_commands_sent
+        time.sleep(3 * node.config.watchdog_s)  # no image: the watchdog must stop the robot
+        assert node.stats.watchdog_stops >= 1 and node.stats.zero_commands_sent > zeros_before
+        end = time.monotonic() + 5.0
+        while time.monotonic() < end:
+            with r.lock:
+                if any(c.linear.x == 0.0 and c.angular.z == 0.0 for c in r.cmds[n_cmds:]):
+                    break
+            time.sleep(0.05)
+        else:
+            raise AssertionError("no zero command on cmd_vel while the status write was stalled")
+        tic = time.monotonic()
+        sent = node.stats.zero_commands_sent
+        node.stop(zero_repeats=2)
+        assert time.monotonic() - tic < 8.0  # 2 s for the stuck lock, joins, two zeros
+        assert node.stats.zero_commands_sent >= sent + 2
+    finally:
+        node._status_lock.release()

@@ -116,6 +116,18 @@ def _qos() -> tuple[Any, Any]:
     return sensor, reliable
 
 
+def _delete_now(participant: Any, owned: list[Any]) -> None:
+    """``dds_delete`` the participant (Cyclone deletes its children with it) and unregister
+    the Python objects of ``owned`` from cyclonedds' handle map, so that their finalizers,
+    whenever the collector runs them, have nothing left to delete."""
+    from cyclonedds.core import Entity
+
+    registry = Entity._entities  # handle -> entity; Entity.__del__ deletes only what is in it
+    for entity in owned:
+        registry.pop(entity._ref, None)
+    participant._delete(participant._ref)
+
+
 class RosPeer:
     """One DDS participant speaking ROS 2: typed writers and readers by ROS topic name.
 
@@ -141,7 +153,9 @@ class RosPeer:
 
         from epihome.ros.msgs import topic_name
 
-        return Topic(self._dp, topic_name(self.remaps(check_topic(name))), msg_type)
+        topic = Topic(self._dp, topic_name(self.remaps(check_topic(name))), msg_type)
+        self._entities.append(topic)
+        return topic
 
     def publisher(self, name: str, msg_type: type, sensor: bool = False) -> Any:
         """A DataWriter for the ROS topic ``name`` (remapped) with the reliable or the
@@ -184,12 +198,23 @@ class RosPeer:
         return reader
 
     def close(self) -> None:
+        """Delete the participant and every writer, reader and topic of it, now, in the
+        calling thread (never call it from a subscription callback).
+
+        Deletion is not left to the garbage collector: a reader's listener holds its callback,
+        which usually holds its owner, so the entities sit in reference cycles that the cyclic
+        collector frees in whichever thread next allocates. That may be a thread inside a
+        ``write`` delivering to a reader of this process; deleting a writer there waits
+        forever for that same thread (seen in the suite: a node's status write hung in
+        ``dds_writer_close``).
+        """
         with self._lock:
             if self._closed:
                 return
             self._closed = True
-        self._entities.clear()
-        self._dp = None  # the participant and its entities go with the last reference
+        dp, self._dp = self._dp, None
+        owned, self._entities = [*self._entities, dp], []
+        _delete_now(dp, owned)
 
     def __enter__(self) -> RosPeer:
         return self

@@ -173,7 +173,10 @@ class HomingNode:
         self._last_init_try = -math.inf
         self._capture_next = cfg.capture_target and target is None
         self._lock = threading.Lock()
+        # commands and telemetry have their own locks: a stalled status write must never hold
+        # back a zero command (the watchdog's, or stop's)
         self._pub_lock = threading.Lock()
+        self._status_lock = threading.Lock()
         self._slot: tuple[Any, float, float] | None = None  # (msg, wall s, monotonic s)
         self._busy = False
         self._wake = threading.Event()
@@ -212,8 +215,11 @@ class HomingNode:
     def stop(self, zero_repeats: int = 3, why: str = "the node is shutting down") -> None:
         """Publish a zero command ``zero_repeats`` times (50 ms apart) and stop the threads;
         nothing else is published after it."""
-        with self._pub_lock:
-            self._stopping = True
+        # bounded: a publisher stuck in a write must not keep the zero commands from going out
+        held = [lock for lock in (self._pub_lock, self._status_lock) if lock.acquire(timeout=2.0)]
+        self._stopping = True
+        for lock in held:
+            lock.release()
         self._stop.set()
         self._wake.set()
         for th in self._threads:
@@ -436,18 +442,23 @@ class HomingNode:
         array = msgs.DiagnosticArray(
             header=msgs.Header(stamp=msgs.time_from_s(time.time()), frame_id=""), status=[entry]
         )
-        with self._pub_lock:
+        # the last status (force, from stop) waits a bounded time for a stalled writer
+        if not self._status_lock.acquire(timeout=1.0 if force else -1):
+            return
+        try:
             if self._stopping and not force:
                 return
             self._status_writer.write(array)
             self.stats.last_status, self.stats.last_message = status, message
+        finally:
+            self._status_lock.release()
 
     def _publish_pose(self, cmd: Command, stamp: Any) -> None:
         pose = msgs.PoseStamped(
             header=msgs.Header(stamp=stamp, frame_id=self.config.frame_id),
             pose=_pose_msg(cmd.rho_hat, cmd.psi, cmd.phi),
         )
-        with self._pub_lock:
+        with self._status_lock:
             if not self._stopping:
                 self._pose_writer.write(pose)
 
@@ -463,7 +474,7 @@ class HomingNode:
             target = cv2.cvtColor(target, cv2.COLOR_GRAY2RGB)
         bgr = draw_camera_view(rgb, frame, target, t)
         out = array_to_image(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), stamp, "camera")
-        with self._pub_lock:
+        with self._status_lock:
             if not self._stopping and self._debug_writer is not None:
                 self._debug_writer.write(out)
 
