@@ -74,9 +74,10 @@ from epihome.estimation.base import EssentialEstimate, as_homogeneous, sampson_d
 from epihome.estimation.consistency import InlierConsistency
 from epihome.estimation.decompose import triangulate_depths
 from epihome.observer.scale import ScaleObserver, make_observer
+from epihome.robot.kinematics import wrap_angle
 from epihome.state.essential import essential_ct, essential_cv
 from epihome.state.filter import StateFilter
-from epihome.state.reading import CvState, state_from_E_cv
+from epihome.state.reading import CvState, initial_state_from_E_ct, state_from_E_cv
 from epihome.state.target_view import TargetViewMatch, compare_with_target
 from epihome.state.virtual_target import VirtualTarget, build_virtual_target, transfer_at_state
 
@@ -128,6 +129,10 @@ class HomingConfig:
     # the terminal radius; None = no filter floor and a 0.5 mm terminal radius (synthetic
     # points with white noise); images need more (tracking drift is correlated)
     position_floor_m: float | None = None
+    # smallest radius (m) of the terminal phase (v = 0 inside it): None = position_floor_m
+    # (0.5 mm without a floor). Smaller than the floor, the robot keeps translating until the
+    # filtered estimate itself is that close
+    terminal_radius_m: float | None = None
     # with the state filter: a frame whose E_cv cannot be estimated or read (no consensus,
     # degenerate sample, cheirality) is bridged on the filter's prediction for at most this
     # long (s) before the robot stops; 0 = stop at once (as published)
@@ -193,6 +198,13 @@ class HomingConfig:
             raise InvalidParameterError(
                 f"position_floor_m must be a positive distance (m) or None, got "
                 f"{self.position_floor_m!r}"
+            )
+        if self.terminal_radius_m is not None and not (
+            math.isfinite(self.terminal_radius_m) and self.terminal_radius_m > 0
+        ):
+            raise InvalidParameterError(
+                f"terminal_radius_m must be a positive distance (m) or None, got "
+                f"{self.terminal_radius_m!r}"
             )
         if not (isinstance(self.coast_s, int | float) and 0 <= self.coast_s < math.inf):
             raise InvalidParameterError(
@@ -277,6 +289,27 @@ class Replenishment:
     @property
     def n_added(self) -> int:
         return int(len(self.added_ids))
+
+
+@dataclass(frozen=True)
+class TargetRefinement:
+    """Outcome of :meth:`VisualHomingController.refine_target`: ``accepted`` (the virtual
+    target was rebuilt), ``reason`` (why not, or ""), the current/target matches offered and
+    the inliers of their ``E_ct``, the parallax (median offset after derotation, px), and the
+    new reading against the filter's: bearing and heading differences (rad) and the lateral
+    position difference (m), with the bounds they were held to."""
+
+    accepted: bool
+    reason: str
+    n_matches: int = 0
+    n_inliers: int = 0
+    parallax_px: float = math.nan
+    d_psi: float = math.nan
+    d_phi: float = math.nan
+    lateral_m: float = math.nan
+    lateral_bound_m: float = math.nan
+    phi_bound: float = math.nan
+    n_virtual: int = 0
 
 
 @dataclass(frozen=True)
@@ -393,7 +426,8 @@ class VisualHomingController:
             else None
         )
         self.last_filtered = None
-        radius = {} if floor is None else {"min_radius_m": floor}
+        r_min = cfg.terminal_radius_m if cfg.terminal_radius_m is not None else floor
+        radius = {} if r_min is None else {"min_radius_m": r_min}
         self.terminal = TerminalPhase(**radius) if cfg.terminal_phase else None
         self.limiter = CommandLimiter(cfg.limits) if cfg.limits is not None else None
         retention = cfg.min_inlier_retention
@@ -590,6 +624,98 @@ class VisualHomingController:
             n_ill_conditioned=int(np.count_nonzero(ep_ok) - len(idx)),
             added_ids=new_ids,
         )
+
+    def refine_target(
+        self, x_c: ArrayLike, ids: ArrayLike, *, min_inliers: int = 60,
+        min_parallax_px: float = 8.0, n_sigma: float = 3.0, lateral_floor_m: float = 0.01,
+        phi_floor_deg: float = 0.2,
+    ) -> TargetRefinement:  # fmt: skip
+        """Rebuild the virtual target from the current view (beyond the paper).
+
+        The virtual target built at t = 0 carries the error of ``E_ct0``, estimated from a
+        few wide-baseline matches, and nothing corrects it later. Closer to the target, the
+        current points that have a target-view position (in the image loop the tracks, each
+        named after its target feature) give a new ``E_ct`` from many more matches. Its
+        reading ``(psi, alpha, phi)`` (:func:`initial_state_from_E_ct`, the cheirality of the
+        inliers fixing the sign) must agree with the filtered state: the lateral position
+        difference ``rho_hat |sin(psi - psi_f)|`` within ``n_sigma`` times the filter's
+        position sigma or ``lateral_floor_m``, and ``|phi - phi_f|`` within ``n_sigma`` times
+        its heading sigma or ``phi_floor_deg`` (floors, because the filter's sigmas do not
+        contain the old target's bias, which is what is being corrected).
+
+        Accepted, every inlier is transferred afresh with ``E_cv(rho_bar, alpha, phi)``
+        (:func:`transfer_at_state`; ``rho_bar`` as the last step read it, since ``E_ct`` has
+        no scale: call this right after :meth:`step` on the same view) and these points
+        replace the virtual target. Their reading is the new state by construction, so the
+        state moves by no more than the agreement allowed. At the goal itself every virtual
+        target reads exactly zero (its points lie on the target view's epipolar lines by
+        construction): what a rebuilt target changes is the reading on the way there.
+
+        Refused (``accepted`` False, the virtual target unchanged) with fewer than
+        ``min_inliers`` matches or inliers, a parallax below ``min_parallax_px`` (the
+        baseline no longer determines ``E_ct``: near the goal), no filtered state, or no
+        agreement; ``reason`` says which.
+        """
+        if self.init is None or self._prev is None or self._at_goal:
+            return TargetRefinement(False, "no virtual target to refine (not initialized)")
+        f = self.last_filtered
+        if f is None or not (math.isfinite(f.sigma_pos_m) and math.isfinite(f.sigma_phi)):
+            return TargetRefinement(False, "no filtered state (state_filter off?)")
+        x_c = _points(x_c, "x_c")
+        ids = _ids(ids, len(x_c))
+        found, pos = _lookup(self._target_ids, ids)
+        xc, xt, mid = x_c[found], self._target_pts[pos[found]], ids[found]
+        n = len(xc)
+        if n < min_inliers:
+            return TargetRefinement(False, f"{n} target matches, fewer than {min_inliers}", n)
+        parallax = compare_with_target(xc, xt).offset * self.config.focal_px
+        if not parallax >= min_parallax_px:
+            return TargetRefinement(
+                False, f"parallax {parallax:.1f} px < {min_parallax_px:g} px: no baseline for "
+                "E_ct", n, parallax_px=parallax,
+            )  # fmt: skip
+        try:
+            est = self.ct_estimator(xc, xt)
+            inl = est.inliers
+            if est.n_inliers < min_inliers:
+                return TargetRefinement(
+                    False, f"{est.n_inliers} inliers of E_ct, fewer than {min_inliers}", n,
+                    est.n_inliers, parallax,
+                )  # fmt: skip
+            new = initial_state_from_E_ct(est.E, xc[inl], xt[inl], alpha_star=self._alpha_star)
+        except (NoConsensusError, DegenerateInputError, StateEstimationError) as exc:
+            return TargetRefinement(False, f"E_ct: {type(exc).__name__}: {exc}", n)
+        y_scale = self._y_scale if math.isfinite(self._y_scale) else 1.0
+        rho_hat = f.rho_bar * y_scale
+        d_psi = float(wrap_angle(new.psi0 - f.psi))
+        d_phi = float(wrap_angle(new.phi0 - f.phi))
+        lateral = rho_hat * abs(math.sin(d_psi))
+        lat_bound = max(n_sigma * f.sigma_pos_m, lateral_floor_m)
+        phi_bound = max(n_sigma * f.sigma_phi, math.radians(phi_floor_deg))
+        report = {
+            "n_matches": n, "n_inliers": est.n_inliers, "parallax_px": parallax,
+            "d_psi": d_psi, "d_phi": d_phi, "lateral_m": lateral,
+            "lateral_bound_m": lat_bound, "phi_bound": phi_bound,
+        }  # fmt: skip
+        if not (lateral <= lat_bound and abs(d_phi) <= phi_bound):
+            why = (
+                f"E_ct disagrees with the filter: lateral {1e3 * lateral:.1f} mm (bound "
+                f"{1e3 * lat_bound:.1f}), heading {math.degrees(d_phi):+.3f} deg (bound "
+                f"{math.degrees(phi_bound):.3f})"
+            )
+            return TargetRefinement(False, why, **report)
+        pts, idx, _ = transfer_at_state(
+            self._prev.rho_bar, new.alpha0, new.phi0, xc[inl], xt[inl], self.config.min_angle_deg
+        )
+        if len(idx) < min_inliers:
+            return TargetRefinement(
+                False, f"{len(idx)} well-conditioned virtual points, fewer than {min_inliers}",
+                **report,
+            )  # fmt: skip
+        new_ids = mid[inl][idx]
+        order = np.argsort(new_ids)
+        self._virtual_ids, self._virtual_pts = new_ids[order], pts[order]
+        return TargetRefinement(True, "", n_virtual=len(idx), **report)
 
     def _add_target(self, ids: NDArray, x_t: NDArray) -> None:
         new = ~np.isin(ids, self._target_ids)

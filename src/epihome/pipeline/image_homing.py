@@ -32,6 +32,13 @@ Collecting on a fixed frame, not "when done", keeps a run the same whatever the 
 With ``replenish_latency_frames=0``, or when too few tracks remain to estimate at all, it runs
 inside the step.
 
+Refinement of the virtual target (``ImageConfig.refine_target``, beyond the published
+method). Each time the estimated distance has shrunk to ``refine_ratio`` of the distance the
+virtual target was last built at, the tracks (each named after its target feature, so each a
+current/target match) give a new ``E_ct``; if its reading agrees with the filtered state, the
+virtual target is rebuilt from it (:meth:`VisualHomingController.refine_target`) and tracks
+left without a virtual point are dropped.
+
 :meth:`ImageHomingController.step` never raises: a wrong image (size, type, NaN) or any
 failure returns zero velocity and a status; the per-frame details are in :attr:`last_frame`.
 """
@@ -71,6 +78,7 @@ from epihome.pipeline.homing import (
     Command,
     HomingConfig,
     Initialization,
+    TargetRefinement,
     VisualHomingController,
 )
 
@@ -106,6 +114,12 @@ class ImageConfig:
     points never transferred, fell to 19-23 tracks and 1 of 12 ended on a wrong E_cv.
     ``replenish_latency_frames``: frames between starting a replenishment's detection in the
     background and using its features (0: in the step itself; see the module docstring).
+    ``refine_target`` (ours, off by default): rebuild the virtual target from closer views
+    (see :meth:`VisualHomingController.refine_target`), tried every ``refine_every_s`` once the
+    estimated distance is below ``refine_ratio`` times the distance it was last built at. Off
+    because it measured no gain (``benchmarks/image_sweep.py``, 13 runs: median 8.88 against
+    8.33 mm, worst 17.1 against 17.7 mm): the final error is the tracks' drift near the goal,
+    which a target rebuilt from the same tracks keeps.
     """
 
     features: str = "sift"
@@ -123,6 +137,9 @@ class ImageConfig:
     starved_min_inliers: int = 20
     min_spacing_px: float = 8.0
     replenish_latency_frames: int = 2
+    refine_target: bool = False
+    refine_ratio: float = 0.6
+    refine_every_s: float = 2.0
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
 
     def __post_init__(self) -> None:
@@ -150,6 +167,12 @@ class ImageConfig:
             raise InvalidParameterError(
                 "replenish_every_s (s) and min_spacing_px (px) must be >= 0, got "
                 f"{self.replenish_every_s!r}, {self.min_spacing_px!r}"
+            )
+
+        if not (0 < self.refine_ratio < 1 and self.refine_every_s >= 0):
+            raise InvalidParameterError(
+                "refine_ratio must be in (0, 1) and refine_every_s (s) >= 0, got "
+                f"{self.refine_ratio!r}, {self.refine_every_s!r}"
             )
 
     def may_transfer(self, n_correspondences: int, n_inliers: int) -> bool:
@@ -278,6 +301,11 @@ class ImageHomingController:
         self.n_added_total = 0
         self.n_reacquired_total = 0
         self.n_replenishments = 0  # attempts that added or re-acquired at least one track
+        self.n_refinements = 0  # virtual targets rebuilt from closer views (refine_target)
+        #: the last attempt of refine_target (a TargetRefinement: accepted, or why not)
+        self.last_refinement: TargetRefinement | None = None
+        self._refine_rho: float | None = None
+        self._last_refine_t = 0.0
         self._target: Features | None = None
         self._uv = np.empty((0, 2))
         self._ids = np.empty(0, dtype=np.int64)
@@ -396,6 +424,10 @@ class ImageHomingController:
         self._last_ok = None
         self._pending = None  # a detection from an earlier run is not used
         self.n_added_total = self.n_reacquired_total = self.n_replenishments = 0
+        self.n_refinements = 0
+        self._refine_rho = None
+        self._last_refine_t = float(t)
+        self.last_refinement = None
         self.init = ImageInitialization(len(f_t), len(f_c), len(i_c), len(keep), core_init)
         self.last_frame = FrameInfo(
             self._uv.copy(), self._ids.copy(), np.ones(len(keep), dtype=bool), np.empty((0, 2))
@@ -505,6 +537,8 @@ class ImageHomingController:
             added = self._add_found(*found, cmd)
             n_added, n_reacq = n_added + added[0], n_reacq + added[1]
             inlier = np.concatenate([inlier, np.ones(sum(added), dtype=bool)])
+        if measured and c.refine_target:
+            inlier = self._maybe_refine(cmd, t, inlier)
         t_end = time.perf_counter()
         self.last_frame = FrameInfo(
             self._uv.copy(), self._ids.copy(), inlier, lost_uv, n_added, n_reacq,
@@ -513,6 +547,33 @@ class ImageHomingController:
             total_ms=1e3 * (t_end - tic), virtual_uv=self._virtual_uv(),
         )  # fmt: skip
         return cmd
+
+    def _maybe_refine(self, cmd: Command, t: float, inlier: NDArray) -> NDArray:
+        """Rebuild the virtual target from this view once the robot is ``refine_ratio`` closer
+        than where it was last built (at most every ``refine_every_s``); tracks left without a
+        virtual point are dropped. Returns the ``inlier`` flags of the remaining tracks."""
+        c = self.image_config
+        if not math.isfinite(cmd.rho_hat):
+            return inlier
+        if self._refine_rho is None:  # the first measured frame: the t = 0 target's distance
+            self._refine_rho = cmd.rho_hat
+        if not (
+            cmd.rho_hat <= c.refine_ratio * self._refine_rho
+            and t - self._last_refine_t >= c.refine_every_s
+        ):
+            return inlier
+        self._last_refine_t = t
+        x_c = self.camera.normalize(self._uv)
+        ok = np.isfinite(x_c).all(axis=1)  # a lens model's valid radius
+        rep = self.core.refine_target(x_c[ok], self._ids[ok])
+        self.last_refinement = rep
+        if not rep.accepted:
+            return inlier
+        self.n_refinements += 1
+        self._refine_rho = cmd.rho_hat
+        keep = np.isin(self._ids, self.core.virtual_ids)
+        self._uv, self._ids, self._misses = self._uv[keep], self._ids[keep], self._misses[keep]
+        return inlier[keep]
 
     def _virtual_uv(self) -> NDArray:
         """Pixels of the live tracks' virtual points through the camera's K (pinhole: the

@@ -57,6 +57,7 @@ class ImageRun:
     n_reacquired: int
     n_replenishments: int
     replenish_times_s: list[float]
+    n_refinements: int = 0  # virtual targets rebuilt from closer views
 
     def summary(self) -> dict:
         """What ``summary.json`` adds for an image run."""
@@ -72,6 +73,7 @@ class ImageRun:
             "tracked_points_min": int(self.n_tracked.min()) if self.n_tracked.size else None,
             "tracked_points_median": stats(self.n_tracked, 50),
             "replenishments": self.n_replenishments,
+            "target_refinements": self.n_refinements,
             "points_added": self.n_added,
             "points_reacquired": self.n_reacquired,
             "replenish_times_s": self.replenish_times_s,
@@ -217,6 +219,7 @@ def _run(
         n_added=ctl.n_added_total,
         n_reacquired=ctl.n_reacquired_total,
         n_replenishments=ctl.n_replenishments,
+        n_refinements=ctl.n_refinements,
         replenish_times_s=repl_t,
     )
 

@@ -1,0 +1,150 @@
+"""The virtual target rebuilt from a closer view (issue #13, item 5), on known poses.
+
+The reference scene and camera; the virtual target is built from matches with 1 px of noise
+(an ``E_ct0`` with an error, as from a wide-baseline match), the run goes on noise-free, and
+the quality of a virtual target is what it implies at the true goal: the state read from the
+target view against the virtual points should be zero distance and zero heading.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from epihome.perception.camera import PinholeCamera
+from epihome.perception.scene import reference_scene
+from epihome.pipeline.homing import HomingConfig, VisualHomingController
+from epihome.robot.kinematics import integrate_exact
+from epihome.state.reading import state_from_E_cv
+
+SCENE = reference_scene(0)
+CAM = PinholeCamera.reference()
+IDS = np.arange(len(SCENE.points))
+
+
+def view(pose) -> np.ndarray:  # noqa: ANN001
+    uv, _ = CAM.project_pose(SCENE.points, np.asarray(pose, dtype=float))
+    return CAM.normalize(uv)
+
+
+def reading(ctl: VisualHomingController, pose) -> tuple[float, float, float]:  # noqa: ANN001
+    """(x m, z m, phi rad) read against the virtual target from the noise-free view at
+    ``pose``, the sign fixed by cheirality as in the controller."""
+    xc, xv, _ = ctl.matched(view(pose), IDS)
+    est = ctl.estimator(xc, xv)
+    s = state_from_E_cv(est.E, x_c=xc[est.inliers], x_v=xv[est.inliers], alpha_star=ctl.alpha_star)
+    rho = s.rho_bar * ctl._y_scale
+    return -rho * math.sin(s.psi), rho * math.cos(s.psi), s.phi
+
+
+def drive(start, steps: int, noise_px: float = 1.0, seed: int = 3):  # noqa: ANN001, ANN201
+    """A controller initialized from noisy matches at ``start``, then driven noise-free for
+    ``steps`` frames at 12 Hz; returns (controller, pose)."""
+    rng = np.random.default_rng(seed)
+    pose = np.array(start, dtype=float)
+    x0 = view(pose)
+    x0[:, :2] += rng.normal(0.0, noise_px / CAM.fx, (len(x0), 2))
+    ctl = VisualHomingController(HomingConfig())
+    ctl.initialize(x0, view((0.0, 0.0, 0.0)), IDS)
+    for k in range(1, steps + 1):
+        cmd = ctl.step(view(pose), IDS, k / 12)
+        assert cmd.ok, cmd
+        pose = integrate_exact(pose, cmd.v, cmd.omega, 1 / 12)
+    return ctl, pose
+
+
+def test_a_closer_view_rebuilds_the_virtual_target_on_the_new_reading():
+    """Formula check: accepted, the new virtual points read (from this view) exactly the
+    new E_ct's bearing and heading, here the true ones (noise-free), at the distance this
+    frame read; E_ct0's error (1 px on the first matches) is gone from the reading."""
+    start = SCENE.starts[2]  # (3, -8, 40 deg)
+    ctl, pose = drive(start, 600)
+    ctl.step(view(pose), IDS, 601 / 12)  # the reading of this very view
+    rho_read = ctl._prev.rho_bar * ctl._y_scale
+    x0, z0, phi0 = reading(ctl, pose)
+    rep = ctl.refine_target(view(pose), IDS)
+    assert rep.accepted and rep.reason == "", rep
+    assert rep.n_inliers == rep.n_matches == len(IDS)  # noise-free: every match
+    assert rep.n_virtual == len(ctl.virtual_ids) >= 0.8 * len(IDS)
+    assert rep.lateral_m <= rep.lateral_bound_m and abs(rep.d_phi) <= rep.phi_bound
+    x1, z1, phi1 = reading(ctl, pose)
+    assert math.atan2(-x1, z1) == pytest.approx(math.atan2(-pose[0], pose[1]), abs=1e-9)
+    assert phi1 == pytest.approx(pose[2], abs=1e-9)
+    assert math.hypot(x1, z1) == pytest.approx(rho_read, rel=1e-9)
+    # measured: heading error 0.004 -> 0 deg, position error 6.95 -> 4.83 mm at 2.17 m (what
+    # is left is the distance this frame read, the scale's error)
+    err0, err1 = math.hypot(x0 - pose[0], z0 - pose[1]), math.hypot(x1 - pose[0], z1 - pose[1])
+    assert abs(math.remainder(phi0 - pose[2], math.tau)) > 1e-5 and err1 < err0
+    # the controller goes on from it without a jump
+    cmd = ctl.step(view(pose), IDS, 602 / 12)
+    assert cmd.ok and abs(cmd.phi - pose[2]) < math.radians(0.2)
+
+
+def test_a_view_that_contradicts_the_filter_is_refused():
+    ctl, pose = drive(SCENE.starts[2], 600)
+    vids, vpts = ctl.virtual_ids.copy(), ctl._virtual_pts.copy()
+    elsewhere = pose + np.array([0.6, 0.0, math.radians(3.0)])  # not where the filter is
+    rep = ctl.refine_target(view(elsewhere), IDS)
+    assert not rep.accepted and rep.reason.startswith("E_ct disagrees with the filter"), rep
+    assert np.array_equal(ctl.virtual_ids, vids) and np.array_equal(ctl._virtual_pts, vpts)
+
+
+def test_no_baseline_and_too_few_matches_are_refused():
+    ctl, _ = drive(SCENE.starts[2], 60)
+    at_target = ctl.refine_target(view((0.0, 0.0, 0.0)), IDS)
+    assert not at_target.accepted and "parallax" in at_target.reason
+    few = ctl.refine_target(view((0.5, -2.0, 0.1))[:20], IDS[:20])
+    assert not few.accepted and few.reason.startswith("20 target matches")
+    fresh = VisualHomingController(HomingConfig())
+    assert not fresh.refine_target(view((0.5, -2.0, 0.1)), IDS).accepted
+
+
+@pytest.mark.parametrize("bad", [{"x_c": np.full((150, 2), np.nan)}, {"ids": np.zeros(150)}])
+def test_malformed_input_is_named(bad):
+    from epihome.errors import InvalidParameterError
+
+    ctl, pose = drive(SCENE.starts[2], 24)
+    args = {"x_c": view(pose), "ids": IDS, **bad}
+    with pytest.raises(InvalidParameterError):
+        ctl.refine_target(args["x_c"], args["ids"])
+
+
+def test_the_image_loop_refines_its_virtual_target_on_the_way(world):
+    """ImageConfig.refine_target: the rendered room from (3, -8, 40 deg), 4x the gains; the
+    virtual target is rebuilt as the robot closes in, the tracks kept all have a virtual
+    point, and the run still arrives."""
+    from epihome.control.law import Gains
+    from epihome.pipeline.image_homing import ImageConfig, ImageHomingController
+    from epihome.sim.image_loop import simulate_images
+    from epihome.sim.truth import SimConfig
+
+    homing = HomingConfig(gains=Gains(k_rho=0.12, k_phi=0.4, k_alpha=0.8))
+    with ImageHomingController(world.camera, homing, ImageConfig(refine_target=True)) as ctl:
+        run = simulate_images(
+            np.array([3.0, -8.0, math.radians(40.0)]), world, sim=SimConfig(duration=120),
+            controller=ctl,
+        )  # fmt: skip
+        assert run.n_refinements >= 1 and run.summary()["target_refinements"] >= 1
+        assert np.isin(ctl._ids, ctl.core.virtual_ids).all()
+    tr = run.trajectory
+    assert tr.stop_reason in ("arrived", "converged"), tr.stop_reason
+    assert math.hypot(*tr.pose[-1, :2]) < 0.05 and abs(math.degrees(tr.pose[-1, 2])) < 2.0
+
+
+def test_terminal_radius_sets_the_terminal_phase_apart_from_the_floor():
+    from epihome.errors import InvalidParameterError
+
+    floor_only = VisualHomingController(HomingConfig(position_floor_m=0.01))
+    apart = VisualHomingController(HomingConfig(position_floor_m=0.01, terminal_radius_m=0.002))
+    assert floor_only.terminal.min_radius_m == 0.01 and apart.terminal.min_radius_m == 0.002
+    assert apart.filter.min_sigma_m == 0.01  # the filter keeps the floor
+    assert VisualHomingController(HomingConfig()).terminal.min_radius_m == 5e-4
+    for bad in (0.0, -1.0, math.nan, math.inf):
+        with pytest.raises(InvalidParameterError, match="terminal_radius_m"):
+            HomingConfig(terminal_radius_m=bad)
+    with pytest.raises(InvalidParameterError, match="refine_ratio"):
+        from epihome.pipeline.image_homing import ImageConfig
+
+        ImageConfig(refine_ratio=1.5)
