@@ -1,7 +1,8 @@
 """Final accuracy of the image loop over the robustness sweep (issue #13's floor).
 
-    python benchmarks/image_sweep.py [--workers W] [--duration S] [--no-refine]
-                                     [--terminal-radius M] [--position-floor M] [--json]
+    python benchmarks/image_sweep.py [--workers W] [--duration S] [--refine]
+                                     [--terminal-radius M] [--position-floor M]
+                                     [--reanchor S] [--json]
 
 13 closed-loop runs in the rendered room (640 x 480, the world's true camera, 4x the
 reference gains so a run settles in about 80 s): the three published starts
@@ -11,9 +12,11 @@ every first track away (a 160 px band over 10 s from t = 1 s). Each run lasts at
 ``--duration`` s (150) and ends when it arrives. The final position error (mm) and heading
 error (deg) against the true target pose are printed per run, then the median and the worst.
 Floors: median at most 3 mm, worst at most 10 mm, every heading within 0.2 deg.
-``--no-refine`` turns the virtual target's refinement off (``ImageConfig.refine_target``);
+``--refine`` turns the virtual target's refinement on (``ImageConfig.refine_target``);
 ``--terminal-radius`` and ``--position-floor`` set ``HomingConfig.terminal_radius_m`` and
-``position_floor_m`` (defaults: the image position floor, 1 cm, for both).
+``position_floor_m`` (defaults: the image controller's, 3 mm with re-anchoring, 1 cm
+without); ``--reanchor`` sets ``ImageConfig.reanchor_every_s`` (default 2 s, as the
+library; 0 = off).
 """
 
 from __future__ import annotations
@@ -50,8 +53,8 @@ def runs() -> list[tuple[str, tuple[float, float, float], bool]]:
 
 
 def run_one(args: tuple) -> dict:
-    label, (x, z, p), occluded, duration, refine, radius, floor = args
-    image = ImageConfig(refine_target=refine)
+    label, (x, z, p), occluded, duration, refine, radius, floor, reanchor = args
+    image = ImageConfig(refine_target=refine, reanchor_every_s=reanchor)
     homing = HomingConfig(gains=FAST, terminal_radius_m=radius, position_floor_m=floor)
     with RoomWorld() as world:
         r = simulate_images(
@@ -66,6 +69,7 @@ def run_one(args: tuple) -> dict:
         "position_error_mm": 1e3 * float(math.hypot(*tr.pose[-1, :2])),
         "heading_error_deg": float(math.degrees(tr.pose[-1, 2])),
         "refinements": r.n_refinements,
+        "reanchored": r.n_reanchored,
     }
 
 
@@ -73,12 +77,16 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--duration", type=float, default=150.0)
-    ap.add_argument("--no-refine", action="store_true")
+    ap.add_argument("--refine", action="store_true")
     ap.add_argument("--terminal-radius", type=float, default=None, metavar="M")
     ap.add_argument("--position-floor", type=float, default=None, metavar="M")
+    ap.add_argument("--reanchor", type=float, default=2.0, metavar="S", help="0: off (default 2 s)")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
-    jobs = [(*r, a.duration, not a.no_refine, a.terminal_radius, a.position_floor) for r in runs()]
+    jobs = [
+        (*r, a.duration, a.refine, a.terminal_radius, a.position_floor, a.reanchor or None)
+        for r in runs()
+    ]
     with process_pool(a.workers) as pool:
         rows = list(pool.map(run_one, jobs))
     err = np.array([r["position_error_mm"] for r in rows])
@@ -87,8 +95,8 @@ def main(argv: list[str] | None = None) -> int:
     summary = {
         "runs": len(rows), "arrived": arrived, "median_mm": float(np.median(err)),
         "worst_mm": float(err.max()), "worst_heading_deg": float(head.max()),
-        "refine": not a.no_refine, "terminal_radius_m": a.terminal_radius,
-        "position_floor_m": a.position_floor,
+        "refine": a.refine, "terminal_radius_m": a.terminal_radius,
+        "position_floor_m": a.position_floor, "reanchor_every_s": a.reanchor,
     }  # fmt: skip
     ok = (
         arrived == len(rows) and summary["median_mm"] <= FLOOR_MEDIAN_MM
@@ -101,7 +109,7 @@ def main(argv: list[str] | None = None) -> int:
         for r in rows:
             print(f"{r['run']:>24}: {r['stop_reason']:<10} at {r['t_s']:6.1f} s, "
                   f"{r['position_error_mm']:6.2f} mm, {r['heading_error_deg']:+.3f} deg, "
-                  f"{r['refinements']} refinements")  # fmt: skip
+                  f"{r['refinements']} refinements, {r['reanchored']} re-anchored")  # fmt: skip
         print(f"{arrived}/{len(rows)} arrived; median {summary['median_mm']:.2f} mm, worst "
               f"{summary['worst_mm']:.2f} mm, heading within {summary['worst_heading_deg']:.3f} "
               f"deg (floors {FLOOR_MEDIAN_MM:g} / {FLOOR_WORST_MM:g} mm, "

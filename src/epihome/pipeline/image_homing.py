@@ -32,6 +32,12 @@ Collecting on a fixed frame, not "when done", keeps a run the same whatever the 
 With ``replenish_latency_frames=0``, or when too few tracks remain to estimate at all, it runs
 inside the step.
 
+Re-anchoring (``ImageConfig.reanchor_every_s``, default every 2 s, beyond the published
+method). LK drifts (0.76 px median from the truth after 30 s); a background detection over
+the whole image, matched to the target, moves each track to the fresh match of its target
+feature when within ``reanchor_max_px`` (0.13 px after 30 s), which lets the position floor
+be 3 mm instead of 1 cm.
+
 Refinement of the virtual target (``ImageConfig.refine_target``, beyond the published
 method). Each time the estimated distance has shrunk to ``refine_ratio`` of the distance the
 virtual target was last built at, the tracks (each named after its target feature, so each a
@@ -88,6 +94,11 @@ from epihome.pipeline.homing import (
 #: filter became overconfident near the target (1-sigma 0.02 mm against a true error of 2 cm),
 #: gated out the correct measurements and re-initialized with a jump.
 IMAGE_POSITION_FLOOR_M = 0.01
+#: The same default when the tracks are re-anchored (``ImageConfig.reanchor_every_s``): their
+#: drift no longer accumulates. Measured (``benchmarks/image_sweep.py``, 13 runs): 3 mm with
+#: re-anchoring every 2 s ended 1.7-5.5 mm from the goal (median 2.3 mm); 3 mm without it
+#: let the filter become overconfident and one run "arrived" 0.89 m away.
+REANCHORED_POSITION_FLOOR_M = 0.003
 
 
 @dataclass(frozen=True)
@@ -120,6 +131,14 @@ class ImageConfig:
     because it measured no gain (``benchmarks/image_sweep.py``, 13 runs: median 8.88 against
     8.33 mm, worst 17.1 against 17.7 mm): the final error is the tracks' drift near the goal,
     which a target rebuilt from the same tracks keeps.
+    ``reanchor_every_s`` (ours; None = off): that often, features detected over the whole
+    image and matched to the target re-anchor the tracks of the same target features (a
+    track moves to its fresh match when within ``reanchor_max_px``), so LK drift does not
+    accumulate; it runs as a background replenishment does, when none is due. With it the
+    default position floor is :data:`REANCHORED_POSITION_FLOOR_M` (3 mm) instead of
+    :data:`IMAGE_POSITION_FLOOR_M` (1 cm). Measured on the 13-run sweep: median final error
+    2.33 mm (worst 5.49 mm, heading within 0.05 deg) against 8.33 mm (17.66 mm, 0.15 deg)
+    without.
     """
 
     features: str = "sift"
@@ -138,6 +157,8 @@ class ImageConfig:
     min_spacing_px: float = 8.0
     replenish_latency_frames: int = 2
     refine_target: bool = False
+    reanchor_every_s: float | None = 2.0
+    reanchor_max_px: float = 2.0
     refine_ratio: float = 0.6
     refine_every_s: float = 2.0
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
@@ -169,6 +190,12 @@ class ImageConfig:
                 f"{self.replenish_every_s!r}, {self.min_spacing_px!r}"
             )
 
+        r = self.reanchor_every_s
+        if r is not None and not (math.isfinite(r) and r > 0 and self.reanchor_max_px > 0):
+            raise InvalidParameterError(
+                "reanchor_every_s must be None (off) or > 0 s, and reanchor_max_px > 0 px, got "
+                f"{r!r}, {self.reanchor_max_px!r}"
+            )
         if not (0 < self.refine_ratio < 1 and self.refine_every_s >= 0):
             raise InvalidParameterError(
                 "refine_ratio must be in (0, 1) and refine_every_s (s) >= 0, got "
@@ -186,7 +213,8 @@ class ImageConfig:
 
     @classmethod
     def published(cls, **kw: object) -> ImageConfig:
-        """The published pipeline: no replenishment."""
+        """The published pipeline: no replenishment, no re-anchoring."""
+        kw = {"reanchor_every_s": None, **kw}
         return cls(replenish=False, **kw)  # type: ignore[arg-type]
 
 
@@ -290,7 +318,9 @@ class ImageHomingController:
         self.image_config = image or ImageConfig()
         homing = homing or HomingConfig()
         if homing.position_floor_m is None:
-            homing = replace(homing, position_floor_m=IMAGE_POSITION_FLOOR_M)
+            reanchored = self.image_config.reanchor_every_s is not None
+            floor = REANCHORED_POSITION_FLOOR_M if reanchored else IMAGE_POSITION_FLOOR_M
+            homing = replace(homing, position_floor_m=floor)
         self.homing_config = replace(homing, focal_px=float(camera.fx))
         self.core = VisualHomingController(self.homing_config)
         self.tracker = LKTracker(self.image_config.tracker)
@@ -302,6 +332,8 @@ class ImageHomingController:
         self.n_reacquired_total = 0
         self.n_replenishments = 0  # attempts that added or re-acquired at least one track
         self.n_refinements = 0  # virtual targets rebuilt from closer views (refine_target)
+        self.n_reanchored_total = 0  # tracks moved to a fresh match (reanchor_every_s)
+        self._last_reanchor_t = -math.inf
         #: the last attempt of refine_target (a TargetRefinement: accepted, or why not)
         self.last_refinement: TargetRefinement | None = None
         self._refine_rho: float | None = None
@@ -425,6 +457,8 @@ class ImageHomingController:
         self._pending = None  # a detection from an earlier run is not used
         self.n_added_total = self.n_reacquired_total = self.n_replenishments = 0
         self.n_refinements = 0
+        self.n_reanchored_total = 0
+        self._last_reanchor_t = float(t)
         self._refine_rho = None
         self._last_refine_t = float(t)
         self.last_refinement = None
@@ -533,6 +567,15 @@ class ImageHomingController:
                 found = self._detect_and_match(gray, self._uv)
             else:
                 self._start(gray)
+        elif (
+            c.reanchor_every_s is not None and measured and self._pending is None
+            and found is None and float(t) - self._last_reanchor_t >= c.reanchor_every_s
+        ):  # fmt: skip
+            self._last_reanchor_t = float(t)  # the whole image: the live tracks too
+            if c.replenish_latency_frames == 0:
+                found = self._detect_and_match(gray, np.empty((0, 2)))
+            else:
+                self._start(gray, np.empty((0, 2)))
         if found is not None and measured:
             added = self._add_found(*found, cmd)
             n_added, n_reacq = n_added + added[0], n_reacq + added[1]
@@ -602,12 +645,13 @@ class ImageHomingController:
         i_c, i_t = match_features(f_c, self._target, c.ratio, mutual=True)
         return f_c.uv[i_c], i_t
 
-    def _start(self, gray: NDArray[np.uint8]) -> None:
+    def _start(self, gray: NDArray[np.uint8], away_from: NDArray | None = None) -> None:
         if self.closed:
             return
         if self._executor is None:
             self._executor = ThreadPoolExecutor(1, thread_name_prefix="epihome-replenish")
-        fut = self._executor.submit(self._detect_and_match, gray, self._uv.copy())
+        live = self._uv.copy() if away_from is None else away_from
+        fut = self._executor.submit(self._detect_and_match, gray, live)
         self._pending = _Pending(fut, gray)
 
     def _collect(self) -> tuple[tuple[NDArray, NDArray[np.intp]], float]:
@@ -641,7 +685,12 @@ class ImageHomingController:
     def _check_found(self, uv: NDArray, i_t: NDArray[np.intp], cmd: Command) -> tuple[int, int]:
         assert self._target is not None
         c = self.image_config
-        free = ~np.isin(i_t, self._ids)  # a target feature is tracked at most once
+        tracked = np.isin(i_t, self._ids)
+        if c.reanchor_every_s is not None and tracked.any():
+            self._reanchor(uv[tracked], i_t[tracked])
+        if not c.replenish:  # a re-anchoring's new matches are not added either
+            return 0, 0
+        free = ~tracked  # a target feature is tracked at most once
         uv, i_t = uv[free], i_t[free]
         room = c.max_tracks - len(self._ids)
         if len(i_t) == 0 or room <= 0:
@@ -676,6 +725,15 @@ class ImageHomingController:
         self._append(uv[pos], i_t[pos])
         return len(pos), n_reacq
 
+    def _reanchor(self, uv: NDArray, ids: NDArray) -> None:
+        """Move the tracks of target features ``ids`` to their fresh matches ``uv`` where these
+        lie within ``reanchor_max_px`` (farther: a different point, or a wrong match)."""
+        order = np.argsort(self._ids)
+        pos = order[np.searchsorted(self._ids, ids, sorter=order)]
+        near = np.linalg.norm(self._uv[pos] - uv, axis=1) <= self.image_config.reanchor_max_px
+        self._uv[pos[near]] = uv[near]
+        self.n_reanchored_total += int(np.count_nonzero(near))
+
     def _append(self, uv: NDArray, ids: NDArray) -> None:
         self._uv = np.concatenate([self._uv, uv])
         self._ids = np.concatenate([self._ids, ids])
@@ -684,6 +742,7 @@ class ImageHomingController:
 
 __all__ = [
     "IMAGE_POSITION_FLOOR_M",
+    "REANCHORED_POSITION_FLOOR_M",
     "FrameInfo",
     "ImageConfig",
     "ImageHomingController",

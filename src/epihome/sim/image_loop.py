@@ -58,6 +58,7 @@ class ImageRun:
     n_replenishments: int
     replenish_times_s: list[float]
     n_refinements: int = 0  # virtual targets rebuilt from closer views
+    n_reanchored: int = 0  # tracks moved to a fresh match of their target feature
 
     def summary(self) -> dict:
         """What ``summary.json`` adds for an image run."""
@@ -74,6 +75,7 @@ class ImageRun:
             "tracked_points_median": stats(self.n_tracked, 50),
             "replenishments": self.n_replenishments,
             "target_refinements": self.n_refinements,
+            "tracks_reanchored": self.n_reanchored,
             "points_added": self.n_added,
             "points_reacquired": self.n_reacquired,
             "replenish_times_s": self.replenish_times_s,
@@ -220,6 +222,7 @@ def _run(
         n_reacquired=ctl.n_reacquired_total,
         n_replenishments=ctl.n_replenishments,
         n_refinements=ctl.n_refinements,
+        n_reanchored=ctl.n_reanchored_total,
         replenish_times_s=repl_t,
     )
 

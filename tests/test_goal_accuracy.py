@@ -1,9 +1,9 @@
-"""The virtual target rebuilt from a closer view (issue #13, item 5), on known poses.
+"""Final accuracy (issue #13, item 5): the virtual target rebuilt from a closer view, on
+known poses, and the tracks re-anchored on fresh target matches, on rendered images.
 
-The reference scene and camera; the virtual target is built from matches with 1 px of noise
-(an ``E_ct0`` with an error, as from a wide-baseline match), the run goes on noise-free, and
-the quality of a virtual target is what it implies at the true goal: the state read from the
-target view against the virtual points should be zero distance and zero heading.
+For the refinement: the reference scene and camera; the virtual target is built from matches
+with 1 px of noise (an ``E_ct0`` with an error, as from a wide-baseline match) and the run
+goes on noise-free.
 """
 
 from __future__ import annotations
@@ -148,3 +148,45 @@ def test_terminal_radius_sets_the_terminal_phase_apart_from_the_floor():
         from epihome.pipeline.image_homing import ImageConfig
 
         ImageConfig(refine_ratio=1.5)
+
+
+def _track_errors_px(world, ctl, pose) -> np.ndarray:  # noqa: ANN001
+    """Each live track against where its target feature's scene point truly projects at
+    ``pose`` (the point from the target view's rendered depth)."""
+    from epihome.perception.camera import camera_rotation
+
+    cam = world.camera
+    uv_t = ctl.target_features.uv[ctl._ids]
+    depth = world.render_depth(np.zeros(3))
+    d = depth[np.round(uv_t[:, 1]).astype(int), np.round(uv_t[:, 0]).astype(int)]
+    P = (cam.normalize(uv_t) * d[:, None]) @ camera_rotation(0.0).T  # the target at the origin
+    uv_true, _ = cam.project_pose(P, pose)
+    return np.linalg.norm(ctl._uv - uv_true, axis=1)
+
+
+def test_reanchoring_keeps_the_tracks_on_their_target_features(world):
+    """ImageConfig.reanchor_every_s: after 30 s from (3, -8, 40 deg) the tracks sit closer to
+    where their target features truly are than LK alone leaves them (drift)."""
+    from epihome.control.law import Gains
+    from epihome.pipeline.image_homing import ImageConfig, ImageHomingController
+    from epihome.sim.image_loop import simulate_images
+    from epihome.sim.truth import SimConfig
+
+    homing = HomingConfig(gains=Gains(k_rho=0.12, k_phi=0.4, k_alpha=0.8))
+    medians = {}
+    for every in (None, 2.0):
+        with ImageHomingController(
+            world.camera, homing, ImageConfig(reanchor_every_s=every)
+        ) as ctl:
+            run = simulate_images(
+                np.array([3.0, -8.0, math.radians(40.0)]), world,
+                sim=SimConfig(duration=30), controller=ctl,
+            )  # fmt: skip
+            err = _track_errors_px(world, ctl, run.trajectory.pose[-1])
+            medians[every] = float(np.median(err))
+            if every is None:
+                assert ctl.n_reanchored_total == 0 and ctl.homing_config.position_floor_m == 0.01
+            else:
+                assert run.n_reanchored > 0 and ctl.homing_config.position_floor_m == 0.003
+    # measured: median 0.13 px re-anchored against 0.76 px with LK alone
+    assert medians[2.0] < 0.5 * medians[None] and medians[2.0] < 0.3, medians
