@@ -4,6 +4,10 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 STAMP_TEST := $(VENV)/.installed-test
+# a hung suite is interrupted after 30 min (it takes about 10): pytest then prints the
+# failures so far and the summary instead of CI killing it silently (coreutils' timeout;
+# without it, e.g. on macOS, the suite runs unbounded)
+TIMEOUT := $(shell command -v timeout >/dev/null 2>&1 && echo timeout -s INT -k 60 1800)
 
 .PHONY: demo test lint format bench clean
 
@@ -25,9 +29,7 @@ demo: $(STAMP)
 test: $(STAMP_TEST)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
-# a hang is interrupted after 30 min (the suite takes about 10): pytest then prints the
-# failures so far and the summary instead of CI killing it silently
-	MPLBACKEND=Agg timeout -s INT -k 60 1800 $(BIN)/python -m pytest -q -n auto --durations=15
+	MPLBACKEND=Agg $(TIMEOUT) $(BIN)/python -m pytest -q -n auto --durations=15
 
 lint: $(STAMP_TEST)
 	$(BIN)/ruff check . && $(BIN)/ruff format --check .
