@@ -109,7 +109,8 @@ _MODE = {"truth": "--truth", "points": "--vision points", "images": "--vision im
 @click.option(
     "--no-replenish",
     is_flag=True,
-    help="--vision images: no replenishment of lost tracks (off with --published too).",
+    help="--vision images: no replenishment of lost tracks and no re-anchoring of live ones "
+    "(both off with --published too).",
 )
 @click.option(
     "--fov",
@@ -458,7 +459,7 @@ def _run_images(
             y0=None if y0_err is None else cam.cy + y0_err,
         )
         homing = scheme(threshold_px=threshold_px or 1.0, **common)
-        image = ImageConfig(replenish=not no_replenish)
+        image = ImageConfig.published() if no_replenish else ImageConfig()
         writer = FrameWriter(out_dir, video=video, fps=1.0 / config.dt)
         with (
             RoomWorld(cam) as world,
@@ -477,7 +478,8 @@ def _run_images(
     W, H = int(cam.width), int(cam.height)
     context.update({
         "mode": "vision:images", "resolution": f"{W}x{H}", "lens_mm": lens_mm,
-        "replenish": not no_replenish, "state_filter": homing.state_filter,
+        "replenish": not no_replenish, "reanchor_every_s": image.reanchor_every_s,
+        "state_filter": homing.state_filter,
         "terminal_phase": homing.terminal_phase, "threshold_px": homing.threshold_px,
         "position_floor_m": controller.homing_config.position_floor_m,
         "y_ratio": controller.core.init.y_ratio if controller.core.init else None,
