@@ -144,10 +144,15 @@ def test_terminal_radius_sets_the_terminal_phase_apart_from_the_floor():
     for bad in (0.0, -1.0, math.nan, math.inf):
         with pytest.raises(InvalidParameterError, match="terminal_radius_m"):
             HomingConfig(terminal_radius_m=bad)
-    with pytest.raises(InvalidParameterError, match="refine_ratio"):
-        from epihome.pipeline.image_homing import ImageConfig
+    from epihome.pipeline.image_homing import ImageConfig
 
+    with pytest.raises(InvalidParameterError, match="refine_ratio"):
         ImageConfig(refine_ratio=1.5)
+    for bad in ({"reanchor_every_s": 0.0}, {"reanchor_every_s": "2"},
+                {"reanchor_every_s": True}, {"reanchor_max_px": -1.0}):  # fmt: skip
+        with pytest.raises(InvalidParameterError, match="reanchor"):
+            ImageConfig(**bad)
+    assert ImageConfig(reanchor_every_s=None).reanchor_every_s is None
 
 
 def _track_errors_px(world, ctl, pose) -> np.ndarray:  # noqa: ANN001

@@ -190,8 +190,12 @@ class ImageConfig:
                 f"{self.replenish_every_s!r}, {self.min_spacing_px!r}"
             )
 
-        r = self.reanchor_every_s
-        if r is not None and not (math.isfinite(r) and r > 0 and self.reanchor_max_px > 0):
+        r, m = self.reanchor_every_s, self.reanchor_max_px
+
+        def positive(x: object) -> bool:
+            return isinstance(x, int | float) and not isinstance(x, bool) and 0 < x < math.inf
+
+        if (r is not None and not positive(r)) or not positive(m):
             raise InvalidParameterError(
                 "reanchor_every_s must be None (off) or > 0 s, and reanchor_max_px > 0 px, got "
                 f"{r!r}, {self.reanchor_max_px!r}"
