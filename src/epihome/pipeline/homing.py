@@ -130,8 +130,8 @@ class HomingConfig:
     # points with white noise); images need more (tracking drift is correlated)
     position_floor_m: float | None = None
     # smallest radius (m) of the terminal phase (v = 0 inside it): None = position_floor_m
-    # (0.5 mm without a floor). Smaller than the floor, the robot keeps translating until the
-    # filtered estimate itself is that close
+    # (0.5 mm without a floor). The phase is entered within max(this, sigma_pos) of the goal,
+    # so below the filter's position sigma it changes nothing
     terminal_radius_m: float | None = None
     # with the state filter: a frame whose E_cv cannot be estimated or read (no consensus,
     # degenerate sample, cheirality) is bridged on the filter's prediction for at most this
@@ -192,20 +192,12 @@ class HomingConfig:
             raise InvalidParameterError(
                 f"y_ratio (Y / rho0) must be a positive number or 'auto', got {self.y_ratio!r}"
             )
-        if self.position_floor_m is not None and not (
-            math.isfinite(self.position_floor_m) and self.position_floor_m > 0
-        ):
-            raise InvalidParameterError(
-                f"position_floor_m must be a positive distance (m) or None, got "
-                f"{self.position_floor_m!r}"
-            )
-        if self.terminal_radius_m is not None and not (
-            math.isfinite(self.terminal_radius_m) and self.terminal_radius_m > 0
-        ):
-            raise InvalidParameterError(
-                f"terminal_radius_m must be a positive distance (m) or None, got "
-                f"{self.terminal_radius_m!r}"
-            )
+        for name in ("position_floor_m", "terminal_radius_m"):
+            value = getattr(self, name)
+            if value is not None and not (math.isfinite(value) and value > 0):
+                raise InvalidParameterError(
+                    f"{name} must be a positive distance (m) or None, got {value!r}"
+                )
         if not (isinstance(self.coast_s, int | float) and 0 <= self.coast_s < math.inf):
             raise InvalidParameterError(
                 f"coast_s must be a duration >= 0 s (0: no coasting), got {self.coast_s!r}"
