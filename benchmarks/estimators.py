@@ -110,7 +110,8 @@ def make_trial(
 
 
 class Ours:
-    """An epihome robust estimator followed by ``decompose_essential``; ``reseed`` per trial."""
+    """An epihome robust estimator, then its pose (``decompose_essential`` of its ``E`` when
+    it has none); ``reseed`` per trial."""
 
     def __init__(self, solver: str) -> None:
         self.est = RobustEstimator(solver, threshold=THRESHOLD_PX / F_PX, seed=0)
@@ -120,6 +121,8 @@ class Ours:
 
     def __call__(self, x1: np.ndarray, x2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         e = self.est(x1, x2)
+        if e.R is not None:  # the refinement's pose (cheirality of the inliers)
+            return e.R, e.t
         R, t, _ = decompose_essential(e.E, x1[e.inliers], x2[e.inliers])
         return R, t
 

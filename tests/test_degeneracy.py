@@ -88,7 +88,7 @@ def test_3d_scene_has_no_dominant_plane(seed):
     assert "3-D structure" in pc.reason
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize("seed", [0, 1, 2, 3, 4, 5])
 def test_90_percent_on_a_plane_is_reported_as_a_dominant_plane(seed):
     """Documented decision: GRIC prefers the homography down to ~75 % of the explained matches
     on the plane, so 90 % is a dominant plane; the 10 % off it pick the right motion."""
@@ -101,6 +101,34 @@ def test_90_percent_on_a_plane_is_reported_as_a_dominant_plane(seed):
     assert pc.candidates
     rot_err, t_err = relative_pose_error(*pc.candidates[0], R_TRUE, T_TRUE)
     assert rot_err < 1.0 and t_err < 1.0
+
+
+def test_a_plane_only_essential_fit_is_replaced_by_the_homography_motion():
+    """A plane fits every E = [t']_x H: an essential fit that stopped at such a model explains
+    the plane but not the matches off it. The decomposition's true motion explains both and
+    replaces it (and the reason says so); the plane fraction is then the true 0.9."""
+    rng = np.random.default_rng(4)
+    X1 = np.vstack((wall(rng, 450), cloud(rng, 50, (2.0, 4.0))))
+    x1, x2 = observe(rng, X1)
+    wrong_t = np.array([0.1, 0.9, -0.3])
+    E_wrong = np.cross(np.eye(3), wrong_t / np.linalg.norm(wrong_t)).T @ true_h()  # [t']_x H
+    h1 = np.column_stack((x1, np.ones(N)))
+    h2 = np.column_stack((x2, np.ones(N)))
+    r = np.abs(np.einsum("ni,ij,nj->n", h2, E_wrong, h1))
+    grad = np.hypot(*(h1 @ E_wrong.T)[:, :2].T) ** 2 + np.hypot(*(h2 @ E_wrong)[:, :2].T) ** 2
+    res = r / np.sqrt(grad)
+    plane_only = EssentialEstimate(E_wrong, res <= TAU, 1, "plane only", residuals=res)
+    assert plane_only.n_inliers < 0.9 * N * 0.85 + 10  # the plane's inliers, few off it
+    pc = check_plane(x1, x2, TAU, essential=plane_only)
+    assert "replaces the essential model" in pc.reason, pc.reason
+    assert pc.n_e_inliers > plane_only.n_inliers + 20
+    assert pc.plane_fraction == pytest.approx(0.9, abs=0.03)
+    assert pc.dominant_plane
+    rot_err, t_err = relative_pose_error(*pc.candidates[0], R_TRUE, T_TRUE)
+    assert rot_err < 1.0 and t_err < 1.0
+    # a right essential fit is kept as it is
+    good = check_plane(x1, x2, TAU, seed=4)
+    assert "replaces" not in good.reason
 
 
 def test_pure_rotation_is_a_dominant_plane():

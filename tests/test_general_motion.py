@@ -152,3 +152,89 @@ def test_refinement_tolerance_is_checked_and_loose_is_enough():
     assert loose.cost_after <= tight.cost_after * (1 + 1e-5)
     with pytest.raises(InvalidParameterError, match="rtol"):
         refine_essential(e0.E, x1, x2, loss="cauchy", scale=1 / F_PX, rtol=-1.0)
+
+
+# --------------------------------------------------------------------------------------------
+# the estimate's pose, the stopping bound's support, the polish's stopping rule
+# --------------------------------------------------------------------------------------------
+def test_the_five_point_estimate_carries_its_pose_by_the_inliers_cheirality():
+    from epihome.estimation import EssentialEstimate, essential_from_pose
+
+    rng = np.random.default_rng(21)
+    for trial in range(10):
+        x1, x2, R, t, _ = _pair(rng, 100, 0.5, 0.2)
+        e = RobustEstimator("5point", threshold_px=1.0, focal_px=F_PX, seed=trial)(x1, x2)
+        assert e.R is not None and e.t is not None
+        assert np.allclose(e.R @ e.R.T, np.eye(3), atol=1e-12) and np.linalg.det(e.R) > 0
+        assert np.linalg.norm(e.t) == pytest.approx(1.0)
+        # E is [t]_x R at unit norm, and the pose is the inliers' cheirality choice
+        assert np.allclose(e.E, essential_from_pose(e.R, e.t), atol=1e-12)
+        Rd, td, _ = decompose_essential(e.E, x1[e.inliers], x2[e.inliers])
+        assert np.allclose(Rd, e.R, atol=1e-9) and np.allclose(td, e.t, atol=1e-9)
+        assert max(relative_pose_error(e.R, e.t, R, t)) < 2.0
+    # estimators without a pose leave it to decompose_essential
+    x1, x2, *_ = _pair(rng, 100, 0.5, 0.2, upright=True)
+    assert RobustEstimator("upright", threshold_px=1.0, focal_px=F_PX, seed=0)(x1, x2).R is None
+    f = RobustEstimator("5point", threshold_px=1.0, focal_px=F_PX, seed=0, final_refinement=False)
+    assert f(x1, x2).R is None
+    with pytest.raises(Exception, match="both R and t"):
+        EssentialEstimate(np.eye(3), np.ones(3, bool), 1, "x", R=np.eye(3))
+
+
+def test_the_stopping_bound_counts_the_true_matches_beyond_the_threshold():
+    """A 1 px threshold over 0.5 px noise keeps 84 % of the inliers: the plain count asks
+    for ~2.5x the samples the true inlier ratio needs. The wider support (2 tau, less the
+    outliers expected there by chance) ends sampling after the first round in most pairs,
+    without raising the errors."""
+    from epihome.errors import InvalidParameterError
+
+    rng = np.random.default_rng(31)
+    drawn = {1.0: [], 2.0: []}
+    err = {1.0: [], 2.0: []}
+    for trial in range(30):
+        x1, x2, R, t, _ = _pair(rng, 100, 0.5, 0.2)
+        for k in drawn:
+            est = RobustEstimator("5point", threshold_px=1.0, focal_px=F_PX, seed=trial,
+                                  support_factor=k)  # fmt: skip
+            e = est(x1, x2)
+            drawn[k].append(e.n_iterations)
+            err[k].append(max(relative_pose_error(e.R, e.t, R, t)))
+    # measured: medians 20 and 60 samples; errors alike
+    assert np.median(drawn[2.0]) == 20 and np.median(drawn[1.0]) >= 40, drawn
+    assert np.median(err[2.0]) < 1.2 * np.median(err[1.0]) and max(err[2.0]) < 5.0
+    # pure outliers: the chance correction keeps the wide count from inventing support
+    est = RobustEstimator("5point", threshold_px=1.0, focal_px=F_PX, seed=0)
+    d2 = rng.uniform(0.0, 0.5, 1000) ** 2  # residuals of random matches (normalized units)
+    assert est._support(d2) <= np.count_nonzero(d2 <= est.threshold**2) + 5
+    assert RobustEstimator("upright").support_factor == 1.0
+    for bad in (0.5, float("nan"), "2"):
+        with pytest.raises(InvalidParameterError, match="support_factor"):
+            RobustEstimator("5point", support_factor=bad)
+
+
+def test_the_polish_stops_when_a_step_is_small_against_the_pose_noise():
+    """The absolute tolerance ends the LM earlier than its relative default, within the
+    noise: the stopped pose is within a fraction of the pose's own error of the converged."""
+    from epihome.estimation.refine import refine_checked
+
+    rng = np.random.default_rng(41)
+    x1, x2, R, t, _ = _pair(rng, 150, 0.5, 0.2)
+    h1 = np.column_stack((x1, np.ones(len(x1))))
+    h2 = np.column_stack((x2, np.ones(len(x2))))
+    e0 = RobustEstimator("5point", threshold_px=1.0, focal_px=F_PX, seed=0,
+                         final_refinement=False)(x1, x2)  # fmt: skip
+    full = refine_checked(e0.E, h1, h2, "general", 1 / F_PX, max_iter=50)
+    sigma2 = float(np.mean(e0.residuals[e0.inliers] ** 2))
+    early = refine_checked(e0.E, h1, h2, "general", 1 / F_PX, max_iter=50,
+                           atol=0.5 * 0.3**2 * sigma2)  # fmt: skip
+    assert early.converged and early.iterations < full.iterations
+    Rf_, tf_, _ = decompose_essential(full.E, x1, x2)
+    Re_, te_, _ = decompose_essential(early.E, x1, x2)
+    gap = max(relative_pose_error(Re_, te_, Rf_, tf_))
+    noise = max(relative_pose_error(Rf_, tf_, R, t))
+    assert gap < 0.3 * max(noise, 0.05), (gap, noise)
+    # the general manifold starts from any of E0's four poses: the same E as the public path
+    from epihome.estimation import refine_essential
+
+    pub = refine_essential(e0.E, x1, x2, loss="cauchy", scale=1 / F_PX, max_iter=50)
+    assert min(np.abs(pub.E - full.E).max(), np.abs(pub.E + full.E).max()) < 1e-6

@@ -58,6 +58,10 @@ class EssentialEstimate:
             structure (e.g. calibration error) and fell back to, or was beaten by, the general
             model; ``warnings`` then says why.
         warnings: human-readable notes about the estimate.
+        R, t: the relative pose ``X2 = R X1 + t`` (``t`` unit, ``E`` proportional to
+            ``[t]_x R``) when the estimator computed it (the manifold refinement does, with
+            the cheirality of the inliers), else None: then
+            :func:`~epihome.estimation.decompose_essential` gives it.
     """
 
     E: FloatArray
@@ -68,6 +72,8 @@ class EssentialEstimate:
     score: float | None = None
     structure_ok: bool = True
     warnings: tuple[str, ...] = field(default_factory=tuple)
+    R: FloatArray | None = None
+    t: FloatArray | None = None
 
     def __post_init__(self) -> None:
         E = _frozen(self.E, float)
@@ -77,6 +83,16 @@ class EssentialEstimate:
         object.__setattr__(self, "inliers", _frozen(self.inliers, bool))
         if self.residuals is not None:
             object.__setattr__(self, "residuals", _frozen(self.residuals, float))
+        if (self.R is None) != (self.t is None):
+            raise InvalidParameterError("EssentialEstimate: give both R and t, or neither")
+        if self.R is not None:
+            R, t = _frozen(self.R, float), _frozen(self.t, float)
+            if R.shape != (3, 3) or t.shape != (3,):
+                raise InvalidParameterError(
+                    f"EssentialEstimate: R must be (3, 3) and t (3,), got {R.shape}, {t.shape}"
+                )
+            object.__setattr__(self, "R", R)
+            object.__setattr__(self, "t", t)
 
     @property
     def n_inliers(self) -> int:

@@ -73,8 +73,12 @@ def triangulate_depths(
     """
     h1 = as_homogeneous(x1, "x1")
     h2 = as_homogeneous(x2, "x2")
-    Rs = np.asarray(R, dtype=float)
-    tt = np.asarray(t, dtype=float)
+    return _depths(np.asarray(R, dtype=float), np.asarray(t, dtype=float), h1, h2)
+
+
+def _depths(
+    Rs: FloatArray, tt: FloatArray, h1: FloatArray, h2: FloatArray
+) -> tuple[FloatArray, FloatArray]:
     a = Rs @ h1.T  # (..., 3, N)
     aa = np.einsum("ni,ni->n", h1, h1)  # |R x1|^2 = |x1|^2
     bb = np.einsum("ni,ni->n", h2, h2)
@@ -100,6 +104,10 @@ def cheirality_votes(
     Ea = np.asarray(E, dtype=float)
     if Ea.shape != (3, 3) or not math.isfinite(float(np.abs(Ea).sum())):
         raise InvalidParameterError(f"E must be a finite (3, 3) matrix, got shape {Ea.shape}")
+    return _votes(Ea, *_checked_pair(x1, x2))
+
+
+def _checked_pair(x1: ArrayLike, x2: ArrayLike) -> tuple[FloatArray, FloatArray]:
     h1 = as_homogeneous(x1, "x1")
     h2 = as_homogeneous(x2, "x2")
     if h1.shape[0] != h2.shape[0] or h1.shape[0] == 0:
@@ -107,25 +115,61 @@ def cheirality_votes(
             f"x1 and x2 must hold the same number (>= 1) of points, got {h1.shape[0]} and "
             f"{h2.shape[0]}"
         )
-    U, s, Vt, info = lapack.dgesvd(Ea)
-    if info != 0 or s[1] <= 1e-8 * s[0]:
-        raise DegenerateInputError(
-            f"E has rank < 2 (singular values {s.tolist()}): no relative pose; re-estimate E"
-        )
-    # det(U), det(V) = +-1: flip to proper rotations
-    if _det3(U.tolist()) < 0:
-        U = -U
-    if _det3(Vt.tolist()) < 0:
-        Vt = -Vt
+    return h1, h2
+
+
+def _votes(
+    Ea: FloatArray, h1: FloatArray, h2: FloatArray
+) -> tuple[list[tuple[FloatArray, FloatArray]], list[int], list[BoolArray]]:
+    """:func:`cheirality_votes` on checked input (finite ``(3, 3)`` E, homogeneous points)."""
+    U, Vt = _proper_svd(Ea)
     Rs = U @ _WS @ Vt  # (2, 3, 3): U W V^T, U W^T V^T
     t = U[:, 2]
-    l1, l2 = triangulate_depths(Rs, t, h1, h2)  # (2, N) each; flipping t flips both
+    l1, l2 = _depths(Rs, t, h1, h2)  # (2, N) each; flipping t flips both
     with np.errstate(invalid="ignore"):
         pos = (l1 > 0) & (l2 > 0)  # in front of both cameras for +t
         neg = (l1 < 0) & (l2 < 0)  # ... for -t
     candidates = [(Rs[0], t), (Rs[1], t), (Rs[0], -t), (Rs[1], -t)]
     masks = [pos[0], pos[1], neg[0], neg[1]]
     return candidates, [int(m.sum()) for m in masks], masks
+
+
+def _proper_svd(Ea: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """``U``, ``V^T`` of ``E = U diag(s) V^T`` with ``det U = det V = +1`` (allowed: the sign
+    of ``E`` is arbitrary); raises :class:`DegenerateInputError` for a rank below 2."""
+    U, s, Vt, info = lapack.dgesvd(Ea)
+    if info != 0 or not s[1] > 1e-8 * s[0]:
+        raise DegenerateInputError(
+            f"E has rank < 2 (singular values {s.tolist()}): no relative pose; re-estimate E"
+        )
+    if _det3(U.tolist()) < 0:
+        U = -U
+    if _det3(Vt.tolist()) < 0:
+        Vt = -Vt
+    return U, Vt
+
+
+def any_pose_checked(E: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """One of the four ``(R, t)`` of a checked ``E``, ``(U W V^T, u_3)``, no cheirality: all
+    four give the same ``E`` up to sign (a start for a refinement on the general manifold)."""
+    U, Vt = _proper_svd(E)
+    return U @ _W @ Vt, U[:, 2].copy()
+
+
+def decompose_checked(
+    E: FloatArray, h1: FloatArray, h2: FloatArray
+) -> tuple[FloatArray, FloatArray, BoolArray]:
+    """:func:`decompose_essential` without argument checks, for callers that have checked
+    them (a finite ``(3, 3)`` ``E``; ``(N, 3)`` finite points with third coordinate 1)."""
+    candidates, counts, masks = _votes(E, h1, h2)
+    k = max(range(4), key=counts.__getitem__)
+    if counts[k] == 0:
+        raise DegenerateInputError(
+            f"no correspondence of {len(masks[0])} triangulates in front of both cameras for "
+            "any (R, t) of E: E does not explain these points (wrong matches or wrong E)"
+        )
+    R, t = candidates[k]
+    return R, t, masks[k]
 
 
 def decompose_essential(
@@ -146,15 +190,11 @@ def decompose_essential(
         DegenerateInputError: bad points, ``E`` not of rank 2, or no point in front of both
             cameras for any candidate.
     """
-    candidates, counts, masks = cheirality_votes(E, x1, x2)
-    k = max(range(4), key=counts.__getitem__)
-    if counts[k] == 0:
-        raise DegenerateInputError(
-            f"no correspondence of {len(masks[0])} triangulates in front of both cameras for "
-            "any (R, t) of E: E does not explain these points (wrong matches or wrong E)"
-        )
-    R, t = candidates[k]
-    return R, t, masks[k]
+    Ea = np.asarray(E, dtype=float)
+    if Ea.shape != (3, 3) or not math.isfinite(float(np.abs(Ea).sum())):
+        raise InvalidParameterError(f"E must be a finite (3, 3) matrix, got shape {Ea.shape}")
+    h1, h2 = _checked_pair(x1, x2)
+    return decompose_checked(Ea, h1, h2)
 
 
 def rotation_angle_deg(R: ArrayLike) -> float:

@@ -64,7 +64,10 @@ positive. The kept ``(R, t / |t|)`` are ranked by the MSAC Sampson cost
 ``sum min(d^2, tau^2)`` of ``E = [t]_x R`` over the essential inliers (the homography inliers
 when there is no essential matrix); the plane points fit every candidate, so the ranking rests
 on the matches off the plane. A translation ``|t| / d <= 1e-9`` (no baseline) has no direction
-and is dropped.
+and is dropped. The candidates are essential models too: when one explains more matches
+(``d_E <= tau``) than the essential fit, it replaces that fit (a five-point RANSAC whose
+samples mostly lie on the plane can stop at an ``E = [t']_x H`` that misses the matches off
+it) and the decision is taken again with it; ``reason`` says so.
 """
 
 from __future__ import annotations
@@ -364,15 +367,37 @@ def check_plane(
         )
     e_in = d2e <= tau * tau
     n_e = int(np.count_nonzero(e_in))
-    explained = h_in | e_in
-    if not explained.any():
-        explained = np.ones(n, dtype=bool)
     sigma2 = (SIGMA_PER_THRESHOLD * tau) ** 2
-    g_h = _gric(d2h[explained], sigma2, 2, 8)
-    g_e = _gric(d2e[explained], sigma2, 3, 5)
+
+    def decide(e_in: NDArray[np.bool_], d2e: FloatArray) -> tuple[float, float, NDArray[np.bool_]]:
+        explained = h_in | e_in
+        if not explained.any():
+            explained = np.ones(n, dtype=bool)
+        return _gric(d2h[explained], sigma2, 2, 8), _gric(d2e[explained], sigma2, 3, 5), explained
+
+    g_h, g_e, explained = decide(e_in, d2e)
     dominant = g_h <= g_e
-    pf = n_h / n_e if n_e else (math.inf if n_h else math.nan)
     cands = _motions(H, h1, h2, h_in, e_in if n_e else h_in, tau) if dominant else []
+    swapped = ""
+    if cands:
+        # a plane fits a family of essential matrices, and a five-point fit with most samples
+        # on it may stop at one that misses the matches off the plane: the decomposition's
+        # motions are essential models too, the one explaining the most matches is kept
+        d2c = sampson_error_sq(np.stack([skew(t) @ R for R, t in cands]), h1, h2)
+        counts = np.count_nonzero(d2c <= tau * tau, axis=1)
+        best = int(np.argmax(counts))
+        if counts[best] > n_e:
+            swapped = (
+                f"; a motion of the homography decomposition explains {int(counts[best])} "
+                f"matches, the essential fit {n_e}: it replaces the essential model"
+            )
+            d2e = d2c[best]
+            e_in = d2e <= tau * tau
+            n_e = int(counts[best])
+            g_h, g_e, explained = decide(e_in, d2e)
+            dominant = g_h <= g_e
+            cands = [cands[best]] + cands[:best] + cands[best + 1 :] if dominant else []
+    pf = n_h / n_e if n_e else (math.inf if n_h else math.nan)
     if dominant:
         verdict = (
             f"<= {g_e:.1f} (essential): a dominant plane, the essential matrix is poorly "
@@ -382,7 +407,7 @@ def check_plane(
         verdict = f"> {g_e:.1f} (essential): 3-D structure, the essential matrix is preferred"
     reason = (
         f"{h_text}, the essential matrix {n_e} (plane fraction {pf:.2f}); GRIC {g_h:.1f} "
-        f"(homography) {verdict}; over {int(np.count_nonzero(explained))} matches"
+        f"(homography) {verdict}; over {int(np.count_nonzero(explained))} matches{swapped}"
     )
     return PlaneCheck(dominant, H, h_in, n_h, n_e, g_h, g_e, pf, cands, reason)
 

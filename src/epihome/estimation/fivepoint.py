@@ -194,18 +194,25 @@ def _as_batch(x: ArrayLike, name: str) -> FloatArray:
 
 
 def _null_spaces(x1: FloatArray, x2: FloatArray) -> tuple[FloatArray, np.ndarray]:
-    """Bases ``(B, 4, 9)`` of the null spaces and a ``(B,)`` bool mask of rank-5 samples."""
+    """Bases ``(B, 4, 9)`` of the null spaces and a ``(B,)`` bool mask of rank-5 samples.
+
+    The basis is the last four columns of the complete QR factorization of the ``9 x 5``
+    matrix ``A^T`` (orthonormal, like the SVD's, at a sixth of its cost). The rank test reads
+    the diagonal of its ``R``: a row of ``A`` in the span of the earlier ones gives a zero
+    ``R_kk``, and ``s_min(A) <= min_k |R_kk|``.
+    """
     A = (x2[..., :, None] * x1[..., None, :]).reshape(x1.shape[0], MIN_POINTS, 9)
     # unit rows (|x2 (outer) x1| = |x1| |x2|): the rank test does not depend on the scale of
     # homogeneous points; a zero point gives NaN and is caught with the non-finite ones
     with np.errstate(all="ignore"):
         A = A / np.sqrt(np.einsum("bik,bik->bi", A, A))[..., None]
     finite = np.isfinite(A).all(axis=(1, 2))
-    if not finite.all():  # a NaN would make the batched SVD fail for every sample
+    if not finite.all():  # a NaN would make the batched QR fail for every sample
         A = np.where(finite[:, None, None], A, 0.0)
-    _, s, Vt = np.linalg.svd(A, full_matrices=True)
-    ok = finite & (s[:, MIN_POINTS - 1] > RANK_TOL * s[:, 0])
-    return Vt[:, MIN_POINTS:, :], ok
+    Q, Rq = np.linalg.qr(np.swapaxes(A, 1, 2), mode="complete")  # (B, 9, 9), (B, 9, 5)
+    d = np.abs(np.diagonal(Rq, axis1=1, axis2=2))  # (B, 5); rows of A are unit: max ~ 1
+    ok = finite & (d.min(axis=1) > RANK_TOL * d.max(axis=1))
+    return np.swapaxes(Q[:, :, MIN_POINTS:], 1, 2), ok
 
 
 def _solve_batch(C: FloatArray, D: FloatArray) -> tuple[FloatArray, np.ndarray]:
@@ -330,8 +337,9 @@ def essential_5point_batch(
     # phase so that the largest entry is real (only matters for a kept near-real pair), drop Im
     p = h[np.arange(h.shape[0]), np.argmax(np.abs(h), axis=1)]
     h = (h * (np.conj(p) / np.maximum(np.abs(p), 1e-300))[:, None]).real
-    with np.errstate(all="ignore"):
-        h = _refine(h, (M[ok] @ _DJAC).reshape(-1, 40, 10)[si], n_refine)
+    if n_refine > 0:  # (the Jacobian tables cost a fifth of a call: not built for 0 steps)
+        with np.errstate(all="ignore"):
+            h = _refine(h, (M[ok] @ _DJAC).reshape(-1, 40, 10)[si], n_refine)
     E = np.einsum("ma,mak->mk", h, N[si])
     n = np.sqrt(np.einsum("mk,mk->m", E, E))
     good = np.isfinite(n) & (n > 0)

@@ -70,10 +70,21 @@ from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike
+from scipy.linalg import lapack
 
 from epihome.errors import DegenerateInputError, InvalidParameterError, TooFewPointsError
-from epihome.estimation.base import FloatArray, as_correspondences, normalize_essential
-from epihome.estimation.decompose import decompose_essential, skew
+from epihome.estimation.base import (
+    BoolArray,
+    FloatArray,
+    as_correspondences,
+    normalize_essential,
+)
+from epihome.estimation.decompose import (
+    any_pose_checked,
+    decompose_checked,
+    decompose_essential,
+    skew,
+)
 from epihome.estimation.planar import _planar_from_cs
 from epihome.estimation.upright import _upright_from_cs, rotation_y
 
@@ -100,6 +111,7 @@ _STEP_TOL = 1e-8  # radians (2e-6 deg): far below any noise level
 _LAMBDA0 = 1e-3
 _LAMBDA_MAX = 1e12
 _RTOL = 1e-10  # relative cost decrease that counts as converged
+_dposv = lapack.dposv  # Cholesky solve of the damped normal equations (a 5x5: call cost only)
 
 
 class _TooFewPoints(InvalidParameterError, TooFewPointsError):
@@ -242,15 +254,31 @@ def _sphere_basis(t: FloatArray) -> FloatArray:
 
 
 def _so3_exp(w: FloatArray) -> FloatArray:
-    th = math.sqrt(float(w @ w))
-    K = skew(w)
-    if th < 1e-8:  # series: the closed form loses precision
-        return np.eye(3) + K + 0.5 * (K @ K)
-    return np.eye(3) + (math.sin(th) / th) * K + ((1.0 - math.cos(th)) / (th * th)) * (K @ K)
+    """Rodrigues ``exp([w]_x)``, in plain floats (a 3x3 is cheaper than NumPy's call cost)."""
+    x, y, z = float(w[0]), float(w[1]), float(w[2])
+    th2 = x * x + y * y + z * z
+    if th2 < 1e-16:  # series: the closed form loses precision
+        a, b = 1.0, 0.5
+    else:
+        th = math.sqrt(th2)
+        a, b = math.sin(th) / th, (1.0 - math.cos(th)) / th2
+    # I + a K + b K^2 with K = [w]_x, K^2 = w w^T - |w|^2 I
+    return np.array(
+        [
+            [1.0 + b * (x * x - th2), b * x * y - a * z, b * x * z + a * y],
+            [b * x * y + a * z, 1.0 + b * (y * y - th2), b * y * z - a * x],
+            [b * x * z - a * y, b * y * z + a * x, 1.0 + b * (z * z - th2)],
+        ]
+    )
 
 
 def _unit(t: FloatArray) -> FloatArray:
     return t / np.linalg.norm(t)
+
+
+def _skew_rows(v: tuple[float, float, float]) -> list[list[float]]:
+    x, y, z = v
+    return [[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]]
 
 
 class _General:
@@ -263,8 +291,18 @@ class _General:
         return skew(t) @ R
 
     def tangent(self, state: tuple[FloatArray, FloatArray]) -> FloatArray:
+        """``(5, 3, 3)``: ``[t]_x [e_k]_x R = (e_k t^T - t_k I) R`` and ``[b_j]_x R``."""
         R, t = state
-        return np.concatenate((skew(t) @ _SKEW_E @ R, skew(_sphere_basis(t)) @ R))
+        tx, ty, tz = t.tolist()
+        B = _sphere_basis(t).tolist()
+        L = [
+            [[0.0, ty, tz], [0.0, -tx, 0.0], [0.0, 0.0, -tx]],  # e_x t^T - t_x I
+            [[-ty, 0.0, 0.0], [tx, 0.0, tz], [0.0, 0.0, -ty]],
+            [[-tz, 0.0, 0.0], [0.0, -tz, 0.0], [tx, ty, 0.0]],
+            _skew_rows(B[0]),
+            _skew_rows(B[1]),
+        ]
+        return np.array(L) @ R
 
     def retract(
         self, state: tuple[FloatArray, FloatArray], delta: FloatArray
@@ -341,53 +379,58 @@ def _lm(
     c: float,
     max_iter: int,
     rtol: float = _RTOL,
+    atol: float = 0.0,
 ) -> tuple[Any, float, float, int, bool]:
     """``(state, cost_before, cost_after, iterations, converged)``; the cost never increases.
 
     Converged: an accepted step shorter than ``_STEP_TOL`` or lowering the cost by less than
-    ``rtol`` (relative), a zero gradient or cost, or no descending step length left.
+    ``rtol`` (relative) or ``atol`` (absolute), a zero gradient or cost, or no descending
+    step length left. Each
+    candidate gets its residuals and Jacobian at once (most steps are accepted, and then the
+    next iteration needs both); the damped system is symmetric positive definite and solved
+    by Cholesky (a failed factorization counts as a rejected step).
     """
     E = man.essential(state)
-    cost0 = cost = _cost(_residuals(E, x1, x2), w, loss, c)
+    r, J = _residuals_jacobian(E, man.tangent(state), x1, x2)
+    cost0 = cost = _cost(r, w, loss, c)
     lam = _LAMBDA0
     it = 0
     converged = not cost > 0  # exact fit (or a NaN start, on which nothing can be done)
-    need_jac = True
-    H = g = np.zeros(0)
+    need_normal = True
+    H = g = D = np.zeros(0)
+    diag = slice(None, None, man.dof + 1)  # the diagonal of a flattened dof x dof matrix
     while not converged and it < max_iter:
-        if need_jac:
-            r, J = _residuals_jacobian(E, man.tangent(state), x1, x2)
+        if need_normal:
             om = _rho_prime(r * r, loss, c)
             if w is not None:
                 om = om * w
             Jw = J * om[:, None]
             H = J.T @ Jw
             g = Jw.T @ r
-            need_jac = False
-            if not np.any(g):  # stationary (e.g. every point beyond the truncation)
+            need_normal = False
+            if not float(g @ g) > 0.0:  # stationary (e.g. every point beyond the truncation)
                 converged = True
                 break
+            D = np.maximum(H.flat[diag], 1e-12 * max(float(H.flat[diag].max()), 1e-300))
         it += 1
-        d = np.diag(H)
-        A = H + lam * np.diag(np.maximum(d, 1e-12 * max(float(d.max()), 1e-300)))
-        try:
-            delta = np.linalg.solve(A, -g)
-        except np.linalg.LinAlgError:
-            lam *= 10.0
-            continue
-        step = float(np.linalg.norm(delta))
+        A = H.copy()
+        A.flat[diag] += lam * D
+        _, delta, info = _dposv(A, g)  # delta = A^-1 g: the step is -delta
+        step = math.sqrt(float(delta @ delta)) if info == 0 else math.inf
         if not math.isfinite(step):
             lam *= 10.0
+            converged = lam > _LAMBDA_MAX
             continue
-        cand = man.retract(state, delta)
+        cand = man.retract(state, -delta)
         Ec = man.essential(cand)
-        cc = _cost(_residuals(Ec, x1, x2), w, loss, c)
+        rc, Jc = _residuals_jacobian(Ec, man.tangent(cand), x1, x2)
+        cc = _cost(rc, w, loss, c)
         if cc < cost:  # False for NaN: never accept a worse or undefined point
             # the step is taken before testing it, so a zero-residual fit ends at full precision
-            converged = step < _STEP_TOL or not cc > 0 or cost - cc <= rtol * cost
-            state, E, cost = cand, Ec, cc
+            converged = step < _STEP_TOL or not cc > 0 or cost - cc <= max(rtol * cost, atol)
+            state, E, cost, r, J = cand, Ec, cc, rc, Jc
             lam = max(lam * 0.1, 1e-12)
-            need_jac = True
+            need_normal = True
         else:
             lam *= 10.0
             # no descent at this resolution, or at any step length: a minimum
@@ -503,8 +546,25 @@ def refine_pose(
             f"t0 must be a finite non-zero (3,) vector, got {np.asarray(t0).tolist()}; a pure "
             "rotation has no essential matrix"
         )
-    state = _initial_state(manifold, R, t / nt)
-    state, cost0, cost, it, conv = _lm(man, state, h1, h2, w, loss, c, int(max_iter), rtol)
+    return _refine(man, R, t / nt, h1, h2, w, loss, c, int(max_iter), rtol)
+
+
+def _refine(
+    man: _Manifold,
+    R: FloatArray,
+    t: FloatArray,
+    h1: FloatArray,
+    h2: FloatArray,
+    w: FloatArray | None,
+    loss: str,
+    c: float,
+    max_iter: int,
+    rtol: float,
+    atol: float = 0.0,
+) -> RefineResult:
+    """LM from a checked start (rotation ``R``, unit ``t``) on checked points."""
+    state = _initial_state(man.name, R, t)
+    state, cost0, cost, it, conv = _lm(man, state, h1, h2, w, loss, c, max_iter, rtol, atol)
     Rr, tr = man.pose(state)
     return RefineResult(
         E=normalize_essential(man.essential(state)),
@@ -515,6 +575,44 @@ def refine_pose(
         iterations=it,
         converged=conv,
     )
+
+
+def refine_checked(
+    E0: FloatArray,
+    h1: FloatArray,
+    h2: FloatArray,
+    manifold: str,
+    scale: float,
+    *,
+    loss: str = "cauchy",
+    cheirality: BoolArray | None = None,
+    max_iter: int = 20,
+    rtol: float = _RTOL,
+    atol: float = 0.0,
+) -> RefineResult:
+    """:func:`refine_essential` (and its upright / planar variants) without argument checks,
+    for callers that have checked them already (the robust estimators' polish).
+
+    ``atol``: also converged when an accepted step lowers the cost by less than this
+    (absolute, cost units): a tolerance on the step's size against the estimate's own
+    uncertainty (see :meth:`~epihome.estimation.RobustEstimator` ``_polish``).
+
+    ``h1``, ``h2``: ``(N, 3)`` finite homogeneous points; ``scale`` > 0; ``E0`` finite
+    ``(3, 3)``. The start pose of the structured manifolds is decomposed by cheirality on the
+    points ``cheirality`` selects (the inliers; default all): only the right candidate is
+    near upright. On the general manifold the four candidates of ``E0`` give the same ``E``
+    at every iterate, so any one starts it and the result's ``R``, ``t`` are that candidate's
+    continuation: decide the pose by cheirality on the result (``decompose_checked``).
+    Raises :class:`DegenerateInputError` when ``E0`` has rank < 2 or (structured manifolds)
+    no selected point is in front of both cameras.
+    """
+    if manifold == "general":
+        R0, t0 = any_pose_checked(E0)
+    else:
+        sel = (h1, h2) if cheirality is None else (h1[cheirality], h2[cheirality])
+        R0, t0, _ = decompose_checked(E0, *sel)
+    man: _Manifold = _MANIFOLD_TYPES[manifold]()
+    return _refine(man, R0, t0, h1, h2, None, loss, float(scale), max_iter, rtol, atol)
 
 
 def _refine_from_e(

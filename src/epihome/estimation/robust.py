@@ -4,8 +4,8 @@ r"""Robust essential-matrix estimation: vectorized LO-MSAC and an OpenCV wrapper
 
 1. draws a batch of minimal samples with a seeded ``np.random.Generator`` (``batch_size`` in
    the first round, twice that later);
-2. solves all of them in one vectorized call (upright 3-point, planar 2-point or the
-   normalized 8-point), giving a stack of ``H`` hypotheses;
+2. solves all of them in one vectorized call (upright 3-point, planar 2-point, five-point
+   or the normalized 8-point), giving a stack of ``H`` hypotheses;
 3. scores all hypotheses against all ``N`` points in one ``(H, N)`` array operation with the
    squared Sampson distance ``d^2`` and the truncated-quadratic (MSAC) cost
    ``C(E) = sum_i min(d_i^2, tau^2)`` (for ``N >= 144`` all hypotheses are first ranked on a
@@ -15,10 +15,18 @@ r"""Robust essential-matrix estimation: vectorized LO-MSAC and an OpenCV wrapper
    a few iterations of the structured (or general) weighted least-squares refit on the
    inliers, with Sampson weights ``w_i = 1 / |grad_i|`` (so the algebraic fit approximates the
    Sampson error) and a threshold shrinking from ``lo_threshold_factor * tau`` to ``tau``; a
-   refit is kept only if it lowers the MSAC cost;
+   refit is kept only if it lowers the MSAC cost. For the five-point solver with
+   ``final_refinement`` (the default) the LO is that refinement itself, Levenberg-Marquardt
+   on the essential manifold with a Cauchy loss (:meth:`RobustEstimator._polish`), as in
+   PoseLib: as accurate as the refits followed by it, at half the time;
 5. updates the adaptive bound on the number of samples ``k = log(1 - p) / log(1 - w^m)``
-   (``w`` the inlier ratio of the best model, ``m`` the sample size) and stops as soon as the
-   samples drawn reach it.
+   (``w`` the inlier ratio of the best model after its LO, ``m`` the sample size) and stops
+   as soon as the samples drawn reach it; the first round is always drawn whole, so
+   ``batch_size`` is the fewest samples (``min_iterations`` may ask more). ``w`` comes from
+   the support within ``support_factor * tau`` less the outliers expected there by chance:
+   an all-inlier sample needs true matches, not matches within ``tau``, and a threshold near
+   the noise leaves many of those outside it (0.5 px noise per coordinate in both images
+   gives Sampson residuals of ~0.7 px, of which a 1 px threshold keeps 84 %, 2 px 99.5 %).
 
 ``tau`` (``threshold``) is in normalized image units, i.e. a pixel threshold divided by the
 focal length in pixels (``threshold_px`` / ``focal_px`` do the conversion). A correspondence
@@ -67,6 +75,7 @@ from epihome.estimation.base import (
     normalize_essential,
     sampson_error_sq,
 )
+from epihome.estimation.decompose import decompose_checked, skew
 from epihome.estimation.fivepoint import essential_5point_batch
 from epihome.estimation.linear import (
     design_matrix_8point,
@@ -79,7 +88,7 @@ from epihome.estimation.planar import (
     project_planar,
     solve_planar_rows,
 )
-from epihome.estimation.refine import refine_essential, refine_planar_lm, refine_upright_lm
+from epihome.estimation.refine import refine_checked
 from epihome.estimation.upright import (
     _A9_TO_DESIGN,
     project_upright_fast,
@@ -196,6 +205,16 @@ def _chance_extra(n_free: int, p: float, hypotheses: int) -> int:
     return poisson_upper(n_free * p, math.log(SIGNIFICANCE) - math.log(hypotheses))
 
 
+_Pose = tuple[FloatArray, FloatArray]  # (R, t) of a refined estimate
+# The polish stops when a step moves the pose by less than this many of its own standard
+# deviations (see RobustEstimator._polish); with the LM's linear convergence (each step about
+# a third of the last) the rest of the way is then ~0.15 sigma, 1 % of the error in
+# quadrature. Measured (general motion, 100 pairs; N = 100, 0.5 px, 20 %: median rot / trans
+# errors and LM iterations): 0.1: 0.135 / 0.348 deg; 0.3: 0.132 / 0.355 deg, 1 iteration
+# fewer; 0.5: 0.132 / 0.362 deg, 2 fewer.
+_POLISH_STEP_SIGMA = 0.3
+
+
 # --------------------------------------------------------------------------------------------
 # per-solver strategies (private)
 # --------------------------------------------------------------------------------------------
@@ -305,6 +324,7 @@ def _score_batch(
 
 class _Upright:
     name = "upright"
+    lo_refines = False  # LO: the structured weighted refits (the manifold LM at the end)
     m = 3
     lsq_min = 5
     rank = 5
@@ -334,6 +354,7 @@ class _Upright:
 
 class _Planar:
     name = "planar"
+    lo_refines = False
     lazy_rank = False
     m = 2
     lsq_min = 3
@@ -361,6 +382,7 @@ class _Planar:
 
 class _EightPoint:
     name = "8point"
+    lo_refines = False
     lazy_rank = False
     m = 8
     lsq_min = 8
@@ -402,10 +424,13 @@ class _EightPoint:
 
 
 class _FivePoint(_EightPoint):
-    """General motion from the five-point minimal solver (up to 10 hypotheses a sample); LO
-    refits with the weighted 8-point least squares like :class:`_EightPoint`."""
+    """General motion from the five-point minimal solver (up to 10 hypotheses a sample). LO is
+    the manifold refinement itself when ``final_refinement`` is on (as in PoseLib): measured
+    as accurate as weighted 8-point refits followed by it, at half the time; without
+    ``final_refinement`` the 8-point refits of :class:`_EightPoint`."""
 
     name = "5point"
+    lo_refines = True
     m = 5
     # the minimal solver gives models even where the 8-point system of the consensus set is
     # rank deficient (e.g. every bearing nearly parallel): that set decides, as for upright
@@ -421,11 +446,8 @@ class _FivePoint(_EightPoint):
 
 #: Solvers of a general (unstructured) essential matrix.
 _GENERAL = ("8point", "5point")
-#: The non-linear refinement on each solver's manifold (final_refinement).
-_MANIFOLD_REFINE = {
-    "8point": refine_essential, "5point": refine_essential, "upright": refine_upright_lm,
-    "planar": refine_planar_lm,
-}  # fmt: skip
+#: The manifold of each solver's non-linear refinement (final_refinement, estimation.refine).
+_MANIFOLD = {"8point": "general", "5point": "general", "upright": "upright", "planar": "planar"}
 
 # orthonormal basis (9, 6) of the row-major entries of [[a, b, c], [d, 0, e], [-c, f, a]]
 _UPRIGHT_BASIS = np.linalg.qr(upright_params_to_matrix(np.eye(6)).reshape(6, 9).T)[0]
@@ -446,17 +468,32 @@ def _degenerate(name: str, n: int, which: str) -> DegenerateInputError:
 
 def _rank_deficient(strategy: Any, d: _Data) -> bool:
     """True if all correspondences together leave more than one E of the model."""
-    if strategy.name in _GENERAL:
-        n1, _ = hartley_normalization(d.h1)
-        n2, _ = hartley_normalization(d.h2)
-        A = design_matrix_8point(n1, n2)
-    elif d.design is None:  # upright: the design matrix is a linear map of the outer products
-        A = d.a9 @ _A9_TO_DESIGN
-    else:
-        A = d.design
-    ev = np.linalg.eigvalsh(A.T @ A)[::-1]  # squared singular values, descending
     r = strategy.rank
-    return bool(A.shape[0] < r or not ev[r - 1] > _RANK_TOL2 * ev[0])
+    if d.a9.shape[0] < r:
+        return True
+    if strategy.name in _GENERAL:
+        # Hartley-normalized: "normalized" coordinates can still be huge (a principal point
+        # far off the image), and the relative eigenvalue test at 1e-14 needs the conditioning.
+        # The normalized rows are (T2 x2) (outer) (T1 x1) = (T2 kron T1) a: their Gram matrix
+        # is K (A^T A) K^T with K = T2 kron T1, no normalized copy of the points needed.
+        T1 = _hartley_matrix(d.h1)
+        T2 = _hartley_matrix(d.h2)
+        K = (T2[:, None, :, None] * T1[None, :, None, :]).reshape(9, 9)
+        gram = K @ (d.a9.T @ d.a9) @ K.T
+    else:
+        # upright: the design matrix is a linear map of the outer products
+        A = d.a9 @ _A9_TO_DESIGN if d.design is None else d.design
+        gram = A.T @ A
+    ev = _dsyev(gram, compute_v=0)[0][::-1]  # squared singular values, descending
+    return not ev[r - 1] > _RANK_TOL2 * ev[0]
+
+
+def _hartley_matrix(h: FloatArray) -> FloatArray:
+    """The ``T`` of :func:`~epihome.estimation.base.hartley_normalization` alone."""
+    c = h[:, :2].mean(axis=0)
+    dist = float(np.sqrt(((h[:, :2] - c) ** 2).sum(axis=1)).mean())
+    k = math.sqrt(2.0) / max(dist, 1e-300)
+    return np.array([[k, 0.0, -k * c[0]], [0.0, k, -k * c[1]], [0.0, 0.0, 1.0]])
 
 
 # --------------------------------------------------------------------------------------------
@@ -476,7 +513,7 @@ class RobustEstimator:
         max_iterations: cap on the minimal samples drawn.
         min_iterations: minimal samples always drawn.
         batch_size: samples in the first round (default 32 for the structured solvers, 16 for
-            8-point, 40 for five-point); later rounds draw twice as many.
+            8-point, 20 for five-point); later rounds draw twice as many.
         local_optimization: run LO (on a new best while sampling goes on, else once at the
             end; see the module docstring).
         lo_iterations: maximal LO refits per LO run.
@@ -493,7 +530,16 @@ class RobustEstimator:
             estimators built with the same seed give the same sequence of results.
         final_refinement: after LO, refine ``(R, t)`` on the solver's manifold
             (Levenberg-Marquardt, Cauchy loss at the threshold on the Sampson error of all
-            points, :mod:`.refine`). Default: on for ``"5point"``, off for the others.
+            points, :mod:`.refine`); the estimate then carries its pose (``R``, ``t``).
+            For ``"5point"`` this refinement *is* the LO (run on each new best while sampling
+            goes on). Default: on for ``"5point"``, off for the others. Upright, measured
+            (200 pairs, N = 100, 0.5 px, 20 %): median errors 0.023 / 0.288 deg without,
+            0.020 / 0.202 deg with, at 0.56 against 1.14 ms a call (OpenCV's MAGSAC: ~2.2
+            ms); the control loop estimates every frame, hence off there.
+        support_factor: ``k >= 1`` of the stopping bound's support (step 5 of the module
+            docstring; 1: the plain inlier count). Default 2 for ``"5point"``, whose samples
+            cost ~35 us each, 1 for the others (a sample costs ~1-2 us: the extra samples of
+            the plain count are nearly free).
 
     Calling it with ``(x1, x2)`` (``(N, 2)``/``(N, 3)`` normalized points, ``x2^T E x1 = 0``)
     returns an :class:`EssentialEstimate`.
@@ -525,6 +571,7 @@ class RobustEstimator:
         structure_margin: float = 0.15,
         seed: int | np.random.Generator | None = None,
         final_refinement: bool | None = None,
+        support_factor: float | None = None,
     ) -> None:
         if solver not in _STRATEGIES:
             raise InvalidParameterError(
@@ -554,9 +601,9 @@ class RobustEstimator:
         self.confidence = float(confidence)
         self.max_iterations = int(max_iterations)
         self.min_iterations = int(min_iterations)
-        # five-point: one round of 40 covers 20 % outliers (the bound is 17 samples) in one
-        # batched solver call (the per-call overhead is most of a small batch's time)
-        default_batch = {"8point": 16, "5point": 40}.get(solver, 32)
+        # five-point: one round of 20 covers 20 % outliers (the bound is 17 samples), and 98
+        # of 100 benchmark pairs at N = 100 stop after it
+        default_batch = {"8point": 16, "5point": 20}.get(solver, 32)
         self.batch_size = int(batch_size or default_batch)
         self.local_optimization = bool(local_optimization)
         self.lo_iterations = int(lo_iterations)
@@ -575,6 +622,12 @@ class RobustEstimator:
         self.final_refinement = (
             solver == "5point" if final_refinement is None else bool(final_refinement)
         )
+        k = (2.0 if solver == "5point" else 1.0) if support_factor is None else support_factor
+        if not (isinstance(k, (int, float)) and math.isfinite(k) and k >= 1.0):
+            raise InvalidParameterError(
+                f"support_factor must be a finite number >= 1, got {support_factor!r}"
+            )
+        self.support_factor = float(k)
         self._rng = np.random.default_rng(seed)
         self._ws = _Workspace()
         self._tested = 0  # hypotheses scored by the last call (consensus significance)
@@ -683,6 +736,21 @@ class RobustEstimator:
             )
         return NoConsensusError(f"{head}, fewer than the {need} required by {why}")
 
+    def _support(self, d2: FloatArray) -> int:
+        """Inliers for the stopping bound: the count within ``support_factor * tau``, less the
+        outliers expected there by chance (probability ``min(0.5, 8 k tau)`` each, as in
+        :meth:`needed_inliers`), and never fewer than the count within ``tau``."""
+        thr2 = self.threshold**2
+        inl = int(np.count_nonzero(d2 <= thr2))
+        k = self.support_factor
+        if k == 1.0:
+            return inl
+        n = d2.size
+        wide = int(np.count_nonzero(d2 <= k * k * thr2))
+        p = min(0.5, 8.0 * k * self.threshold)
+        # wide = inliers + (n - inliers) p  =>  inliers = (wide - n p) / (1 - p)
+        return max(inl, min(wide, int((wide - n * p) / (1.0 - p))))
+
     def _bound(self, n_inl: int, n: int, m: int) -> float:
         w = n_inl / n
         wm = w**m
@@ -721,15 +789,25 @@ class RobustEstimator:
                 E, d2, den, cost = En, d2n, denn, costn
         return E, d2, den, cost
 
+    def _local(
+        self, strategy: Any, d: _Data, E: FloatArray, d2: FloatArray, den: FloatArray, cost: float
+    ) -> tuple[FloatArray, FloatArray, FloatArray, float, _Pose | None]:
+        """Local optimization of a new best: the manifold refinement for the five-point solver
+        (with ``final_refinement``), else the iterated refits of :meth:`_lo`."""
+        if strategy.lo_refines and self.final_refinement:
+            return self._polish(strategy, d, E, d2, den, cost)
+        return (*self._lo(strategy, d, E, d2, den, cost), None)
+
     def _run(
         self, strategy: Any, d: _Data
-    ) -> tuple[FloatArray, FloatArray, FloatArray, float, int]:
-        """The sampling loop; returns (E, d2, den, cost, samples drawn)."""
+    ) -> tuple[FloatArray, FloatArray, FloatArray, float, int, _Pose | None]:
+        """The sampling loop; returns (E, d2, den, cost, samples drawn, pose or None)."""
         n = d.h1.shape[0]
         m = strategy.m
         thr2 = self.threshold**2
         best_cost = math.inf
         best: tuple[FloatArray, FloatArray, FloatArray] | None = None
+        pose: _Pose | None = None
         optimized = True
         best_minimal = None
         bound = math.inf
@@ -766,14 +844,15 @@ class RobustEstimator:
             best_cost = float(costs[k])
             best = (E9[:, k].reshape(3, 3), d2[k].astype(float), den[k].astype(float))
             best_minimal = best[0]
+            pose = None
             optimized = False
-            bound = self._bound(int(np.count_nonzero(d2[k] <= thr2)), n, m)
+            bound = self._bound(self._support(d2[k]), n, m)
             if self.local_optimization and drawn < bound and drawn < self.max_iterations:
                 # LO now only if sampling goes on: a tighter bound may end it sooner
-                Eb, d2b, denb, best_cost = self._lo(strategy, d, *best, best_cost)
+                Eb, d2b, denb, best_cost, pose = self._local(strategy, d, *best, best_cost)
                 best = (Eb, d2b, denb)
                 optimized = True
-                bound = self._bound(int(np.count_nonzero(d2b <= thr2)), n, m)
+                bound = self._bound(self._support(d2b), n, m)
         self._tested = tested
         if best is None:
             raise NoConsensusError(
@@ -781,14 +860,14 @@ class RobustEstimator:
                 "samples degenerate); check the correspondences"
             )
         if self.local_optimization and not optimized:
-            Eb, d2b, denb, best_cost = self._lo(strategy, d, *best, best_cost)
+            Eb, d2b, denb, best_cost, pose = self._local(strategy, d, *best, best_cost)
             best = (Eb, d2b, denb)
         E = best[0]
         if E is best_minimal:
             # the winner is still a minimal hypothesis scored in float32: rescore in float64
             d2, den = _score1(E, d)
-            return E, d2, den, float(np.minimum(d2, thr2).sum()), drawn
-        return E, best[1], best[2], best_cost, drawn
+            return E, d2, den, float(np.minimum(d2, thr2).sum()), drawn, pose
+        return E, best[1], best[2], best_cost, drawn, pose
 
     def _check_structure(
         self, strategy: Any, d: _Data, E: FloatArray, d2: FloatArray, den: FloatArray
@@ -856,7 +935,7 @@ class RobustEstimator:
             seed=self._rng,
         )
         try:
-            Er, d2r, _, costr, _ = general._run(general._strategy, d)
+            Er, d2r, _, costr, _, _ = general._run(general._strategy, d)
             cands.append((Er, d2r, None, costr))
         except NoConsensusError:
             pass
@@ -881,29 +960,40 @@ class RobustEstimator:
         return E, d2, float(np.minimum(d2, thr2).sum()), name, [msg]
 
     def _polish(
-        self, strategy: Any, d: _Data, E: FloatArray, d2: FloatArray, cost: float
-    ) -> tuple[FloatArray, FloatArray, float]:
+        self, strategy: Any, d: _Data, E: FloatArray, d2: FloatArray, den: FloatArray, cost: float
+    ) -> tuple[FloatArray, FloatArray, FloatArray, float, _Pose | None]:
         """Levenberg-Marquardt on the solver's manifold (general, upright or planar) over all
         points with a Cauchy loss at the threshold: inliers beyond the threshold still count
-        (softly), outliers hardly. Kept when it lowered its own robust cost (LM accepts only
-        such steps). Measured on general motion, 100 pairs each: N = 100, 0.5 px, 20 %
-        outliers: median errors 0.130 / 0.342 deg (the MSAC cost refined: 0.134 / 0.344);
-        N = 30, 1 px, 40 %: 24 % failures (MSAC cost refined: 31 %; a Cauchy loss at half the
-        threshold: 25 %)."""
+        (softly), outliers hardly. The start pose is decomposed with the cheirality of the
+        inliers; the returned pose by the cheirality of the final inliers, with ``E = [t]_x R``.
+        Returns ``(E, d2, den, MSAC cost, (R, t))``, or the input and None when there are too
+        few inliers or the start has no pose. Measured as the five-point LO (general motion,
+        benchmarks/estimators.py data): N = 100, 0.5 px, 20 % outliers, 300 pairs: median
+        errors 0.114 / 0.341 deg (PoseLib 0.111 / 0.331: lower in 50 / 52 % of the pairs, the
+        95 % interval of the median difference contains 0); N = 30, 1 px, 40 %, 500 pairs:
+        18.2 % failures (PoseLib 22.8 %). A second pass on the inliers only, or an MSAC-loss
+        pass after it, changed the medians by under 1 %."""
         thr2 = self.threshold**2
-        if np.count_nonzero(d2 <= thr2) < max(strategy.lsq_min, 8):
-            return E, d2, cost
-        refine = _MANIFOLD_REFINE[strategy.name]
+        inl = d2 <= thr2
+        if np.count_nonzero(inl) < max(strategy.lsq_min, 8):
+            return E, d2, den, cost, None
+        # Stopping: a Gauss-Newton step of Mahalanobis length m (in the pose's own covariance
+        # sigma_r^2 H^-1) lowers the cost by ~m^2 sigma_r^2 / 2, sigma_r^2 the inliers' mean
+        # squared residual; the LM stops once an accepted step lowered it by less than that
+        # for m = _POLISH_STEP_SIGMA
+        sigma2 = float(np.mean(d2[inl]))
         try:
-            # rtol 1e-6: the same errors as 1e-10 on the benchmark's 200 pairs, 3.7 against
-            # 5.5 ms a call (N = 100)
-            res = refine(E, d.h1, d.h2, loss="cauchy", scale=self.threshold, max_iter=20, rtol=1e-6)
+            res = refine_checked(
+                E, d.h1, d.h2, _MANIFOLD[strategy.name], self.threshold, cheirality=inl,
+                max_iter=20, atol=0.5 * _POLISH_STEP_SIGMA**2 * sigma2,
+            )  # fmt: skip
+            d2n, denn = _score1(res.E, d)
+            # the pose by the cheirality of the final inliers (the start's inliers may differ)
+            R, t, _ = decompose_checked(res.E, d.h1[d2n <= thr2], d.h2[d2n <= thr2])
         except EpihomeError:
-            return E, d2, cost
-        if not res.cost_after < res.cost_before:
-            return E, d2, cost
-        d2n, _ = _score1(res.E, d)
-        return res.E, d2n, float(np.minimum(d2n, thr2).sum())
+            return E, d2, den, cost, None
+        Ep = res.E if float(np.sum(res.E * (skew(t) @ R))) > 0.0 else -res.E  # = [t]_x R
+        return Ep, d2n, denn, float(np.minimum(d2n, thr2).sum()), (R, t)
 
     def __call__(self, x1: ArrayLike, x2: ArrayLike) -> EssentialEstimate:
         """Estimate ``E`` (``x2^T E x1 = 0``) robustly; see the class docstring."""
@@ -916,7 +1006,7 @@ class RobustEstimator:
             lazy = strategy.lazy_rank and self.local_optimization
             if not lazy and n >= strategy.rank + 1 and _rank_deficient(strategy, d):
                 raise _degenerate(strategy.name, n, "all")
-            E, d2, den, cost, drawn = self._run(strategy, d)
+            E, d2, den, cost, drawn, pose = self._run(strategy, d)
             if lazy and (d.N9 is None or not d.rank_ok):
                 # the consensus set decides: is its structured system rank deficient?
                 inl = d2 <= self.threshold**2
@@ -924,8 +1014,8 @@ class RobustEstimator:
                     sub = _Data(d.h1[inl], d.h2[inl], d.x12t, d.a9[inl], d.a9t, d.x12t32, d.a9t32)
                     if _rank_deficient(strategy, sub):
                         raise _degenerate(strategy.name, n, f"the {sub.a9.shape[0]} inlier")
-            if self.final_refinement:
-                E, d2, cost = self._polish(strategy, d, E, d2, cost)
+            if self.final_refinement and not (strategy.lo_refines and self.local_optimization):
+                E, d2, den, cost, pose = self._polish(strategy, d, E, d2, den, cost)
             method = strategy.name
             structure_ok = True
             warnings: list[str] = []
@@ -934,6 +1024,7 @@ class RobustEstimator:
                 if verdict is not None:
                     E, d2, cost, method, warnings = verdict
                     structure_ok = False
+                    pose = None
         thr2 = self.threshold**2
         inliers = d2 <= thr2
         n_in = int(np.count_nonzero(inliers))
@@ -952,6 +1043,8 @@ class RobustEstimator:
             score=cost,
             structure_ok=structure_ok,
             warnings=tuple(warnings),
+            R=None if pose is None else pose[0],
+            t=None if pose is None else pose[1],
         )
 
     def refine(self, x1: ArrayLike, x2: ArrayLike, E0: ArrayLike) -> EssentialEstimate:
@@ -1031,28 +1124,6 @@ class OpenCVEstimator:
         self.threshold = resolve_threshold(threshold, threshold_px, focal_px)
         self.prob = float(prob)
         self.max_iters = int(max_iters)
-
-    def _polish(
-        self, strategy: Any, d: _Data, E: FloatArray, d2: FloatArray, cost: float
-    ) -> tuple[FloatArray, FloatArray, float]:
-        """Levenberg-Marquardt on the solver's manifold (general, upright or planar) of the
-        MSAC cost itself (truncated quadratic at the threshold, over all points: IRLS weights
-        zero beyond it); kept only if the cost went down. Measured on general motion (N = 100,
-        0.5 px, 20 % outliers, 40 pairs): median errors 0.101 / 0.323 deg without, 0.087 /
-        0.222 deg with; a Cauchy loss at half the threshold on the inliers gave 0.119 / 0.278."""
-        thr2 = self.threshold**2
-        if np.count_nonzero(d2 <= thr2) < max(strategy.lsq_min, 8):
-            return E, d2, cost
-        refine = _MANIFOLD_REFINE[strategy.name]
-        try:
-            res = refine(E, d.h1, d.h2, loss="truncated", scale=self.threshold, max_iter=20)
-        except EpihomeError:
-            return E, d2, cost
-        d2n, _ = _score1(res.E, d)
-        costn = float(np.minimum(d2n, thr2).sum())
-        if costn < cost:
-            return res.E, d2n, costn
-        return E, d2, cost
 
     def __call__(self, x1: ArrayLike, x2: ArrayLike) -> EssentialEstimate:
         """Estimate ``E`` with OpenCV; see the class docstring."""
