@@ -8,12 +8,14 @@ Convention ``x2^T E x1 = 0``, ``E = [t]_x R``, ``X2 = R X1 + t`` (see :mod:`.bas
 1. Null space (Nister 2004). Each correspondence gives one linear equation
    ``(x2 (outer) x1) . e = 0`` in the 9 entries of ``E`` (row-major ``e``). Five generic
    correspondences leave a 4-dimensional null space; with ``X, Y, Z, W`` an orthonormal basis
-   of it (the last four right singular vectors of the ``5 x 9`` matrix, one batched SVD)::
+   of it (the last four columns of ``Q`` in the complete QR factorization of the ``9 x 5``
+   transposed matrix, one batched ``qr``)::
 
        E = x X + y Y + z Z + W                                          (scale fixed by W)
 
-   A singular-value ratio ``s5 / s1 <= RANK_TOL`` means a larger null space (identical or
-   collinear points, ...): such a sample gives no solution.
+   A diagonal of that ``R`` with ``min |R_kk| <= RANK_TOL max |R_kk|`` (the rows are scaled
+   to unit norm) means a larger null space (identical or collinear points, ...): such a
+   sample gives no solution.
 
 2. Cubic constraints (Nister 2004; Stewenius et al. 2006). ``E`` is essential iff::
 
@@ -60,7 +62,7 @@ Convention ``x2^T E x1 = 0``, ``E = [t]_x R``, ``X2 = R X1 + t`` (see :mod:`.bas
    kept only if it lowers the residual. This brings them to ~1e-15 for about a fifth of the
    run time.
 
-Everything is batched over samples (and solutions): the per-call work is one SVD, a few small
+Everything is batched over samples (and solutions): the per-call work is one QR, a few small
 matmuls, one ``solve``, one ``eig`` and the element-wise refinement on stacks of matrices;
 Python loops run only over the fixed monomial structure, at import.
 """
@@ -379,7 +381,7 @@ def essential_5point(
     if not ok[0]:
         raise DegenerateInputError(
             "the 5 correspondences leave more than a 4-dimensional space of matrices (epipolar "
-            f"system of rank < 5, singular value ratio <= {RANK_TOL:g}): points non-finite, "
+            f"system of rank < 5, QR diagonal ratio <= {RANK_TOL:g}): points non-finite, "
             "identical or collinear; draw a better spread sample"
         )
     E, _ = essential_5point_batch(h1, h2, imag_tol, n_refine)
