@@ -5,10 +5,12 @@ from __future__ import annotations
 import json
 import re
 
+import numpy as np
+import pytest
 from click.testing import CliRunner
 
 from epihome.cli import app, main
-from epihome.experiments.published import published_jobs
+from epihome.experiments.published import Job, job_command, published_jobs, run_job
 
 EXPECTED_PNGS = [
     "law_grid_phi0_alpha0.png", "law_grid_phi0_rule.png", "law_grid_phi90_alpha0.png",
@@ -32,10 +34,45 @@ def test_reproduce_quick_writes_every_file(tmp_path):
     # every linked figure exists
     for link in re.findall(r"!\[\]\(([^)]+)\)", report):
         assert (out / link).is_file(), link
+    # results.json: one record per run, machine-readable (issue #14, item 6)
+    rows = json.loads((out / "results.json").read_text())["rows"]
+    assert len(rows) == len(published_jobs(quick=True))
+    keys = {"group", "case", "value", "start", "final_position_error_m", "final_phi_deg",
+            "final_heading_error_deg", "settle_time_s", "stop_reason", "paper_value",
+            "command"}  # fmt: skip
+    for r in rows:
+        assert keys <= set(r), keys - set(r)
+        assert len(r["start"]) == 3 and r["stop_reason"]
+        assert abs(r["final_phi_deg"]) == pytest.approx(r["final_heading_error_deg"], abs=1e-9)
+    f3 = [r for r in rows if r["group"] == "calib_focal" and r["value"] == 3.0]
+    assert {r["solver"] for r in f3} == {"8point_lsq", "upright"}
+    x10 = [r for r in rows if r["group"] == "calib_x0" and r["value"] == 10.0]
+    assert x10 and all("-1.79" in r["paper_value"] for r in x10)
+    assert "Beyond the paper" in report and "settle time (s)" in report
+    # the opening table: paper item | paper value | ours | verdict (issue #14, item 4)
+    head = report.split("## Against the paper", 1)[1].split("\n## ", 1)[0]
+    for item, ours in (("lambda_max(P)", "218.57"), ("left side of (57)", "0.578"),
+                       ("left side of (58)", "0.932"), ("rho0 bound", "0.3939")):  # fmt: skip
+        line = next(ln for ln in head.splitlines() if item in ln)
+        assert ours in line and line.rstrip().endswith("| agrees |"), line
+    for item in ("Fig. 3", "Fig. 6", "Figs. 7-8", "Fig. 9", "Fig. 10", "x0 = +10 px",
+                 "real robot"):  # fmt: skip
+        assert item in head, item
+    assert report.index("## Against the paper") < report.index("## Law only")
 
 
 def test_full_job_list_covers_every_published_experiment():
     jobs = published_jobs(quick=False)
+    # Fig. 10 as published (the linear 8-point on all points) beside the robust solver
+    for key in ("calib_focal", "calib_x0", "calib_y0"):
+        calib = [j for j in jobs if j.group == key]
+        assert {j.homing["solver"] for j in calib} == {"8point_lsq", "upright"}
+        assert len(calib) == 10 and all(j.value is not None and j.paper for j in calib)
+    # the seeds: noise rows follow --seed, every row --scene-seed
+    other = published_jobs(quick=False, seed=7, scene_seed=3)
+    assert {j.scene_seed for j in other} == {3}
+    assert {j.vision["seed"] for j in other if j.group == "noise"} == {7}
+    assert {j.vision["seed"] for j in other if j.group == "noise_ours"} == {7, 8, 9}
     groups = {j.group for j in jobs}
     assert groups == {"degeneracy", "observer", "full", "calib_focal", "calib_x0", "calib_y0",
                       "noise", "noise_ours"}  # fmt: skip
@@ -71,3 +108,51 @@ def test_simulate_bad_vision_options_are_one_line_errors(capsys):
     assert main(["simulate", "--start=1,2,3", "--ctrl-focal-mm", "-3"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "focal" in err[0]
+
+
+@pytest.mark.parametrize(
+    "job",
+    [
+        Job("noise_ours", "0.5 px", (3.0, -8.0, 40.0), duration_s=6.0, scheme="ours",
+            vision={"noise_px": 0.5, "outliers": 0.1, "seed": 4}, scene_seed=2),
+        Job("calib_x0", "x0 = +10 px", (3.0, -8.0, 40.0), duration_s=6.0,
+            ctrl_camera={"x0": 10.0}, homing={"solver": "8point_lsq"}),
+        Job("observer", "none", (-0.2, 0.3, 45.0), duration_s=6.0, homing={"observer": "none"}),
+    ],
+    ids=["noise_ours", "calib", "observer"],
+)  # fmt: skip
+def test_each_row_prints_the_command_that_re_runs_it(tmp_path, job):
+    """The report's command (results.json) gives the same run as the job itself."""
+    import shlex
+
+    cmd = job_command(job)
+    assert cmd.startswith("epihome simulate ") and "--horizon" in cmd
+    out = tmp_path / "row"
+    res = CliRunner().invoke(app, [*shlex.split(cmd)[1:], "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    summary = json.loads((out / "summary.json").read_text())
+    _, run = run_job(job)
+    final = run.trajectory.pose[-1]
+    assert summary["final_x_m"] == pytest.approx(final[0], abs=1e-9)
+    assert summary["final_z_m"] == pytest.approx(final[1], abs=1e-9)
+    assert summary["final_phi_deg"] == pytest.approx(np.degrees(final[2]), abs=1e-7)
+    assert summary["stop_reason"] == run.trajectory.stop_reason == "horizon"
+
+
+def test_runs_go_costliest_first_and_report_in_the_order_they_finish(monkeypatch):
+    import epihome.experiments.published as pub
+
+    jobs = [
+        Job("full", "cheap", (1.0, -1.0, 0.0), duration_s=10.0),
+        Job("calib_focal", "wrong K, robust", (1.0, -1.0, 0.0), duration_s=10.0,
+            ctrl_camera={"focal_mm": 3.0}),
+        Job("calib_focal", "wrong K, linear", (1.0, -1.0, 0.0), duration_s=10.0,
+            ctrl_camera={"focal_mm": 3.0}, homing={"solver": "8point_lsq"}),
+    ]  # fmt: skip
+    ran = []
+    monkeypatch.setattr(pub, "run_job", lambda j: (ran.append(j.label), (j, j.label))[1])
+    seen = []
+    out = pub._run_jobs(jobs, 1, lambda name, running: seen.append(name))
+    assert ran[0] == "wrong K, robust"  # the ~30x heavier run first
+    assert [o[1] for o in out] == [j.label for j in jobs]  # results in the jobs' order
+    assert seen == [f"calib_focal: {ran[0]}", f"full: {ran[1]}", f"calib_focal: {ran[2]}"]

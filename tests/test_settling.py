@@ -142,3 +142,51 @@ def test_published_switch_reproduces_the_published_trajectory():
             assert tr.v[k] == pytest.approx(v, abs=1e-10)
             assert tr.omega[k] == pytest.approx(w, abs=1e-10)
         assert np.all(np.isnan(tr.extra["sigma_pos_m"]))  # no filter in the published scheme
+
+
+# --------------------------------------------------------------------------------------------
+# converged = stays inside the tolerance to the end of the horizon (issue #14, item 3)
+# --------------------------------------------------------------------------------------------
+def test_settle_time_is_the_last_entry_and_none_outside_at_the_end():
+    from epihome.sim.metrics import settle_time
+
+    t = np.arange(8) * 1.0
+    pose = np.zeros((8, 3))
+    pose[:, 0] = [1.0, 0.5, 0.0005, 0.0005, 0.2, 0.0001, 0.0, 0.0]  # in at 2, out at 4, in at 5
+    assert settle_time(t, pose, 1e-3, 0.1) == 5.0
+    pose[-1, 2] = math.radians(0.2)  # the heading leaves at the end: not settled
+    assert settle_time(t, pose, 1e-3, 0.1) is None
+    pose[-1, 2] = math.radians(-359.95)  # wrapped: 0.05 deg from the goal
+    assert settle_time(t, pose, 1e-3, 0.1) == 5.0
+    assert settle_time(t, np.zeros((8, 3)), 1e-3, 0.1) == 0.0
+    # another target
+    assert settle_time(t, np.tile([1.0, 2.0, 0.0], (8, 1)), 1e-3, 0.1, (1.0, 2.0, 0.0)) == 0.0
+
+
+def test_a_run_to_its_horizon_reports_the_settle_time_not_the_first_entry():
+    """Fig. 7's near start without the observer enters 1 mm / 0.1 deg early and swings out
+    again (issue #14): stopping at the first entry called it converged. Run to the horizon,
+    it is converged only if it stays, and the settle time is the last entry."""
+    from epihome.sim.truth import SimConfig
+
+    start = np.array([-0.2, 0.3, math.radians(45.0)])
+    homing = HomingConfig.published(observer="none")
+    first = simulate_vision(start, SCENE.points, homing, sim=SimConfig(duration=300.0))
+    whole = simulate_vision(
+        start, SCENE.points, homing, sim=SimConfig(duration=300.0, stop_at_tolerance=False)
+    )
+    assert first.trajectory.stop_reason == "converged"
+    t_first = first.trajectory.converge_time_s
+    tr = whole.trajectory
+    assert tr.stop_reason == "horizon" and tr.t[-1] == pytest.approx(300.0, abs=0.1)
+    # the same path up to the first entry (the commands are not zeroed there any more)
+    n = len(first.trajectory.t) - 1
+    np.testing.assert_allclose(tr.pose[:n], first.trajectory.pose[:n], atol=1e-9)
+    phi_after = np.degrees(tr.pose[n:, 2])
+    assert np.abs(phi_after).max() > 10.0  # it swings out of the tolerance again
+    if tr.converged:
+        assert tr.converge_time_s > t_first + 10.0
+    else:
+        assert tr.converge_time_s is None
+    with pytest.raises(Exception, match="stop_at_tolerance"):
+        SimConfig(stop_at_tolerance="no")

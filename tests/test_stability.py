@@ -255,3 +255,22 @@ def test_as_dict_json_keys():
     text = json.dumps(to_jsonable(d), allow_nan=False)  # valid JSON, no NaN/Infinity
     assert json.loads(text)["lambda_max_P"] == pytest.approx(218.568, rel=1e-5)
     json.dumps(to_jsonable(certify(VIOLATING).as_dict()), allow_nan=False)
+
+
+def test_the_papers_left_sides_and_rho0_bound_at_the_reference_gains():
+    """The paper prints lambda_max(P) = 218.5, the left sides 0.58 of (57) and 0.93 of (58),
+    and rho0 >= 0.3939; certify gives them (issue #14)."""
+
+    from epihome.control.stability import RHO0_FIRST_TERM
+
+    rep = certify(Gains(0.03, 0.1, 0.2))
+    assert rep.lambda_max_P == pytest.approx(218.5, abs=0.1)
+    assert rep.global_.left_side == pytest.approx(0.58, abs=0.005)
+    assert rep.scaled.left_side == pytest.approx(0.93, abs=0.005)
+    # independent: 2 k_rho^2 (1 + 2/(3 pi))^2 lambda_max(P)
+    lam = rep.lambda_max_P
+    assert rep.global_.left_side == pytest.approx(2 * 0.03**2 * (1 + 2 / (3 * math.pi)) ** 2 * lam)
+    assert RHO0_FIRST_TERM == pytest.approx(0.3939, abs=5e-5)
+    assert rep.as_dict()["scaled"]["left_side"] == pytest.approx(rep.scaled.left_side)
+    # the certificate itself holds further down than where the first term governs
+    assert rep.rho0_interval[0] < RHO0_FIRST_TERM

@@ -10,6 +10,7 @@ from rich.table import Table
 
 from epihome.cli.app import FiniteFloat, app, fail
 from epihome.control.law import Gains
+from epihome.control.stability import RHO0_FIRST_TERM
 from epihome.control.stability import certify as certify_gains
 from epihome.errors import InvalidParameterError
 from epihome.io import to_jsonable
@@ -32,7 +33,8 @@ from epihome.io import to_jsonable
 def certify(k_rho: float, k_phi: float, k_alpha: float, rho0: float | None, as_json: bool) -> None:
     """Local, global and unknown-scale stability certificates (method.md section 4).
 
-    JSON keys: local, global, scaled (each with holds, margin), lambda_max_P, P, eigenvalues,
+    JSON keys: local, global, scaled (each with holds, margin, left_side: the paper's left-hand
+    side, < 1 holds), lambda_max_P, P, eigenvalues,
     rho0_interval ([low, high], high null when unbounded; null when empty). The certificates
     are sufficient conditions: "not certified" is not "unstable".
     """
@@ -45,11 +47,16 @@ def certify(k_rho: float, k_phi: float, k_alpha: float, rho0: float | None, as_j
         return
     console = Console()
     table = Table(title=f"k_rho={k_rho:g}, k_phi={k_phi:g}, k_alpha={k_alpha:g}")
-    for col in ("certificate", "holds", "margin", "condition"):
-        table.add_column(col, justify="right" if col == "margin" else "left")
+    for col in ("certificate", "holds", "left side", "margin", "condition"):
+        table.add_column(col, justify="right" if col in ("margin", "left side") else "left")
     for cert in (report.local, report.global_, report.scaled):
         margin = "n/a" if cert.margin != cert.margin else f"{cert.margin:.4g}"
-        table.add_row(cert.name, "yes" if cert.holds else "not certified", margin, cert.condition)
+        left = (
+            "-" if cert.name == "local" or cert.margin != cert.margin else (f"{cert.left_side:.4g}")
+        )
+        table.add_row(
+            cert.name, "yes" if cert.holds else "not certified", left, margin, cert.condition
+        )
     console.print(table)
     eig = ", ".join(f"{z.real:.4g}{z.imag:+.4g}j" for z in report.eigenvalues)
     console.print(f"eigenvalues of A: {eig}")
@@ -60,5 +67,8 @@ def certify(k_rho: float, k_phi: float, k_alpha: float, rho0: float | None, as_j
     else:
         lo, hi = report.rho0_interval
         console.print(f"scaled certificate holds for rho0 in ({lo:.4g}, {hi:.4g})")
+    console.print(
+        f"the first term of N0 governs for rho0 >= (3 pi - 2)/(6 pi) = {RHO0_FIRST_TERM:.4f}"
+    )
     for note in report.notes:
         console.print(f"note: {note}")

@@ -6,7 +6,14 @@ import time
 from pathlib import Path
 
 import click
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
 
 from epihome.cli.app import MAX_WORKERS, BoundedInt, app, check_out_dir, default_out_dir, fail
 from epihome.errors import InvalidParameterError
@@ -27,13 +34,31 @@ from epihome.errors import InvalidParameterError
     "calib_x0, calib_y0, noise, noise_ours [all].",
 )
 @click.option(
+    "--seed",
+    type=BoundedInt(min=0),
+    default=1,
+    show_default=True,
+    help="Noise (and RANSAC) seed of the noise rows; epihome's scheme runs seed, seed+1, seed+2.",
+)
+@click.option(
+    "--scene-seed",
+    type=BoundedInt(min=0),
+    default=0,
+    show_default=True,
+    help="Seed of the point cloud of every row.",
+)
+@click.option(
     "--workers",
     type=BoundedInt(min=1, max=MAX_WORKERS, budget="MAX_WORKERS"),
     default=None,
     help="Worker processes [min(2, cores)].",
 )
-def reproduce(out: Path | None, quick: bool, only: str | None, workers: int | None) -> None:
-    """Run the experiments of method.md section 10; write one PNG per figure and report.md."""
+def reproduce(
+    out: Path | None, quick: bool, only: str | None, seed: int, scene_seed: int,
+    workers: int | None,
+) -> None:  # fmt: skip
+    """Run the experiments of method.md section 10; write one PNG per figure, report.md and
+    results.json (every row, with the command that re-runs it)."""
     from epihome.experiments.published import GROUPS
     from epihome.experiments.published import reproduce as run_all
 
@@ -46,17 +71,17 @@ def reproduce(out: Path | None, quick: bool, only: str | None, workers: int | No
     out_dir = check_out_dir(out or default_out_dir())
     t0 = time.perf_counter()
     with Progress(
-        TextColumn("[progress.description]{task.description}"), BarColumn(),
-        MofNCompleteColumn(), TimeElapsedColumn(), transient=False,
+        BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), TextColumn("ETA"),
+        TimeRemainingColumn(), TextColumn("{task.description}"), transient=False,
     ) as bar:  # fmt: skip
-        task = bar.add_task("experiments", total=None)
+        task = bar.add_task("starting", total=None)
 
         def progress(done: int, total: int, name: str) -> None:
-            bar.update(task, completed=done, total=total, description=name[:40])
+            bar.update(task, completed=done, total=total, description=name[:110])
 
         try:
             report = run_all(out_dir, quick=quick, workers=workers, progress=progress,
-                             only=groups)  # fmt: skip
+                             only=groups, seed=seed, scene_seed=scene_seed)  # fmt: skip
         except InvalidParameterError as exc:
             fail(str(exc))
     click.echo(f"report: {report} ({time.perf_counter() - t0:.0f} s)")

@@ -68,7 +68,7 @@ APPLIES_TO: dict[str, tuple[str, ...]] = {
     "ctrl_x0": _VISION, "ctrl_y0": _VISION, "seed": _VISION, "limits": _VISION,
     "record": _VISION,
     "fov": ("points",), "noise_px": ("points",), "outliers": ("points",),
-    "n_points": ("points",),
+    "n_points": ("points",), "scene_seed": ("points",), "horizon": ("points",),
     "resolution": ("images",), "lens_mm": ("images",), "video": ("images",),
     "no_replenish": ("images",),
 }  # fmt: skip
@@ -142,7 +142,17 @@ _MODE = {"truth": "--truth", "points": "--vision points", "images": "--vision im
     help="--vision points: points in the scene.",
 )
 @click.option(
-    "--seed", type=BoundedInt(min=0), default=0, show_default=True, help="Scene and noise seed."
+    "--seed",
+    type=BoundedInt(min=0),
+    default=0,
+    show_default=True,
+    help="Noise and RANSAC seed (and the scene's, unless --scene-seed).",
+)
+@click.option(
+    "--scene-seed",
+    type=BoundedInt(min=0),
+    default=None,
+    help="--vision points: seed of the point cloud [--seed].",
 )
 @click.option(
     "--observer",
@@ -179,10 +189,11 @@ _MODE = {"truth": "--truth", "points": "--vision points", "images": "--vision im
 )
 @click.option(
     "--solver",
-    type=click.Choice(["upright", "5point", "8point", "opencv"]),
+    type=click.Choice(["upright", "5point", "8point", "opencv", "8point_lsq"]),
     default="upright",
     show_default=True,
-    help="Estimator of E_cv (robust).",
+    help="Estimator of E_cv: robust, or 8point_lsq (the linear 8-point on all points, no "
+    "rejection, as in the paper's simulations).",
 )
 @click.option(
     "--ctrl-focal-mm",
@@ -215,6 +226,12 @@ _MODE = {"truth": "--truth", "points": "--vision points", "images": "--vision im
     default=600.0,
     show_default=True,
     help="Time limit (s).",
+)
+@click.option(
+    "--horizon",
+    is_flag=True,
+    help="Run the whole --duration under control instead of stopping at the tolerance; "
+    "converged then means inside it from the last entry to the end (the settle time).",
 )
 @click.option(
     "--dt",
@@ -284,10 +301,12 @@ _MODE = {"truth": "--truth", "points": "--vision points", "images": "--vision im
 def simulate(
     ctx: click.Context, start: str, truth: bool, vision: str, resolution: str, lens_mm: float,
     video: bool, no_replenish: bool, fov: str, noise_px: float, outliers: float,
-    n_points: int, seed: int, observer: str | None, l_rho: float, published: bool,
+    n_points: int, seed: int, scene_seed: int | None, observer: str | None, l_rho: float,
+    published: bool,
     y_ratio: str | None, threshold_px: float | None, solver: str,
     ctrl_focal_mm: float | None, ctrl_x0: float | None, ctrl_y0: float | None, alpha_star: str,
-    duration: float, dt: float, k_rho: float, k_phi: float, k_alpha: float, saturation: str,
+    duration: float, horizon: bool, dt: float, k_rho: float, k_phi: float, k_alpha: float,
+    saturation: str,
     limits: str | None, position_tol: float, heading_tol: float, out: Path | None,
     record: Path | None,
 ) -> None:  # fmt: skip
@@ -307,7 +326,7 @@ def simulate(
             Gains(k_rho, k_phi, k_alpha),
             saturation=Saturation.p3dx() if saturation == "p3dx" else None,
         )
-        config = SimConfig(dt, duration, position_tol, heading_tol, alpha_star)
+        config = SimConfig(dt, duration, position_tol, heading_tol, alpha_star, not horizon)
     except InvalidParameterError as exc:
         fail(str(exc))
     if mode == "images":
@@ -350,7 +369,8 @@ def simulate(
                 homing = scheme(focal_px=cam.fx, threshold_px=threshold_px, **common)
                 vis = VisionConfig(camera=cam, ctrl_camera=ctrl, noise_px=noise_px,
                                    outliers=outliers, fov=fov, seed=seed)  # fmt: skip
-                scene = reference_scene(seed, n_points=n_points)
+                scene_seed = seed if scene_seed is None else scene_seed
+                scene = reference_scene(scene_seed, n_points=n_points)
                 with _recorder(record_path, ctrl) as on_step:
                     run = simulate_vision(
                         start_pose, scene.points, homing, vis, config, on_step=on_step
@@ -361,7 +381,8 @@ def simulate(
                 "mode": f"vision:{vision}", "state_filter": homing.state_filter,
                 "terminal_phase": homing.terminal_phase, "threshold_px": threshold_px,
                 "y_ratio": run.Y / math.hypot(x, z), "fov": fov, "noise_px": noise_px,
-                "outliers": outliers, "points": n_points, "ctrl_focal_mm": ctrl.focal_mm,
+                "outliers": outliers, "points": n_points, "scene_seed": scene_seed,
+                "horizon": horizon, "ctrl_focal_mm": ctrl.focal_mm,
                 "ctrl_x0_px": ctrl.cx, "ctrl_y0_px": ctrl.cy, **run.summary(),
             })  # fmt: skip
             summary = write_run(run.trajectory, out_dir, f"vision in the loop {where}", **context)

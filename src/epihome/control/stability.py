@@ -107,10 +107,19 @@ class Certificate:
     margin: float
     condition: str
 
+    @property
+    def left_side(self) -> float:
+        """``1 - margin``: the left-hand side of the condition as the paper prints it (its
+        (57) and (58) for the global and the scaled certificates; ``< 1`` holds). For the
+        local condition ``k_alpha - k_phi - k_rho > 0`` it is ``1 - (k_alpha - k_phi -
+        k_rho)``, of no meaning of its own."""
+        return 1.0 - self.margin
+
     def as_dict(self) -> dict:
         return {
             "holds": self.holds,
             "margin": _finite_or_none(self.margin),
+            "left_side": _finite_or_none(self.left_side),
             "condition": self.condition,
         }
 
@@ -214,6 +223,11 @@ def certify(gains: Gains, rho0: float | None = None) -> StabilityReport:
         if not cert.holds:
             notes.append(f"{cert.name}: not certified (sufficient condition only).")
     return StabilityReport(gains, local, global_, scaled, eig, P, lam, interval, rho0, notes)
+
+
+#: ``(3 pi - 2) / (6 pi)``: from this ``rho0`` up, the first term of ``N0`` governs and the
+#: scaled certificate does not depend on ``rho0`` (the paper's "rho0 >= 0.3939").
+RHO0_FIRST_TERM = (3.0 * math.pi - 2.0) / (6.0 * math.pi)
 
 
 def rho0_interval(gains: Gains) -> tuple[float, float] | None:

@@ -64,6 +64,7 @@ from epihome.estimation.refine import (
 )
 from epihome.estimation.robust import (
     DEFAULT_THRESHOLD,
+    LinearEstimator,
     OpenCVEstimator,
     Ransac,
     RobustEstimator,
@@ -103,6 +104,7 @@ __all__ = [
     "fit_upright_linear",
     "hartley_normalization",
     "hartley_normalization_batch",
+    "LinearEstimator",
     "make_estimator",
     "normalize_essential",
     "planar_essential",

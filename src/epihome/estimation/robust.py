@@ -79,6 +79,7 @@ from epihome.estimation.decompose import decompose_checked, skew
 from epihome.estimation.fivepoint import essential_5point_batch
 from epihome.estimation.linear import (
     design_matrix_8point,
+    essential_8point,
     essential_8point_batch,
     project_to_essential,
 )
@@ -1164,17 +1165,65 @@ class OpenCVEstimator:
         )
 
 
-def make_estimator(name: str, **kwargs: Any) -> RobustEstimator | OpenCVEstimator:
+class LinearEstimator:
+    """The normalized 8-point least squares on *all* correspondences, no rejection: how the
+    paper's simulations estimate ``E`` (no outliers there), behind the same call.
+
+    Args:
+        threshold / threshold_px, focal_px: as in :class:`RobustEstimator`; only the reported
+            ``score`` (MSAC cost) uses it: every correspondence is an inlier.
+        seed: accepted for a uniform call shape and ignored (nothing is random).
+
+    Raises (from ``__call__``): TooFewPointsError (fewer than 8), DegenerateInputError
+    (NaN/inf, a rank-deficient system). One wrong match pulls the estimate: use it where the
+    paper does, not on real images.
+    """
+
+    min_points = 8
+
+    def __init__(
+        self,
+        threshold: float | None = None,
+        *,
+        threshold_px: float | None = None,
+        focal_px: float | None = None,
+        seed: object = None,
+    ) -> None:
+        self.threshold = resolve_threshold(threshold, threshold_px, focal_px)
+
+    def needed_inliers(self, n: int, hypotheses: int) -> int:
+        """Every correspondence counts: ``max(8, n)``."""
+        return max(self.min_points, n)
+
+    def __call__(self, x1: ArrayLike, x2: ArrayLike) -> EssentialEstimate:
+        """``E`` by :func:`~epihome.estimation.linear.essential_8point` on all points."""
+        h1, h2 = as_correspondences(x1, x2, self.min_points, "8point_lsq")
+        E = essential_8point(h1, h2)
+        d2 = sampson_error_sq(E[None], h1, h2)[0]
+        return EssentialEstimate(
+            E=E,
+            inliers=np.ones(h1.shape[0], dtype=bool),
+            n_iterations=1,
+            method="8point_lsq",
+            residuals=np.sqrt(d2),
+            score=float(np.minimum(d2, self.threshold**2).sum()),
+        )
+
+
+def make_estimator(name: str, **kwargs: Any) -> RobustEstimator | OpenCVEstimator | LinearEstimator:
     """Estimator by name: ``"upright"``, ``"5point"``, ``"8point"``, ``"planar"``
-    (:class:`RobustEstimator`),
-    ``"opencv"`` (= OpenCV RANSAC) or ``"opencv_magsac"``; ``kwargs`` go to the constructor."""
+    (:class:`RobustEstimator`), ``"opencv"`` (= OpenCV RANSAC), ``"opencv_magsac"`` or
+    ``"8point_lsq"`` (:class:`LinearEstimator`, no rejection); ``kwargs`` go to the
+    constructor."""
     if name in _STRATEGIES:
         return RobustEstimator(name, **kwargs)
     if name in ("opencv", "opencv_ransac"):
         return OpenCVEstimator("ransac", **kwargs)
     if name == "opencv_magsac":
         return OpenCVEstimator("magsac", **kwargs)
+    if name == "8point_lsq":
+        return LinearEstimator(**kwargs)
     raise InvalidParameterError(
         f"unknown estimator {name!r}; choose one of upright, 5point, 8point, planar, opencv, "
-        "opencv_magsac"
+        "opencv_magsac, 8point_lsq"
     )

@@ -7,10 +7,13 @@ processes; this module only defines them, collects the results, draws the figure
 
 from __future__ import annotations
 
+import json
 import math
 import os
+import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from concurrent.futures import FIRST_COMPLETED, wait
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -38,12 +41,19 @@ OBSERVER_STARTS_DEG = ((-2.0, 5.0, 45.0), (-0.2, 0.3, 45.0))
 FOCAL_MM = (3.0, 4.5, 6.0, 7.5, 9.0)
 OFFSETS_PX = (-10.0, -5.0, 0.0, 5.0, 10.0)
 NOISE_PX = (0.0, 0.5, 1.0, 2.0)
-NOISE_SEEDS = (1, 2, 3)
+N_NOISE_SEEDS = 3  # seeds per start and noise level, epihome's scheme
 
 
 @dataclass(frozen=True)
 class Job:
-    """One run: which experiment, its label, the start (deg), and config overrides."""
+    """One run: which experiment, its label, the start (deg), and config overrides.
+
+    ``value``: the row's numeric parameter where it has one (3.0 for f = 3 mm, -10 for
+    x0 = -10 px); ``paper``: the paper's value or claim for the row, quoted (or None). Runs go
+    on for their whole horizon (``duration_s``): converged = inside the tolerance from the last
+    entry to the end. The noise seed is also the RANSAC seed, as in ``epihome simulate``, so
+    :func:`job_command` re-runs the row.
+    """
 
     group: str
     label: str
@@ -55,6 +65,22 @@ class Job:
     ctrl_camera: dict[str, float] | None = None  # PinholeCamera.with_errors(**...)
     scene_seed: int = 0
     scheme: str = "published"  # or "ours" (state filter, terminal phase, lsq observer)
+    value: float | None = None
+    paper: str | None = None
+
+    @property
+    def cost(self) -> float:
+        """Relative run time (the wrong-K runs of the robust solver take ~30x a step)."""
+        wrong_k = bool(self.ctrl_camera) and self.homing.get("solver", "upright") == "upright"
+        return (30.0 if wrong_k else 1.0) * self.duration_s
+
+
+def _homing(job: Job) -> dict[str, Any]:
+    homing = dict(job.homing)
+    noise = float(job.vision.get("noise_px", 0.0))
+    homing.setdefault("threshold_px", max(1.0, 3.0 * noise))  # RANSAC threshold for the noise
+    homing.setdefault("seed", int(job.vision.get("seed", 0)))
+    return homing
 
 
 def run_job(job: Job) -> tuple[Job, VisionRun]:
@@ -62,29 +88,69 @@ def run_job(job: Job) -> tuple[Job, VisionRun]:
     scene = reference_scene(job.scene_seed)
     x, z, phi_deg = job.start_deg
     start = np.array([x, z, math.radians(phi_deg)])
-    homing = dict(job.homing)
+    homing = _homing(job)
     if job.true_scale:
         homing["observer"] = NoObserver(y_prior=math.hypot(x, z))
     vision = dict(job.vision)
     cam = PinholeCamera.reference()
     if job.ctrl_camera:
         vision["ctrl_camera"] = cam.with_errors(**job.ctrl_camera)
-    noise = float(vision.get("noise_px", 0.0))
-    homing.setdefault("threshold_px", max(1.0, 3.0 * noise))  # RANSAC threshold for the noise
     make = HomingConfig.ours if job.scheme == "ours" else HomingConfig.published
     run = simulate_vision(
         start,
         scene.points,
         make(**homing),
         VisionConfig(camera=cam, **vision),
-        SimConfig(duration=job.duration_s),
+        SimConfig(duration=job.duration_s, stop_at_tolerance=False),
     )
     return job, run
 
 
-def published_jobs(quick: bool = False) -> list[Job]:
+_CTRL_OPTION = {"focal_mm": "--ctrl-focal-mm", "x0": "--ctrl-x0", "y0": "--ctrl-y0"}
+
+
+def job_command(job: Job) -> str:
+    """The ``epihome simulate`` command that runs this job alone (same scene, seeds, settings,
+    horizon); ``trajectory.csv`` and ``summary.json`` then hold the row."""
+    if job.true_scale:
+        raise InvalidParameterError(f"{job.group}/{job.label}: a true-scale run has no CLI form")
+    h = _homing(job)
+    x, z, phi = job.start_deg
+    parts = ["epihome simulate", f"--start={x:g},{z:g},{phi:g}"]
+    if job.scheme == "published":
+        parts.append("--published")
+    if "observer" in h:
+        parts.append(f"--observer {h['observer']}")
+    if h.get("solver", "upright") != "upright":
+        parts.append(f"--solver {h['solver']}")
+    for key, val in (job.ctrl_camera or {}).items():
+        parts.append(f"{_CTRL_OPTION[key]} {val:g}")
+    noise = float(job.vision.get("noise_px", 0.0))
+    if noise:
+        parts.append(f"--noise-px {noise:g}")
+    if job.vision.get("outliers"):
+        parts.append(f"--outliers {job.vision['outliers']:g}")
+    parts.append(f"--threshold-px {h['threshold_px']:g}")
+    parts += [f"--seed {h['seed']}", f"--scene-seed {job.scene_seed}"]
+    parts += [f"--duration {job.duration_s:g}", "--horizon"]
+    return " ".join(parts)
+
+
+#: The paper's words for the calibration rows (quoted by issue #14 from its section 5).
+PAPER_FOCAL = "converges: the variation of f only affects the convergence time"
+PAPER_OFFSET = "converges with a final heading error only"
+PAPER_X0_PLUS_10 = "final heading -1.79 deg"
+
+
+def published_jobs(quick: bool = False, seed: int = 1, scene_seed: int = 0) -> list[Job]:
     """The runs of every experiment. ``quick``: one start per experiment, short runs, a
-    reduced sweep (for tests; the figures then show the beginning of each run)."""
+    reduced sweep (for tests; the figures then show the beginning of each run). ``seed``:
+    the noise (and RANSAC) seed of the noise rows (epihome's scheme: ``seed``, ``seed + 1``,
+    ``seed + 2``); ``scene_seed``: the point cloud of every row.
+
+    The calibration rows run twice: ``8point_lsq`` (the linear 8-point on all points, no
+    rejection: how the paper's simulations estimate ``E_cv``, Fig. 10) and the robust upright
+    solver (what a robot would use)."""
     dur = 20.0 if quick else 450.0  # every run that settles does so by ~330 s (measured)
     full = FULL_STARTS_DEG[:1] if quick else FULL_STARTS_DEG
     obs_starts = OBSERVER_STARTS_DEG[1:] if quick else OBSERVER_STARTS_DEG
@@ -100,33 +166,49 @@ def published_jobs(quick: bool = False) -> list[Job]:
     for s in full:
         jobs.append(Job("full", "noise-free", s, duration_s=dur))
     calib = FULL_STARTS_DEG[2]
-    for f in focal:
-        jobs.append(Job("calib_focal", f"f = {f:g} mm", calib, duration_s=dur,
-                        ctrl_camera={"focal_mm": f}))  # fmt: skip
-    for key in ("x0", "y0"):
-        for o in offsets:
-            jobs.append(Job(f"calib_{key}", f"{key} = {o:+g} px", calib, duration_s=dur,
-                            ctrl_camera={key: o}))  # fmt: skip
+    for solver in ("8point_lsq", "upright"):
+        tag = "as published" if solver == "8point_lsq" else "robust upright"
+        for f in focal:
+            jobs.append(Job("calib_focal", f"f = {f:g} mm, {tag}", calib, duration_s=dur,
+                            ctrl_camera={"focal_mm": f}, homing={"solver": solver}, value=f,
+                            paper=PAPER_FOCAL))  # fmt: skip
+        for key in ("x0", "y0"):
+            for o in offsets:
+                quote = PAPER_X0_PLUS_10 if (key, o) == ("x0", 10.0) else PAPER_OFFSET
+                jobs.append(Job(f"calib_{key}", f"{key} = {o:+g} px, {tag}", calib,
+                                duration_s=dur, ctrl_camera={key: o},
+                                homing={"solver": solver}, value=o, paper=quote))  # fmt: skip
     for s in full:
         for n in noise:
-            jobs.append(Job("noise", f"{n:g} px", s, duration_s=dur,
-                            vision={"noise_px": n, "outliers": 0.1, "seed": 1}))  # fmt: skip
+            jobs.append(Job("noise", f"{n:g} px", s, duration_s=dur, value=n,
+                            vision={"noise_px": n, "outliers": 0.1, "seed": seed}))  # fmt: skip
     for s in full:
         for n in noise:
-            for seed in NOISE_SEEDS[: 1 if quick else None]:
-                jobs.append(Job("noise_ours", f"{n:g} px", s, duration_s=dur, scheme="ours",
-                                vision={"noise_px": n, "outliers": 0.1, "seed": seed}))  # fmt: skip
-    return jobs
+            for k in range(1 if quick else N_NOISE_SEEDS):
+                vis = {"noise_px": n, "outliers": 0.1, "seed": seed + k}
+                jobs.append(Job("noise_ours", f"{n:g} px, seed {seed + k}", s, duration_s=dur,
+                                scheme="ours", value=n, vision=vis))  # fmt: skip
+    return [replace(j, scene_seed=scene_seed) for j in jobs]
 
 
-def _outcome(run: VisionRun) -> dict[str, Any]:
+def row(job: Job, run: VisionRun) -> dict[str, Any]:
+    """The machine-readable record of one run (one row of ``results.json``)."""
     tr = run.trajectory
     m = tr.metrics()
     return {
+        "group": job.group,
+        "case": job.label,
+        "value": job.value,
+        "start": list(job.start_deg),
+        "scheme": job.scheme,
+        "solver": _homing(job).get("solver", "upright"),
         "final_position_error_m": m["final_position_error_m"],
+        "final_phi_deg": math.degrees(float(tr.pose[-1, 2])),
         "final_heading_error_deg": m["final_heading_error_deg"],
-        "converge_time_s": m["converge_time_s"],
+        "settle_time_s": tr.converge_time_s,
         "stop_reason": tr.stop_reason,
+        "paper_value": job.paper,
+        "command": None if job.true_scale else job_command(job),
     }
 
 
@@ -138,18 +220,23 @@ def _fmt(x: Any, digits: int = 4) -> str:
     return str(x)
 
 
-def _table(rows: list[tuple[str, str, VisionRun]]) -> list[str]:
+def _table(rows: list[tuple[str, str, VisionRun]], jobs: list[Job] | None = None) -> list[str]:
+    """Settle time (``-``: never settled), the final errors and the signed final heading, the
+    whole stop reason, and the paper's value where the row has one."""
     out = [
-        "| start (x m, z m, phi deg) | case | final position error (m) | final heading error "
-        "(deg) | converge time (s) | stop reason |",
-        "|---|---|---|---|---|---|",
+        "| start (x m, z m, phi deg) | case | settle time (s) | final position error (m) | "
+        "final phi (deg) | paper | stop reason |",
+        "|---|---|---|---|---|---|---|",
     ]
-    for start, label, run in rows:
-        o = _outcome(run)
-        reason = o["stop_reason"].split(":")[0]
+    for k, (start, label, run) in enumerate(rows):
+        tr = run.trajectory
+        m = tr.metrics()
+        paper = jobs[k].paper if jobs is not None and jobs[k].paper else ""
+        reason = " ".join(tr.stop_reason.split()).replace("|", "/")
         out.append(
-            f"| {start} | {label} | {_fmt(o['final_position_error_m'])} | "
-            f"{_fmt(o['final_heading_error_deg'])} | {_fmt(o['converge_time_s'])} | {reason} |"
+            f"| {start} | {label} | {_fmt(tr.converge_time_s)} | "
+            f"{m['final_position_error_m']:.3g} | {math.degrees(float(tr.pose[-1, 2])):+.3f} | "
+            f"{paper} | {reason} |"
         )
     return out
 
@@ -158,15 +245,47 @@ GROUPS = ("law", "degeneracy", "observer", "full", "calib_focal", "calib_x0", "c
           "noise", "noise_ours")  # fmt: skip
 
 
+def _run_jobs(
+    jobs: list[Job], workers: int, tick: Callable[[str, list[str]], None]
+) -> list[tuple[Job, VisionRun]]:
+    """Run the jobs, the costliest first; ``tick(finished, running)`` after each, in the order
+    they finish; the results in the jobs' order."""
+    order = sorted(range(len(jobs)), key=lambda i: -jobs[i].cost)
+    results: dict[int, tuple[Job, VisionRun]] = {}
+    if workers <= 1 or len(jobs) <= 1:
+        for i in order:
+            results[i] = run_job(jobs[i])
+            tick(_name(jobs[i]), [])
+        return [results[i] for i in range(len(jobs))]
+    with process_pool(workers) as pool:
+        pending = {pool.submit(run_job, jobs[i]): i for i in order}
+        while pending:
+            done, _ = wait(pending, return_when=FIRST_COMPLETED)
+            for fut in done:
+                i = pending.pop(fut)
+                results[i] = fut.result()
+                running = [_name(jobs[j]) for f, j in pending.items() if f.running()]
+                tick(_name(jobs[i]), running)
+    return [results[i] for i in range(len(jobs))]
+
+
+def _name(job: Job) -> str:
+    return f"{job.group}: {job.label}"
+
+
 def reproduce(
     out_dir: str | Path,
     quick: bool = False,
     workers: int | None = None,
     progress: Callable[[int, int, str], None] | None = None,
     only: Sequence[str] | None = None,
+    seed: int = 1,
+    scene_seed: int = 0,
 ) -> Path:
     """Run the experiments (all, or the groups in ``only``: see :data:`GROUPS`), write one PNG
-    per figure and ``report.md``; return its path."""
+    per figure, ``report.md`` and ``results.json`` (one record per row, :func:`row`); return
+    the report's path. ``progress(done, total, text)`` after each run, in the order the runs
+    finish (``text`` names it and the runs still going)."""
     wanted = set(GROUPS if not only else only)
     unknown = wanted - set(GROUPS)
     if unknown:
@@ -175,15 +294,17 @@ def reproduce(
         )
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    jobs = [j for j in published_jobs(quick) if j.group in wanted]
+    jobs = [j for j in published_jobs(quick, seed, scene_seed) if j.group in wanted]
     total = len(jobs) + ("law" in wanted)
     done = 0
+    t0 = time.perf_counter()
 
-    def tick(name: str) -> None:
+    def tick(name: str, running: Sequence[str] = ()) -> None:
         nonlocal done
         done += 1
         if progress:
-            progress(done, total, name)
+            more = f" | running: {', '.join(running)}" if running else ""
+            progress(done, total, f"{name}{more}")
 
     law_cfg = SimConfig(duration=60.0 if quick else 900.0)
     law_cases = []
@@ -191,16 +312,8 @@ def reproduce(
         law_cases = run_law_grid(out, config=law_cfg, n_per_side=3 if quick else 5)
         tick("law grid")
     workers = workers or min(2, os.cpu_count() or 1)
-    results: list[tuple[Job, VisionRun]] = []
-    if workers > 1 and len(jobs) > 1:
-        with process_pool(workers) as pool:
-            for res in pool.map(run_job, jobs):
-                results.append(res)
-                tick(f"{res[0].group}: {res[0].label}")
-    else:
-        for job in jobs:
-            results.append(run_job(job))
-            tick(f"{job.group}: {job.label}")
+    results = _run_jobs(jobs, workers, tick)
+    elapsed = time.perf_counter() - t0
 
     def group(name: str) -> list[tuple[Job, VisionRun]]:
         return [r for r in results if r[0].group == name]
@@ -209,12 +322,17 @@ def reproduce(
     lines = ["# epihome: the published experiments (method.md section 10)", ""]
     lines += [
         "Reference camera 640 x 480 (f mx = 640, f my = 480 px, principal point 0), reference",
-        "scene (150 points, seed 0), gains k_rho = 0.03, k_phi = 0.1, k_alpha = 0.2, 12 Hz,",
+        f"scene (150 points, scene seed {scene_seed}), gains k_rho = 0.03, k_phi = 0.1, "
+        "k_alpha = 0.2, 12 Hz,",
         "field of view unbounded (as published), upright robust solver for E_cv, planar for",
-        f"E_ct0, RANSAC threshold max(1, 3 x noise) px. Runs limited to {duration:g} s (law "
-        f"grid {law_cfg.duration:g} s); converged = within 1 mm and 0.1 deg.",
+        f"E_ct0, RANSAC threshold max(1, 3 x noise) px. Every run goes on for {duration:g} s "
+        f"(law grid {law_cfg.duration:g} s); settled = inside 1 mm and 0.1 deg from its last "
+        "entry to the end of the run (settle time: that entry; '-': not settled at the end). "
+        "Final phi is signed. `results.json` has every row, with the `epihome simulate` "
+        "command that re-runs it.",
         "",
     ]
+    lines += _paper_table(results, law_cases)
     if law_cases:
         lines += _section_law(law_cases)
     if group("degeneracy"):
@@ -228,12 +346,118 @@ def reproduce(
             lines += _section_calibration(out, key, group(key))
     if group("noise") or group("noise_ours"):
         lines += _section_noise(out, group("noise"), group("noise_ours"))
+    lines += ["", f"{len(results)} runs in {elapsed:.0f} s on {workers} worker(s).", ""]
     report = out / "report.md"
     report.write_text("\n".join(lines) + "\n")
+    records = [row(j, r) for j, r in results]
+    (out / "results.json").write_text(json.dumps({"rows": records}, indent=1) + "\n")
     return report
 
 
 Results = list[tuple[Job, VisionRun]]
+
+
+def _paper_table(results: Results, law_cases: list) -> list[str]:
+    """The report's opening table: paper item | paper value or claim | ours | verdict."""
+    from epihome.control.law import Gains
+    from epihome.control.stability import RHO0_FIRST_TERM, certify
+
+    cert = certify(Gains(0.03, 0.1, 0.2))
+    lo = cert.rho0_interval[0] if cert.rho0_interval else math.nan
+    lam = cert.lambda_max_P if cert.lambda_max_P is not None else math.nan
+
+    def near(ours: float, paper: float, digits: float) -> str:
+        return "agrees" if abs(ours - paper) <= digits else "differs"
+
+    rows = [
+        ("lambda_max(P), reference gains", "218.5", f"{lam:.2f}", near(lam, 218.5, 0.1)),
+        ("left side of (57), global", "0.58", f"{cert.global_.left_side:.3f}",
+         near(cert.global_.left_side, 0.58, 0.005)),
+        ("left side of (58), unknown scale", "0.93", f"{cert.scaled.left_side:.3f}",
+         near(cert.scaled.left_side, 0.93, 0.005)),
+        ("rho0 bound", "rho0 >= 0.3939", f"(3 pi - 2)/(6 pi) = {RHO0_FIRST_TERM:.4f}; the "
+         f"certificate holds from rho0 > {lo:.4f}", near(RHO0_FIRST_TERM, 0.3939, 5e-5)),
+    ]  # fmt: skip
+    if law_cases:
+        conv = sum(c.n_converged for c in law_cases)
+        n = sum(c.n_starts for c in law_cases)
+        rows.append(("Fig. 3, law only", "converges from every start", f"{conv}/{n} starts",
+                     "agrees" if conv == n else "differs"))  # fmt: skip
+    by = {}
+    for j, r in results:
+        by.setdefault(j.group, []).append((j, r))
+    if "degeneracy" in by:
+        _, r = by["degeneracy"][0]
+        ratio = np.linalg.norm(r.E_ct_true[-1]) / np.linalg.norm(r.E_ct_true[0])
+        ok = np.nanmin(np.hypot(r.E_cv_hat[:, 0, 0], r.E_cv_hat[:, 0, 2])) > 0.5
+        rows.append(("Fig. 6, E_ct against E_cv", "E_ct degenerates, E_cv stays defined",
+                     f"||E_ct|| ends at {ratio:.1e} of its start; E_cv normalized throughout",
+                     "agrees" if ratio < 1e-2 and ok else "differs"))  # fmt: skip
+    if "observer" in by:
+        for j, r in by["observer"]:
+            tr = r.trajectory
+            paper = j.label == "paper"
+            rows.append((f"Figs. 7-8, start {_start_text(j)}, observer {j.label}",
+                         "converges" if paper else "-", _settled_text(tr),
+                         _verdict(tr) if paper else "-"))  # fmt: skip
+    if "full" in by:
+        settled = [r.trajectory for _, r in by["full"]]
+        rows.append(("Fig. 9, full scheme", "converges from the three starts",
+                     f"{sum(t.converged for t in settled)}/{len(settled)} settled, by "
+                     f"{_fmt(max((t.converge_time_s or math.inf) for t in settled))} s",
+                     "agrees" if all(t.converged for t in settled) else "differs"))  # fmt: skip
+    for key, what in (("calib_focal", "f"), ("calib_x0", "x0"), ("calib_y0", "y0")):
+        lin = [(j, r) for j, r in by.get(key, []) if j.homing.get("solver") == "8point_lsq"]
+        if not lin:
+            continue
+        settled = [r.trajectory.converged for _, r in lin]
+        phis = ", ".join(f"{j.value:+g}: {math.degrees(float(r.trajectory.pose[-1, 2])):+.2f}"
+                         for j, r in lin)  # fmt: skip
+        claim = PAPER_FOCAL if key == "calib_focal" else PAPER_OFFSET
+        if key == "calib_focal":
+            times = ", ".join(
+                f"{j.value:g} mm: {_fmt(r.trajectory.converge_time_s)} s" if r.trajectory.converged
+                else f"{j.value:g} mm: ends at phi "
+                f"{math.degrees(float(r.trajectory.pose[-1, 2])):+.2f} deg"
+                for j, r in lin
+            )  # fmt: skip
+            rows.append((f"Fig. 10, controller's {what}, as published", claim,
+                         f"{sum(settled)}/{len(lin)} settled within 1 mm / 0.1 deg ({times})",
+                         "agrees" if all(settled) else "differs"))  # fmt: skip
+        else:
+            pos = max(r.trajectory.metrics()["final_position_error_m"] for _, r in lin)
+            rows.append((f"Fig. 10, controller's {what}, as published", claim,
+                         f"final position within {pos:.2g} m; final phi (deg) {phis}",
+                         "agrees" if pos < 0.01 else "differs"))  # fmt: skip
+        if key == "calib_x0":
+            plus = [r for j, r in lin if j.value == 10.0]
+            if plus:
+                phi = math.degrees(float(plus[0].trajectory.pose[-1, 2]))
+                rows.append(("Fig. 10, x0 = +10 px", PAPER_X0_PLUS_10, f"{phi:+.2f} deg",
+                             "agrees" if abs(phi + 1.79) < 0.3 else "differs"))  # fmt: skip
+    rows.append(("Figs. 12-13, real robot (P3-DX, 800 x 600)", "final error around several "
+                 "centimeters", "not run: the rendered-room runs at 800 x 600 are not built "
+                 "yet", "-"))  # fmt: skip
+    out = [
+        "## Against the paper",
+        "",
+        "| paper item | paper value or claim | ours | verdict |",
+        "|---|---|---|---|",
+    ]
+    out += [f"| {a} | {b} | {c} | {d} |" for a, b, c, d in rows]
+    return out + [""]
+
+
+def _settled_text(tr: Any) -> str:
+    m = tr.metrics()
+    if tr.converged:
+        return f"settled at {tr.converge_time_s:.1f} s"
+    return (f"not settled: ends {m['final_position_error_m']:.3g} m, "
+            f"{m['final_heading_error_deg']:.3g} deg away ({tr.stop_reason})")  # fmt: skip
+
+
+def _verdict(tr: Any) -> str:
+    return "agrees" if tr.converged else "differs"
 
 
 def _start_text(job: Job) -> str:
@@ -307,11 +531,20 @@ def _section_calibration(out: Path, key: str, runs: Results) -> list[str]:
                      title=f"controller's {what}, from {_start_text(runs[0][0])}")  # fmt: skip
     fig.savefig(out / f"{key}.png", dpi=100)
     lines = ["", f"## Calibration error: {what}", "", f"![]({key}.png)", ""]
-    return lines + _table([(_start_text(j), j.label, r) for j, r in runs])
+    lines += [
+        "As published: `E_cv` by the linear 8-point least squares on all points (no "
+        "rejection, as the paper's simulations); robust upright: the structure-enforcing "
+        "solver with 1 px RANSAC, which a wrong K breaks (method.md section 11).",
+        "",
+    ]
+    return lines + _table([(_start_text(j), j.label, r) for j, r in runs], [j for j, _ in runs])
 
 
 def _section_noise(out: Path, published: Results, ours: Results) -> list[str]:
-    lines = ["", "## Image noise (10% outliers), published scheme (seed 1)", ""]
+    seeds = sorted({j.vision["seed"] for j, _ in published})
+    lines = ["", "# Beyond the paper (the paper has no noise simulation)", "",
+             f"## Image noise (10% outliers), published scheme (seed {seeds[0] if seeds else '-'})",
+             ""]  # fmt: skip
     lines += _table([(_start_text(j), j.label, r) for j, r in published])
     lines += ["", "The published scheme is not expected to settle under noise (method.md "
               "section 11): alpha is unobservable near the target, the transfer turns image "
@@ -324,20 +557,25 @@ def _section_noise(out: Path, published: Results, ours: Results) -> list[str]:
               "of Y = rho0). "
               "Median and worst over the seeds.", "",
               "| start (x m, z m, phi deg) | noise (px) | position error median / worst (m) | "
-              "heading error median / worst (deg) | stop reasons |",
-              "|---|---|---|---|---|"]  # fmt: skip
+              "heading error median / worst (deg) | settled | stop reasons |",
+              "|---|---|---|---|---|---|"]  # fmt: skip
     for s in sorted({j.start_deg for j, _ in ours}):
         for n in sorted({j.vision["noise_px"] for j, _ in ours}):
             rs = [r for j, r in ours if j.start_deg == s and j.vision["noise_px"] == n]
-            pos = [_outcome(r)["final_position_error_m"] for r in rs]
-            head = [_outcome(r)["final_heading_error_deg"] for r in rs]
-            reasons = sorted({_outcome(r)["stop_reason"].split(":")[0] for r in rs})
+            pos = [r.trajectory.metrics()["final_position_error_m"] for r in rs]
+            head = [r.trajectory.metrics()["final_heading_error_deg"] for r in rs]
+            settled = sum(r.trajectory.converged for r in rs)
+            reasons = sorted({" ".join(r.trajectory.stop_reason.split()) for r in rs})
             lines.append(f"| ({s[0]:g}, {s[1]:g}, {s[2]:g}) | {n:g} | {np.median(pos):.4f} / "
                          f"{max(pos):.4f} | {np.median(head):.3f} / {max(head):.3f} | "
-                         f"{', '.join(reasons)} |")  # fmt: skip
+                         f"{settled}/{len(rs)} | {', '.join(reasons)} |")  # fmt: skip
     fig = plot_noise_errors(
-        [(j.vision["noise_px"], _outcome(r)["final_position_error_m"]) for j, r in published],
-        [(j.vision["noise_px"], _outcome(r)["final_position_error_m"]) for j, r in ours],
+        [(j.vision["noise_px"], _final_error(r)) for j, r in published],
+        [(j.vision["noise_px"], _final_error(r)) for j, r in ours],
     )
     fig.savefig(out / "noise_errors.png", dpi=100)
     return lines + ["", "![](noise_errors.png)", ""]
+
+
+def _final_error(run: VisionRun) -> float:
+    return float(run.trajectory.metrics()["final_position_error_m"])

@@ -82,7 +82,8 @@ from epihome.state.target_view import TargetViewMatch, compare_with_target
 from epihome.state.virtual_target import VirtualTarget, build_virtual_target, transfer_at_state
 
 #: E_cv solver -> the solver used once for E_ct0 (planar motion has its own minimal solver).
-_E_CT_SOLVER = {"upright": "planar", "5point": "5point", "8point": "8point", "opencv": "opencv"}
+_E_CT_SOLVER = {"upright": "planar", "5point": "5point", "8point": "8point", "opencv": "opencv",
+                "8point_lsq": "8point_lsq"}  # fmt: skip
 
 OK = "ok"
 TOO_FEW = "too few correspondences"
@@ -100,8 +101,10 @@ class HomingConfig:
     """Settings of the controller.
 
     ``solver``: E_cv estimator, ``"upright"`` (3-point, structure-aware), ``"5point"``
-    (general five-point LO-MSAC with manifold refinement), ``"8point"`` or ``"opencv"``
-    (OpenCV's five-point RANSAC); E_ct0 uses the planar 2-point solver with ``upright``.
+    (general five-point LO-MSAC with manifold refinement), ``"8point"``, ``"opencv"``
+    (OpenCV's five-point RANSAC) or ``"8point_lsq"`` (the linear 8-point on all points, no
+    rejection, as the paper's simulations); E_ct0 uses the planar 2-point solver with
+    ``upright``, the same estimator otherwise.
     ``threshold_px`` and ``focal_px`` give the RANSAC inlier threshold (Sampson distance, px).
     ``observer``: ``"lsq"`` (ours), ``"paper"`` or ``"none"`` (or an instance); ``L_rho`` the
     paper observer's gain. ``min_angle_deg``: conditioning filter of the transfer. ``seed``

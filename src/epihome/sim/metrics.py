@@ -69,3 +69,26 @@ def settled_from(t: ArrayLike, values: ArrayLike, rel_tol: float) -> float | Non
         return float(t[0])
     last_out = int(np.flatnonzero(outside)[-1])
     return float(t[last_out + 1]) if last_out + 1 < t.size else None
+
+
+def settle_time(
+    t: ArrayLike,
+    pose: ArrayLike,
+    position_tol_m: float,
+    heading_tol_deg: float,
+    target: ArrayLike = (0.0, 0.0, 0.0),
+) -> float | None:
+    """When a run last entered the tolerance and stayed inside it to its end (s), or None if
+    it ends outside. Inside: within ``position_tol_m`` of the target's position and
+    ``heading_tol_deg`` of its heading (wrapped). A run that leaves and comes back settles at
+    its last entry, not its first."""
+    t = np.asarray(t, dtype=float)
+    p = np.asarray(pose, dtype=float)
+    goal = np.asarray(target, dtype=float)
+    inside = (np.hypot(p[:, 0] - goal[0], p[:, 1] - goal[1]) < position_tol_m) & (
+        np.abs(np.degrees(wrap_angle(p[:, 2] - goal[2]))) < heading_tol_deg
+    )
+    if inside.size == 0 or not inside[-1]:
+        return None
+    outside = np.flatnonzero(~inside)
+    return float(t[outside[-1] + 1]) if outside.size else float(t[0])

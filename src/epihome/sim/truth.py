@@ -30,13 +30,21 @@ DEFAULT_DT = 1.0 / 12.0  # s: the 12 Hz of the original real experiments
 
 @dataclass(frozen=True)
 class SimConfig:
-    """Settings of a ground-truth run (times in seconds, tolerances in metres and degrees)."""
+    """Settings of a run (times in seconds, tolerances in metres and degrees).
+
+    ``stop_at_tolerance`` (perception-in-the-loop runs, :func:`~epihome.sim.vision.
+    simulate_vision`): True, a run ends the first time the robot is inside the tolerance
+    (it stops there: "converged"); False, it runs its whole horizon under control and has
+    converged only if it stays inside the tolerance to the end, its settle time the moment it
+    last entered (:func:`~epihome.sim.metrics.settle_time`).
+    """
 
     dt: float = DEFAULT_DT
     duration: float = 600.0
     position_tol_m: float = 1e-3
     heading_tol_deg: float = 0.1
     alpha_star: AlphaStarChoice = "auto"
+    stop_at_tolerance: bool = True
 
     def __post_init__(self) -> None:
         for name in ("dt", "duration", "position_tol_m", "heading_tol_deg"):
@@ -54,6 +62,10 @@ class SimConfig:
         if not math.isfinite(self.duration / self.dt):
             raise InvalidParameterError(
                 f"duration / dt ({self.duration} s / {self.dt} s) is not a finite number of steps"
+            )
+        if not isinstance(self.stop_at_tolerance, bool):
+            raise InvalidParameterError(
+                f"SimConfig.stop_at_tolerance must be True or False, got {self.stop_at_tolerance!r}"
             )
         choose_alpha_star(0.0, self.alpha_star)  # validates the choice
 

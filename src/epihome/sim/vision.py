@@ -7,7 +7,9 @@ scene index (no image processing in this mode), to the
 :class:`~epihome.pipeline.homing.VisualHomingController`. Its command moves the robot by the
 exact kinematics. The run ends when the true pose is within tolerance of the target
 ("converged"), at the time limit, or when the controller reports a failure (the robot stops and
-the reason is the run's ``stop_reason``).
+the reason is the run's ``stop_reason``). With ``SimConfig(stop_at_tolerance=False)`` it runs
+its whole horizon instead (``stop_reason`` "horizon"): converged then means inside the
+tolerance from its last entry to the end, and ``converge_time_s`` is that settle time.
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ from epihome.perception.camera import PinholeCamera
 from epihome.pipeline.homing import HomingConfig, VisualHomingController
 from epihome.robot.kinematics import UnicycleBatch, cartesian_to_polar
 from epihome.sim.faults import Faults
+from epihome.sim.metrics import settle_time
 from epihome.sim.recording import Patience, StepRecorder, StepSink
 from epihome.sim.truth import SimConfig, Trajectory
 from epihome.state.essential import essential_ct, essential_cv
@@ -174,7 +177,8 @@ def simulate_vision(
         stamp = t if fault_rng is None else faults.stamp(t, dt, fault_rng)  # type: ignore[union-attr]
         cmd = ctl.step(x_c, ids_c, stamp)
         step_ms.append(1e3 * (time.perf_counter() - tic))
-        v, w = (0.0, 0.0) if done else (cmd.v, cmd.omega)
+        stop_here = done and sim.stop_at_tolerance
+        v, w = (0.0, 0.0) if stop_here else (cmd.v, cmd.omega)
         rec.record(pose, v, w, cmd)
         if on_step is not None:
             on_step(t, pose, cmd, None, None)
@@ -189,7 +193,7 @@ def simulate_vision(
                                          ctrl_cam.normalize(uv_t[it])).E)  # fmt: skip
             except Exception:  # noqa: BLE001 (a diagnostic, not the control path)
                 E_ct_hat.append(np.full((3, 3), np.nan))
-        if done:
+        if stop_here:
             stop_reason, converged, converge_time = "converged", True, t
             break
         if cmd.status == ARRIVED:
@@ -202,6 +206,15 @@ def simulate_vision(
             break
         robot.step(np.array([v]), np.array([w]), dt)
 
+    if not sim.stop_at_tolerance:
+        # converged = inside the tolerance from the last entry to the end of the run
+        recorded = np.array(rec.pose).reshape(-1, 3)
+        converge_time = settle_time(
+            np.arange(len(recorded)) * dt, recorded, tol_rho, sim.heading_tol_deg
+        )
+        converged = converge_time is not None
+        if stop_reason == "time limit":
+            stop_reason = "horizon"
     traj = rec.trajectory(dt, alpha_star, converged, converge_time, stop_reason)
     arr = lambda lst: np.array(lst) if vision.diagnostics else None  # noqa: E731
     return VisionRun(
