@@ -13,9 +13,11 @@ from epihome.cli import app, main
 from epihome.experiments.published import Job, job_command, published_jobs, run_job
 
 EXPECTED_PNGS = [
-    "law_grid_phi0_alpha0.png", "law_grid_phi0_rule.png", "law_grid_phi90_alpha0.png",
-    "law_grid_phi90_rule.png", "E_entries.png", "observer_near.png", "full_scheme.png",
+    "law_grid_phi0_alpha0.png", "law_grid_phi0_alphapi.png", "law_grid_phi0_rule.png",
+    "law_grid_phi90_alpha0.png", "law_grid_phi90_alphapi.png", "law_grid_phi90_rule.png",
+    "E_entries.png", "observer_near.png", "full_scheme.png",
     "calib_focal.png", "calib_x0.png", "calib_y0.png", "noise_errors.png",
+    "robot_published.png", "robot_ours.png",
 ]  # fmt: skip
 
 
@@ -29,7 +31,7 @@ def test_reproduce_quick_writes_every_file(tmp_path):
         assert path.is_file() and path.stat().st_size > 5000, name
         assert f"]({name})" in report, f"report.md does not show {name}"
     for section in ("Law only", "Degeneracy", "observer", "Full scheme", "focal length",
-                    "x0", "y0", "Image noise"):  # fmt: skip
+                    "x0", "y0", "Image noise", "The real platform, rendered"):  # fmt: skip
         assert section in report
     # every linked figure exists
     for link in re.findall(r"!\[\]\(([^)]+)\)", report):
@@ -56,7 +58,7 @@ def test_reproduce_quick_writes_every_file(tmp_path):
         line = next(ln for ln in head.splitlines() if item in ln)
         assert ours in line and line.rstrip().endswith("| agrees |"), line
     for item in ("Fig. 3", "Fig. 6", "Figs. 7-8", "Fig. 9", "Fig. 10", "x0 = +10 px",
-                 "real robot"):  # fmt: skip
+                 "real-platform analogue"):  # fmt: skip
         assert item in head, item
     assert report.index("## Against the paper") < report.index("## Law only")
 
@@ -75,7 +77,10 @@ def test_full_job_list_covers_every_published_experiment():
     assert {j.vision["seed"] for j in other if j.group == "noise_ours"} == {7, 8, 9}
     groups = {j.group for j in jobs}
     assert groups == {"degeneracy", "observer", "full", "calib_focal", "calib_x0", "calib_y0",
-                      "noise", "noise_ours"}  # fmt: skip
+                      "robot", "noise", "noise_ours"}  # fmt: skip
+    robot = [j for j in jobs if j.group == "robot"]
+    assert len(robot) == 6 and {j.scheme for j in robot} == {"published", "ours"}
+    assert all(j.resolution == "800x600" for j in robot)
     assert sum(j.group == "full" for j in jobs) == 3
     noise = [j for j in jobs if j.group == "noise"]
     assert {j.vision["noise_px"] for j in noise} == {0.0, 0.5, 1.0, 2.0}
@@ -118,15 +123,18 @@ def test_simulate_bad_vision_options_are_one_line_errors(capsys):
         Job("calib_x0", "x0 = +10 px", (3.0, -8.0, 40.0), duration_s=6.0,
             ctrl_camera={"x0": 10.0}, homing={"solver": "8point_lsq"}),
         Job("observer", "none", (-0.2, 0.3, 45.0), duration_s=6.0, homing={"observer": "none"}),
+        Job("robot", "ours", (-0.4, -1.6, -10.0), duration_s=1.0, scheme="ours",
+            resolution="800x600"),
     ],
-    ids=["noise_ours", "calib", "observer"],
+    ids=["noise_ours", "calib", "observer", "robot"],
 )  # fmt: skip
 def test_each_row_prints_the_command_that_re_runs_it(tmp_path, job):
     """The report's command (results.json) gives the same run as the job itself."""
     import shlex
 
     cmd = job_command(job)
-    assert cmd.startswith("epihome simulate ") and "--horizon" in cmd
+    assert cmd.startswith("epihome simulate ")
+    assert ("--horizon" in cmd) == (job.resolution is None)  # images end on arrival
     out = tmp_path / "row"
     res = CliRunner().invoke(app, [*shlex.split(cmd)[1:], "--out", str(out)])
     assert res.exit_code == 0, res.output
@@ -136,7 +144,8 @@ def test_each_row_prints_the_command_that_re_runs_it(tmp_path, job):
     assert summary["final_x_m"] == pytest.approx(final[0], abs=1e-9)
     assert summary["final_z_m"] == pytest.approx(final[1], abs=1e-9)
     assert summary["final_phi_deg"] == pytest.approx(np.degrees(final[2]), abs=1e-7)
-    assert summary["stop_reason"] == run.trajectory.stop_reason == "horizon"
+    assert summary["stop_reason"] == run.trajectory.stop_reason
+    assert run.trajectory.stop_reason == ("horizon" if job.resolution is None else "time limit")
 
 
 def test_runs_go_costliest_first_and_report_in_the_order_they_finish(monkeypatch):
@@ -156,3 +165,20 @@ def test_runs_go_costliest_first_and_report_in_the_order_they_finish(monkeypatch
     assert ran[0] == "wrong K, robust"  # the ~30x heavier run first
     assert [o[1] for o in out] == [j.label for j in jobs]  # results in the jobs' order
     assert seen == [f"calib_focal: {ran[0]}", f"full: {ran[1]}", f"calib_focal: {ran[2]}"]
+
+
+def test_fig3_both_columns_and_the_rules_benefit_in_path_and_cusps(tmp_path):
+    """alpha* = 0 and alpha* = pi for every start (the paper's two columns) and the rule;
+    from behind the target at phi(0) = 0 the rule takes alpha* = 0's short paths: measured
+    7.09 m with alpha* = pi down to 4.67 m, 10 of 10 cusps gone."""
+    from epihome.experiments.law_grid import run_law_grid
+
+    cases = {(c.phi0_deg, c.alpha_star): c for c in run_law_grid(tmp_path, n_per_side=5)}
+    assert set(cases) == {(p, a) for p in (0.0, 90.0) for a in ("0", "pi", "rule")}
+    for c in cases.values():
+        assert c.n_converged == c.n_starts == 24 and c.figure.is_file()
+    pi, rule = cases[(0.0, "pi")], cases[(0.0, "rule")]
+    assert pi.n_behind == 10 and pi.n_behind_with_cusps == 10 and rule.n_behind_with_cusps == 0
+    assert pi.behind_median_path_length_m == pytest.approx(7.09, abs=0.01)
+    assert rule.behind_median_path_length_m == pytest.approx(4.67, abs=0.01)
+    assert rule.n_with_cusps == 0 and cases[(0.0, "0")].n_with_cusps == 10

@@ -37,7 +37,8 @@ def law_grid_memory_bytes(n_per_side: int, n_steps: int) -> int:
 @click.option("--half-width", type=FiniteFloat(min=0.1), default=4.0, show_default=True,
               help="Half width of the grid (m).")  # fmt: skip
 def law_grid(out: Path | None, n_per_side: int, half_width: float) -> None:
-    """Law only (true state): grid starts with phi(0) = 0 and 90 deg, alpha* = 0 vs the rule."""
+    """Law only (true state): grid starts with phi(0) = 0 and 90 deg; alpha* = 0, alpha* = pi
+    (the two columns of the paper's Fig. 3) and the rule."""
     from epihome.experiments.law_grid import DURATION_S, run_law_grid
     from epihome.sim.truth import SimConfig
 
@@ -59,5 +60,7 @@ def law_grid(out: Path | None, n_per_side: int, half_width: float) -> None:
     for c in cases:
         click.echo(
             f"phi(0)={c.phi0_deg:g} deg, alpha*={c.alpha_star}: {c.n_converged}/{c.n_starts} "
-            f"converged, max cusps {c.max_cusps} -> {c.figure}"
+            f"converged, {c.n_with_cusps} with cusps (max {c.max_cusps}), median path "
+            f"{c.median_path_length_m:.2f} m (behind the target {c.behind_median_path_length_m:.2f}"
+            f" m, {c.n_behind_with_cusps}/{c.n_behind} with cusps) -> {c.figure}"
         )

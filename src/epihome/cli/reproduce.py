@@ -31,7 +31,7 @@ from epihome.errors import InvalidParameterError
     default=None,
     metavar="GROUPS",
     help="Comma-separated experiment groups: law, degeneracy, observer, full, calib_focal, "
-    "calib_x0, calib_y0, noise, noise_ours [all].",
+    "calib_x0, calib_y0, robot, noise, noise_ours [all].",
 )
 @click.option(
     "--seed",

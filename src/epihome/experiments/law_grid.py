@@ -1,7 +1,9 @@
 """The "law only" experiment (method.md section 10): true state, no vision.
 
-Starts on a grid around the target with ``phi(0) = 0`` and with ``phi(0) = pi/2``; once with
-``alpha* = 0`` forced and once with the section-3 rule; top views of the paths.
+Starts on a grid around the target with ``phi(0) = 0`` and with ``phi(0) = pi/2``; with
+``alpha* = 0`` forced, ``alpha* = pi`` forced (the two columns of the paper's Fig. 3) and the
+section-3 rule; top views of the paths, and per case the path lengths and cusps (the rule's
+benefit shows there, mostly for the starts behind the target, ``z > 0``).
 """
 
 from __future__ import annotations
@@ -60,6 +62,11 @@ class LawGridCase:
     median_converge_time_s: float
     max_final_position_error_m: float
     figure: Path
+    n_with_cusps: int = 0
+    median_path_length_m: float = float("nan")
+    n_behind: int = 0  # starts behind the target (z > 0)
+    n_behind_with_cusps: int = 0
+    behind_median_path_length_m: float = float("nan")
 
 
 def run_law_grid(
@@ -69,7 +76,8 @@ def run_law_grid(
     n_per_side: int = 5,
     half_width_m: float = 4.0,
 ) -> list[LawGridCase]:
-    """Run the four cases, write one PNG each into ``out_dir``, return their summaries."""
+    """Run the six cases (``phi(0)`` 0 and 90 deg; ``alpha*`` 0, pi, the rule), write one PNG
+    each into ``out_dir``, return their summaries."""
     _check_grid(half_width_m, n_per_side)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -78,7 +86,8 @@ def run_law_grid(
     cases = []
     for phi0_deg in (0.0, 90.0):
         starts = grid_starts(half_width_m, n_per_side, np.radians(phi0_deg))
-        for choice, tag in (("0", "alpha0"), ("auto", "rule")):
+        behind = starts[:, 1] > 0.0
+        for choice, tag in (("0", "alpha0"), ("pi", "alphapi"), ("auto", "rule")):
             cfg = SimConfig(base.dt, base.duration, base.position_tol_m, base.heading_tol_deg,
                             choice)  # fmt: skip
             res = simulate_batch(starts, law, cfg, record=True)
@@ -86,7 +95,9 @@ def run_law_grid(
             fig = Figure(figsize=(6.5, 6.5), layout="constrained")
             ax = fig.add_subplot()
             plot_top_view(ax, trajs, robot_size=0.18)
-            name = "alpha* = 0 forced" if choice == "0" else "alpha* by the rule"
+            name = {"0": "alpha* = 0 forced", "pi": "alpha* = pi forced"}.get(
+                choice, "alpha* by the rule"
+            )
             ax.set_title(f"law only, phi(0) = {phi0_deg:g} deg, {name}")
             path = out / f"law_grid_phi{int(phi0_deg)}_{tag}.png"
             fig.savefig(path, dpi=110)
@@ -94,13 +105,20 @@ def run_law_grid(
             cases.append(
                 LawGridCase(
                     phi0_deg=phi0_deg,
-                    alpha_star="0" if choice == "0" else "rule",
+                    alpha_star={"0": "0", "pi": "pi"}.get(choice, "rule"),
                     n_starts=len(starts),
                     n_converged=int(res.converged.sum()),
                     max_cusps=int(res.cusps.max()),
                     median_converge_time_s=float(np.median(conv_t)) if conv_t.size else np.nan,
                     max_final_position_error_m=float(np.max(np.hypot(*res.final_pose[:, :2].T))),
                     figure=path,
+                    n_with_cusps=int(np.count_nonzero(res.cusps > 0)),
+                    median_path_length_m=float(np.median(res.path_length_m)),
+                    n_behind=int(behind.sum()),
+                    n_behind_with_cusps=int(np.count_nonzero(res.cusps[behind] > 0)),
+                    behind_median_path_length_m=float(np.median(res.path_length_m[behind]))
+                    if behind.any()
+                    else float("nan"),
                 )
             )
     return cases

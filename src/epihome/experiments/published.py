@@ -15,7 +15,7 @@ from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, wait
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -35,6 +35,9 @@ from epihome.plotting.experiments import (
 from epihome.plotting.trajectory import plot_runs
 from epihome.sim.truth import SimConfig
 from epihome.sim.vision import VisionConfig, VisionRun, simulate_vision
+
+if TYPE_CHECKING:  # the rendered room (MuJoCo) is imported only by the runs that use it
+    from epihome.sim.image_loop import ImageRun
 
 FULL_STARTS_DEG = ((-4.0, -6.0, -50.0), (-2.0, -10.0, 0.0), (3.0, -8.0, 40.0))
 OBSERVER_STARTS_DEG = ((-2.0, 5.0, 45.0), (-0.2, 0.3, 45.0))
@@ -67,12 +70,15 @@ class Job:
     scheme: str = "published"  # or "ours" (state filter, terminal phase, lsq observer)
     value: float | None = None
     paper: str | None = None
+    resolution: str | None = None  # rendered room at this resolution (images), else points
 
     @property
     def cost(self) -> float:
-        """Relative run time (the wrong-K runs of the robust solver take ~30x a step)."""
+        """Relative run time (the wrong-K runs of the robust solver take ~30x a step, a
+        rendered frame ~30x)."""
         wrong_k = bool(self.ctrl_camera) and self.homing.get("solver", "upright") == "upright"
-        return (30.0 if wrong_k else 1.0) * self.duration_s
+        heavy = wrong_k or self.resolution is not None
+        return (30.0 if heavy else 1.0) * self.duration_s
 
 
 def _homing(job: Job) -> dict[str, Any]:
@@ -83,8 +89,10 @@ def _homing(job: Job) -> dict[str, Any]:
     return homing
 
 
-def run_job(job: Job) -> tuple[Job, VisionRun]:
+def run_job(job: Job) -> tuple[Job, VisionRun | ImageRun]:
     """Execute one job (top level, so worker processes can run it)."""
+    if job.resolution is not None:
+        return job, _run_images(job)
     scene = reference_scene(job.scene_seed)
     x, z, phi_deg = job.start_deg
     start = np.array([x, z, math.radians(phi_deg)])
@@ -106,6 +114,28 @@ def run_job(job: Job) -> tuple[Job, VisionRun]:
     return job, run
 
 
+def _run_images(job: Job) -> ImageRun:
+    """The rendered room at ``job.resolution``: Lucas-Kanade tracks and RANSAC on every frame
+    (the image controller), as ``epihome simulate --vision images`` builds it."""
+    from epihome.pipeline.image_homing import ImageConfig, ImageHomingController
+    from epihome.sim.image_loop import simulate_images
+    from epihome.world.room import RoomWorld, world_camera
+
+    x, z, phi_deg = job.start_deg
+    cam = world_camera(job.resolution)
+    published = job.scheme == "published"
+    make = HomingConfig.published if published else HomingConfig.ours
+    homing = make(**_homing(job))
+    image = ImageConfig.published() if published else ImageConfig()
+    with RoomWorld(cam) as world, ImageHomingController(cam, homing, image) as controller:
+        return simulate_images(
+            np.array([x, z, math.radians(phi_deg)]),
+            world,
+            sim=SimConfig(duration=job.duration_s),
+            controller=controller,
+        )
+
+
 _CTRL_OPTION = {"focal_mm": "--ctrl-focal-mm", "x0": "--ctrl-x0", "y0": "--ctrl-y0"}
 
 
@@ -117,6 +147,11 @@ def job_command(job: Job) -> str:
     h = _homing(job)
     x, z, phi = job.start_deg
     parts = ["epihome simulate", f"--start={x:g},{z:g},{phi:g}"]
+    if job.resolution is not None:  # images end on arrival (the image loop has no horizon mode)
+        parts += ["--vision images", f"--resolution {job.resolution}"]
+        parts += ["--published"] if job.scheme == "published" else []
+        parts += [f"--threshold-px {h['threshold_px']:g}", f"--seed {h['seed']}"]
+        return " ".join([*parts, f"--duration {job.duration_s:g}"])
     if job.scheme == "published":
         parts.append("--published")
     if "observer" in h:
@@ -135,6 +170,13 @@ def job_command(job: Job) -> str:
     parts += [f"--duration {job.duration_s:g}", "--horizon"]
     return " ".join(parts)
 
+
+#: Starts of the real-platform analogue (the paper's Figs. 12-13 give paths of about 1.5-2.5
+#: m; these are chosen, not read off them) and its horizon (s): runs end on arrival.
+ROBOT_STARTS_DEG = ((-0.4, -1.6, -10.0), (0.8, -2.0, 20.0), (-1.0, -2.5, -25.0))
+ROBOT_DURATION_S = 120.0
+ROBOT_RESOLUTION = "800x600"
+PAPER_ROBOT = "final error around several centimeters"
 
 #: The paper's words for the calibration rows (quoted by issue #14 from its section 5).
 PAPER_FOCAL = "converges: the variation of f only affects the convergence time"
@@ -188,6 +230,11 @@ def published_jobs(quick: bool = False, seed: int = 1, scene_seed: int = 0) -> l
                 vis = {"noise_px": n, "outliers": 0.1, "seed": seed + k}
                 jobs.append(Job("noise_ours", f"{n:g} px, seed {seed + k}", s, duration_s=dur,
                                 scheme="ours", value=n, vision=vis))  # fmt: skip
+    for s in ROBOT_STARTS_DEG[:1] if quick else ROBOT_STARTS_DEG:
+        for scheme in ("published", "ours"):
+            jobs.append(Job("robot", scheme, s, duration_s=min(dur, ROBOT_DURATION_S),
+                            scheme=scheme, resolution=ROBOT_RESOLUTION,
+                            paper=PAPER_ROBOT))  # fmt: skip
     return [replace(j, scene_seed=scene_seed) for j in jobs]
 
 
@@ -242,7 +289,7 @@ def _table(rows: list[tuple[str, str, VisionRun]], jobs: list[Job] | None = None
 
 
 GROUPS = ("law", "degeneracy", "observer", "full", "calib_focal", "calib_x0", "calib_y0",
-          "noise", "noise_ours")  # fmt: skip
+          "robot", "noise", "noise_ours")  # fmt: skip
 
 
 def _run_jobs(
@@ -344,6 +391,8 @@ def reproduce(
     for key in ("calib_focal", "calib_x0", "calib_y0"):
         if group(key):
             lines += _section_calibration(out, key, group(key))
+    if group("robot"):
+        lines += _section_robot(out, group("robot"))
     if group("noise") or group("noise_ours"):
         lines += _section_noise(out, group("noise"), group("noise_ours"))
     lines += ["", f"{len(results)} runs in {elapsed:.0f} s on {workers} worker(s).", ""]
@@ -383,6 +432,18 @@ def _paper_table(results: Results, law_cases: list) -> list[str]:
         n = sum(c.n_starts for c in law_cases)
         rows.append(("Fig. 3, law only", "converges from every start", f"{conv}/{n} starts",
                      "agrees" if conv == n else "differs"))  # fmt: skip
+        for phi0 in sorted({c.phi0_deg for c in law_cases}):
+            case = {c.alpha_star: c for c in law_cases if c.phi0_deg == phi0}
+            if {"pi", "rule"} <= set(case):
+                pi, rule = case["pi"], case["rule"]
+                rows.append((f"Fig. 3, phi(0) = {phi0:g} deg, the alpha* rule",
+                             "shorter paths, no cusps from behind the target",
+                             f"behind the target: median path {pi.behind_median_path_length_m:.2f}"
+                             f" m with alpha* = pi, {rule.behind_median_path_length_m:.2f} m with "
+                             f"the rule; with cusps {pi.n_behind_with_cusps}/{pi.n_behind} -> "
+                             f"{rule.n_behind_with_cusps}/{rule.n_behind}",
+                             "agrees" if rule.behind_median_path_length_m
+                             <= pi.behind_median_path_length_m else "differs"))  # fmt: skip
     by = {}
     for j, r in results:
         by.setdefault(j.group, []).append((j, r))
@@ -435,9 +496,15 @@ def _paper_table(results: Results, law_cases: list) -> list[str]:
                 phi = math.degrees(float(plus[0].trajectory.pose[-1, 2]))
                 rows.append(("Fig. 10, x0 = +10 px", PAPER_X0_PLUS_10, f"{phi:+.2f} deg",
                              "agrees" if abs(phi + 1.79) < 0.3 else "differs"))  # fmt: skip
-    rows.append(("Figs. 12-13, real robot (P3-DX, 800 x 600)", "final error around several "
-                 "centimeters", "not run: the rendered-room runs at 800 x 600 are not built "
-                 "yet", "-"))  # fmt: skip
+    for j, r in by.get("robot", []):
+        m = r.trajectory.metrics()
+        err = m["final_position_error_m"]
+        rows.append((f"Figs. 12-13, real-platform analogue {_start_text(j)}, {j.label}",
+                     PAPER_ROBOT, f"{100 * err:.1f} cm, {m['final_heading_error_deg']:.2f} deg "
+                     f"after {r.trajectory.t[-1]:.0f} s ({r.trajectory.stop_reason})",
+                     # several centimetres, and a heading a robot would accept (a few degrees)
+                     "agrees" if err < 0.1 and m["final_heading_error_deg"] < 5.0
+                     else "differs"))  # fmt: skip
     out = [
         "## Against the paper",
         "",
@@ -465,13 +532,18 @@ def _start_text(job: Job) -> str:
 
 
 def _section_law(law_cases: list) -> list[str]:
-    lines = ["## Law only (true state, no vision)", ""]
-    lines += ["| phi(0) (deg) | alpha* | converged | max cusps | median converge time (s) | "
-              "figure |", "|---|---|---|---|---|---|"]  # fmt: skip
+    lines = ["## Law only (true state, no vision): Fig. 3", "",
+             "Both columns of the paper's Fig. 3 (alpha* = 0 and alpha* = pi for every start) "
+             "and the section-3 rule. Behind the target: the starts with z > 0.", "",
+             "| phi(0) (deg) | alpha* | converged | starts with cusps | max cusps | median path "
+             "(m) | behind: median path (m) | behind: with cusps | median converge time (s) | "
+             "figure |", "|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for c in law_cases:
         lines.append(f"| {c.phi0_deg:g} | {c.alpha_star} | {c.n_converged}/{c.n_starts} | "
-                     f"{c.max_cusps} | {_fmt(c.median_converge_time_s)} | "
-                     f"![]({c.figure.name}) |")  # fmt: skip
+                     f"{c.n_with_cusps} | {c.max_cusps} | {c.median_path_length_m:.2f} | "
+                     f"{c.behind_median_path_length_m:.2f} | "
+                     f"{c.n_behind_with_cusps}/{c.n_behind} | "
+                     f"{_fmt(c.median_converge_time_s)} | ![]({c.figure.name}) |")  # fmt: skip
     return lines
 
 
@@ -537,6 +609,27 @@ def _section_calibration(out: Path, key: str, runs: Results) -> list[str]:
         "solver with 1 px RANSAC, which a wrong K breaks (method.md section 11).",
         "",
     ]
+    return lines + _table([(_start_text(j), j.label, r) for j, r in runs], [j for j, _ in runs])
+
+
+def _section_robot(out: Path, runs: Results) -> list[str]:
+    lines = ["", "## The real platform, rendered (the paper's Figs. 12-13)", "",
+             f"The rendered room at {ROBOT_RESOLUTION}, the image controller (SIFT matches to "
+             "the target image once, then Lucas-Kanade tracks and RANSAC on the essential "
+             "matrix every frame), 12 Hz, the reference gains; the published scheme (paper "
+             "observer, no replenishment) and epihome's (state filter, terminal phase, "
+             "integral scale, replenished and re-anchored tracks, P3-DX limits). Three starts "
+             f"chosen of the paper's size; runs end on arrival or after {ROBOT_DURATION_S:g} s. "
+             "The paper reports no number but a final error 'around several centimeters'.",
+             ""]  # fmt: skip
+    for scheme in ("published", "ours"):
+        these = [(j, r) for j, r in runs if j.scheme == scheme]
+        if not these:
+            continue
+        fig = plot_runs([r.trajectory for _, r in these], [_start_text(j) for j, _ in these],
+                        title=f"rendered room {ROBOT_RESOLUTION}, {scheme} scheme")  # fmt: skip
+        fig.savefig(out / f"robot_{scheme}.png", dpi=100)
+        lines += [f"![](robot_{scheme}.png)", ""]
     return lines + _table([(_start_text(j), j.label, r) for j, r in runs], [j for j, _ in runs])
 
 
