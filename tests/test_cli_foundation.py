@@ -224,12 +224,14 @@ def test_figure_law_grid_runner(runner, tmp_path):
     res = runner.invoke(app, ["figure", "law-grid", "--n-per-side", "3", "--out", str(out)])
     assert res.exit_code == 0, res.output
     pngs = sorted(out.glob("*.png"))
-    assert len(pngs) == 4
+    assert len(pngs) == 6  # phi(0) 0 and 90 deg x alpha* 0, pi (Fig. 3's columns), the rule
     for p in pngs:
         data = p.read_bytes()
         assert data.startswith(PNG_MAGIC) and len(data) > 1000
     lines = res.stdout.strip().splitlines()
-    assert len(lines) == 4
+    assert len(lines) == 6
+    assert sum("alpha*=pi" in line for line in lines) == 2
+    assert all("median path" in line and "with cusps" in line for line in lines)
     # 3 x 3 grid minus the origin; the rule converges everywhere within the default 600 s
     # (alpha* = 0 forced is slower from behind and is not checked here).
     rule = [line for line in lines if "alpha*=rule" in line]
@@ -241,7 +243,7 @@ def test_figure_law_grid_main(capsys, tmp_path):
     argv = ["figure", "law-grid", "--n-per-side", "3", "--out", str(out)]
     code, stdout, err = run_main(capsys, argv)
     assert code == 0, err
-    assert len(list(out.glob("*.png"))) == 4
+    assert len(list(out.glob("*.png"))) == 6
 
 
 def test_figure_law_grid_bad_n(capsys, tmp_path):
