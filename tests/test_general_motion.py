@@ -207,7 +207,7 @@ def test_the_stopping_bound_counts_the_true_matches_beyond_the_threshold():
     d2 = rng.uniform(0.0, 0.5, 1000) ** 2  # residuals of random matches (normalized units)
     assert est._support(d2) <= np.count_nonzero(d2 <= est.threshold**2) + 5
     assert RobustEstimator("upright").support_factor == 1.0
-    for bad in (0.5, float("nan"), "2"):
+    for bad in (0.5, float("nan"), "2", True):
         with pytest.raises(InvalidParameterError, match="support_factor"):
             RobustEstimator("5point", support_factor=bad)
 

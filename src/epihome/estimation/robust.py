@@ -624,7 +624,9 @@ class RobustEstimator:
             solver == "5point" if final_refinement is None else bool(final_refinement)
         )
         k = (2.0 if solver == "5point" else 1.0) if support_factor is None else support_factor
-        if not (isinstance(k, (int, float)) and math.isfinite(k) and k >= 1.0):
+        if isinstance(k, bool) or not (
+            isinstance(k, (int, float)) and math.isfinite(k) and k >= 1.0
+        ):
             raise InvalidParameterError(
                 f"support_factor must be a finite number >= 1, got {support_factor!r}"
             )

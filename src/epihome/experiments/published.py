@@ -54,8 +54,9 @@ class Job:
     ``value``: the row's numeric parameter where it has one (3.0 for f = 3 mm, -10 for
     x0 = -10 px); ``paper``: the paper's value or claim for the row, quoted (or None). Runs go
     on for their whole horizon (``duration_s``): converged = inside the tolerance from the last
-    entry to the end. The noise seed is also the RANSAC seed, as in ``epihome simulate``, so
-    :func:`job_command` re-runs the row.
+    entry to the end (the rendered runs, ``resolution`` set, end on arrival). The noise seed
+    is also the RANSAC seed, as in ``epihome simulate``, so :func:`job_command` re-runs the
+    row.
     """
 
     group: str
@@ -232,7 +233,8 @@ def published_jobs(quick: bool = False, seed: int = 1, scene_seed: int = 0) -> l
                                 scheme="ours", value=n, vision=vis))  # fmt: skip
     for s in ROBOT_STARTS_DEG[:1] if quick else ROBOT_STARTS_DEG:
         for scheme in ("published", "ours"):
-            jobs.append(Job("robot", scheme, s, duration_s=min(dur, ROBOT_DURATION_S),
+            # quick: 5 s of rendering (a figure, not a result)
+            jobs.append(Job("robot", scheme, s, duration_s=5.0 if quick else ROBOT_DURATION_S,
                             scheme=scheme, resolution=ROBOT_RESOLUTION,
                             paper=PAPER_ROBOT))  # fmt: skip
     return [replace(j, scene_seed=scene_seed) for j in jobs]
