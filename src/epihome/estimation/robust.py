@@ -967,8 +967,10 @@ class RobustEstimator:
     ) -> tuple[FloatArray, FloatArray, FloatArray, float, _Pose | None]:
         """Levenberg-Marquardt on the solver's manifold (general, upright or planar) over all
         points with a Cauchy loss at the threshold: inliers beyond the threshold still count
-        (softly), outliers hardly. The start pose is decomposed with the cheirality of the
-        inliers; the returned pose by the cheirality of the final inliers, with ``E = [t]_x R``.
+        (softly), outliers hardly. The start is :func:`~epihome.estimation.refine.
+        refine_checked`'s (any pose of ``E`` on the general manifold; the inliers' cheirality
+        on the structured ones); the returned pose is by the cheirality of the final inliers,
+        with ``E = [t]_x R``.
         Returns ``(E, d2, den, MSAC cost, (R, t))``, or the input and None when there are too
         few inliers or the start has no pose. Measured as the five-point LO (general motion,
         benchmarks/estimators.py data): N = 100, 0.5 px, 20 % outliers, 300 pairs: median
@@ -992,7 +994,8 @@ class RobustEstimator:
             )  # fmt: skip
             d2n, denn = _score1(res.E, d)
             # the pose by the cheirality of the final inliers (the start's inliers may differ)
-            R, t, _ = decompose_checked(res.E, d.h1[d2n <= thr2], d.h2[d2n <= thr2])
+            fin = d2n <= thr2
+            R, t, _ = decompose_checked(res.E, d.h1[fin], d.h2[fin])
         except EpihomeError:
             return E, d2, den, cost, None
         Ep = res.E if float(np.sum(res.E * (skew(t) @ R))) > 0.0 else -res.E  # = [t]_x R

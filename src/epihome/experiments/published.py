@@ -240,7 +240,7 @@ def published_jobs(quick: bool = False, seed: int = 1, scene_seed: int = 0) -> l
     return [replace(j, scene_seed=scene_seed) for j in jobs]
 
 
-def row(job: Job, run: VisionRun) -> dict[str, Any]:
+def row(job: Job, run: VisionRun | ImageRun) -> dict[str, Any]:
     """The machine-readable record of one run (one row of ``results.json``)."""
     tr = run.trajectory
     m = tr.metrics()
@@ -269,23 +269,21 @@ def _fmt(x: Any, digits: int = 4) -> str:
     return str(x)
 
 
-def _table(rows: list[tuple[str, str, VisionRun]], jobs: list[Job] | None = None) -> list[str]:
-    """Settle time (``-``: never settled), the final errors and the signed final heading, the
-    whole stop reason, and the paper's value where the row has one."""
+def _table(runs: Results) -> list[str]:
+    """The :func:`row` of each run: settle time (``-``: never settled), the final errors and
+    the signed final heading, the whole stop reason, and the paper's value where it has one."""
     out = [
         "| start (x m, z m, phi deg) | case | settle time (s) | final position error (m) | "
         "final phi (deg) | paper | stop reason |",
         "|---|---|---|---|---|---|---|",
     ]
-    for k, (start, label, run) in enumerate(rows):
-        tr = run.trajectory
-        m = tr.metrics()
-        paper = jobs[k].paper if jobs is not None and jobs[k].paper else ""
-        reason = " ".join(tr.stop_reason.split()).replace("|", "/")
+    for job, run in runs:
+        rec = row(job, run)
+        reason = " ".join(rec["stop_reason"].split()).replace("|", "/")
         out.append(
-            f"| {start} | {label} | {_fmt(tr.converge_time_s)} | "
-            f"{m['final_position_error_m']:.3g} | {math.degrees(float(tr.pose[-1, 2])):+.3f} | "
-            f"{paper} | {reason} |"
+            f"| {_start_text(job)} | {rec['case']} | {_fmt(rec['settle_time_s'])} | "
+            f"{rec['final_position_error_m']:.3g} | {rec['final_phi_deg']:+.3f} | "
+            f"{rec['paper_value'] or ''} | {reason} |"
         )
     return out
 
@@ -294,13 +292,11 @@ GROUPS = ("law", "degeneracy", "observer", "full", "calib_focal", "calib_x0", "c
           "robot", "noise", "noise_ours")  # fmt: skip
 
 
-def _run_jobs(
-    jobs: list[Job], workers: int, tick: Callable[[str, list[str]], None]
-) -> list[tuple[Job, VisionRun]]:
+def _run_jobs(jobs: list[Job], workers: int, tick: Callable[[str, list[str]], None]) -> Results:
     """Run the jobs, the costliest first; ``tick(finished, running)`` after each, in the order
     they finish; the results in the jobs' order."""
     order = sorted(range(len(jobs)), key=lambda i: -jobs[i].cost)
-    results: dict[int, tuple[Job, VisionRun]] = {}
+    results: dict[int, tuple[Job, VisionRun | ImageRun]] = {}
     if workers <= 1 or len(jobs) <= 1:
         for i in order:
             results[i] = run_job(jobs[i])
@@ -364,7 +360,7 @@ def reproduce(
     results = _run_jobs(jobs, workers, tick)
     elapsed = time.perf_counter() - t0
 
-    def group(name: str) -> list[tuple[Job, VisionRun]]:
+    def group(name: str) -> Results:
         return [r for r in results if r[0].group == name]
 
     duration = jobs[0].duration_s if jobs else law_cfg.duration
@@ -405,7 +401,7 @@ def reproduce(
     return report
 
 
-Results = list[tuple[Job, VisionRun]]
+Results = list[tuple[Job, "VisionRun | ImageRun"]]
 
 
 def _paper_table(results: Results, law_cases: list) -> list[str]:
@@ -417,8 +413,8 @@ def _paper_table(results: Results, law_cases: list) -> list[str]:
     lo = cert.rho0_interval[0] if cert.rho0_interval else math.nan
     lam = cert.lambda_max_P if cert.lambda_max_P is not None else math.nan
 
-    def near(ours: float, paper: float, digits: float) -> str:
-        return "agrees" if abs(ours - paper) <= digits else "differs"
+    def near(ours: float, paper: float, tol: float) -> str:
+        return "agrees" if abs(ours - paper) <= tol else "differs"
 
     rows = [
         ("lambda_max(P), reference gains", "218.5", f"{lam:.2f}", near(lam, 218.5, 0.1)),
@@ -460,9 +456,9 @@ def _paper_table(results: Results, law_cases: list) -> list[str]:
         for j, r in by["observer"]:
             tr = r.trajectory
             paper = j.label == "paper"
+            verdict = ("agrees" if tr.converged else "differs") if paper else "-"
             rows.append((f"Figs. 7-8, start {_start_text(j)}, observer {j.label}",
-                         "converges" if paper else "-", _settled_text(tr),
-                         _verdict(tr) if paper else "-"))  # fmt: skip
+                         "converges" if paper else "-", _settled_text(tr), verdict))  # fmt: skip
     if "full" in by:
         settled = [r.trajectory for _, r in by["full"]]
         rows.append(("Fig. 9, full scheme", "converges from the three starts",
@@ -474,39 +470,38 @@ def _paper_table(results: Results, law_cases: list) -> list[str]:
         if not lin:
             continue
         settled = [r.trajectory.converged for _, r in lin]
-        phis = ", ".join(f"{j.value:+g}: {math.degrees(float(r.trajectory.pose[-1, 2])):+.2f}"
-                         for j, r in lin)  # fmt: skip
+        recs = [row(j, r) for j, r in lin]
+        phis = ", ".join(f"{rec['value']:+g}: {rec['final_phi_deg']:+.2f}" for rec in recs)
         claim = PAPER_FOCAL if key == "calib_focal" else PAPER_OFFSET
         if key == "calib_focal":
             times = ", ".join(
-                f"{j.value:g} mm: {_fmt(r.trajectory.converge_time_s)} s" if r.trajectory.converged
-                else f"{j.value:g} mm: ends at phi "
-                f"{math.degrees(float(r.trajectory.pose[-1, 2])):+.2f} deg"
-                for j, r in lin
-            )  # fmt: skip
+                f"{rec['value']:g} mm: {_fmt(rec['settle_time_s'])} s"
+                if rec["settle_time_s"] is not None
+                else f"{rec['value']:g} mm: ends at phi {rec['final_phi_deg']:+.2f} deg"
+                for rec in recs
+            )
             rows.append((f"Fig. 10, controller's {what}, as published", claim,
                          f"{sum(settled)}/{len(lin)} settled within 1 mm / 0.1 deg ({times})",
                          "agrees" if all(settled) else "differs"))  # fmt: skip
         else:
-            pos = max(r.trajectory.metrics()["final_position_error_m"] for _, r in lin)
+            pos = max(rec["final_position_error_m"] for rec in recs)
             rows.append((f"Fig. 10, controller's {what}, as published", claim,
                          f"final position within {pos:.2g} m; final phi (deg) {phis}",
                          "agrees" if pos < 0.01 else "differs"))  # fmt: skip
         if key == "calib_x0":
-            plus = [r for j, r in lin if j.value == 10.0]
+            plus = [rec for rec in recs if rec["value"] == 10.0]
             if plus:
-                phi = math.degrees(float(plus[0].trajectory.pose[-1, 2]))
+                phi = plus[0]["final_phi_deg"]
                 rows.append(("Fig. 10, x0 = +10 px", PAPER_X0_PLUS_10, f"{phi:+.2f} deg",
                              "agrees" if abs(phi + 1.79) < 0.3 else "differs"))  # fmt: skip
     for j, r in by.get("robot", []):
-        m = r.trajectory.metrics()
-        err = m["final_position_error_m"]
+        rec = row(j, r)
+        err, head = rec["final_position_error_m"], rec["final_heading_error_deg"]
         rows.append((f"Figs. 12-13, real-platform analogue {_start_text(j)}, {j.label}",
-                     PAPER_ROBOT, f"{100 * err:.1f} cm, {m['final_heading_error_deg']:.2f} deg "
-                     f"after {r.trajectory.t[-1]:.0f} s ({r.trajectory.stop_reason})",
+                     PAPER_ROBOT, f"{100 * err:.1f} cm, {head:.2f} deg after "
+                     f"{r.trajectory.t[-1]:.0f} s ({rec['stop_reason']})",
                      # several centimetres, and a heading a robot would accept (a few degrees)
-                     "agrees" if err < 0.1 and m["final_heading_error_deg"] < 5.0
-                     else "differs"))  # fmt: skip
+                     "agrees" if err < 0.1 and head < 5.0 else "differs"))  # fmt: skip
     out = [
         "## Against the paper",
         "",
@@ -523,10 +518,6 @@ def _settled_text(tr: Any) -> str:
         return f"settled at {tr.converge_time_s:.1f} s"
     return (f"not settled: ends {m['final_position_error_m']:.3g} m, "
             f"{m['final_heading_error_deg']:.3g} deg away ({tr.stop_reason})")  # fmt: skip
-
-
-def _verdict(tr: Any) -> str:
-    return "agrees" if tr.converged else "differs"
 
 
 def _start_text(job: Job) -> str:
@@ -564,7 +555,7 @@ def _section_degeneracy(out: Path, runs: Results) -> list[str]:
              f"the estimated E_cv keeps sqrt(E11^2 + E13^2) = 1 (min over the run "
              f"{np.nanmin(cv_s):.3g}) and its other entries bounded.", "",
              "![](E_entries.png)", ""]  # fmt: skip
-    return lines + _table([(_start_text(job), "0.5 px", run)])
+    return lines + _table(runs[:1])
 
 
 def _section_observer(out: Path, runs: Results) -> list[str]:
@@ -579,7 +570,7 @@ def _section_observer(out: Path, runs: Results) -> list[str]:
                             title=f"observer, start {_start_text(these[0][0])}")  # fmt: skip
         fig.savefig(out / f"observer_{tag}.png", dpi=100)
         lines.append(f"![](observer_{tag}.png)")
-        rows += [(_start_text(j), j.label, r) for j, r in these]
+        rows += these
     return lines + [""] + _table(rows)
 
 
@@ -588,7 +579,7 @@ def _section_full(out: Path, runs: Results) -> list[str]:
                     title="full scheme (vision in the loop, noise-free)")  # fmt: skip
     fig.savefig(out / "full_scheme.png", dpi=100)
     lines = ["", "## Full scheme (noise-free)", "", "![](full_scheme.png)", ""]
-    lines += _table([(_start_text(j), j.label, r) for j, r in runs])
+    lines += _table(runs)
     med = [float(np.median(r.step_ms)) for _, r in runs]
     lines += ["", f"Median wall time per step (perception + estimation + control): "
               f"{', '.join(f'{m:.2f}' for m in med)} ms."]  # fmt: skip
@@ -611,7 +602,7 @@ def _section_calibration(out: Path, key: str, runs: Results) -> list[str]:
         "solver with 1 px RANSAC, which a wrong K breaks (method.md section 11).",
         "",
     ]
-    return lines + _table([(_start_text(j), j.label, r) for j, r in runs], [j for j, _ in runs])
+    return lines + _table(runs)
 
 
 def _section_robot(out: Path, runs: Results) -> list[str]:
@@ -632,7 +623,7 @@ def _section_robot(out: Path, runs: Results) -> list[str]:
                         title=f"rendered room {ROBOT_RESOLUTION}, {scheme} scheme")  # fmt: skip
         fig.savefig(out / f"robot_{scheme}.png", dpi=100)
         lines += [f"![](robot_{scheme}.png)", ""]
-    return lines + _table([(_start_text(j), j.label, r) for j, r in runs], [j for j, _ in runs])
+    return lines + _table(runs)
 
 
 def _section_noise(out: Path, published: Results, ours: Results) -> list[str]:
@@ -640,7 +631,7 @@ def _section_noise(out: Path, published: Results, ours: Results) -> list[str]:
     lines = ["", "# Beyond the paper (the paper has no noise simulation)", "",
              f"## Image noise (10% outliers), published scheme (seed {seeds[0] if seeds else '-'})",
              ""]  # fmt: skip
-    lines += _table([(_start_text(j), j.label, r) for j, r in published])
+    lines += _table(published)
     lines += ["", "The published scheme is not expected to settle under noise (method.md "
               "section 11): alpha is unobservable near the target, the transfer turns image "
               "noise into a fixed position bias and the paper's observer differentiates "
@@ -656,21 +647,17 @@ def _section_noise(out: Path, published: Results, ours: Results) -> list[str]:
               "|---|---|---|---|---|---|"]  # fmt: skip
     for s in sorted({j.start_deg for j, _ in ours}):
         for n in sorted({j.vision["noise_px"] for j, _ in ours}):
-            rs = [r for j, r in ours if j.start_deg == s and j.vision["noise_px"] == n]
-            pos = [r.trajectory.metrics()["final_position_error_m"] for r in rs]
-            head = [r.trajectory.metrics()["final_heading_error_deg"] for r in rs]
-            settled = sum(r.trajectory.converged for r in rs)
-            reasons = sorted({" ".join(r.trajectory.stop_reason.split()) for r in rs})
+            rs = [row(j, r) for j, r in ours if j.start_deg == s and j.vision["noise_px"] == n]
+            pos = [rec["final_position_error_m"] for rec in rs]
+            head = [rec["final_heading_error_deg"] for rec in rs]
+            settled = sum(rec["settle_time_s"] is not None for rec in rs)
+            reasons = sorted({" ".join(rec["stop_reason"].split()) for rec in rs})
             lines.append(f"| ({s[0]:g}, {s[1]:g}, {s[2]:g}) | {n:g} | {np.median(pos):.4f} / "
                          f"{max(pos):.4f} | {np.median(head):.3f} / {max(head):.3f} | "
                          f"{settled}/{len(rs)} | {', '.join(reasons)} |")  # fmt: skip
     fig = plot_noise_errors(
-        [(j.vision["noise_px"], _final_error(r)) for j, r in published],
-        [(j.vision["noise_px"], _final_error(r)) for j, r in ours],
+        [(j.value, row(j, r)["final_position_error_m"]) for j, r in published],
+        [(j.value, row(j, r)["final_position_error_m"]) for j, r in ours],
     )
     fig.savefig(out / "noise_errors.png", dpi=100)
     return lines + ["", "![](noise_errors.png)", ""]
-
-
-def _final_error(run: VisionRun) -> float:
-    return float(run.trajectory.metrics()["final_position_error_m"])
