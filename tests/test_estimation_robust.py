@@ -267,6 +267,39 @@ def test_upright_falls_back_when_the_motion_is_not_upright():
     assert rot_err < 1.0 and tr_err < 3.0
 
 
+def test_structure_check_search_is_bounded_by_the_model_that_would_win(monkeypatch):
+    """A wrong focal length: no essential model explains the points, and the check's general
+    RANSAC would run to its 2000 samples every frame; it draws what is needed to find a model
+    that would beat the structure (at most STRUCTURE_CHECK_ITERATIONS), and no more."""
+    from epihome.estimation import robust
+
+    calls = []
+    run = robust.RobustEstimator._run
+
+    def spy(self, strategy, d, target=0):
+        out = run(self, strategy, d, target)
+        calls.append((strategy.name, target, out[4]))
+        return out
+
+    monkeypatch.setattr(robust.RobustEstimator, "_run", spy)
+    from epihome.perception.camera import PinholeCamera
+    from epihome.perception.scene import reference_scene
+    from epihome.pipeline.homing import HomingConfig
+    from epihome.sim.truth import SimConfig
+    from epihome.sim.vision import VisionConfig, simulate_vision
+
+    cam = PinholeCamera.reference()
+    vis = VisionConfig(camera=cam, ctrl_camera=cam.with_errors(focal_mm=3.0))  # true 6 mm
+    start = np.array([3.0, -8.0, np.radians(40.0)])
+    simulate_vision(start, reference_scene(0).points, HomingConfig.published(), vis,
+                    SimConfig(duration=10.0))  # fmt: skip
+    general = [c for c in calls if c[0] == "8point"]
+    assert len(general) >= 20  # frames where the structure check searched a general model
+    assert all(target > 0 for _, target, _ in general)
+    drawn = [c[2] for c in general]
+    assert max(drawn) <= robust.STRUCTURE_CHECK_ITERATIONS
+
+
 def _phi_error_deg(E, E_true):
     """Heading read-out of method.md section 8, phi = atan2(-E11, -E13), sign fixed by E_true."""
     E = E * np.sign(np.sum(E * E_true))

@@ -190,3 +190,26 @@ def test_a_run_to_its_horizon_reports_the_settle_time_not_the_first_entry():
         assert tr.converge_time_s is None
     with pytest.raises(Exception, match="stop_at_tolerance"):
         SimConfig(stop_at_tolerance="no")
+
+
+def test_essential_direction_error():
+    from epihome.sim.metrics import essential_direction_error_deg
+
+    E = np.array([[0.0, -1.0, 0.2], [1.0, 0.0, -0.3], [0.1, 0.4, 0.0]])
+    F = np.zeros((3, 3))
+    F[2, 2] = 1.0  # orthogonal to E as a 9-vector
+    err = essential_direction_error_deg([E, -3.0 * E, F, np.full((3, 3), np.nan)], [E] * 4)
+    assert err[0] == pytest.approx(0.0, abs=1e-6) and err[1] == pytest.approx(0.0, abs=1e-6)
+    assert err[2] == pytest.approx(90.0)
+    assert np.isnan(err[3])
+
+
+def test_cv_entry_deviation_normalizes_both():
+    from epihome.sim.metrics import cv_entry_deviation
+    from epihome.state.essential import essential_cv
+
+    E = essential_cv(2.0, 0.3, -0.4, 1.5)[None]
+    assert cv_entry_deviation(5.0 * E, E)[0] == pytest.approx(0.0, abs=1e-12)
+    off = E / np.hypot(E[0, 0, 0], E[0, 0, 2])
+    off[0, 1, 2] += 0.01
+    assert cv_entry_deviation(off, E)[0] == pytest.approx(0.01)

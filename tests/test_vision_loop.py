@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from epihome.errors import InvalidParameterError
 from epihome.observer import NoObserver
 from epihome.perception.camera import PinholeCamera
 from epihome.perception.scene import reference_scene
@@ -18,6 +19,7 @@ from epihome.pipeline.homing import (
     VisualHomingController,
 )
 from epihome.robot.kinematics import integrate_exact
+from epihome.sim.metrics import cv_entry_deviation, essential_direction_error_deg
 from epihome.sim.truth import SimConfig, simulate_truth
 from epihome.sim.vision import VisionConfig, simulate_vision
 
@@ -167,17 +169,24 @@ def test_initial_state_and_scale_match_the_true_pose():
 
 
 def test_e_ct_collapses_while_e_cv_stays_well_defined():
+    """Fig. 6: the published scheme noise-free (as the paper's simulations), its diagnostic
+    estimates from the same points with 0.5 px noise."""
     start = np.array(STARTS[0])
-    vis = VisionConfig(noise_px=0.5, diagnostics=True, seed=2)
-    run = simulate_vision(start, SCENE.points, HomingConfig.published(observer="lsq"), vis)
+    vis = VisionConfig(diagnostics=True, diagnostic_noise_px=0.5, seed=2)
+    run = simulate_vision(start, SCENE.points, HomingConfig.published(), vis)
+    assert run.trajectory.converged
     n0 = np.linalg.norm(run.E_ct_true[0])
     n_end = np.linalg.norm(run.E_ct_true[-1])
     assert n_end / n0 < 0.02
     ok = np.all(np.isfinite(run.E_cv_hat), axis=(1, 2))
-    assert ok[:-1].all()  # only a final failed step (if the run ended on one) has no estimate
+    assert ok.all()
     assert run.trajectory.state[ok, 0].min() < 0.01  # estimates all the way to rho < 1 cm
     s = np.hypot(run.E_cv_hat[ok, 0, 0], run.E_cv_hat[ok, 0, 2])
     assert np.allclose(s, 1.0)
+    # the noisy E_cv stays near the truth; the noisy E_ct's direction becomes noise
+    assert np.nanmax(cv_entry_deviation(run.E_cv_hat, run.E_cv_true)) < 0.02
+    ct = essential_direction_error_deg(run.E_ct_hat, run.E_ct_true)
+    assert np.nanmedian(ct[:12]) < 1.0 and np.nanmedian(ct[-12:]) > 10.0
     # the metric E_cv keeps its vertical-baseline entries (|Y| = rho0) to the end
     assert np.hypot(run.E_cv_true[-1, 0, 0], run.E_cv_true[-1, 0, 2]) == pytest.approx(run.Y)
 
@@ -193,3 +202,31 @@ def test_calibration_error_runs_end_near_the_target():
         run = simulate_vision(start, SCENE.points, HomingConfig.published(), vis)
         m = run.trajectory.metrics()
         assert m["final_position_error_m"] < tol, (ctrl, run.trajectory.stop_reason)
+
+
+def test_diagnostic_noise_leaves_the_run_unchanged():
+    start = np.array(STARTS[2])
+    sim = SimConfig(duration=20.0)
+    runs = [
+        simulate_vision(start, SCENE.points, HomingConfig.published(),
+                        VisionConfig(diagnostics=True, diagnostic_noise_px=n), sim)
+        for n in (0.0, 0.5)
+    ]  # fmt: skip
+    assert np.array_equal(runs[0].trajectory.state, runs[1].trajectory.state)
+    clean, noisy = (essential_direction_error_deg(r.E_ct_hat, r.E_ct_true) for r in runs)
+    assert np.nanmax(clean) < 1e-3 < np.nanmedian(noisy)
+    dev_clean, dev_noisy = (cv_entry_deviation(r.E_cv_hat, r.E_cv_true) for r in runs)
+    assert np.nanmax(dev_clean) < 1e-6 < np.nanmedian(dev_noisy) < 0.02
+
+
+def test_diagnostic_noise_must_be_non_negative():
+    with pytest.raises(InvalidParameterError, match="diagnostic_noise_px"):
+        VisionConfig(diagnostic_noise_px=-1.0)
+
+
+def test_a_run_that_starts_at_the_goal_arrives_without_moving():
+    sim = SimConfig(duration=5.0, stop_at_tolerance=False)
+    run = simulate_vision(np.zeros(3), SCENE.points, HomingConfig.ours(), VisionConfig(), sim)
+    assert run.n_virtual == 0 and run.trajectory.converged
+    assert run.trajectory.converge_time_s == 0.0 and len(run.trajectory.t) > 1
+    assert np.allclose(run.trajectory.v, 0.0) and np.allclose(run.trajectory.omega, 0.0)

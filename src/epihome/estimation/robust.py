@@ -261,6 +261,13 @@ def _score1(E: FloatArray, d: _Data) -> tuple[FloatArray, FloatArray]:
     return num * num / den, den
 
 
+#: Samples the structure check's general 8-point LO-MSAC draws at most: it finds a general model
+#: explaining at least 58.5 % of the points with 99.9 % confidence (0.585^8 = 0.0137 per
+#: sample). A model explaining fewer cannot beat the structure, whose own support is then
+#: small too, by the margin: the estimator's 2000 would cost ~40 ms a frame whenever no essential
+#: model fits (a wrong focal length), ~4x the rest of the call.
+STRUCTURE_CHECK_ITERATIONS = 500
+
 _PREEMPT_POINTS = 24  # preemptive scoring subset (used when N >= 6 x this)
 _PREEMPT_KEEP = 12  # hypotheses kept for the full scoring
 
@@ -802,9 +809,13 @@ class RobustEstimator:
         return (*self._lo(strategy, d, E, d2, den, cost), None)
 
     def _run(
-        self, strategy: Any, d: _Data
+        self, strategy: Any, d: _Data, target: int = 0
     ) -> tuple[FloatArray, FloatArray, FloatArray, float, int, _Pose | None]:
-        """The sampling loop; returns (E, d2, den, cost, samples drawn, pose or None)."""
+        """The sampling loop; returns (E, d2, den, cost, samples drawn, pose or None).
+
+        ``target``: only a model with at least this many inliers matters (the structure
+        check), so the stopping bound uses ``max(support, target)``: enough samples to find
+        such a model with the estimator's confidence, if one exists."""
         n = d.h1.shape[0]
         m = strategy.m
         thr2 = self.threshold**2
@@ -849,13 +860,13 @@ class RobustEstimator:
             best_minimal = best[0]
             pose = None
             optimized = False
-            bound = self._bound(self._support(d2[k]), n, m)
+            bound = self._bound(max(self._support(d2[k]), target), n, m)
             if self.local_optimization and drawn < bound and drawn < self.max_iterations:
                 # LO now only if sampling goes on: a tighter bound may end it sooner
                 Eb, d2b, denb, best_cost, pose = self._local(strategy, d, *best, best_cost)
                 best = (Eb, d2b, denb)
                 optimized = True
-                bound = self._bound(self._support(d2b), n, m)
+                bound = self._bound(max(self._support(d2b), target), n, m)
         self._tested = tested
         if best is None:
             raise NoConsensusError(
@@ -886,8 +897,10 @@ class RobustEstimator:
            more points (``> (1 + structure_margin)`` times and ``>= 5`` more), the structure
            holds: None is returned.
         2. Otherwise the data do not follow the structure: a general essential model is
-           estimated (a full 8-point LO-MSAC and an LO from the projected linear fit, the
-           better of the two). If it explains clearly more points it replaces the structured
+           estimated (an 8-point LO-MSAC and an LO from the projected linear fit, the
+           better of the two). The LO-MSAC draws enough samples to find, with the estimator's
+           confidence, a model that would win (its stopping bound uses at least the inlier
+           count that wins), and at most :data:`STRUCTURE_CHECK_ITERATIONS`. If it explains clearly more points it replaces the structured
            estimate; if not (e.g. a wrong focal length breaks every essential model alike) the
            structured estimate is kept. Either way ``structure_ok`` becomes False with a
            warning.
@@ -931,14 +944,16 @@ class RobustEstimator:
             "8point",
             self.threshold,
             confidence=self.confidence,
-            max_iterations=self.max_iterations,
+            max_iterations=min(self.max_iterations, STRUCTURE_CHECK_ITERATIONS),
             structure_check=False,
             min_inliers=8,
             min_inlier_ratio=0.0,
             seed=self._rng,
         )
         try:
-            Er, d2r, _, costr, _, _ = general._run(general._strategy, d)
+            # only a model that would win matters: the bound uses at least its inlier count
+            win = max(math.floor(margin * n_s) + 1, n_s + 5)
+            Er, d2r, _, costr, _, _ = general._run(general._strategy, d, target=min(win, n))
             cands.append((Er, d2r, None, costr))
         except NoConsensusError:
             pass

@@ -33,6 +33,7 @@ from epihome.plotting.experiments import (
     plot_sweep,
 )
 from epihome.plotting.trajectory import plot_runs
+from epihome.sim.metrics import cv_entry_deviation, essential_direction_error_deg
 from epihome.sim.truth import SimConfig
 from epihome.sim.vision import VisionConfig, VisionRun, simulate_vision
 
@@ -44,6 +45,7 @@ OBSERVER_STARTS_DEG = ((-2.0, 5.0, 45.0), (-0.2, 0.3, 45.0))
 FOCAL_MM = (3.0, 4.5, 6.0, 7.5, 9.0)
 OFFSETS_PX = (-10.0, -5.0, 0.0, 5.0, 10.0)
 NOISE_PX = (0.0, 0.5, 1.0, 2.0)
+DEGENERACY_NOISE_PX = 0.5  # noise of the degeneracy figure's diagnostic estimates only
 N_NOISE_SEEDS = 3  # seeds per start and noise level, epihome's scheme
 
 
@@ -75,11 +77,13 @@ class Job:
 
     @property
     def cost(self) -> float:
-        """Relative run time (the wrong-K runs of the robust solver take ~30x a step, a
-        rendered frame ~30x)."""
-        wrong_k = bool(self.ctrl_camera) and self.homing.get("solver", "upright") == "upright"
-        heavy = wrong_k or self.resolution is not None
-        return (30.0 if heavy else 1.0) * self.duration_s
+        """Relative run time, for scheduling the costliest first (measured: a rendered frame
+        ~30x a step, a robust step under a wrong focal length ~10x: the structure check)."""
+        if self.resolution is not None:
+            return 30.0 * self.duration_s
+        robust = self.homing.get("solver", "upright") == "upright"
+        wrong_f = robust and "focal_mm" in (self.ctrl_camera or {})
+        return (10.0 if wrong_f else 1.0) * self.duration_s
 
 
 def _homing(job: Job) -> dict[str, Any]:
@@ -200,9 +204,10 @@ def published_jobs(quick: bool = False, seed: int = 1, scene_seed: int = 0) -> l
     focal = FOCAL_MM[::2] if quick else FOCAL_MM
     offsets = OFFSETS_PX[::2] if quick else OFFSETS_PX
     noise = NOISE_PX[:2] if quick else NOISE_PX
-    # a run *to the target* (the paper's observer diverges under this noise: see the noise table)
-    jobs = [Job("degeneracy", "E entries", FULL_STARTS_DEG[0], homing={"observer": "lsq"},
-                vision={"noise_px": 0.5, "diagnostics": True}, duration_s=dur)]  # fmt: skip
+    # the published scheme noise-free, as the paper's simulations; the diagnostic estimates of
+    # E_ct and E_cv see 0.5 px noise (the controller does not), as images would give them
+    diag = {"diagnostics": True, "diagnostic_noise_px": DEGENERACY_NOISE_PX}
+    jobs = [Job("degeneracy", "E entries", FULL_STARTS_DEG[0], vision=diag, duration_s=dur)]
     for s in obs_starts:
         for obs in ("paper", "none", "lsq"):
             jobs.append(Job("observer", obs, s, homing={"observer": obs}, duration_s=dur))
@@ -446,12 +451,14 @@ def _paper_table(results: Results, law_cases: list) -> list[str]:
     for j, r in results:
         by.setdefault(j.group, []).append((j, r))
     if "degeneracy" in by:
-        _, r = by["degeneracy"][0]
-        ratio = np.linalg.norm(r.E_ct_true[-1]) / np.linalg.norm(r.E_ct_true[0])
-        ok = np.nanmin(np.hypot(r.E_cv_hat[:, 0, 0], r.E_cv_hat[:, 0, 2])) > 0.5
+        d = _degeneracy_figures(by["degeneracy"][0][1])
+        # agrees: E_ct's estimate at least 10x further off at the end than at the start, and
+        # E_cv's within 0.02 throughout (about 1 deg of phi = atan2(-E11, -E13))
+        ok = d["ct_end_deg"] > 10 * d["ct_start_deg"] and d["cv_dev"] < 0.02
         rows.append(("Fig. 6, E_ct against E_cv", "E_ct degenerates, E_cv stays defined",
-                     f"||E_ct|| ends at {ratio:.1e} of its start; E_cv normalized throughout",
-                     "agrees" if ratio < 1e-2 and ok else "differs"))  # fmt: skip
+                     f"||E_ct|| ends at {d['ratio']:.1e} of its start; its estimate "
+                     f"{d['ct_start_deg']:.2f} -> {d['ct_end_deg']:.1f} deg off; E_cv's within "
+                     f"{d['cv_dev']:.2g} throughout", "agrees" if ok else "differs"))  # fmt: skip
     if "observer" in by:
         for j, r in by["observer"]:
             tr = r.trajectory
@@ -542,20 +549,51 @@ def _section_law(law_cases: list) -> list[str]:
 
 def _section_degeneracy(out: Path, runs: Results) -> list[str]:
     job, run = runs[0]
-    title = f"E entries along the run from {_start_text(job)}, 0.5 px noise"
+    title = (
+        f"E entries along the run from {_start_text(job)}, estimates at "
+        f"{job.vision.get('diagnostic_noise_px', 0.0):g} px"
+    )
     fig = plot_E_entries(run.trajectory.t, run.E_ct_true, run.E_ct_hat, run.E_cv_hat, title)
     fig.savefig(out / "E_entries.png", dpi=100)
-    ct0 = np.linalg.norm(run.E_ct_true[0])
-    ctT = np.linalg.norm(run.E_ct_true[-1])
-    cv_s = np.hypot(run.E_cv_hat[:, 0, 0], run.E_cv_hat[:, 0, 2])
+    d = _degeneracy_figures(run)
+    noise = job.vision.get("diagnostic_noise_px", 0.0)
     lines = ["", "## Degeneracy of E_ct, well-posedness of E_cv", "",
-             f"Published scheme with the lsq observer, from {_start_text(job)}, 0.5 px noise. "
-             f"||E_ct|| (metric, true state) "
-             f"goes from {ct0:.3g} m to {ctT:.3g} m ({ctT / ct0:.2e} of its initial size); "
-             f"the estimated E_cv keeps sqrt(E11^2 + E13^2) = 1 (min over the run "
-             f"{np.nanmin(cv_s):.3g}) and its other entries bounded.", "",
+             f"The published scheme, noise-free as the paper's simulations, from "
+             f"{_start_text(job)}. The estimates plotted are diagnostics from the same points "
+             f"with {noise:g} px noise added (the controller never sees it): E_ct by the "
+             f"8-point solver against the target image, E_cv by the upright solver against "
+             f"the run's virtual points. ||E_ct|| (metric, true state) "
+             f"goes from {d['ct0_m']:.3g} m to {d['ctT_m']:.3g} m ({d['ratio']:.2e} of its "
+             f"initial size). The estimated E_ct, as a direction, lies {d['ct_start_deg']:.2f} "
+             f"deg from the true one over the first {_EDGE_S:g} s and {d['ct_end_deg']:.1f} deg "
+             f"over the last {_EDGE_S:g} s (median): it has become noise. The estimated E_cv "
+             f"(normalized by sqrt(E11^2 + E13^2)) stays within {d['cv_dev']:.2g} of the true "
+             f"one in every entry for the whole run ({d['cv_missing']} frames without an "
+             "estimate).", "",
              "![](E_entries.png)", ""]  # fmt: skip
     return lines + _table(runs[:1])
+
+
+_EDGE_S = 10.0  # s: the start and end windows of the degeneracy figures
+
+
+def _degeneracy_figures(run: VisionRun) -> dict[str, float]:
+    """The degeneracy run's figures (Fig. 6): the true ||E_ct|| at the start and end, the
+    estimated E_ct's direction error over the first and last ``_EDGE_S``, the estimated
+    E_cv's largest entry deviation over the run."""
+    t = run.trajectory.t
+    ct_err = essential_direction_error_deg(run.E_ct_hat, run.E_ct_true)
+    cv_dev = cv_entry_deviation(run.E_cv_hat, run.E_cv_true)
+    ct0, ctT = (float(np.linalg.norm(run.E_ct_true[i])) for i in (0, -1))
+    return {
+        "ct0_m": ct0,
+        "ctT_m": ctT,
+        "ratio": ctT / ct0,
+        "ct_start_deg": float(np.nanmedian(ct_err[t <= t[0] + _EDGE_S])),
+        "ct_end_deg": float(np.nanmedian(ct_err[t >= t[-1] - _EDGE_S])),
+        "cv_dev": float(np.nanmax(cv_dev)),
+        "cv_missing": int(np.count_nonzero(np.isnan(cv_dev))),
+    }
 
 
 def _section_observer(out: Path, runs: Results) -> list[str]:

@@ -92,3 +92,27 @@ def settle_time(
         return None
     outside = np.flatnonzero(~inside)
     return float(t[outside[-1] + 1]) if outside.size else float(t[0])
+
+
+def essential_direction_error_deg(E_hat: ArrayLike, E_true: ArrayLike) -> NDArray:
+    """Angle (deg) between estimated and true essential matrices as 9-vectors, up to sign:
+    ``arccos(|<E_hat, E_true>| / (||E_hat|| ||E_true||))`` for stacks ``(T, 3, 3)``; NaN where
+    an estimate is missing (NaN) or either matrix is zero. 0 = the same model; a matrix that
+    carries no information lies tens of degrees off."""
+    a = np.asarray(E_hat, dtype=float).reshape(-1, 9)
+    b = np.asarray(E_true, dtype=float).reshape(-1, 9)
+    den = np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        c = np.abs(np.sum(a * b, axis=1)) / den
+    return np.degrees(np.arccos(np.clip(np.where(den > 0, c, np.nan), 0.0, 1.0)))
+
+
+def cv_entry_deviation(E_cv_hat: ArrayLike, E_cv_true: ArrayLike) -> NDArray:
+    """Largest entry difference of ``(T, 3, 3)`` ``E_cv`` estimates from the truth, both
+    normalized by ``s = sqrt(E11^2 + E13^2)`` (the estimate signed as read, the truth as
+    given): 0 = exact; NaN where an estimate is missing."""
+    h = np.asarray(E_cv_hat, dtype=float)
+    g = np.asarray(E_cv_true, dtype=float)
+    g = g / np.hypot(g[:, 0, 0], g[:, 0, 2])[:, None, None]
+    h = h / np.hypot(h[:, 0, 0], h[:, 0, 2])[:, None, None]
+    return np.max(np.abs(h - g), axis=(1, 2))

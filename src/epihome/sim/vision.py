@@ -17,12 +17,13 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from epihome.control.terminal import ARRIVED
-from epihome.errors import InvalidParameterError
+from epihome.errors import EpihomeError, InvalidParameterError
 from epihome.estimation import make_estimator
 from epihome.perception.camera import PinholeCamera
 from epihome.pipeline.homing import HomingConfig, VisualHomingController
@@ -32,6 +33,7 @@ from epihome.sim.metrics import settle_time
 from epihome.sim.recording import Patience, StepRecorder, StepSink
 from epihome.sim.truth import SimConfig, Trajectory
 from epihome.state.essential import essential_ct, essential_cv
+from epihome.state.reading import state_from_E_cv
 
 
 @dataclass(frozen=True)
@@ -47,10 +49,17 @@ class VisionConfig:
     fov: str = "unbounded"
     seed: int = 0
     diagnostics: bool = False  # also estimate E_ct each step and record analytic E entries
+    # noise (px) of the diagnostic estimates' points only, not the controller's: a noise-free
+    # run, as the paper's simulations, beside the E_ct and E_cv that images would give there
+    diagnostic_noise_px: float = 0.0
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.noise_px) and self.noise_px >= 0):
             raise InvalidParameterError(f"noise_px must be >= 0 px, got {self.noise_px!r}")
+        if not (math.isfinite(self.diagnostic_noise_px) and self.diagnostic_noise_px >= 0):
+            raise InvalidParameterError(
+                f"diagnostic_noise_px must be >= 0 px, got {self.diagnostic_noise_px!r}"
+            )
         if not (0.0 <= self.outliers < 1.0):
             raise InvalidParameterError(f"outliers must be in [0, 1), got {self.outliers!r}")
         if self.fov not in ("unbounded", "image"):
@@ -102,6 +111,18 @@ def _observe(
     return uv, ids
 
 
+def _diagnostic_E_cv(
+    estimator: Any, ctl: VisualHomingController, x_c: NDArray, ids_c: NDArray
+) -> NDArray:
+    """``E_cv`` from the (noisy) current points against the controller's virtual points,
+    signed and normalized as the controller reads it (NaN where it cannot be estimated)."""
+    xc, xv = ctl.correspondences(x_c, ids_c)
+    try:
+        return state_from_E_cv(estimator(xc, xv).E, x_c=xc, x_v=xv).E
+    except EpihomeError:  # a diagnostic, not the control path
+        return np.full((3, 3), np.nan)
+
+
 def simulate_vision(
     start: ArrayLike,
     points: ArrayLike,
@@ -143,7 +164,16 @@ def simulate_vision(
     init = ctl.initialize(ctrl_cam.normalize(uv_c[ic]), ctrl_cam.normalize(uv_t[it]), common)
     Y = init.y_ratio * float(math.hypot(start[0], start[1]))  # Y = (Y / rho0) * rho0
     alpha_star = init.alpha_star
-    diag_est = make_estimator("8point", threshold=homing.threshold_px / homing.focal_px, seed=0)
+    diag_thr = homing.threshold_px / homing.focal_px
+    diag_est = make_estimator("8point", threshold=diag_thr, seed=0)
+    # diagnostic noise: its own stream, so the run is the same with or without it
+    diag_rng = np.random.default_rng([vision.seed, 1])
+    diag_noise = vision.diagnostic_noise_px if vision.diagnostics else 0.0
+    if diag_noise > 0:
+        diag_cv = make_estimator("upright", threshold=diag_thr, seed=0)
+        uv_t_diag = cam.add_noise(uv_t, diag_noise, diag_rng)  # one target image
+    else:
+        uv_t_diag = uv_t
 
     steps = sim.n_steps
     tol_rho = sim.position_tol_m
@@ -186,11 +216,15 @@ def simulate_vision(
             st = cartesian_to_polar(pose, alpha_star)
             E_ct_true.append(essential_ct(st[0], st[1], st[2]))
             E_cv_true.append(essential_cv(st[0], st[1], st[2], Y))
-            E_cv_hat.append(cmd.E_cv if cmd.E_cv is not None else np.full((3, 3), np.nan))
+            uv_d = cam.add_noise(uv_c, diag_noise, diag_rng) if diag_noise > 0 else uv_c
+            if diag_noise > 0:
+                E_cv_hat.append(_diagnostic_E_cv(diag_cv, ctl, ctrl_cam.normalize(uv_d), ids_c))
+            else:
+                E_cv_hat.append(cmd.E_cv if cmd.E_cv is not None else np.full((3, 3), np.nan))
             common, ic, it = np.intersect1d(ids_c, ids_t, return_indices=True)
             try:
-                E_ct_hat.append(diag_est(ctrl_cam.normalize(uv_c[ic]),
-                                         ctrl_cam.normalize(uv_t[it])).E)  # fmt: skip
+                E_ct_hat.append(diag_est(ctrl_cam.normalize(uv_d[ic]),
+                                         ctrl_cam.normalize(uv_t_diag[it])).E)  # fmt: skip
             except Exception:  # noqa: BLE001 (a diagnostic, not the control path)
                 E_ct_hat.append(np.full((3, 3), np.nan))
         if stop_here:
@@ -220,8 +254,9 @@ def simulate_vision(
     return VisionRun(
         trajectory=traj,
         Y=Y,
-        n_virtual=init.virtual.n_points,
-        n_dropped=init.virtual.n_dropped,
+        # no virtual target when the first image already is the target's (started at the goal)
+        n_virtual=init.virtual.n_points if init.virtual is not None else 0,
+        n_dropped=init.virtual.n_dropped if init.virtual is not None else 0,
         step_ms=np.array(step_ms),
         E_ct_hat=arr(E_ct_hat),
         E_ct_true=arr(E_ct_true),
