@@ -900,9 +900,10 @@ class RobustEstimator:
            estimated (an 8-point LO-MSAC and an LO from the projected linear fit, the
            better of the two). The LO-MSAC draws enough samples to find, with the estimator's
            confidence, a model that would win (its stopping bound uses at least the inlier
-           count that wins), and at most :data:`STRUCTURE_CHECK_ITERATIONS`. If it explains clearly more points it replaces the structured
-           estimate; if not (e.g. a wrong focal length breaks every essential model alike) the
-           structured estimate is kept. Either way ``structure_ok`` becomes False with a
+           count that wins), and at most :data:`STRUCTURE_CHECK_ITERATIONS`. If the general
+           model explains clearly more points it replaces the structured estimate; if not
+           (e.g. a wrong focal length breaks every essential model alike) the structured
+           estimate is kept. Either way ``structure_ok`` becomes False with a
            warning.
 
         Returns ``(E, d2, cost, method, warnings)`` or None.
