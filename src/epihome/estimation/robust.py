@@ -261,11 +261,11 @@ def _score1(E: FloatArray, d: _Data) -> tuple[FloatArray, FloatArray]:
     return num * num / den, den
 
 
-#: Samples the structure check's general 8-point LO-MSAC draws at most: it finds a general model
-#: explaining at least 58.5 % of the points with 99.9 % confidence (0.585^8 = 0.0137 per
-#: sample). A model explaining fewer cannot beat the structure, whose own support is then
-#: small too, by the margin: the estimator's 2000 would cost ~40 ms a frame whenever no essential
-#: model fits (a wrong focal length), ~4x the rest of the call.
+#: Samples the structure check's general 8-point LO-MSAC draws at most. It finds a general
+#: model explaining at least 58.5 % of the points with 99.9 % confidence (0.585^8 = 0.0137 per
+#: sample); one explaining fewer may be missed, and the structured estimate is then kept,
+#: flagged (``structure_ok`` False) as in every case that reaches this search. The estimator's
+#: 2000 cost ~40 ms a frame whenever no essential model fits (a wrong focal length).
 STRUCTURE_CHECK_ITERATIONS = 500
 
 _PREEMPT_POINTS = 24  # preemptive scoring subset (used when N >= 6 x this)
