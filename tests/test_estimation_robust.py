@@ -462,3 +462,13 @@ def test_no_consensus_messages_name_the_failed_requirement():
         RobustEstimator("upright", threshold_px=1.5, focal_px=F_PX, seed=0, min_inlier_ratio=0.5)(
             z1, z2
         )
+
+
+def test_hartley_matrix_is_the_normalization_transform():
+    from epihome.estimation.base import hartley_matrix, hartley_normalization
+
+    rng = np.random.default_rng(7)
+    h = np.c_[rng.normal(3.0, 2.0, (40, 2)), np.ones(40)]
+    xn, T = hartley_normalization(h)
+    assert np.array_equal(hartley_matrix(h), T)
+    assert np.allclose(h @ T.T, xn)

@@ -272,12 +272,26 @@ def hartley_normalization(x: FloatArray) -> tuple[FloatArray, FloatArray]:
     return xn[0], T[0]
 
 
-def hartley_normalization_batch(x: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """Hartley-normalize a stack of point sets ``(S, n, 3)`` -> ``((S, n, 3), T (S, 3, 3))``."""
+def _hartley_centre_scale(x: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Centroids ``c`` ``(S, 2)``, centred coordinates ``(S, n, 2)`` and scales ``s`` ``(S,)``
+    (mean distance ``sqrt(2)`` after scaling) of a stack of point sets ``(S, n, 3)``."""
     c = x[..., :2].mean(axis=-2)  # (S, 2)
     d = x[..., :2] - c[..., None, :]
     mean_dist = np.sqrt(np.sum(d * d, axis=-1)).mean(axis=-1)  # (S,)
-    s = np.sqrt(2.0) / np.maximum(mean_dist, 1e-300)
+    return c, d, np.sqrt(2.0) / np.maximum(mean_dist, 1e-300)
+
+
+def hartley_matrix(x: FloatArray) -> FloatArray:
+    """The ``T`` (3, 3) of :func:`hartley_normalization` for ``(N, 3)`` points, without the
+    normalized copy of the points."""
+    c, _, s = _hartley_centre_scale(x[None])
+    k, cx, cy = float(s[0]), float(c[0, 0]), float(c[0, 1])
+    return np.array([[k, 0.0, -k * cx], [0.0, k, -k * cy], [0.0, 0.0, 1.0]])
+
+
+def hartley_normalization_batch(x: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Hartley-normalize a stack of point sets ``(S, n, 3)`` -> ``((S, n, 3), T (S, 3, 3))``."""
+    c, d, s = _hartley_centre_scale(x)
     S = x.shape[0]
     T = np.zeros((S, 3, 3))
     T[:, 0, 0] = s

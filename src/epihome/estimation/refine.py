@@ -105,7 +105,6 @@ MANIFOLDS = ("general", "upright", "planar")
 
 _P = np.array([1.0, 1.0, 0.0])  # diag(1, 1, 0): the Sampson gradient uses two image rows
 _EY = np.array([0.0, 1.0, 0.0])
-_SKEW_E = skew(np.eye(3))  # [e_k]_x, (3, 3, 3)
 _SKEW_EY = skew(_EY)
 _STEP_TOL = 1e-8  # radians (2e-6 deg): far below any noise level
 _LAMBDA0 = 1e-3

@@ -70,6 +70,7 @@ from epihome.estimation.base import (
     EssentialEstimate,
     FloatArray,
     as_correspondences,
+    hartley_matrix,
     hartley_normalization,
     lsq_null_vector,
     normalize_essential,
@@ -484,8 +485,8 @@ def _rank_deficient(strategy: Any, d: _Data) -> bool:
         # far off the image), and the relative eigenvalue test at 1e-14 needs the conditioning.
         # The normalized rows are (T2 x2) (outer) (T1 x1) = (T2 kron T1) a: their Gram matrix
         # is K (A^T A) K^T with K = T2 kron T1, no normalized copy of the points needed.
-        T1 = _hartley_matrix(d.h1)
-        T2 = _hartley_matrix(d.h2)
+        T1 = hartley_matrix(d.h1)
+        T2 = hartley_matrix(d.h2)
         K = (T2[:, None, :, None] * T1[None, :, None, :]).reshape(9, 9)
         gram = K @ (d.a9.T @ d.a9) @ K.T
     else:
@@ -494,14 +495,6 @@ def _rank_deficient(strategy: Any, d: _Data) -> bool:
         gram = A.T @ A
     ev = _dsyev(gram, compute_v=0)[0][::-1]  # squared singular values, descending
     return not ev[r - 1] > _RANK_TOL2 * ev[0]
-
-
-def _hartley_matrix(h: FloatArray) -> FloatArray:
-    """The ``T`` of :func:`~epihome.estimation.base.hartley_normalization` alone."""
-    c = h[:, :2].mean(axis=0)
-    dist = float(np.sqrt(((h[:, :2] - c) ** 2).sum(axis=1)).mean())
-    k = math.sqrt(2.0) / max(dist, 1e-300)
-    return np.array([[k, 0.0, -k * c[0]], [0.0, k, -k * c[1]], [0.0, 0.0, 1.0]])
 
 
 # --------------------------------------------------------------------------------------------

@@ -69,6 +69,14 @@ class LawGridCase:
     behind_median_path_length_m: float = float("nan")
 
 
+#: (SimConfig alpha_star, file tag, LawGridCase.alpha_star, title) of the three columns
+_CASES = (
+    ("0", "alpha0", "0", "alpha* = 0 forced"),
+    ("pi", "alphapi", "pi", "alpha* = pi forced"),
+    ("auto", "rule", "rule", "alpha* by the rule"),
+)
+
+
 def run_law_grid(
     out_dir: str | Path,
     law: PolarLaw | None = None,
@@ -87,7 +95,7 @@ def run_law_grid(
     for phi0_deg in (0.0, 90.0):
         starts = grid_starts(half_width_m, n_per_side, np.radians(phi0_deg))
         behind = starts[:, 1] > 0.0
-        for choice, tag in (("0", "alpha0"), ("pi", "alphapi"), ("auto", "rule")):
+        for choice, tag, label, name in _CASES:
             cfg = SimConfig(base.dt, base.duration, base.position_tol_m, base.heading_tol_deg,
                             choice)  # fmt: skip
             res = simulate_batch(starts, law, cfg, record=True)
@@ -95,9 +103,6 @@ def run_law_grid(
             fig = Figure(figsize=(6.5, 6.5), layout="constrained")
             ax = fig.add_subplot()
             plot_top_view(ax, trajs, robot_size=0.18)
-            name = {"0": "alpha* = 0 forced", "pi": "alpha* = pi forced"}.get(
-                choice, "alpha* by the rule"
-            )
             ax.set_title(f"law only, phi(0) = {phi0_deg:g} deg, {name}")
             path = out / f"law_grid_phi{int(phi0_deg)}_{tag}.png"
             fig.savefig(path, dpi=110)
@@ -105,7 +110,7 @@ def run_law_grid(
             cases.append(
                 LawGridCase(
                     phi0_deg=phi0_deg,
-                    alpha_star={"0": "0", "pi": "pi"}.get(choice, "rule"),
+                    alpha_star=label,
                     n_starts=len(starts),
                     n_converged=int(res.converged.sum()),
                     max_cusps=int(res.cusps.max()),

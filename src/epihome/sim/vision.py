@@ -216,10 +216,11 @@ def simulate_vision(
             st = cartesian_to_polar(pose, alpha_star)
             E_ct_true.append(essential_ct(st[0], st[1], st[2]))
             E_cv_true.append(essential_cv(st[0], st[1], st[2], Y))
-            uv_d = cam.add_noise(uv_c, diag_noise, diag_rng) if diag_noise > 0 else uv_c
             if diag_noise > 0:
+                uv_d = cam.add_noise(uv_c, diag_noise, diag_rng)
                 E_cv_hat.append(_diagnostic_E_cv(diag_cv, ctl, ctrl_cam.normalize(uv_d), ids_c))
             else:
+                uv_d = uv_c
                 E_cv_hat.append(cmd.E_cv if cmd.E_cv is not None else np.full((3, 3), np.nan))
             common, ic, it = np.intersect1d(ids_c, ids_t, return_indices=True)
             try:
