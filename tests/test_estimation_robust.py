@@ -472,3 +472,8 @@ def test_hartley_matrix_is_the_normalization_transform():
     xn, T = hartley_normalization(h)
     assert np.array_equal(hartley_matrix(h), T)
     assert np.allclose(h @ T.T, xn)
+    # a stack gives one transform per point set
+    h2 = np.c_[rng.normal(-1.0, 0.5, (40, 2)), np.ones(40)]
+    Ts = hartley_matrix(np.stack((h, h2)))
+    assert Ts.shape == (2, 3, 3)
+    assert np.array_equal(Ts[0], T) and np.allclose(Ts[1], hartley_normalization(h2)[1])

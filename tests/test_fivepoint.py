@@ -17,7 +17,7 @@ from epihome.estimation import (
     skew,
 )
 from epihome.estimation.fivepoint import (
-    _eig_batch,
+    _eigvals_batch,
     essential_5point,
     essential_5point_batch,
 )
@@ -210,29 +210,29 @@ def test_degenerate_samples_give_no_solution_without_raising():
         essential_5point(same[0], same[0])
 
 
-def test_eig_failure_drops_only_that_sample():
+def test_eigvals_failure_drops_only_that_sample():
     A = np.random.default_rng(1).normal(size=(7, 10, 10))
     A[4, 2, 3] = np.nan  # np.linalg.eig raises for the whole stack
-    w, V, ok = _eig_batch(A)
+    w, ok = _eigvals_batch(A)
     assert ok.tolist() == [True] * 4 + [False] + [True] * 2
     assert np.allclose(w[ok], np.linalg.eigvals(A[ok]))
-    assert V.shape == (7, 10, 10)
+    assert w.shape == (7, 10)
 
 
-def test_unconverged_eig_sample_gives_no_solution(monkeypatch):
+def test_unconverged_eigvals_sample_gives_no_solution(monkeypatch):
     import epihome.estimation.fivepoint as fp
 
     rng = np.random.default_rng(5)
     x1, x2 = scene(rng, *general_motions(rng, 3))
-    real = fp._eig_batch
+    real = fp._eigvals_batch
 
     def flag_second(A):  # as if QR iterations had failed for sample 1 only
-        w, V, ok = real(A)
+        w, ok = real(A)
         ok = ok.copy()
         ok[1] = False
-        return w, V, ok
+        return w, ok
 
-    monkeypatch.setattr(fp, "_eig_batch", flag_second)
+    monkeypatch.setattr(fp, "_eigvals_batch", flag_second)
     _, so = essential_5point_batch(x1, x2)
     assert set(so.tolist()) == {0, 2}
 

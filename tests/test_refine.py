@@ -22,10 +22,13 @@ from epihome.estimation import (
 )
 from epihome.estimation.refine import (
     _General,
+    _lm,
     _Planar,
+    _point_rows,
     _residuals,
     _residuals_jacobian,
     _rho,
+    _rho_curvature,
     _rho_prime,
     _Upright,
     refine_essential,
@@ -227,6 +230,36 @@ def test_weights_zero_out_points():
     assert a.cost_after == pytest.approx(np.sum(sampson_distance(a.E, x1[inl], x2[inl]) ** 2))
 
 
+def test_curvature_weights_converge_in_fewer_iterations_to_the_same_minimum():
+    """The loss's own curvature (floored at half the IRLS weight) against plain IRLS: Cauchy
+    at 1 px on 0.5-1 px noise, 20 % outliers, from a start 1 deg / 3 deg off. Plain IRLS
+    converges linearly; the curvature weights need fewer iterations and nearly always end at
+    the same minimum (the Cauchy cost is not convex: once of 24 here they end in another, 0.4 %
+    higher in cost and nearer the true pose)."""
+    rng = np.random.default_rng(41)
+    scale = 1.0 / F_PX
+    its = {True: [], False: []}
+    same = 0
+    for k in range(24):
+        R, t = general_pose(rng)
+        x1, x2, _ = make_pair(rng, 100, R, t, 0.5 + 0.5 * (k % 2), 0.2)
+        h1 = np.column_stack((x1, np.ones(len(x1))))
+        h2 = np.column_stack((x2, np.ones(len(x2))))
+        R0, t0 = perturb(rng, R, t, 1.0, 3.0)
+        cost = {}
+        for curvature in (True, False):
+            _, _, cost[curvature], it, converged = _lm(
+                _General(), _General.state(R0, t0), h1, h2, None, "cauchy", scale, 100,
+                rtol=1e-9, curvature=curvature,
+            )  # fmt: skip
+            assert converged, (k, curvature, it)
+            its[curvature].append(it)
+        same += cost[True] == pytest.approx(cost[False], rel=1e-6)
+        assert cost[True] < 1.01 * cost[False]
+    assert same >= 22
+    assert np.mean(its[True]) < 0.8 * np.mean(its[False]), its
+
+
 # --------------------------------------------------------------------------------------------
 # (4) analytic Jacobians
 # --------------------------------------------------------------------------------------------
@@ -239,8 +272,13 @@ def test_jacobian_matches_finite_differences(manifold):
     h2 = np.column_stack((x2, np.ones(len(x2))))
     tn = rng.normal(size=3)
     tn /= np.linalg.norm(tn)
-    state = {"general": (R, tn), "upright": (0.4, tn), "planar": (0.4, 1.1)}[manifold.name]
-    r, J = _residuals_jacobian(manifold.essential(state), manifold.tangent(state), h1, h2)
+    state = {"general": _General.state(R, tn), "upright": (0.4, tn), "planar": (0.4, 1.1)}[
+        manifold.name
+    ]
+    F = manifold.frame(state)
+    assert np.array_equal(F[0], manifold.essential(state).reshape(9))
+    assert np.array_equal(F[1:], manifold.tangent(state).reshape(-1, 9))
+    r, J = _residuals_jacobian(F, _point_rows(h1, h2))
     assert J.shape == (60, manifold.dof)
     assert np.allclose(r, _residuals(manifold.essential(state), h1, h2), rtol=1e-12, atol=0)
     h = 1e-6
@@ -279,6 +317,15 @@ def test_losses_and_irls_weights():
         h = 1e-7 * np.maximum(s, c2)
         fd = (_rho(s + h, loss, c) - _rho(s - h, loss, c)) / (2 * h)
         assert np.allclose(_rho_prime(s, loss, c)[far], fd[far], rtol=1e-5, atol=1e-9)
+        # the curvature weight is half of d^2 rho(r^2) / dr^2, by central differences in r
+        r = np.sqrt(s)
+        hr = 1e-4 * np.maximum(r, c)
+        d2 = _rho((r + hr) ** 2, loss, c) - 2 * _rho(s, loss, c) + _rho((r - hr) ** 2, loss, c)
+        fd2 = 0.5 * d2 / (hr * hr)
+        far2 = np.abs(r - c) > 1e-2 * c
+        assert np.allclose(_rho_curvature(s, loss, c)[far2], fd2[far2], rtol=1e-4, atol=1e-6)
+    # Cauchy: negative past the inflection r = c, where the LM floors it at rho' / 2
+    assert np.all(_rho_curvature(s, "cauchy", c)[s > 1.01 * c2] < 0)
 
 
 # --------------------------------------------------------------------------------------------

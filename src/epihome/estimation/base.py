@@ -275,30 +275,34 @@ def hartley_normalization(x: FloatArray) -> tuple[FloatArray, FloatArray]:
 def _hartley_centre_scale(x: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Centroids ``c`` ``(S, 2)``, centred coordinates ``(S, n, 2)`` and scales ``s`` ``(S,)``
     (mean distance ``sqrt(2)`` after scaling) of a stack of point sets ``(S, n, 3)``."""
-    c = x[..., :2].mean(axis=-2)  # (S, 2)
+    inv_n = 1.0 / x.shape[-2]
+    c = x[..., :2].sum(axis=-2) * inv_n  # (S, 2)
     d = x[..., :2] - c[..., None, :]
-    mean_dist = np.sqrt(np.sum(d * d, axis=-1)).mean(axis=-1)  # (S,)
+    mean_dist = np.sqrt(np.sum(d * d, axis=-1)).sum(axis=-1) * inv_n  # (S,)
     return c, d, np.sqrt(2.0) / np.maximum(mean_dist, 1e-300)
 
 
 def hartley_matrix(x: FloatArray) -> FloatArray:
-    """The ``T`` (3, 3) of :func:`hartley_normalization` for ``(N, 3)`` points, without the
-    normalized copy of the points."""
-    c, _, s = _hartley_centre_scale(x[None])
-    k, cx, cy = float(s[0]), float(c[0, 0]), float(c[0, 1])
-    return np.array([[k, 0.0, -k * cx], [0.0, k, -k * cy], [0.0, 0.0, 1.0]])
+    """The ``T`` (3, 3) of :func:`hartley_normalization` for ``(N, 3)`` points, or the
+    ``(S, 3, 3)`` of a stack ``(S, N, 3)``, without the normalized copy of the points."""
+    c, _, s = _hartley_centre_scale(x if x.ndim == 3 else x[None])
+    T = _hartley_transforms(c, s)
+    return T if x.ndim == 3 else T[0]
+
+
+def _hartley_transforms(c: FloatArray, s: FloatArray) -> FloatArray:
+    """``T = [[s, 0, -s c_x], [0, s, -s c_y], [0, 0, 1]]`` ``(S, 3, 3)`` per centroid and scale."""
+    T = np.zeros((s.shape[0], 3, 3))
+    T[:, 0, 0] = T[:, 1, 1] = s
+    T[:, :2, 2] = -s[:, None] * c
+    T[:, 2, 2] = 1.0
+    return T
 
 
 def hartley_normalization_batch(x: FloatArray) -> tuple[FloatArray, FloatArray]:
     """Hartley-normalize a stack of point sets ``(S, n, 3)`` -> ``((S, n, 3), T (S, 3, 3))``."""
     c, d, s = _hartley_centre_scale(x)
-    S = x.shape[0]
-    T = np.zeros((S, 3, 3))
-    T[:, 0, 0] = s
-    T[:, 1, 1] = s
-    T[:, 0, 2] = -s * c[:, 0]
-    T[:, 1, 2] = -s * c[:, 1]
-    T[:, 2, 2] = 1.0
+    T = _hartley_transforms(c, s)
     xn = np.empty_like(x)
     xn[..., :2] = d * s[:, None, None]
     xn[..., 2] = 1.0

@@ -1,8 +1,9 @@
 r"""General essential matrix from five correspondences: the minimal 5-point solver.
 
 Nister (2004), "An efficient solution to the five-point relative pose problem", IEEE PAMI
-26(6), with the Groebner-basis / action-matrix formulation of Stewenius, Engels and Nister
-(2006), "Recent developments on direct relative orientation", ISPRS J. Photogramm. 60(4).
+26(6): the ten cubic constraints of Stewenius, Engels and Nister (2006), "Recent developments
+on direct relative orientation", ISPRS J. Photogramm. 60(4), eliminated with ``z`` hidden down
+to one polynomial of degree 10.
 Convention ``x2^T E x1 = 0``, ``E = [t]_x R``, ``X2 = R X1 + t`` (see :mod:`.base`).
 
 1. Null space (Nister 2004). Each correspondence gives one linear equation
@@ -32,38 +33,42 @@ Convention ``x2^T E x1 = 0``, ``E = [t]_x R``, ``X2 = R X1 + t`` (see :mod:`.bas
    (``E`` as a ``3 x 3`` matrix of linear forms in ``(x, y, z, 1)``) and summing the products
    into monomials with fixed 0/1 index tables built at import.
 
-3. Groebner basis (Stewenius et al. 2006: Gauss-Jordan elimination of ``M``). For generic data
-   ``C`` is invertible and ``G = C^-1 D`` (one batched ``solve``) turns the ten rows into
-   ``m_k + sum_j G_kj b_j = 0``: every cubic monomial ``m_k`` reduces to a combination of the
-   ten standard monomials ``b = (x^2, xy, y^2, xz, yz, z^2, x, y, z, 1)``. These ten
-   polynomials are a Groebner basis of the ideal in grevlex order (their leading terms are
-   all the cubic monomials), the quotient ring has dimension 10 with basis ``b``, hence at
-   most 10 solutions.
+3. Elimination with ``z`` hidden (Nister 2004, sec. 3.2.2). Gauss-Jordan elimination of ``M``
+   with its columns in the order ``x^3, y^3, x^2y, xy^2, x^2z, x^2, y^2z, y^2, xyz, xy`` (the
+   ten eliminated monomials: ``C``) then ``xz^2, xz, x, yz^2, yz, y, z^3, z^2, z, 1`` (``D``):
+   for generic data ``C`` is invertible and ``G = C^-1 D`` (one batched ``solve``) gives ten
+   equations ``m_k + sum_j G_kj d_j = 0``. Those of ``x^2z`` and ``x^2`` (``<e>``, ``<f>``),
+   ``y^2z`` and ``y^2`` (``<g>``, ``<h>``), ``xyz`` and ``xy`` (``<i>``, ``<j>``) combine into
+   ``<k> = <e> - z <f>``, ``<l> = <g> - z <h>``, ``<m> = <i> - z <j>``: their leading monomials
+   cancel and each is linear in ``(x, y, 1)`` with coefficients polynomial in ``z`` (degrees
+   3, 3 and 4), ``B(z) (x, y, 1)^T = 0`` with ``B`` ``3 x 3``.
 
-4. Action matrix (Stewenius et al. 2006; Cox, Little, O'Shea, "Using Algebraic Geometry", ch. 2).
-   Multiplication by ``x`` maps ``b`` to ``(x^3, x^2y, xy^2, x^2z, xyz, xz^2, x^2, xy, xz, x)``:
-   the first six are cubic monomials 0, 1, 2, 4, 5, 7 (rows ``-G_k`` of step 3), the last four
-   are standard monomials 0, 1, 3, 6. This gives the ``10 x 10`` matrix ``A`` with
-   ``A b(p) = x(p) b(p)`` at every solution ``p``: its eigenvalues are the ``x`` of the
-   solutions and its eigenvectors are ``b(p)`` up to scale (one batched ``eig``). The last
-   four entries ``(x, y, z, 1) * s`` of an eigenvector give ``E = s (x X + y Y + z Z + W)``
-   without dividing by ``s`` (a solution with a small ``W`` part stays finite).
+4. The degree-10 polynomial (Nister 2004). A solution needs ``det B(z) = 0``, a polynomial of
+   degree 3 + 3 + 4 = 10 in ``z`` (the cofactor products of the coefficient arrays, summed into
+   powers by fixed 0/1 tables built at import). Its roots are the eigenvalues of its
+   companion matrix (one batched ``eigvals``; the action matrix of Stewenius et al. 2006 needs
+   its eigenvectors too, about 50 % more per sample). For each real ``z``, ``(x, y, 1)`` is
+   proportional to the cross product ``v`` of two rows of ``B(z)`` (the pair with the largest
+   one), and ``c = (v_1, v_2, z v_3, v_3)`` gives ``E = c_1 X + c_2 Y + c_3 Z + c_4 W`` without
+   dividing by ``v_3`` (a solution with a small ``W`` part stays finite). A sample whose
+   polynomial has a zero leading coefficient (a root at infinity) gives no solution.
 
-   Complex eigenvalues come in conjugate pairs and are dropped when
-   ``|Im lambda| > imag_tol |lambda|`` (default :data:`IMAG_TOL`); a pair within the tolerance
-   (a nearly double real root split by rounding) is kept once, from its eigenvalue with
-   positive imaginary part (the eigenvector phase-aligned, then its real part).
+   Complex roots come in conjugate pairs and are dropped when ``|Im z| > imag_tol |z|``
+   (default :data:`IMAG_TOL`); a pair within the tolerance (a nearly double real root split by
+   rounding) is kept once, as the real part of its root with positive imaginary part.
 
-5. Refinement (not in the papers; standard root polishing). ``C`` can be ill-conditioned
-   (condition numbers up to ~1e7 on random data), which leaves about 0.1 % of the solutions
-   only 1e-9..1e-4 accurate. Each solution's coefficients ``c = s (x, y, z, 1)`` take
-   :data:`N_REFINE` Gauss-Newton steps on the ten *raw* cubics of step 2 (homogeneous in
-   ``c``, so solved in the affine chart that fixes the largest ``|c_a|`` at 1); an iterate is
-   kept only if it lowers the residual. This brings them to ~1e-15 for about a fifth of the
-   run time.
+5. Refinement (not in the papers; standard root polishing). ``C`` can be ill-conditioned,
+   which leaves some solutions inaccurate: measured over 2000 general-motion samples, 1.6 %
+   of the true solutions are worse than 1e-8 and 0.5 % worse than 1e-6 (at most ~1e-4).
+   Each solution's coefficients ``c`` take :data:`N_REFINE` Gauss-Newton steps on the ten
+   *raw* cubics of step 2 (homogeneous in ``c``, so solved in the affine chart that fixes the
+   largest ``|c_a|`` at 1); an iterate is kept only if it lowers the residual. Four steps bring
+   every solution of those 2000 samples to ~1e-14 (two leave two of the 9564 at 7e-10 and
+   9e-5).
+   A robust estimator scoring hypotheses at a pixel-level threshold does not need it.
 
 Everything is batched over samples (and solutions): the per-call work is one QR, a few small
-matmuls, one ``solve``, one ``eig`` and the element-wise refinement on stacks of matrices;
+matmuls, one ``solve``, one ``eigvals`` and the element-wise refinement on stacks of matrices;
 Python loops run only over the fixed monomial structure, at import.
 """
 
@@ -79,10 +84,10 @@ __all__ = ["IMAG_TOL", "MIN_POINTS", "N_REFINE", "essential_5point", "essential_
 
 MIN_POINTS = 5
 
-# Relative |imaginary part| of an eigenvalue of the action matrix up to which it counts as real.
+# Relative |imaginary part| of a root of the degree-10 polynomial up to which it counts as real.
 IMAG_TOL = 1e-8
 # Gauss-Newton steps per solution (step 5 of the module docstring).
-N_REFINE = 2
+N_REFINE = 4
 
 
 # --------------------------------------------------------------------------------------------
@@ -122,15 +127,38 @@ for _m, _mm in enumerate(_MONOMIALS[10:]):
         _P21[_m, _d, _MON_INDEX[_add(_mm, _md)]] = 1.0
 _P21 = _P21.reshape(40, 20)
 
-# Action matrix of multiplication by x on b (step 4 of the module docstring).
-_X_TIMES_B = [_MON_INDEX[_add((1, 0, 0), m)] for m in _MONOMIALS[10:]]
-_ACTION_FROM_G = np.array([i for i in _X_TIMES_B if i < 10])  # cubic: rows -G[i]
-_ACTION_UNIT = np.array([i - 10 for i in _X_TIMES_B if i >= 10])  # standard: unit rows
-assert _ACTION_FROM_G.tolist() == [0, 1, 2, 4, 5, 7] and _ACTION_UNIT.tolist() == [0, 1, 3, 6]
-_N_FROM_G = _ACTION_FROM_G.size
-_ACTION_TEMPLATE = np.zeros((10, 10))
-_ACTION_TEMPLATE[np.arange(_N_FROM_G, 10), _ACTION_UNIT] = 1.0
-_XYZ1 = slice(6, 10)  # positions of x, y, z, 1 in b
+# Elimination order (step 3 of the module docstring): the ten eliminated monomials, then the
+# ten that remain, as (x, y, z) exponents.
+_ELIM = np.array(
+    [_MON_INDEX[m] for m in [(3, 0, 0), (0, 3, 0), (2, 1, 0), (1, 2, 0), (2, 0, 1), (2, 0, 0),
+                             (0, 2, 1), (0, 2, 0), (1, 1, 1), (1, 1, 0)]]
+)  # fmt: skip
+_REST = np.array(
+    [_MON_INDEX[m] for m in [(1, 0, 2), (1, 0, 1), (1, 0, 0), (0, 1, 2), (0, 1, 1), (0, 1, 0),
+                             (0, 0, 3), (0, 0, 2), (0, 0, 1), (0, 0, 0)]]
+)  # fmt: skip
+# B(z) from the rows (e, g, i) and (f, h, j) of G: entry (row, column) of <e> - z <f> as the
+# coefficients of z^4 .. z^0; the remaining monomials group as x (z^2, z, 1), y (z^2, z, 1) and
+# 1 (z^3, z^2, z, 1).
+_B_FROM_G = np.zeros((2, 10, 3, 5))
+for _col, _ks in enumerate(([0, 1, 2], [3, 4, 5], [6, 7, 8, 9])):
+    for _q, _k in enumerate(_ks):
+        _B_FROM_G[0, _k, _col, 5 - len(_ks) + _q] = 1.0  # <e>
+        _B_FROM_G[1, _k, _col, 4 - len(_ks) + _q] = -1.0  # -z <f>
+_B_FROM_G = _B_FROM_G.reshape(20, 15)
+# products of coefficient arrays (highest power first): (5) x (5) -> 9, (3 x 5) x (3 x 9) -> 13
+_CONV55 = np.zeros((5, 5, 9))
+_CONV59 = np.zeros((3, 5, 9, 13))
+for _i in range(5):
+    for _j in range(9):
+        if _j < 5:
+            _CONV55[_i, _j, _i + _j] = 1.0
+        _CONV59[:, _i, _j, _i + _j] = 1.0
+_CONV55 = _CONV55.reshape(25, 9)
+_CONV59 = _CONV59.reshape(135, 13)
+_PAIR_A = np.array([0, 0, 1])  # the row pairs of B(z) whose cross products are tried
+_PAIR_B = np.array([1, 2, 2])
+_COMPANION_SUB = (np.arange(1, 10), np.arange(9))
 
 # Refinement (homogeneous coefficients c = (x, y, z, w), w that of W): column k of M is the
 # monomial c[i] c[j] c[l] (_HOM[k]), so dF/dc_a = sum_k M[:, k] d(mono_k)/dc_a with each
@@ -230,22 +258,51 @@ def _solve_batch(C: FloatArray, D: FloatArray) -> tuple[FloatArray, np.ndarray]:
     return G, ok
 
 
-def _eig_batch(A: FloatArray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``np.linalg.eig`` of a stack, and a mask of the matrices where it converged.
+def _eigvals_batch(A: FloatArray) -> tuple[np.ndarray, np.ndarray]:
+    """``np.linalg.eigvals`` of a stack, and a mask of the matrices where it converged.
 
     QR iterations that do not converge raise for the whole stack; then the stack is bisected
     (a rare path: O(log B) calls per failing matrix), so one bad sample cannot sink a batch.
     """
     try:
-        w, V = np.linalg.eig(A)
-        return w, V, np.ones(A.shape[0], dtype=bool)
+        return np.linalg.eigvals(A), np.ones(A.shape[0], dtype=bool)
     except np.linalg.LinAlgError:
         if A.shape[0] == 1:
-            n = A.shape[-1]
-            return np.zeros((1, n), complex), np.zeros((1, n, n), complex), np.zeros(1, bool)
+            return np.zeros((1, A.shape[-1]), complex), np.zeros(1, bool)
         h = A.shape[0] // 2
-        parts = (_eig_batch(A[:h]), _eig_batch(A[h:]))
-        return tuple(np.concatenate(p) for p in zip(*parts, strict=True))  # type: ignore[return-value]
+        (w0, ok0), (w1, ok1) = _eigvals_batch(A[:h]), _eigvals_batch(A[h:])
+        return np.concatenate((w0, w1)), np.concatenate((ok0, ok1))
+
+
+def _hidden_z(G: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """``B(z)`` ``(S, 3, 3, 5)`` (coefficients of ``z^4 .. z^0``) and the companion matrices
+    ``(S, 10, 10)`` of ``det B(z)`` from the eliminated ``G`` (steps 3-4 of the module
+    docstring); a zero leading coefficient gives a non-finite first row."""
+    S = G.shape[0]
+    Bz = (G[:, 4:].reshape(S, 3, 20) @ _B_FROM_G).reshape(S, 3, 3, 5)  # rows e-f, g-h, i-j
+    B1, B2 = Bz[:, 1], Bz[:, 2]
+    cof = (
+        B1[:, _CYC_K, :, None] * B2[:, _CYC_L, None, :]
+        - B1[:, _CYC_L, :, None] * B2[:, _CYC_K, None, :]
+    ).reshape(S, 3, 25) @ _CONV55  # (S, 3, 9): the cofactors of row 0
+    poly = ((Bz[:, 0, :, :, None] * cof[:, :, None, :]).reshape(S, 135) @ _CONV59)[:, 2:]
+    Cm = np.zeros((S, 10, 10))
+    Cm[:, 0] = -poly[:, 1:] / poly[:, :1]  # (the powers 12 and 11 are exactly zero)
+    Cm[:, _COMPANION_SUB[0], _COMPANION_SUB[1]] = 1.0
+    return Bz, Cm
+
+
+def _back_substitute(Bz: FloatArray, z: FloatArray) -> FloatArray:
+    """``c = (v_1, v_2, z v_3, v_3)`` ``(M, 4)`` at the real roots ``z`` ``(M,)`` of each one's
+    ``B(z)`` ``(M, 3, 3, 5)``: ``v`` the largest cross product of two rows of ``B(z)``."""
+    Bv = Bz[..., 0]
+    for q in range(1, 5):  # Horner
+        Bv = Bv * z[:, None, None] + Bz[..., q]
+    P1 = Bv[:, _PAIR_A]
+    P2 = Bv[:, _PAIR_B]
+    cr = P1[..., _CYC_K] * P2[..., _CYC_L] - P1[..., _CYC_L] * P2[..., _CYC_K]  # (M, 3, 3)
+    v = cr[np.arange(z.shape[0]), np.argmax(np.einsum("mpi,mpi->mp", cr, cr), axis=1)]
+    return np.stack((v[:, 0], v[:, 1], z * v[:, 2], v[:, 2]), axis=1)
 
 
 def _refine(c: FloatArray, Jc: FloatArray, n_iter: int) -> FloatArray:
@@ -295,10 +352,10 @@ def essential_5point_batch(
         x1, x2: ``(B, 5, 3)`` homogeneous normalized points ``x = K^-1 (u, v, 1)`` (any
             non-zero scale per point: the constraint is homogeneous) or ``(B, 5, 2)``
             normalized coordinates; ``x2^T E x1 = 0``.
-        imag_tol: eigenvalues of the action matrix with ``|Im| > imag_tol * |lambda|`` are
-            complex solutions and dropped.
-        n_refine: Gauss-Newton steps on the ten cubics per solution (0: raw eigenvectors;
-            the default 2 brings even ill-conditioned eliminations to ~1e-15).
+        imag_tol: roots ``z`` of the degree-10 polynomial with ``|Im z| > imag_tol * |z|``
+            are complex solutions and dropped.
+        n_refine: Gauss-Newton steps on the ten cubics per solution (0: the back-substituted
+            roots, ~1e-4 at worst; the default 4 brings every measured solution to ~1e-14).
 
     Returns:
         ``(E, sample_of)``: ``E`` ``(M, 3, 3)`` unit Frobenius norm (sign arbitrary), at most
@@ -326,23 +383,20 @@ def essential_5point_batch(
     N = N[idx]
     with np.errstate(all="ignore"):
         M = _constraint_matrix(N)
-        G, ok = _solve_batch(M[:, :, :10], M[:, :, 10:])
-        idx, N, G = idx[ok], N[ok], G[ok]
-        A = np.broadcast_to(_ACTION_TEMPLATE, (idx.size, 10, 10)).copy()
-        A[:, :_N_FROM_G] = -G[:, _ACTION_FROM_G]
-        w, V, conv = _eig_batch(A)  # (S, 10), (S, 10, 10); eigenvectors are columns
-    im = w.imag
-    keep = (im == 0.0) | ((im > 0.0) & (im <= imag_tol * np.abs(w)))
-    keep &= conv[:, None]
-    si, ki = np.nonzero(keep)  # row-major: grouped by sample
-    h = V[si, _XYZ1, ki]  # (M, 4): s (x, y, z, 1), complex dtype
-    # phase so that the largest entry is real (only matters for a kept near-real pair), drop Im
-    p = h[np.arange(h.shape[0]), np.argmax(np.abs(h), axis=1)]
-    h = (h * (np.conj(p) / np.maximum(np.abs(p), 1e-300))[:, None]).real
+        G, ok = _solve_batch(M[:, :, _ELIM], M[:, :, _REST])
+        Bz, Cm = _hidden_z(G)
+        ok &= np.isfinite(Cm[:, 0]).all(axis=1)
+        idx, N, Bz = idx[ok], N[ok], Bz[ok]
+        w, conv = _eigvals_batch(Cm[ok])  # (S, 10)
+        im = w.imag
+        keep = (im == 0.0) | ((im > 0.0) & (im <= imag_tol * np.abs(w)))
+        keep &= conv[:, None]
+        si, ki = np.nonzero(keep)  # row-major: grouped by sample
+        h = _back_substitute(Bz[si], w[si, ki].real)  # (M, 4): s (x, y, z, 1)
     if n_refine > 0:  # (the Jacobian tables cost a fifth of a call: not built for 0 steps)
         with np.errstate(all="ignore"):
             h = _refine(h, (M[ok] @ _DJAC).reshape(-1, 40, 10)[si], n_refine)
-    E = np.einsum("ma,mak->mk", h, N[si])
+    E = (h[:, None, :] @ N[si])[:, 0]
     n = np.sqrt(np.einsum("mk,mk->m", E, E))
     good = np.isfinite(n) & (n > 0)
     E = E[good] / n[good, None]

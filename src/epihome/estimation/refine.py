@@ -1,4 +1,4 @@
-r"""Non-linear refinement of a relative pose on its manifold (Levenberg-Marquardt + IRLS).
+r"""Non-linear refinement of a relative pose on its manifold (Levenberg-Marquardt, robust loss).
 
 The final step of current robust estimators (PoseLib, MAGSAC++ / OpenCV USAC): starting from
 a pose ``(R, t)`` (``X2 = R X1 + t``, ``|t| = 1``, ``E = [t]_x R``, ``x2^T E x1 = 0``), minimize
@@ -18,7 +18,10 @@ Its derivative with respect to ``E`` is a 3x3 matrix per point (``da/dE = x2 x1^
 
 ``r`` is homogeneous of degree 0 in ``E``, so ``<dr/dE, E> = 0``: the scale of ``E`` is not a
 direction of the problem. With ``dE/dp_k`` the derivative of ``E`` along the k-th local
-parameter, the Jacobian is ``J_ik = <dr_i/dE, dE/dp_k>_F``: one ``(N, 9) @ (9, K)`` product.
+parameter, the Jacobian is ``J_ik = <dr_i/dE, dE/dp_k>_F``. It is computed without forming
+``dr/dE``: ``a`` and the four entries ``q = (P u, P v)`` of the gradient are linear in ``E``,
+so one ``(5 N, 9) @ (9, K + 1)`` product gives them for ``E`` and their derivatives ``da_k``,
+``dq_k`` along every ``dE/dp_k``, and ``J_ik = (da_k - (a / g) q . dq_k) / sqrt(g)``.
 
 Manifolds (local parameters ``p`` around the current point, retraction, ``dE/dp`` at 0;
 ``e_y = (0, 1, 0)``, ``R_y(theta) = exp(theta [e_y]_x)``, ``B = (b1, b2)`` an orthonormal basis
@@ -37,18 +40,34 @@ of the tangent plane of the unit sphere at ``t``):
 The structured matrices are built entry by entry from ``(theta, t)``, so their zero and equal
 entries hold exactly (not only to rounding) at every iterate.
 
-Robust cost and IRLS. ``C = sum_i w_i rho(r_i^2)`` with user weights ``w_i`` (default 1) and
-``c`` = ``scale`` (the inlier threshold, normalized units). Each iteration solves the
-Gauss-Newton system of the reweighted least squares with ``omega_i = w_i rho'(r_i^2)`` (the
-``rho''`` term is dropped, as PoseLib and Ceres do)::
+Robust cost and its curvature. ``C = sum_i w_i rho(r_i^2)`` with user weights ``w_i``
+(default 1) and ``c`` = ``scale`` (the inlier threshold, normalized units). Its gradient is
+``2 J^T Omega r`` with the IRLS weights ``omega_i = w_i rho'(r_i^2)``; its Gauss-Newton
+Hessian is ``2 J^T K J`` with the loss's own curvature ``kappa_i = w_i (rho' + 2 s rho'')``
+at ``s = r_i^2`` (half of ``d^2 rho(r^2) / dr^2``; Triggs et al. 2000, "Bundle adjustment: a
+modern synthesis", sec. 4.3)::
 
-    loss        rho(s)                                  rho'(s)  (IRLS weight)
-    none        s                                       1
-    huber       s if s <= c^2 else 2 c sqrt(s) - c^2    1 if s <= c^2 else c / sqrt(s)
-    cauchy      c^2 log(1 + s / c^2)                    1 / (1 + s / c^2)
-    truncated   min(s, c^2)           (MSAC)            1 if s < c^2 else 0
+    loss       rho(s)                     rho'(s)  (IRLS weight)        rho' + 2 s rho''
+    none       s                          1                             1
+    huber      s if q <= 1                1 if q <= 1 else 1 / sqrt(q)  1 if q <= 1 else 0
+               else c^2 (2 sqrt(q) - 1)
+    cauchy     c^2 log(1 + q)             1 / (1 + q)                   (1 - q) / (1 + q)^2
+    truncated  min(s, c^2)    (MSAC)      1 if q < 1 else 0             rho'
 
-Levenberg-Marquardt: ``(H + lambda diag(H)) delta = -J^T Omega r`` with ``H = J^T Omega J``; a
+with ``q = s / c^2``. Beyond the loss's inflection (``q > 1`` for Cauchy) the curvature is
+<= 0 and would make the system indefinite, so ``K = diag(max(kappa, omega / 2))``. Plain IRLS
+(``K = Omega``, the ``rho''`` term dropped, as PoseLib does) overstates the curvature of the
+inliers whose residual is near ``c`` and converges only linearly, each step about two thirds
+of the remaining distance at 0.5 px of noise under a 1 px scale. Measured (the five-point
+estimator's polish, 200 general-motion pairs, N = 100, 20 % outliers, Cauchy at 1 px): mean
+LM iterations 3.9 -> 3.8 at 0.1 px of noise, 5.3 -> 4.3 at 0.5 px, 8.7 -> 6.1 at 1 px, with
+the same median errors. From a start far outside ``c`` most points are past the inflection and
+the curvature model overshoots: at its first rejected step the LM switches to the IRLS weights
+(``K = Omega``) for the rest of the run, at the same damping. The robust losses are not
+convex, and the two weightings can end in different local minima from the same start (1 of
+24 in the tests, 0.4 % apart in cost).
+
+Levenberg-Marquardt: ``(H + lambda diag(H)) delta = -J^T Omega r`` with ``H = J^T K J``; a
 step is kept only if it lowers ``C`` (then ``lambda /= 10`` and the Jacobian is recomputed),
 else ``lambda *= 10``. One iteration is one linear solve and one cost evaluation. It stops
 (``converged``) when a step is shorter than ``1e-8`` (radians) or lowers ``C`` by less than
@@ -103,13 +122,15 @@ __all__ = [
 LOSSES = ("cauchy", "huber", "truncated", "none")
 MANIFOLDS = ("general", "upright", "planar")
 
-_P = np.array([1.0, 1.0, 0.0])  # diag(1, 1, 0): the Sampson gradient uses two image rows
 _EY = np.array([0.0, 1.0, 0.0])
 _SKEW_EY = skew(_EY)
 _STEP_TOL = 1e-8  # radians (2e-6 deg): far below any noise level
 _LAMBDA0 = 1e-3
 _LAMBDA_MAX = 1e12
 _RTOL = 1e-10  # relative cost decrease that counts as converged
+# K >= this times the IRLS weight (the module docstring): 0.6 / 0.7 / 0.8 measured as well, 0.5
+# fewest iterations over 0.1-1 px of noise
+_CURVATURE_FLOOR = 0.5
 _dposv = lapack.dposv  # Cholesky solve of the damped normal equations (a 5x5: call cost only)
 
 
@@ -157,21 +178,38 @@ def _residuals(E: FloatArray, x1: FloatArray, x2: FloatArray) -> FloatArray:
     return a / np.sqrt(np.maximum(g, 1e-300))
 
 
-def _residuals_jacobian(
-    E: FloatArray, dE: FloatArray, x1: FloatArray, x2: FloatArray
-) -> tuple[FloatArray, FloatArray]:
-    """Signed Sampson residuals ``(N,)`` and ``J = dr/dp`` ``(N, K)`` for tangents ``(K,3,3)``."""
-    u = x1 @ E.T
-    v = x2 @ E
-    a = np.einsum("ni,ni->n", u, x2)
-    g = np.maximum(u[:, 0] ** 2 + u[:, 1] ** 2 + v[:, 0] ** 2 + v[:, 1] ** 2, 1e-300)
-    s = 1.0 / np.sqrt(g)
-    k = a / g
-    # dr/dE = s ((x2 - k P u) x1^T - k x2 (P v)^T), one 3x3 per point
-    G = (x2 - k[:, None] * (u * _P))[:, :, None] * x1[:, None, :]
-    G -= (k[:, None] * x2)[:, :, None] * (v * _P)[:, None, :]
-    G *= s[:, None, None]
-    return a * s, G.reshape(-1, 9) @ dE.reshape(-1, 9).T
+def _point_rows(x1: FloatArray, x2: FloatArray) -> FloatArray:
+    """``(5 N, 9)``: the rows mapping ``vec(E)`` (row-major) to, per point, ``a = x2^T E x1``
+    (block 0) and the four gradient entries ``(E x1)_1, (E x1)_2, (E^T x2)_1, (E^T x2)_2``
+    (blocks 1-4), quantity-major. Built once per refinement: an iterate then costs one
+    ``(5 N, 9) @ (9, K + 1)`` product for its residuals and Jacobian together."""
+    n = x1.shape[0]
+    L = np.zeros((5, n, 9))
+    L[0] = (x2[:, :, None] * x1[:, None, :]).reshape(n, 9)
+    L[1, :, 0:3] = x1
+    L[2, :, 3:6] = x1
+    L[3, :, 0::3] = x2
+    L[4, :, 1::3] = x2
+    return L.reshape(5 * n, 9)
+
+
+def _residuals_jacobian(F: FloatArray, L: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Signed Sampson residuals ``(N,)`` and ``J = dr/dp`` ``(N, K)``.
+
+    ``F`` ``(K + 1, 9)``: ``vec(E)`` and the ``K`` tangents ``vec(dE/dp_k)`` (a manifold's
+    :meth:`frame`); ``L``: :func:`_point_rows`. With ``q_j`` the gradient entries of ``E``
+    and ``dq_j`` their derivatives along ``p_k`` (linear in ``E``, so the same rows applied
+    to the tangent), ``g = sum_j q_j^2`` and ``dr = (da - (a / g) sum_j q_j dq_j) / sqrt(g)``:
+    the module docstring's ``<dr/dE, dE/dp_k>``, without forming ``dr/dE``.
+    """
+    n = L.shape[0] // 5
+    Q = (L @ F.T).reshape(5, n, F.shape[0])
+    p = np.einsum("jnk,jn->nk", Q[1:], Q[1:, :, 0])  # (N, K + 1): g, then sum_j q_j dq_j
+    s = 1.0 / np.sqrt(np.maximum(p[:, 0], 1e-300))
+    r = Q[0, :, 0] * s
+    J = Q[0, :, 1:] - (r * s)[:, None] * p[:, 1:]
+    J *= s[:, None]
+    return r, J
 
 
 def _check_loss(loss: str, scale: float | None) -> float:
@@ -212,6 +250,36 @@ def _rho_prime(s: FloatArray, loss: str, c: float) -> FloatArray:
     return np.ones_like(s)
 
 
+def _rho_curvature(s: FloatArray, loss: str, c: float) -> FloatArray:
+    """``rho'(s) + 2 s rho''(s)`` (the module docstring's ``kappa``; ``<= 0`` past the
+    inflection)."""
+    c2 = c * c
+    if loss == "cauchy":
+        q1 = 1.0 + s / c2
+        return (2.0 - q1) / (q1 * q1)
+    if loss == "huber":
+        return (s <= c2).astype(float)
+    return _rho_prime(s, loss, c)
+
+
+def _weights(
+    s: FloatArray, loss: str, c: float, w: FloatArray | None, newton: bool
+) -> tuple[FloatArray, FloatArray]:
+    """The IRLS weights ``omega`` and the Hessian weights ``K`` of the module docstring
+    (``max(kappa, omega / 2)``, or ``omega`` when not ``newton``), user weights included."""
+    if loss == "cauchy" and w is None:  # the polish's case, in fewer array operations
+        om = 1.0 / (1.0 + s / (c * c))
+        # kappa = (1 - q) / (1 + q)^2 = omega (2 omega - 1)
+        return om, om * np.maximum(2.0 * om - 1.0, _CURVATURE_FLOOR) if newton else om
+    om = _rho_prime(s, loss, c)
+    if w is not None:
+        om = om * w
+    if not newton:
+        return om, om
+    kap = _rho_curvature(s, loss, c)
+    return om, np.maximum(kap if w is None else kap * w, _CURVATURE_FLOOR * om)
+
+
 def _cost(r: FloatArray, w: FloatArray | None, loss: str, c: float) -> float:
     rho = _rho(r * r, loss, c)
     return float(np.sum(rho) if w is None else w @ rho)
@@ -229,16 +297,20 @@ class _Manifold(Protocol):
 
     def tangent(self, state: Any) -> FloatArray: ...
 
+    def frame(self, state: Any) -> FloatArray: ...
+
     def retract(self, state: Any, delta: FloatArray) -> Any: ...
 
     def pose(self, state: Any) -> tuple[FloatArray, FloatArray]: ...
 
 
-def _sphere_basis(t: FloatArray) -> FloatArray:
-    """``(2, 3)`` orthonormal basis of the tangent plane of the unit sphere at ``t``."""
-    x, y, z = t.tolist()
-    # cross t with the axis least aligned with it (well-conditioned); plain floats: np.cross
-    # costs more than the rest of an iteration
+Vec3 = tuple[float, float, float]
+
+
+def _sphere_basis_of(x: float, y: float, z: float) -> tuple[Vec3, Vec3]:
+    """Orthonormal basis ``(b1, b2)`` of the tangent plane of the unit sphere at ``(x, y, z)``,
+    in plain floats (``np.cross`` costs more than the rest of an iteration)."""
+    # cross t with the axis least aligned with it (well-conditioned)
     ax, ay, az = abs(x), abs(y), abs(z)
     if ax <= ay and ax <= az:
         b = (0.0, z, -y)  # t x e_x
@@ -249,12 +321,17 @@ def _sphere_basis(t: FloatArray) -> FloatArray:
     n = math.sqrt(b[0] * b[0] + b[1] * b[1] + b[2] * b[2])
     b1 = (b[0] / n, b[1] / n, b[2] / n)
     b2 = (y * b1[2] - z * b1[1], z * b1[0] - x * b1[2], x * b1[1] - y * b1[0])  # t x b1
-    return np.array((b1, b2))
+    return b1, b2
 
 
-def _so3_exp(w: FloatArray) -> FloatArray:
+def _sphere_basis(t: FloatArray) -> FloatArray:
+    """``(2, 3)`` orthonormal basis of the tangent plane of the unit sphere at ``t``."""
+    return np.array(_sphere_basis_of(*t.tolist()))
+
+
+def _so3_exp(w: Vec3) -> FloatArray:
     """Rodrigues ``exp([w]_x)``, in plain floats (a 3x3 is cheaper than NumPy's call cost)."""
-    x, y, z = float(w[0]), float(w[1]), float(w[2])
+    x, y, z = w
     th2 = x * x + y * y + z * z
     if th2 < 1e-16:  # series: the closed form loses precision
         a, b = 1.0, 0.5
@@ -275,45 +352,76 @@ def _unit(t: FloatArray) -> FloatArray:
     return t / np.linalg.norm(t)
 
 
-def _skew_rows(v: tuple[float, float, float]) -> list[list[float]]:
+def _skew_rows(v: Vec3) -> list[list[float]]:
     x, y, z = v
     return [[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]]
 
 
 class _General:
-    """``(R, t)`` in SO(3) x S^2."""
+    """``(R, t)`` in SO(3) x S^2; the state is ``(R, t, B)``: ``t`` and the sphere's tangent
+    basis ``B = (b1, b2)`` at it in plain floats (the retraction computes ``B`` once for both
+    the next frame and the next step)."""
 
     name, dof, min_points = "general", 5, 5
 
-    def essential(self, state: tuple[FloatArray, FloatArray]) -> FloatArray:
-        R, t = state
-        return skew(t) @ R
+    @staticmethod
+    def state(R: FloatArray, t: FloatArray) -> tuple[FloatArray, Vec3, tuple[Vec3, Vec3]]:
+        x, y, z = t.tolist()
+        return R, (x, y, z), _sphere_basis_of(x, y, z)
 
-    def tangent(self, state: tuple[FloatArray, FloatArray]) -> FloatArray:
-        """``(5, 3, 3)``: ``[t]_x [e_k]_x R = (e_k t^T - t_k I) R`` and ``[b_j]_x R``."""
-        R, t = state
-        tx, ty, tz = t.tolist()
-        B = _sphere_basis(t).tolist()
+    def essential(self, state: tuple[FloatArray, Vec3, Any]) -> FloatArray:
+        return np.array(_skew_rows(state[1])) @ state[0]
+
+    def frame(self, state: tuple[FloatArray, Vec3, tuple[Vec3, Vec3]]) -> FloatArray:
+        """``(6, 9)``: ``E = [t]_x R``, then ``dE/dw_k = [t]_x [e_k]_x R = (e_k t^T - t_k I) R``
+        and ``dE/dbeta_j = [b_j]_x R``, as one ``(6, 3, 3) @ R`` product."""
+        R, t, (b1, b2) = state
+        tx, ty, tz = t
         L = [
+            _skew_rows(t),
             [[0.0, ty, tz], [0.0, -tx, 0.0], [0.0, 0.0, -tx]],  # e_x t^T - t_x I
             [[-ty, 0.0, 0.0], [tx, 0.0, tz], [0.0, 0.0, -ty]],
             [[-tz, 0.0, 0.0], [0.0, -tz, 0.0], [tx, ty, 0.0]],
-            _skew_rows(B[0]),
-            _skew_rows(B[1]),
+            _skew_rows(b1),
+            _skew_rows(b2),
         ]
-        return np.array(L) @ R
+        return (np.array(L) @ R).reshape(6, 9)
+
+    def tangent(self, state: tuple[FloatArray, Vec3, tuple[Vec3, Vec3]]) -> FloatArray:
+        """``(5, 3, 3)``: ``dE/dp`` at 0 (rows 1-5 of :meth:`frame`)."""
+        return self.frame(state)[1:].reshape(5, 3, 3)
 
     def retract(
-        self, state: tuple[FloatArray, FloatArray], delta: FloatArray
-    ) -> tuple[FloatArray, FloatArray]:
-        R, t = state
-        return _so3_exp(delta[:3]) @ R, _unit(t + delta[3:] @ _sphere_basis(t))
+        self, state: tuple[FloatArray, Vec3, tuple[Vec3, Vec3]], delta: FloatArray
+    ) -> tuple[FloatArray, Vec3, tuple[Vec3, Vec3]]:
+        R, (tx, ty, tz), (b1, b2) = state
+        w0, w1, w2, d1, d2 = delta.tolist()
+        x = tx + d1 * b1[0] + d2 * b2[0]
+        y = ty + d1 * b1[1] + d2 * b2[1]
+        z = tz + d1 * b1[2] + d2 * b2[2]
+        n = math.sqrt(x * x + y * y + z * z)
+        x, y, z = x / n, y / n, z / n
+        return _so3_exp((w0, w1, w2)) @ R, (x, y, z), _sphere_basis_of(x, y, z)
 
-    def pose(self, state: tuple[FloatArray, FloatArray]) -> tuple[FloatArray, FloatArray]:
-        return state[0].copy(), state[1].copy()
+    def pose(self, state: tuple[FloatArray, Vec3, Any]) -> tuple[FloatArray, FloatArray]:
+        return state[0].copy(), np.array(state[1])
 
 
-class _Upright:
+class _StackedFrame:
+    """:meth:`frame` from :meth:`essential` and :meth:`tangent` (the structured manifolds)."""
+
+    def essential(self, state: Any) -> FloatArray:
+        raise NotImplementedError
+
+    def tangent(self, state: Any) -> FloatArray:
+        raise NotImplementedError
+
+    def frame(self, state: Any) -> FloatArray:
+        """``(dof + 1, 9)``: ``vec(E)``, then the ``vec(dE/dp_k)``."""
+        return np.concatenate((self.essential(state)[None], self.tangent(state))).reshape(-1, 9)
+
+
+class _Upright(_StackedFrame):
     """``(theta, t)``: ``R = R_y(theta)``, ``t`` in S^2."""
 
     name, dof, min_points = "upright", 3, 3
@@ -337,7 +445,7 @@ class _Upright:
         return rotation_y(state[0]), state[1].copy()
 
 
-class _Planar:
+class _Planar(_StackedFrame):
     """``(theta, phi)``: ``R = R_y(theta)``, ``t = (sin phi, 0, cos phi)``."""
 
     name, dof, min_points = "planar", 2, 2
@@ -379,8 +487,12 @@ def _lm(
     max_iter: int,
     rtol: float = _RTOL,
     atol: float = 0.0,
+    curvature: bool = True,
 ) -> tuple[Any, float, float, int, bool]:
     """``(state, cost_before, cost_after, iterations, converged)``; the cost never increases.
+
+    ``curvature``: start with the loss's curvature weights ``K`` (the module docstring), else
+    plain IRLS throughout.
 
     Converged: an accepted step shorter than ``_STEP_TOL`` or lowering the cost by less than
     ``rtol`` (relative) or ``atol`` (absolute), a zero gradient or cost, or no descending
@@ -389,23 +501,21 @@ def _lm(
     next iteration needs both); the damped system is symmetric positive definite and solved
     by Cholesky (a failed factorization counts as a rejected step).
     """
-    E = man.essential(state)
-    r, J = _residuals_jacobian(E, man.tangent(state), x1, x2)
+    L = _point_rows(x1, x2)
+    r, J = _residuals_jacobian(man.frame(state), L)
     cost0 = cost = _cost(r, w, loss, c)
     lam = _LAMBDA0
     it = 0
     converged = not cost > 0  # exact fit (or a NaN start, on which nothing can be done)
     need_normal = True
+    newton = curvature
     H = g = D = np.zeros(0)
     diag = slice(None, None, man.dof + 1)  # the diagonal of a flattened dof x dof matrix
     while not converged and it < max_iter:
         if need_normal:
-            om = _rho_prime(r * r, loss, c)
-            if w is not None:
-                om = om * w
-            Jw = J * om[:, None]
-            H = J.T @ Jw
-            g = Jw.T @ r
+            om, kap = _weights(r * r, loss, c, w, newton)
+            H = J.T @ (J * kap[:, None])
+            g = J.T @ (om * r)
             need_normal = False
             if not float(g @ g) > 0.0:  # stationary (e.g. every point beyond the truncation)
                 converged = True
@@ -421,14 +531,16 @@ def _lm(
             converged = lam > _LAMBDA_MAX
             continue
         cand = man.retract(state, -delta)
-        Ec = man.essential(cand)
-        rc, Jc = _residuals_jacobian(Ec, man.tangent(cand), x1, x2)
+        rc, Jc = _residuals_jacobian(man.frame(cand), L)
         cc = _cost(rc, w, loss, c)
         if cc < cost:  # False for NaN: never accept a worse or undefined point
             # the step is taken before testing it, so a zero-residual fit ends at full precision
             converged = step < _STEP_TOL or not cc > 0 or cost - cc <= max(rtol * cost, atol)
-            state, E, cost, r, J = cand, Ec, cc, rc, Jc
+            state, cost, r, J = cand, cc, rc, Jc
             lam = max(lam * 0.1, 1e-12)
+            need_normal = True
+        elif newton:  # the curvature model overshot: IRLS from here on, same damping
+            newton = False
             need_normal = True
         else:
             lam *= 10.0
@@ -480,7 +592,7 @@ def _as_rotation(R0: ArrayLike) -> FloatArray:
 
 def _initial_state(man_name: str, R: FloatArray, t: FloatArray) -> Any:
     if man_name == "general":
-        return R, t
+        return _General.state(R, t)
     # nearest R_y(theta): maximizes tr(R_y^T R) = cos (R11 + R33) + sin (R13 - R31) + R22
     th = math.atan2(R[0, 2] - R[2, 0], R[0, 0] + R[2, 2])
     if man_name == "upright":

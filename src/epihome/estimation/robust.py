@@ -447,7 +447,7 @@ class _FivePoint(_EightPoint):
 
     def hypotheses(self, d: _Data, idx: np.ndarray) -> FloatArray:
         # hypotheses are scored, then LO and the manifold refinement polish the winner: the
-        # solver's own Gauss-Newton polish (1e-9 -> 1e-15 on ill-conditioned eliminations)
+        # solver's own Gauss-Newton polish (1e-4 -> 1e-14 on ill-conditioned eliminations)
         # is not needed here
         E, _ = essential_5point_batch(d.h1[idx], d.h2[idx], n_refine=0)
         return E.reshape(-1, 9).T
@@ -485,8 +485,7 @@ def _rank_deficient(strategy: Any, d: _Data) -> bool:
         # far off the image), and the relative eigenvalue test at 1e-14 needs the conditioning.
         # The normalized rows are (T2 x2) (outer) (T1 x1) = (T2 kron T1) a: their Gram matrix
         # is K (A^T A) K^T with K = T2 kron T1, no normalized copy of the points needed.
-        T1 = hartley_matrix(d.h1)
-        T2 = hartley_matrix(d.h2)
+        T1, T2 = hartley_matrix(np.stack((d.h1, d.h2)))
         K = (T2[:, None, :, None] * T1[None, :, None, :]).reshape(9, 9)
         gram = K @ (d.a9.T @ d.a9) @ K.T
     else:
@@ -539,7 +538,7 @@ class RobustEstimator:
             ms); the control loop estimates every frame, hence off there.
         support_factor: ``k >= 1`` of the stopping bound's support (step 5 of the module
             docstring; 1: the plain inlier count). Default 2 for ``"5point"``, whose samples
-            cost ~35 us each, 1 for the others (a sample costs ~1-2 us: the extra samples of
+            cost ~25 us each, 1 for the others (a sample costs ~1-2 us: the extra samples of
             the plain count are nearly free).
 
     Calling it with ``(x1, x2)`` (``(N, 2)``/``(N, 3)`` normalized points, ``x2^T E x1 = 0``)
