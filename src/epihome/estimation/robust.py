@@ -533,9 +533,9 @@ class RobustEstimator:
             points, :mod:`.refine`); the estimate then carries its pose (``R``, ``t``).
             For ``"5point"`` this refinement *is* the LO (run on each new best while sampling
             goes on). Default: on for ``"5point"``, off for the others. Upright, measured
-            (200 pairs, N = 100, 0.5 px, 20 %): median errors 0.023 / 0.288 deg without,
-            0.020 / 0.202 deg with, at 0.56 against 1.14 ms a call (OpenCV's MAGSAC: ~2.2
-            ms); the control loop estimates every frame, hence off there.
+            (200 pairs, N = 100, 0.5 px, 20 %): median errors 0.023 / 0.263 deg without,
+            0.018 / 0.201 deg with, at 1.7 times the time (0.48 of OpenCV's MAGSAC's in the
+            same run); the control loop estimates every frame, hence off there.
         support_factor: ``k >= 1`` of the stopping bound's support (step 5 of the module
             docstring; 1: the plain inlier count). Default 2 for ``"5point"``, whose samples
             cost ~25 us each, 1 for the others (a sample costs ~1-2 us: the extra samples of
@@ -981,11 +981,12 @@ class RobustEstimator:
         with ``E = [t]_x R``.
         Returns ``(E, d2, den, MSAC cost, (R, t))``, or the input and None when there are too
         few inliers or the start has no pose. Measured as the five-point LO (general motion,
-        benchmarks/estimators.py data): N = 100, 0.5 px, 20 % outliers, 300 pairs: median
-        errors 0.114 / 0.341 deg (PoseLib 0.111 / 0.331: lower in 50 / 52 % of the pairs, the
-        95 % interval of the median difference contains 0); N = 30, 1 px, 40 %, 500 pairs:
-        18.2 % failures (PoseLib 22.8 %). A second pass on the inliers only, or an MSAC-loss
-        pass after it, changed the medians by under 1 %."""
+        benchmarks/estimators.py data, 2000 pairs): N = 100, 0.5 px, 20 % outliers: median
+        errors 0.109 / 0.328 deg (PoseLib 0.114 / 0.333; the 95 % interval of the median
+        difference excludes 0 for the rotation, contains it for the translation); N = 30,
+        1 px, 40 %: 21.0 % failures (PoseLib 23.5 %). A second pass on the inliers only, or
+        an MSAC-loss pass after it, changed the medians by under 1 %; a Cauchy scale of 0.5,
+        0.7 or 0.85 times the threshold by under 3 % (1.5, 2, 3 times: up to 70 % worse)."""
         thr2 = self.threshold**2
         inl = d2 <= thr2
         if np.count_nonzero(inl) < max(strategy.lsq_min, 8):
