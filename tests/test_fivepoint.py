@@ -165,6 +165,18 @@ def test_refinement_is_what_makes_every_solution_accurate(general):
     assert err.max() < 1e-12
 
 
+def test_unrefined_solutions_are_accurate_enough_for_scoring(general):
+    """The robust estimator scores the unpolished solutions (``n_refine=0``) at a pixel-level
+    threshold (1 px of a 640 px camera: 1.6e-3): every true solution must be far inside it.
+    Nister's elimination leaves about 0.5 % of them only 1e-6..1e-4 accurate."""
+    R, t, x1, x2, _, _ = general
+    E0, so0 = essential_5point_batch(x1, x2, n_refine=0)
+    best = distance_to_truth(E0, so0, essential_from_pose(R, t))
+    assert np.mean(best < 1e-8) >= 0.97
+    assert np.mean(best < 1e-6) >= 0.99
+    assert best.max() < 1e-3
+
+
 # --------------------------------------------------------------------------------------------
 # (4) planar / upright motion
 # --------------------------------------------------------------------------------------------
