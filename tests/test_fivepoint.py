@@ -249,6 +249,24 @@ def test_unconverged_eigvals_sample_gives_no_solution(monkeypatch):
     assert set(so.tolist()) == {0, 2}
 
 
+def test_a_root_at_infinity_drops_only_that_sample(monkeypatch):
+    import epihome.estimation.fivepoint as fp
+
+    rng = np.random.default_rng(6)
+    x1, x2 = scene(rng, *general_motions(rng, 3))
+    real = fp._hidden_z
+
+    def zero_lead_second(G):  # as if det B(z) of sample 1 had a zero z^10 coefficient
+        Bz, Cm = real(G)
+        Cm = Cm.copy()
+        Cm[1, 0] = np.inf
+        return Bz, Cm
+
+    monkeypatch.setattr(fp, "_hidden_z", zero_lead_second)
+    _, so = essential_5point_batch(x1, x2)
+    assert set(so.tolist()) == {0, 2}
+
+
 @pytest.mark.parametrize(
     "shape1, shape2, needle",
     [

@@ -63,9 +63,9 @@ Convention ``x2^T E x1 = 0``, ``E = [t]_x R``, ``X2 = R X1 + t`` (see :mod:`.bas
    Each solution's coefficients ``c`` take :data:`N_REFINE` Gauss-Newton steps on the ten
    *raw* cubics of step 2 (homogeneous in ``c``, so solved in the affine chart that fixes the
    largest ``|c_a|`` at 1); an iterate is kept only if it lowers the residual. Four steps bring
-   every solution of those 2000 samples to ~1e-14 (two leave two of the 9564 at 7e-10 and
-   9e-5).
-   A robust estimator scoring hypotheses at a pixel-level threshold does not need it.
+   every solution of those 2000 samples to ~1e-14 (two steps leave two of the 9564 at 7e-10
+   and 9e-5). A robust estimator scoring hypotheses at a pixel-level threshold does not need
+   it.
 
 Everything is batched over samples (and solutions): the per-call work is one QR, a few small
 matmuls, one ``solve``, one ``eigvals`` and the element-wise refinement on stacks of matrices;
