@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from epihome.errors import TooFewPointsError
+from epihome.errors import DegenerateInputError, TooFewPointsError
 from epihome.estimation import (
     RobustEstimator,
     decompose_essential,
@@ -81,6 +81,19 @@ def test_five_point_on_few_points_and_many_outliers():
     # and PoseLib)
     err = _errors("5point", 40, 30, 1.0, 0.4)
     assert np.mean(np.max(err, axis=1) > 5.0) <= 0.25
+
+
+def test_an_exact_plane_is_named_in_the_degeneracy_error_and_noise_lifts_it():
+    # every point on one plane, noise-free: the consensus set's 8-point system has rank 6
+    rng = np.random.default_rng(0)
+    X = np.c_[rng.uniform(-2, 2, 100), rng.uniform(-1, 1, 100), np.zeros(100)]
+    X[:, 2] = 5.0 + 0.3 * X[:, 0]
+    X2 = X @ rotation_y(0.2).T + np.array([0.5, 0.1, 0.2])
+    x1, x2 = X[:, :2] / X[:, 2:], X2[:, :2] / X2[:, 2:]
+    with pytest.raises(DegenerateInputError, match="one scene plane .*check_plane"):
+        make_estimator("5point", seed=0)(x1, x2)
+    e = make_estimator("5point", seed=0)(x1 + rng.normal(0, 0.5 / 640, x1.shape), x2)
+    assert np.count_nonzero(e.inliers) >= 90
 
 
 def test_five_point_finds_the_inliers_and_names_itself():

@@ -468,10 +468,16 @@ _STRATEGIES: dict[str, Any] = {
 
 
 def _degenerate(name: str, n: int, which: str) -> DegenerateInputError:
+    # a general E needs rank 8: points on one scene plane (exactly, without noise) leave rank 6
+    plane = (
+        ", or all on one scene plane (a homography explains them: check_plane)"
+        if name in _GENERAL
+        else ""
+    )
     return DegenerateInputError(
         f"{name} RANSAC: {which} correspondences (of {n}) are rank deficient for the model "
-        "(collinear points, or points coplanar with a camera centre): E is not unique; use "
-        "better spread points"
+        f"(collinear points, points coplanar with a camera centre{plane}): E is not unique; "
+        "use better spread points"
     )
 
 
