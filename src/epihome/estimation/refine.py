@@ -60,8 +60,8 @@ with ``q = s / c^2``. Beyond the loss's inflection (``q > 1`` for Cauchy) the cu
 inliers whose residual is near ``c`` and converges only linearly, each step about two thirds
 of the remaining distance at 0.5 px of noise under a 1 px scale. Measured (the five-point
 estimator's polish, 200 general-motion pairs, N = 100, 20 % outliers, Cauchy at 1 px): mean
-LM iterations 3.9 -> 3.8 at 0.1 px of noise, 5.3 -> 4.3 at 0.5 px, 8.7 -> 6.1 at 1 px, with
-the same median errors. From a start far outside ``c`` most points are past the inflection and
+LM iterations 3.9 -> 3.7 at 0.1 px of noise, 5.4 -> 4.3 at 0.5 px, 8.6 -> 6.1 at 1 px, the
+median errors within 1.5 %. From a start far outside ``c`` most points are past the inflection and
 the curvature model overshoots: at its first rejected step the LM switches to the IRLS weights
 (``K = Omega``) for the rest of the run, at the same damping. The robust losses are not
 convex, and the two weightings can end in different local minima from the same start (1 of
