@@ -1,4 +1,4 @@
-"""Compare essential-matrix estimators on upright and general motion (method.md section 6).
+"""Compare essential-matrix estimators on upright and general motion (docs/method.md section 6).
 
 Run as ``python benchmarks/estimators.py [--trials N] [--motion upright|general|both] [--json]``.
 

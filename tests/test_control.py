@@ -1,4 +1,4 @@
-"""The polar law, the alpha* rule, saturation and gain validation (method.md sections 2-3)."""
+"""The polar law, the alpha* rule, saturation and gain validation (docs/method.md sections 2-3)."""
 
 from __future__ import annotations
 
@@ -131,7 +131,7 @@ def test_alpha_interval():
 
 
 def test_law_with_alpha_star_pi_is_the_law_in_alpha_error():
-    """Closed loop in e = alpha - alpha*: identical for both choices (method.md section 3)."""
+    """Closed loop in e = alpha - alpha*: identical for both choices (docs/method.md section 3)."""
     rng = np.random.default_rng(2)
     n = 200
     rho = rng.uniform(0.1, 10.0, n)
@@ -148,7 +148,7 @@ def test_law_with_alpha_star_pi_is_the_law_in_alpha_error():
     r0 = polar_rates(np.column_stack([rho, e, phi]), v0, w0)
     r1 = polar_rates(np.column_stack([rho, alpha_pi, phi]), v1, w1)
     np.testing.assert_allclose(r1, r0, atol=1e-13)
-    # ...and equal to the closed loop of method.md section 2.
+    # ...and equal to the closed loop of docs/method.md section 2.
     k_rho, k_phi, k_alpha = REF
     expected = np.column_stack(
         [

@@ -1,4 +1,4 @@
-"""Analytic essential matrices (method.md section 6) against projections of 3D points."""
+"""Analytic essential matrices (docs/method.md section 6) against projections of 3D points."""
 
 from __future__ import annotations
 

@@ -301,7 +301,8 @@ def test_structure_check_search_is_bounded_by_the_model_that_would_win(monkeypat
 
 
 def _phi_error_deg(E, E_true):
-    """Heading read-out of method.md section 8, phi = atan2(-E11, -E13), sign fixed by E_true."""
+    """Heading read-out of docs/method.md section 8, phi = atan2(-E11, -E13), sign fixed by
+    E_true."""
     E = E * np.sign(np.sum(E * E_true))
     d = np.arctan2(-E[0, 0], -E[0, 2]) - np.arctan2(-E_true[0, 0], -E_true[0, 2])
     return abs(np.degrees((d + np.pi) % (2 * np.pi) - np.pi))
@@ -323,7 +324,7 @@ def test_structured_estimate_under_calibration_error(case):
     """Usable estimates with a wrong K (10 scenes of 120 points, 0.5 px noise, 20 % outliers).
 
     Stated accuracy (medians): with the principal point 10 px off, rotation < 0.5 deg,
-    direction < 8 deg and the heading phi read from E (method.md section 8) < 1 deg; with the
+    direction < 8 deg and the heading phi read from E (docs/method.md section 8) < 1 deg; with the
     focal length 50 % off every essential model is biased (the geometry itself is distorted):
     rotation < 15 / 30 deg (x1.5 / x0.5), no worse than OpenCV MAGSAC + 5 deg (+ 0.5 deg
     with the principal point off). In all cases

@@ -76,7 +76,9 @@ def test_focal_9_mm_is_no_longer_a_false_arrival():
 
 
 def test_fault_all_tracks_lost_for_one_second_images():
-    r = run_case(BY_NAME["all tracks lost 1 s"], STARTS[0], FAST, duration_s=150.0)
+    # 8x the reference gains: the rendered run arrives in about half the time of FAST's
+    faster = Gains(k_rho=0.24, k_phi=0.8, k_alpha=1.6)
+    r = run_case(BY_NAME["all tracks lost 1 s"], STARTS[0], faster, duration_s=150.0)
     _check(r)
     assert r.outcome == "arrived" and r.extra["points_reacquired"] > 0  # it found them again
 

@@ -174,7 +174,12 @@ def test_unrefined_solutions_are_accurate_enough_for_scoring(general):
     best = distance_to_truth(E0, so0, essential_from_pose(R, t))
     assert np.mean(best < 1e-8) >= 0.97
     assert np.mean(best < 1e-6) >= 0.99
-    assert best.max() < 1e-3
+    # The worst of 2000 measured 9e-5 (Intel Xeon), 4.7e-4 (AMD EPYC) and 1.5e-4 / 1.9e-4
+    # (AMD, OpenBLAS Sandybridge / Prescott kernels, numpy without AVX2): the eigenvalue
+    # solver's last bits decide it. What matters is that it stays inside the threshold itself;
+    # the tail is bounded by a count (0-3 of 2000 above 1e-4 in those runs and 3 other scenes).
+    assert np.count_nonzero(best > 1e-4) <= 10
+    assert best.max() < 1.6e-3
 
 
 # --------------------------------------------------------------------------------------------

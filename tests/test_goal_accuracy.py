@@ -13,6 +13,7 @@ import math
 import numpy as np
 import pytest
 
+from epihome.control.law import Gains
 from epihome.perception.camera import PinholeCamera
 from epihome.perception.scene import reference_scene
 from epihome.pipeline.homing import HomingConfig, VisualHomingController
@@ -21,6 +22,9 @@ from epihome.state.reading import state_from_E_cv
 
 SCENE = reference_scene(0)
 CAM = PinholeCamera.reference()
+# 8x the reference gains (same ratios): the rendered runs below arrive in half the simulated
+# time of 4x, which is what makes them affordable in CI
+FAST = Gains(k_rho=0.24, k_phi=0.8, k_alpha=1.6)
 IDS = np.arange(len(SCENE.points))
 
 
@@ -115,12 +119,11 @@ def test_the_image_loop_refines_its_virtual_target_on_the_way(world):
     """ImageConfig.refine_target: the rendered room from (3, -8, 40 deg), 4x the gains; the
     virtual target is rebuilt as the robot closes in, the tracks kept all have a virtual
     point, and the run still arrives."""
-    from epihome.control.law import Gains
     from epihome.pipeline.image_homing import ImageConfig, ImageHomingController
     from epihome.sim.image_loop import simulate_images
     from epihome.sim.truth import SimConfig
 
-    homing = HomingConfig(gains=Gains(k_rho=0.12, k_phi=0.4, k_alpha=0.8))
+    homing = HomingConfig(gains=FAST)
     with ImageHomingController(world.camera, homing, ImageConfig(refine_target=True)) as ctl:
         run = simulate_images(
             np.array([3.0, -8.0, math.radians(40.0)]), world, sim=SimConfig(duration=120),
@@ -172,12 +175,11 @@ def _track_errors_px(world, ctl, pose) -> np.ndarray:  # noqa: ANN001
 def test_reanchoring_keeps_the_tracks_on_their_target_features(world):
     """ImageConfig.reanchor_every_s: after 30 s from (3, -8, 40 deg) the tracks sit closer to
     where their target features truly are than LK alone leaves them (drift)."""
-    from epihome.control.law import Gains
     from epihome.pipeline.image_homing import ImageConfig, ImageHomingController
     from epihome.sim.image_loop import simulate_images
     from epihome.sim.truth import SimConfig
 
-    homing = HomingConfig(gains=Gains(k_rho=0.12, k_phi=0.4, k_alpha=0.8))
+    homing = HomingConfig(gains=FAST)
     medians = {}
     for every in (None, 2.0):
         with ImageHomingController(

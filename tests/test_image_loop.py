@@ -19,9 +19,10 @@ from epihome.sim.image_loop import simulate_images
 from epihome.sim.truth import SimConfig
 from epihome.world import RoomWorld
 
-# 4x the reference gains (same ratios, so the same certificates): a run settles in about 80 s
-# of simulated time instead of 300 s, short enough for CI (about 25 s of wall time).
-FAST = Gains(k_rho=0.12, k_phi=0.4, k_alpha=0.8)
+# 8x the reference gains (same ratios, so the same local certificate; the P3-DX limits bound
+# the first commands of the far starts): a published start arrives in about 40 s of simulated
+# time instead of 300 s (4x: 80 s), so the two runs below take 36 s of wall time instead of 54.
+FAST = Gains(k_rho=0.24, k_phi=0.8, k_alpha=1.6)
 
 
 def pose(x: float, z: float, phi_deg: float) -> np.ndarray:
@@ -191,7 +192,9 @@ def test_replenished_tracks_sit_on_their_target_features(world, latency):
     # measured: median 0.4-0.5 px, 89-92% within 3 px; the rest are depth read at the rounded
     # pixel on a depth edge, or wrong matches that lie on their epipolar line (RANSAC rejects
     # those within outlier_frames)
-    assert np.median(err) < 1.0 and np.mean(err < 3.0) > 0.85
+    # (rendered images and OpenCV's tracker differ between machines and builds: the bound on
+    # the fraction leaves 0.14 below the lowest measured one)
+    assert np.median(err) < 1.0 and np.mean(err < 3.0) > 0.75
 
 
 def test_background_replenishment_is_repeatable(world):
@@ -234,6 +237,9 @@ def test_initialization_matching_is_a_choice_and_is_reported(world):
             # auto: 80 two-way matches here, more than its fall-back point of 30
             assert ctl.matching_used == ("two-way" if matching == "auto" else matching)
     # measured 80, 104 and 106 (one-way without the target features claimed twice)
-    assert n["two-way"] < n["mutual"] <= n["one-way"] and n["auto"] == n["two-way"]
+    # two-way keeps only matches that mutual keeps too (a subset); one-way drops the target
+    # features claimed twice, so its count against mutual's is not ordered by construction
+    assert n["two-way"] < n["mutual"] and n["auto"] == n["two-way"]
+    assert n["one-way"] >= 0.9 * n["mutual"]
     with pytest.raises(InvalidParameterError, match="matching must be one of"):
         ImageConfig(matching="greedy")

@@ -1,4 +1,4 @@
-"""Unicycle kinematics (method.md section 1): frames, polar state, rates, exact integration.
+"""Unicycle kinematics (docs/method.md section 1): frames, polar state, rates, exact integration.
 
 References are built independently of the code under test: the polar state from its definition
 ``x = -rho sin psi, z = rho cos psi, alpha = phi - psi``, the rates by the chain rule and by

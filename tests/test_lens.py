@@ -221,6 +221,18 @@ def test_equidistant_round_trip_random(k, seed) -> None:
     np.testing.assert_allclose(d.distort(back), d.distort(xn), rtol=0, atol=1e-14)
 
 
+def test_equidistant_undistort_near_the_flat_end_of_the_map_converges() -> None:
+    # Found by the random round trip above: |xd| = 1.4295 rad lies where d theta_d / d theta is
+    # 0.11, close to theta_max (1.4447 rad). Newton from theta = |xd| jumped to 0.0013 rad and
+    # back, staying inside the bracket while hardly shrinking it, and 50 iterations ended
+    # unconverged (NaN). A step that is not under half the one before the last now bisects.
+    d = Distortion("equidistant", (0.24995919, -0.060546875, -0.0100111483, -0.00356777948))
+    theta = np.array([1.20226446, 0.3, 1.0, 1.37])
+    xn = np.tan(theta)[:, None] * np.column_stack([np.cos(theta), np.sin(theta)])
+    back = d.undistort(d.distort(xn))
+    np.testing.assert_allclose(back, xn, rtol=1e-12, atol=1e-12)
+
+
 # ------------------------------------------------------------------------------ domain
 def test_points_beyond_the_fold_are_refused() -> None:
     d = Distortion("plumb_bob", (-0.25, 0.0, 0.0, 0.0, 0.0))  # r - 0.25 r^3 folds at r^2 = 4/3

@@ -1,4 +1,4 @@
-"""Scale observers (method.md section 9) against runs with a known scale."""
+"""Scale observers (docs/method.md section 9) against runs with a known scale."""
 
 from __future__ import annotations
 

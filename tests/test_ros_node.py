@@ -27,7 +27,10 @@ import pytest
 from epihome.ros import msgs
 from epihome.ros.dds import RosPeer, loopback_xml
 
-FAST = ("--k-rho", "0.12", "--k-phi", "0.4", "--k-alpha", "0.8")
+# 8x the reference gains: from START the node reports arrived about 48 s after launch (4x:
+# 71 s), 0.1 cm and 0.03 deg from the goal; the real clock is the subject of these tests, so
+# they are shortened by the gains and by ending the robot once the node has said its last word
+FAST = ("--k-rho", "0.24", "--k-phi", "0.8", "--k-alpha", "1.6")
 START = "--start=-0.4,-1.6,-10"
 CLI = [sys.executable, "-m", "epihome.cli"]
 
@@ -70,9 +73,10 @@ class Watcher:
         self.lock = threading.Lock()
         self.cmds: list[tuple[float, msgs.Twist]] = []
         self.status: list[msgs.DiagnosticArray] = []
+        self.status_t: list[float] = []  # receive times of self.status
         self.images: list[float] = []
         self.peer.subscribe("/cmd_vel", msgs.Twist, self._on(self.cmds, True))
-        self.peer.subscribe("/epihome/status", msgs.DiagnosticArray, self._on(self.status))
+        self.peer.subscribe("/epihome/status", msgs.DiagnosticArray, self._on_status)
         self.peer.subscribe("/camera/image_raw", msgs.Image, self._on_image, sensor=True)
 
     def _on(self, into: list, timed: bool = False):  # noqa: ANN202
@@ -81,6 +85,11 @@ class Watcher:
                 into.append((time.monotonic(), msg) if timed else msg)
 
         return cb
+
+    def _on_status(self, msg) -> None:  # noqa: ANN001
+        with self.lock:
+            self.status.append(msg)
+            self.status_t.append(time.monotonic())
 
     def _on_image(self, msg) -> None:  # noqa: ANN001
         with self.lock:
@@ -103,17 +112,60 @@ def moving(w: Watcher) -> bool:
     return any(abs(c.linear.x) > 1e-3 for _, c in w.cmds[-5:])
 
 
-def test_sim_robot_and_node_drive_to_the_goal(tmp_path, domain, target_png):
+def settled(w: Watcher) -> bool:
+    """The node has arrived, or, once the robot has moved, stopped it and said why (a WARN or
+    ERROR status; before the first move those say it is waiting, e.g. for camera_info)."""
+    if any(s.status[0].message.startswith("arrived") for s in w.status):
+        return True
+    t_move = next((t for t, c in w.cmds if abs(c.linear.x) > 1e-3), None)
+    return t_move is not None and any(
+        t > t_move and s.status[0].level != msgs.DiagnosticStatus.OK
+        for t, s in zip(w.status_t, w.status, strict=True)
+    )
+
+
+def run_until_settled(watcher: Watcher, robot: subprocess.Popen, limit_s: float) -> str:
+    """Let the robot drive until the node has settled (plus 2 s, 24 frames at 12 Hz, so that
+    the final pose is the resting one), or ``limit_s``; then end it as a user would (SIGTERM:
+    it writes its summary) and return its stderr."""
+    watcher.wait_for(lambda: settled(watcher) or robot.poll() is not None, limit_s)
+    with watcher.lock:
+        last = watcher.status[-1].status[0].message if watcher.status else "no status"
+    print(f"node's status when the robot was ended: {last}")
+    time.sleep(2.0)
+    if robot.poll() is None:
+        robot.send_signal(signal.SIGTERM)
+    err = finish(robot, timeout=30)
+    assert robot.returncode == 0, err
+    return err
+
+
+#: plumb_bob k1 = -0.25, stated in the simulated robot's camera_info
+DISTORTION = "-0.25,0,0,0,0"
+
+
+@pytest.fixture(scope="module")
+def distorted_png(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp("target") / "distorted.png"
+    _write_distorted_target(path)
+    return path
+
+
+def test_sim_robot_and_node_drive_to_the_goal_through_a_distorted_lens(
+    tmp_path, domain, distorted_png
+):
+    """The whole robot over the wire, with a lens whose distortion the node takes from
+    camera_info (a pinhole lens is its special case, driven in the cut-stream test below)."""
     from rosbags.typesys import Stores, get_typestore
 
     watcher = Watcher(domain)
-    robot = start(["sim-robot", START, "--duration", "75", "--out", str(tmp_path / "robot"),
-                   "--record", str(tmp_path / "robot.mcap")], domain)  # fmt: skip
-    node = start(["node", "--target", str(target_png), *FAST, "--duration", "90",
+    robot = start(["sim-robot", START, "--duration", "90", "--distortion", DISTORTION,
+                   "--out", str(tmp_path / "robot"), "--record", str(tmp_path / "robot.mcap")],
+                  domain)  # fmt: skip
+    node = start(["node", "--target", str(distorted_png), *FAST, "--duration", "100",
                   "--record", str(tmp_path / "node.mcap")], domain)  # fmt: skip
     try:
-        err = finish(robot, timeout=120)
-        assert robot.returncode == 0, err
+        run_until_settled(watcher, robot, 85.0)
     finally:
         node.send_signal(signal.SIGTERM)
         node_err = finish(node)
@@ -201,31 +253,27 @@ def test_cut_image_stream_stops_within_0_6_s_and_sigterm_leaves_zero(domain, tar
         watcher.close()
 
 
-@pytest.mark.parametrize("ignore", [False, True])
-def test_distorted_lens_stated_in_camera_info(tmp_path, domain, target_png, ignore):
-    # k1 = -0.25: used from camera_info the robot arrives; ignored (a pinhole camera_info
-    # YAML given to the node) it ends measurably worse
-    distorted = tmp_path / "distorted.png"
-    robot_args = ["sim-robot", START, "--duration", "75", "--distortion", "-0.25,0,0,0,0"]
-    node_args = ["node", "--target", str(distorted), *FAST, "--duration", "90"]
-    _write_distorted_target(distorted)
-    if ignore:
-        yaml = tmp_path / "pinhole.yaml"
-        _write_pinhole_yaml(yaml)
-        node_args += ["--camera-info", str(yaml)]
+def test_a_distortion_left_out_of_camera_info_ends_measurably_worse(
+    tmp_path, domain, distorted_png
+):
+    # the same lens as the drive above, but the node is given a pinhole camera_info YAML
+    robot_args = ["sim-robot", START, "--duration", "90", "--distortion", DISTORTION]
+    node_args = ["node", "--target", str(distorted_png), *FAST, "--duration", "100"]
+    yaml = tmp_path / "pinhole.yaml"
+    _write_pinhole_yaml(yaml)
+    node_args += ["--camera-info", str(yaml)]
+    watcher = Watcher(domain)
     robot = start([*robot_args, "--out", str(tmp_path / "robot")], domain)
     node = start(node_args, domain)
     try:
-        finish(robot, timeout=120)
+        run_until_settled(watcher, robot, 85.0)
     finally:
         node.send_signal(signal.SIGTERM)
         finish(node)
+        watcher.close()
     s = json.loads((tmp_path / "robot" / "summary.json").read_text())
-    print(f"distortion {'ignored' if ignore else 'stated'}: {s}")
-    if ignore:
-        assert s["final_position_error_m"] > 0.05 or abs(s["final_heading_error_deg"]) > 2, s
-    else:
-        assert s["final_position_error_m"] < 0.05 and abs(s["final_heading_error_deg"]) < 2, s
+    print(f"distortion ignored: {s}")
+    assert s["final_position_error_m"] > 0.05 or abs(s["final_heading_error_deg"]) > 2, s
 
 
 def _write_distorted_target(path: Path) -> None:

@@ -81,7 +81,7 @@ def test_reference_scene_in_front_of_target_starts_and_closed_loop_paths() -> No
     sc = reference_scene(0)
     assert np.all(depths_in_cameras(sc.points, sc.target) >= 4.0)
     assert np.all(depths_in_cameras(sc.points, sc.starts) > 4.5)
-    # Closed loop of method.md section 2 with the section-3 rule, all three starts at once.
+    # Closed loop of docs/method.md section 2 with the section-3 rule, all three starts at once.
     k_rho, k_alpha, k_phi, dt = 0.03, 0.2, 0.1, 1.0 / 12.0
     poses = sc.starts.copy()
     alpha_star = np.where(np.abs(bearing(poses)) <= np.pi / 2, 0.0, np.pi)

@@ -24,7 +24,9 @@ IDS = ["(-4,-6,-50)", "(-2,-10,0)", "(3,-8,40)"]
     ("noise_px", "pos_tol_m", "head_tol_deg"), [(0.5, 0.02, 1.0), (1.0, 0.04, 2.0)]
 )
 def test_ours_settles_under_noise(start, noise_px, pos_tol_m, head_tol_deg):
-    for seed in (11, 12, 13):
+    # two seeds a case, twelve noisy runs in all (a third seed cost 40 s of CI for the same
+    # property; 10 further seeds at 1 px from (-2,-10,0) all arrived 3-10 mm off)
+    for seed in (11, 12):
         vis = VisionConfig(noise_px=noise_px, outliers=0.1, seed=seed)
         homing = HomingConfig.ours(threshold_px=3.0 * noise_px, seed=seed)
         run = simulate_vision(np.array(start), SCENE.points, homing, vis)
@@ -115,33 +117,46 @@ def test_state_filter_reduces_noise_and_rejects_a_sign_flip():
 
 
 # Recorded from the published scheme (paper observer, no filter, no terminal phase) when the
-# settling additions were introduced; any change to the published path changes these numbers.
+# settling additions were introduced (on an Intel Xeon); any change to the published path
+# changes these numbers.
 _PUBLISHED_GOLDEN = {
     0: ([3.0, -8.0, 0.6981317007977319], 0.028358248550786586, 0.001832554255577934),
     60: ([2.213891245253705, -7.063016739692482, 0.6912070606422351], 0.3899199357523081,
          -0.008022371616445936),
     120: ([1.1915081687882747, -5.751115966919019, 0.6153155008645603], 0.22893271346500535,
           -0.01990230155346083),
-    240: ([-0.19149825855476435, -3.173897206349861, 0.2753697657114418], 0.13345354470196638,
-          -0.039705594627950494),
 }  # fmt: skip
+#: Tolerance (m, rad, m/s, rad/s) against the stored steps. The paper's observer differentiates
+#: a noisy signal and RANSAC samples from it, so the loop amplifies its last bits: an AMD EPYC
+#: gave v[60] 4.2e-10 away from the Intel value. Perturbing the start and the scene points by
+#: 1e-13 to 1e-11 relative (16 draws each, README Development) moved steps 0-120 by at most
+#: 6e-9, and step 240 by 2.5e-6; at 1e-10, 3 of 16 draws took another RANSAC branch between
+#: steps 120 and 240 and ended 0.78 away, so no stored step past 120 is compared. A real change
+#: of the path (threshold_px 1.5 -> 1.6) moves step 60 by 0.13.
+_GOLDEN_TOL = 1e-6
 
 
 def test_published_switch_reproduces_the_published_trajectory():
     from epihome.sim.truth import SimConfig
 
     vis = VisionConfig(noise_px=0.5, outliers=0.1, seed=4)
+    runs = []
     for cfg in (HomingConfig.published(threshold_px=1.5),
                 HomingConfig(observer="paper", threshold_px=1.5, state_filter=False,
                              terminal_phase=False, y_ratio=1.0, limits=None,
                              robust_scale=False)):  # fmt: skip
         run = simulate_vision(np.array(STARTS[2]), SCENE.points, cfg, vis, SimConfig(duration=20))
         tr = run.trajectory
+        runs.append(np.column_stack([tr.pose, tr.v, tr.omega]))
         for k, (pose, v, w) in _PUBLISHED_GOLDEN.items():
-            np.testing.assert_allclose(tr.pose[k], pose, rtol=0, atol=1e-9)
-            assert tr.v[k] == pytest.approx(v, abs=1e-10)
-            assert tr.omega[k] == pytest.approx(w, abs=1e-10)
+            np.testing.assert_allclose(tr.pose[k], pose, rtol=0, atol=_GOLDEN_TOL)
+            assert tr.v[k] == pytest.approx(v, abs=_GOLDEN_TOL)
+            assert tr.omega[k] == pytest.approx(w, abs=_GOLDEN_TOL)
         assert np.all(np.isnan(tr.extra["sigma_pos_m"]))  # no filter in the published scheme
+        # on its way: 20 s cover about a third of the distance (rho 8.5 -> 3.2 m)
+        assert np.hypot(*tr.pose[-1, :2]) < 0.5 * np.hypot(*tr.pose[0, :2])
+    # the switch and the explicit configuration are one computation: equal to the last bit
+    np.testing.assert_array_equal(runs[0], runs[1])
 
 
 # --------------------------------------------------------------------------------------------
@@ -169,16 +184,22 @@ def test_a_run_to_its_horizon_reports_the_settle_time_not_the_first_entry():
     it is converged only if it stays, and the settle time is the last entry."""
     from epihome.sim.truth import SimConfig
 
+    # The run enters at 97.7 s and leaves (|phi| > 10 deg) at 104.9 s. Its tail is chaotic:
+    # past about 200 s phi swings by 40-130 deg and the correspondences can run out (an AMD
+    # EPYC ended at 259.8 s with NoConsensusError, an Intel Xeon reached 300 s). Perturbing the
+    # start and the points by 1e-12 relative (5 draws) left t = 0-150 s the same to 0.01 deg
+    # and ended the same way at 150 s: the horizon of 150 s is well before the chaos.
     start = np.array([-0.2, 0.3, math.radians(45.0)])
     homing = HomingConfig.published(observer="none")
-    first = simulate_vision(start, SCENE.points, homing, sim=SimConfig(duration=300.0))
+    first = simulate_vision(start, SCENE.points, homing, sim=SimConfig(duration=150.0))
     whole = simulate_vision(
-        start, SCENE.points, homing, sim=SimConfig(duration=300.0, stop_at_tolerance=False)
+        start, SCENE.points, homing, sim=SimConfig(duration=150.0, stop_at_tolerance=False)
     )
     assert first.trajectory.stop_reason == "converged"
     t_first = first.trajectory.converge_time_s
+    assert 80.0 < t_first < 115.0  # 97.7 s
     tr = whole.trajectory
-    assert tr.stop_reason == "horizon" and tr.t[-1] == pytest.approx(300.0, abs=0.1)
+    assert tr.stop_reason == "horizon" and tr.t[-1] == pytest.approx(150.0, abs=0.1)
     # the same path up to the first entry (the commands are not zeroed there any more)
     n = len(first.trajectory.t) - 1
     np.testing.assert_allclose(tr.pose[:n], first.trajectory.pose[:n], atol=1e-9)

@@ -1,4 +1,5 @@
-"""Stability certificates (method.md section 4), checked against independently built numbers."""
+"""Stability certificates (docs/method.md section 4), checked against independently built
+numbers."""
 
 from __future__ import annotations
 
@@ -29,7 +30,7 @@ LOCAL_ONLY = Gains(0.1, 0.1, 0.3)  # c = 0.1 > 0 but k_rho is large: global fail
 
 
 def closed_loop(state, g: Gains):
-    """Closed-loop polar dynamics of method.md section 2 (alpha* = 0), written out here."""
+    """Closed-loop polar dynamics of docs/method.md section 2 (alpha* = 0), written out here."""
     rho, alpha, phi = state
     return np.array(
         [
@@ -149,7 +150,7 @@ def test_reference_gains_certificates_hold_with_independent_margins():
     assert rep.local.holds and rep.local.margin == pytest.approx(0.07)
     glob = 1 - 2 * 0.03**2 * (1 + 2 / (3 * math.pi)) ** 2 * lam_eig
     assert rep.global_.holds and rep.global_.margin == pytest.approx(glob, rel=1e-10)
-    # The long form printed in method.md gives the same left side.
+    # The long form printed in docs/method.md section 4 gives the same left side.
     n1, c = 0.0949, 0.07
     factor = (1 + 2 / (3 * math.pi)) ** 2
     long_form = 0.03 * factor * (n1 + math.sqrt(n1 * (n1 - 4 * 0.003))) / (2 * 0.1 * c)

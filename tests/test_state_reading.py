@@ -1,4 +1,5 @@
-"""State from E_cv (method.md section 8) and the initial reading from E_ct (section 7, step 1)."""
+"""State from E_cv (docs/method.md section 8) and the initial reading from E_ct (section 7,
+step 1)."""
 
 from __future__ import annotations
 
@@ -256,7 +257,8 @@ def test_E_ct_sign_flip_is_the_psi_ambiguity() -> None:
     assert a.sign_rule == "prior" and np.cos(psi) < 0
     for s in (a, b):
         assert _angle_close(s.psi0, psi) and _angle_close(s.phi0, phi)
-    # method.md: tan phi0 = (E21 E32 - E12 E23) / (E12 E21 + E23 E32), for either sign of E
+    # docs/method.md section 7: tan phi0 = (E21 E32 - E12 E23) / (E12 E21 + E23 E32), for
+    # either sign of E
     for M in (E, -E):
         num = M[1, 0] * M[2, 1] - M[0, 1] * M[1, 2]
         den = M[0, 1] * M[1, 0] + M[1, 2] * M[2, 1]

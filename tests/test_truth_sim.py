@@ -1,4 +1,4 @@
-"""Ground-truth closed loop (method.md sections 1-3, 10 "law only"): convergence, batch =
+"""Ground-truth closed loop (docs/method.md sections 1-3, 10 "law only"): convergence, batch =
 single, recorded rows, the published starts, and the run metrics."""
 
 from __future__ import annotations
@@ -234,7 +234,7 @@ def test_published_starts_converge_without_cusp(x, z, phi_deg):
     assert m["final_heading_error_deg"] < 0.1
     assert tr.alpha_star == pytest.approx(math.pi)  # behind the target: alpha* = pi
     assert m["cusps"] == 0
-    assert np.all(tr.v >= 0) and tr.v.max() > 0  # forwards all the way (method.md section 3)
+    assert np.all(tr.v >= 0) and tr.v.max() > 0  # forwards all the way (docs/method.md section 3)
     # Path length at least the straight distance to the target.
     assert m["path_length_m"] >= math.hypot(x, z)
 

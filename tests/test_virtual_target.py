@@ -1,4 +1,5 @@
-"""Virtual target (method.md section 7): transfer against projection into the virtual camera."""
+"""Virtual target (docs/method.md section 7): transfer against projection into the virtual
+camera."""
 
 from __future__ import annotations
 

@@ -177,4 +177,6 @@ def test_falls_back_to_osmesa_when_egl_fails(tmp_path, world):
     assert img.shape == ref.shape
     # same scene, same camera: at most rasterisation differences between the two paths
     diff = np.mean(np.abs(img.astype(int) - ref.astype(int)))
-    assert diff < 1.0  # measured: 0.000 with Mesa llvmpipe behind both
+    # measured: 0.000 with Mesa llvmpipe behind both; a GPU's EGL rasterizes edges a little
+    # differently, while a wrong scene or pose differs by tens of grey levels
+    assert diff < 5.0

@@ -31,7 +31,7 @@ from epihome.io import to_jsonable
 )
 @click.option("--json", "as_json", is_flag=True, help="Print JSON instead of a table.")
 def certify(k_rho: float, k_phi: float, k_alpha: float, rho0: float | None, as_json: bool) -> None:
-    """Local, global and unknown-scale stability certificates (method.md section 4).
+    """Local, global and unknown-scale stability certificates (docs/method.md section 4).
 
     JSON keys: local, global, scaled (each with holds, margin, left_side: the paper's left-hand
     side, < 1 holds), lambda_max_P, P, eigenvalues,

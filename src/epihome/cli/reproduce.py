@@ -57,7 +57,7 @@ def reproduce(
     out: Path | None, quick: bool, only: str | None, seed: int, scene_seed: int,
     workers: int | None,
 ) -> None:  # fmt: skip
-    """Run the experiments of method.md section 10; write one PNG per figure, report.md and
+    """Run the experiments of docs/method.md section 10; write one PNG per figure, report.md and
     results.json (every row, with the command that re-runs it)."""
     from epihome.experiments.published import GROUPS
     from epihome.experiments.published import reproduce as run_all

@@ -1,4 +1,4 @@
-r"""The smooth time-invariant polar control law (method.md sections 2-3).
+r"""The smooth time-invariant polar control law (docs/method.md sections 2-3).
 
 .. math::
 

@@ -1,4 +1,5 @@
-r"""Stability certificates of the polar law, functions of the gains alone (method.md section 4).
+r"""Stability certificates of the polar law, functions of the gains alone
+(docs/method.md section 4).
 
 Write ``c = k_alpha - k_phi - k_rho``.
 
@@ -91,7 +92,7 @@ def lyapunov_P_numeric(gains: Gains) -> NDArray:
 
 
 def lambda_max_closed_form(gains: Gains) -> float:
-    """``lambda_max(P)`` from the closed form of method.md section 4."""
+    """``lambda_max(P)`` from the closed form of docs/method.md section 4."""
     kr, kp, ka = gains.k_rho, gains.k_phi, gains.k_alpha
     c = ka - kp - kr
     n1 = c**2 + (ka + kp) ** 2
@@ -163,7 +164,7 @@ class StabilityReport:
 
 
 def certify(gains: Gains, rho0: float | None = None) -> StabilityReport:
-    """Evaluate the three certificates of method.md section 4 for ``gains``.
+    """Evaluate the three certificates of docs/method.md section 4 for ``gains``.
 
     ``rho0`` (the unknown scale, metres of rho per unit of the measured rho): the scaled
     certificate is evaluated at it; by default at any ``rho0 >= (3 pi - 2)/(6 pi)``, where the

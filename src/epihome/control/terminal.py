@@ -2,7 +2,7 @@
 
 Near the target ``alpha = phi - psi`` is unobservable (``psi`` is the bearing of a position
 that is inside its own uncertainty), so ``omega = -k_alpha (alpha - alpha*) + ...`` turns image
-noise into heading wander (method.md section 11). ``phi`` itself stays accurate. The terminal
+noise into heading wander (docs/method.md section 11). ``phi`` itself stays accurate. The terminal
 phase therefore replaces the law, once the robot is *confidently* at the target, by::
 
     v = 0,    omega = -k_align * phi

@@ -1,4 +1,4 @@
-"""Estimation stage: essential matrices from normalized correspondences (method.md section 6).
+"""Estimation stage: essential matrices from normalized correspondences (docs/method.md section 6).
 
 Convention ``x2^T E x1 = 0`` with ``x = K^-1 (u, v, 1)``, ``E = [t]_x R``, ``X2 = R X1 + t``.
 

@@ -1,4 +1,4 @@
-r"""Shared types and helpers of the essential-matrix estimators (method.md section 6).
+r"""Shared types and helpers of the essential-matrix estimators (docs/method.md section 6).
 
 Convention: ``x2^T E x1 = 0`` for normalized homogeneous image points ``x = K^-1 (u, v, 1)``,
 with ``E = [t]_x R`` for the relative pose ``X2 = R X1 + t`` (a point's coordinates in camera 2

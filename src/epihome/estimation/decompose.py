@@ -1,4 +1,4 @@
-r"""Relative pose from an essential matrix, and pose errors (method.md section 6).
+r"""Relative pose from an essential matrix, and pose errors (docs/method.md section 6).
 
 Convention: ``X2 = R X1 + t`` and ``E = [t]_x R`` (so ``x2^T E x1 = 0``).
 

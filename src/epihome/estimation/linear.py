@@ -1,4 +1,4 @@
-r"""General essential matrix: the normalized 8-point algorithm (method.md section 6).
+r"""General essential matrix: the normalized 8-point algorithm (docs/method.md section 6).
 
 Each correspondence gives one linear equation in the 9 entries of ``E`` (row-major ``e``)::
 

@@ -1,4 +1,5 @@
-r"""Planar essential matrices: rotation about y, translation in the x-z plane (method.md 6).
+r"""Planar essential matrices: rotation about y, translation in the x-z plane
+(docs/method.md section 6).
 
 With ``t = (tx, 0, tz)`` and ``R_y(theta)`` (see :mod:`epihome.estimation.upright`),
 ``E = [t]_x R_y(theta)`` has only four non-zero entries::

@@ -32,7 +32,7 @@ r"""Robust essential-matrix estimation: vectorized LO-MSAC and an OpenCV wrapper
 focal length in pixels (``threshold_px`` / ``focal_px`` do the conversion). A correspondence
 is an inlier when its Sampson distance is at most ``tau``.
 
-Calibration errors (method.md section 11): with a wrong ``K`` the true ``E`` is no longer of
+Calibration errors (docs/method.md section 11): with a wrong ``K`` the true ``E`` is no longer of
 the structured (upright/planar) form. The exact structured projection cannot zero
 ``(E11, E13)`` unless the data say so (see :mod:`epihome.estimation.upright`), and with
 ``structure_check=True`` (default) the structured result is checked against a general model
@@ -884,7 +884,8 @@ class RobustEstimator:
     def _check_structure(
         self, strategy: Any, d: _Data, E: FloatArray, d2: FloatArray, den: FloatArray
     ) -> tuple[FloatArray, FloatArray, float, str, list[str]] | None:
-        """General model against the structured one (calibration errors, method.md 11).
+        """General model against the structured one (calibration errors,
+        docs/method.md section 11).
 
         0. F-test on the last LO fit: if the general 9-parameter linear least squares on the
            same weighted inliers lowers the residual of the 6-parameter structured one by no

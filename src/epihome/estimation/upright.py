@@ -1,4 +1,4 @@
-r"""Upright essential matrices: rotation about the vertical y axis only (method.md section 6).
+r"""Upright essential matrices: rotation about the vertical y axis only (docs/method.md section 6).
 
 With ``R_y(theta) = [[c, 0, s], [0, 1, 0], [-s, 0, c]]`` (``c = cos theta, s = sin theta``) and a
 general translation ``t = (tx, ty, tz)``, ``E = [t]_x R_y(theta)`` is::

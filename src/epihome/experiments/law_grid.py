@@ -1,4 +1,4 @@
-"""The "law only" experiment (method.md section 10): true state, no vision.
+"""The "law only" experiment (docs/method.md section 10): true state, no vision.
 
 Starts on a grid around the target with ``phi(0) = 0`` and with ``phi(0) = pi/2``; with
 ``alpha* = 0`` forced, ``alpha* = pi`` forced (the two columns of the paper's Fig. 3) and the

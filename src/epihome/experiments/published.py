@@ -1,4 +1,4 @@
-"""Every published experiment of method.md section 10, run by ``epihome reproduce``.
+"""Every published experiment of docs/method.md section 10, run by ``epihome reproduce``.
 
 The experiments are a list of independent jobs (one closed-loop run each) executed in worker
 processes; this module only defines them, collects the results, draws the figures and writes
@@ -369,7 +369,7 @@ def reproduce(
         return [r for r in results if r[0].group == name]
 
     duration = jobs[0].duration_s if jobs else law_cfg.duration
-    lines = ["# epihome: the published experiments (method.md section 10)", ""]
+    lines = ["# epihome: the published experiments (docs/method.md section 10)", ""]
     lines += [
         "Reference camera 640 x 480 (f mx = 640, f my = 480 px, principal point 0), reference",
         f"scene (150 points, scene seed {scene_seed}), gains k_rho = 0.03, k_phi = 0.1, "
@@ -637,7 +637,7 @@ def _section_calibration(out: Path, key: str, runs: Results) -> list[str]:
     lines += [
         "As published: `E_cv` by the linear 8-point least squares on all points (no "
         "rejection, as the paper's simulations); robust upright: the structure-enforcing "
-        "solver with 1 px RANSAC, which a wrong K breaks (method.md section 11).",
+        "solver with 1 px RANSAC, which a wrong K breaks (docs/method.md section 11).",
         "",
     ]
     return lines + _table(runs)
@@ -670,10 +670,10 @@ def _section_noise(out: Path, published: Results, ours: Results) -> list[str]:
              f"## Image noise (10% outliers), published scheme (seed {seeds[0] if seeds else '-'})",
              ""]  # fmt: skip
     lines += _table(published)
-    lines += ["", "The published scheme is not expected to settle under noise (method.md "
-              "section 11): alpha is unobservable near the target, the transfer turns image "
-              "noise into a fixed position bias and the paper's observer differentiates "
-              "noise.", ""]  # fmt: skip
+    lines += ["", "The published scheme is not expected to settle under noise "
+              "(docs/method.md section 11): alpha is unobservable near the target, the "
+              "transfer turns image noise into a fixed position bias and the paper's "
+              "observer differentiates noise.", ""]  # fmt: skip
     n_seeds = len({j.vision["seed"] for j, _ in ours})
     lines += [f"## Image noise (10% outliers), epihome's scheme ({n_seeds} seeds per start)",
               "", "State filter, terminal phase, the integral scale estimator (`lsq`) and the "

@@ -1,4 +1,5 @@
-r"""Estimators of the metric distance ``rho`` from the scaled measurement (method.md section 9).
+r"""Estimators of the metric distance ``rho`` from the scaled measurement
+(docs/method.md section 9).
 
 Vision gives ``rho_bar = rho / Y`` with ``Y`` (the virtual target's height, equal to ``rho0`` by
 construction) unknown. With the commanded metric velocity ``v`` the scale is observable, since,
@@ -19,7 +20,7 @@ held over ``[t_{k-1}, t_k)``; ``reset(meas)`` starts a run.
 
   (``cos(alpha) v = -k_rho rho_hat cos^2(alpha)`` under the unsaturated law: the published
   form). The derivative is a backward difference over one control period; when it or ``v`` is
-  near zero the correction is dropped. It differentiates a noisy signal (method.md section 11).
+  near zero the correction is dropped. It differentiates a noisy signal (docs/method.md section 11).
 * :class:`IntegralScaleEstimator` — ours, no numeric differentiation: the measured position
   ``q = (x/Y, z/Y) = (E32, -E12)`` is linear in ``w = 1/Y`` given the metric displacement
   ``D_k`` integrated exactly from the commanded velocities and the measured heading::

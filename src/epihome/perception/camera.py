@@ -1,4 +1,4 @@
-r"""Pinhole camera of the method (method.md sections 1 and 5).
+r"""Pinhole camera of the method (docs/method.md sections 1 and 5).
 
 Orientation of a camera with heading ``phi`` (rad), camera axes in world coordinates::
 
@@ -316,7 +316,7 @@ class PinholeCamera:
 
     @classmethod
     def reference(cls) -> PinholeCamera:
-        """The published simulation camera (method.md section 5).
+        """The published simulation camera (docs/method.md section 5).
 
         ``f = 6 mm``, ``mx = 640/6``, ``my = 480/6`` px/mm, so ``f mx = 640``, ``f my = 480`` px,
         ``s = x0 = y0 = 0``; image ``640 x 480`` centred on the principal point

@@ -48,8 +48,9 @@ Undistortion (:meth:`Distortion.undistort`) is iterative and vectorized over all
   leaves the domain); an iterate outside the domain (``r^2 >= t_max`` or ``det J <= 0``) is
   pulled back halfway to the previous iterate (the origin at the start) until it is inside;
 * equidistant: safeguarded Newton on ``theta_d(theta) = |xd|`` in the bracket ``[0,
-  theta_max]`` (bisection whenever a Newton step leaves the bracket), started at ``theta =
-  |xd|``, then ``xn = (tan theta / |xd|) xd``.
+  theta_max]`` (bisection whenever a Newton step leaves the bracket or is not under half the
+  step before the last, as in Numerical Recipes' ``rtsafe``), started at ``theta = |xd|``,
+  then ``xn = (tan theta / |xd|) xd``.
 
 A point has converged when its Newton step (Euclidean norm, normalized units; rad for
 ``theta``) is at most ``tol * max(1, |xn|)`` (``tol * max(1, theta)``), default ``tol =
@@ -490,6 +491,11 @@ class Distortion:
             lo = np.zeros_like(td)
             hi = np.full_like(td, theta_max)
             theta = np.where(td < theta_max, td, 0.5 * theta_max)  # theta_d ~ theta to start
+            # the step before the last one: a Newton step not under half of it is too slow
+            # (near theta_max, where the slope vanishes, Newton alone can bounce between the
+            # ends of the bracket for ever), and a bisection is taken instead (rtsafe)
+            step_old = np.full_like(td, theta_max)
+            step = step_old.copy()
             for _ in range(max_iter):
                 f, df = self._fisheye_theta_d(theta)
                 g = f - td
@@ -497,8 +503,10 @@ class Distortion:
                 hi = np.where(above, theta, hi)
                 lo = np.where(above, lo, theta)
                 new = theta - g / df
-                bisect = ~((new >= lo) & (new <= hi)) & ~np.isnan(td)
+                slow = np.abs(new - theta) > 0.5 * step_old
+                bisect = (~((new >= lo) & (new <= hi)) | slow) & ~np.isnan(td)
                 new[bisect] = 0.5 * (lo[bisect] + hi[bisect])
+                step_old = step
                 step = np.abs(new - theta)
                 theta = new
                 threshold = tol * np.maximum(1.0, theta)

@@ -1,9 +1,9 @@
-r"""Synthetic 3D scenes (metres, world = target camera frame, method.md section 1).
+r"""Synthetic 3D scenes (metres, world = target camera frame, docs/method.md section 1).
 
 The target camera sits at the origin looking along ``+z``; a scene must lie in front of it
 (``z > 0``) and of every camera on the robot's path. :func:`random_point_cloud` draws points
 uniformly in an axis-aligned box; :func:`reference_scene` is the preset used for the published
-full-scheme simulations (method.md section 10).
+full-scheme simulations (docs/method.md section 10).
 
 Reference scene choice. The published starts ``(-4, -6, -50 deg)``, ``(-2, -10, 0 deg)`` and
 ``(3, -8, 40 deg)`` are behind the target (``z < 0``) and face ``+z``. The cloud is 150 points

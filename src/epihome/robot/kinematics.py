@@ -1,4 +1,4 @@
-r"""Unicycle kinematics in the method's frames (method.md section 1).
+r"""Unicycle kinematics in the method's frames (docs/method.md section 1).
 
 World frame = target camera frame: ``x`` lateral, ``y`` vertical, ``z`` the target camera's
 optical axis; the robot moves in the plane ``y = 0``. A pose is ``(x, z, phi)`` with the robot's

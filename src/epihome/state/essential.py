@@ -1,4 +1,5 @@
-r"""Analytic essential matrices of the method (method.md section 6) and epipolar geometry helpers.
+r"""Analytic essential matrices of the method (docs/method.md section 6) and epipolar geometry
+helpers.
 
 Convention: ``p2^T E p1 = 0`` for normalized homogeneous image points ``p = K^-1 (u, v, 1)``.
 For two cameras with centres ``C1, C2`` and orientations ``R1, R2`` (camera axes in world

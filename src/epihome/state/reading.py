@@ -1,4 +1,4 @@
-r"""Reading the robot state from essential matrices (method.md sections 7 and 8).
+r"""Reading the robot state from essential matrices (docs/method.md sections 7 and 8).
 
 **State from E_cv** (current -> virtual target, virtual camera at ``(0, Y, 0)`` with
 ``Y > 0`` by construction). Normalize ``E <- sigma E / s`` with ``s = sqrt(E11^2 + E13^2)``
@@ -26,7 +26,7 @@ Rules, in the order ``sign_rule="auto"`` tries them:
     only cheirality separates it).
 ``"continuity"`` (needs ``previous``)
     ``sigma = sign(<E / s, E_prev>)`` with the previous signed normalized E: smooth in time but
-    fragile (method.md section 11: one flip drives the robot away).
+    fragile (docs/method.md section 11: one flip drives the robot away).
 ``"hint"`` (needs ``sign_hint``)
     A given sign ``+-1`` or a reference matrix (e.g. the known ``E_cv0``): ``sigma = hint`` or
     ``sign(<E, hint>)``.
@@ -181,7 +181,7 @@ def state_from_E_cv(
     sign_rule: SignRule = "auto",
     min_vertical_ratio: float = 1e-9,
 ) -> CvState:
-    """State ``(rho_bar, alpha, phi, psi)`` from an estimate of ``E_cv`` (method.md section 8).
+    """State ``(rho_bar, alpha, phi, psi)`` from an estimate of ``E_cv`` (docs/method.md section 8).
 
     ``E`` (3, 3), or (..., 3, 3) for every rule but cheirality, satisfies ``p_v^T E p_c = 0``
     for any overall scale and sign. It is normalized by ``s = sqrt(E11^2 + E13^2)``; if
@@ -291,7 +291,8 @@ def initial_state_from_E_ct(
     alpha_star: float = 0.0,
     min_baseline_ratio: float = 1e-9,
 ) -> CtState:
-    """Initial state ``(psi0, alpha0, phi0)`` from an estimate of ``E_ct`` (method.md section 7).
+    """Initial state ``(psi0, alpha0, phi0)`` from an estimate of ``E_ct``
+    (docs/method.md section 7).
 
     ``p_t^T E_ct p_c = 0``, any scale and sign. Sign rule (in this order):
 

@@ -2,7 +2,7 @@ r"""The current view against the target view, directly: heading and residual off
 
 When the robot is at the target *position*, the current and target cameras share their centre
 and differ by the heading ``phi`` alone (a rotation about the vertical axis), so every
-correspondence satisfies ``p_t ~ R_wc(phi) p_c`` (method.md section 1) and its azimuth
+correspondence satisfies ``p_t ~ R_wc(phi) p_c`` (docs/method.md section 1) and its azimuth
 ``atan2(x, z)`` is shifted by exactly ``phi``::
 
     az(p_c) = az(p_t) + phi

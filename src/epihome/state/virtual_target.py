@@ -1,4 +1,4 @@
-r"""The virtual target view, built once at t = 0 (method.md section 7).
+r"""The virtual target view, built once at t = 0 (docs/method.md section 7).
 
 The virtual camera is the target camera lifted to ``(0, Y, 0)`` (heading 0). With the initial
 state ``(psi0, alpha0, phi0)`` read from ``E_ct0`` and the free scale ``Y / rho0 = 1``::
@@ -21,13 +21,14 @@ current and target centres), where both lines coincide. Points with ``theta`` be
 ``min_angle_deg`` are dropped, as are intersections at infinity (``theta = 0``).
 
 Default 2 deg. It caps the noise amplification at ``1 / sin 2 deg = 28.6`` (a point at 0.1 deg
-would amplify 573 times, and that error stays for the whole run as a bias, method.md section
-11). The threshold is a guard against near-degenerate points, not a precision knob: on the
-reference scene with 0.5 px noise and a plain 8-point E, the error of the state read at the
-goal and half-way is the same for thresholds 0, 1 and 2 deg (about 1 cm of final position),
-while 5 and 10 deg drop 20-55 % of the points and make it worse. With ``Y / rho0 = 1`` the
-lines from the current view are steep in the virtual image, so the angles are small for many
-points: 2 deg drops about 6-11 % of the reference cloud from the published starts.
+would amplify 573 times, and that error stays for the whole run as a bias,
+docs/method.md section 11). The threshold is a guard against near-degenerate points, not a
+precision knob: on the reference scene with 0.5 px noise and a plain 8-point E, the error of
+the state read at the goal and half-way is the same for thresholds 0, 1 and 2 deg (about 1 cm
+of final position), while 5 and 10 deg drop 20-55 % of the points and make it worse. With
+``Y / rho0 = 1`` the lines from the current view are steep in the virtual image, so the angles
+are small for many points: 2 deg drops about 6-11 % of the reference cloud from the published
+starts.
 """
 
 from __future__ import annotations

@@ -42,7 +42,7 @@ from epihome.perception.camera import PinholeCamera
 from epihome.world.gl import ensure_gl_backend
 from epihome.world.textures import FLOOR_PHOTOS, WALL_PHOTOS, mosaic, png_bytes
 
-#: The reference sensor (method.md section 5: ``mx = 640 / 6``, ``my = 480 / 6`` px/mm).
+#: The reference sensor (docs/method.md section 5: ``mx = 640 / 6``, ``my = 480 / 6`` px/mm).
 SENSOR_MM = (6.0, 6.0)
 DEFAULT_FOCAL_MM = 3.0
 DEFAULT_RESOLUTION = (640, 480)
