@@ -289,22 +289,18 @@ def test_image_rotated_in_plane_by_90_deg(runner, tmp_path):
 
 
 def test_principal_point_outside_the_image(runner, pair):
+    # the CLI refuses it as no real camera (issue #23); the library's relative_pose, which
+    # takes any camera, still warns
+    from epihome.cli.pose import principal_point_warning
+
     p1, p2, _, _ = pair
     off = ["--fx", str(FX), "--fy", str(FY), "--cx=-5000", "--cy", str(CY)]
     result = runner.invoke(app, ["pose", str(p1), str(p2), *off, "--json"])
-    assert result.exit_code == 0, result.output
-    warnings = json.loads(result.stdout)["warnings"]
-    assert any("principal point" in w and "-5000" in w and "outside" in w for w in warnings)
-    text = runner.invoke(app, ["pose", str(p1), str(p2), *off])
-    assert any(ln.startswith("warning: principal point") for ln in text.stdout.splitlines())
-    # far off (every bearing nearly 90 deg off the axis): the 8-point solver found no
-    # consensus there; the five-point solver fits one, and the warnings say not to trust it
-    far = ["--fx", str(FX), "--fy", str(FY), "--cx", "1e6", "--cy", str(CY)]
-    res = runner.invoke(app, ["pose", str(p1), str(p2), *far, "--json"])
-    assert res.exit_code == 0, res.output
-    warnings = json.loads(res.stdout)["warnings"]
-    assert any("principal point" in w and "outside" in w for w in warnings), warnings
-    assert any("little parallax" in w for w in warnings), warnings
+    assert result.exit_code == 2
+    assert "principal point (-5000, 236) px is outside the image" in result.output
+    cam = PinholeCamera.from_intrinsics(FX, FY, -5000.0, CY, W, H, origin_px=(0.0, 0.0))
+    warning = principal_point_warning(cam)
+    assert warning is not None and "-5000" in warning and "outside" in warning
 
 
 CAM = PinholeCamera.from_intrinsics(FX, FY, CX, CY, W, H, origin_px=(0.0, 0.0))

@@ -338,3 +338,70 @@ def test_a_camera_ahead_of_the_axle_needs_the_offset_model(tmp_path, world):
     assert modelled["frames"] == ignored["frames"] == n
     assert modelled["psi_err_deg_median"] < 0.75 * ignored["psi_err_deg_median"]
     assert modelled["psi_err_deg_p90"] < 0.75 * ignored["psi_err_deg_p90"]
+
+
+# ---------------------------------------------------------------- issue #23 item 5: keyframes
+def _keyframe_folder(tmp_path: Path, sim: _Run, every: int = 12) -> Path:
+    folder = tmp_path / "keyframes"
+    folder.mkdir()
+    for k in range(0, len(sim.frames), every):  # 12 Hz -> 1 Hz
+        cv2.imwrite(str(folder / f"frame_{k:04d}.png"), cv2.cvtColor(sim.frames[k],
+                    cv2.COLOR_RGB2BGR))  # fmt: skip
+    return folder
+
+
+def _flags(sim: _Run) -> list[str]:
+    c = sim.camera
+    return ["--fx", str(c.fx), "--fy", str(c.fy), "--cx", str(c.cx), "--cy", str(c.cy)]
+
+
+def test_a_keyframe_recording_gets_a_gap_limit_from_its_rate_and_says_so(tmp_path, sim, capsys):
+    folder = _keyframe_folder(tmp_path, sim)
+    target = str(_target_png(tmp_path, sim))
+    capsys.readouterr()
+    summary, rows = _replay(tmp_path, str(folder), "--target", target, "--rate", "1",
+                            *_flags(sim))  # fmt: skip
+    first = capsys.readouterr().err.splitlines()[0]
+    assert "max_gap_s 2.5 s (2.5 frame periods at the source's 1 Hz" in first, first
+    assert summary["max_gap_s"] == 2.5 and summary["frames"] == 7
+    assert summary["frames_ok"] >= 6, summary  # was 1 of 7: the others "bad input"
+    assert all(r["message"] for r in rows if r["status"] not in ("ok", "arrived"))
+
+
+def test_every_frame_without_a_state_says_why_and_is_counted(tmp_path, sim, capsys):
+    folder = _keyframe_folder(tmp_path, sim)
+    target = str(_target_png(tmp_path, sim))
+    summary, rows = _replay(tmp_path, str(folder), "--target", target, "--rate", "1",
+                            "--max-gap-s", "0.5", *_flags(sim), name="tight")  # fmt: skip
+    refused = [r for r in rows if r["status"] == "bad input"]
+    assert len(refused) >= 5 and all("frames were lost or the clock jumped" in r["message"]
+                                     for r in refused)  # fmt: skip
+    key = ("bad input: t = N s jumped N s past the previous frame (max_gap_s = N s): frames "
+           "were lost or the clock jumped")  # fmt: skip
+    assert summary["no_state_reasons"][key] == len(refused), summary["no_state_reasons"]
+
+
+def test_a_run_with_no_state_exits_non_zero_naming_the_most_common_reason(tmp_path, sim, capsys):
+    folder = _keyframe_folder(tmp_path, sim)
+    noise = np.random.default_rng(1).integers(0, 255, sim.frames[0].shape, np.uint8)
+    other = tmp_path / "elsewhere.png"  # a target that is not in the sequence
+    cv2.imwrite(str(other), noise)
+    capsys.readouterr()
+    code = main(["replay", str(folder), "--target", str(other), "--rate", "1", *_flags(sim),
+                 "--out", str(tmp_path / "o")])  # fmt: skip
+    assert code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith("epihome: error: no frame of 7 gave a state estimate; the most "
+                              "common reason (7 frames): not initialized: "), err[-1]  # fmt: skip
+    summary = json.loads((tmp_path / "o" / "summary.json").read_text())
+    assert summary["initialization_error"] and summary["frames_ok"] == 0
+
+
+def test_frame_stamps_are_written_at_full_precision(tmp_path, sim):
+    folder = _keyframe_folder(tmp_path, sim)
+    stamps = [1311877820.525446 + k * 1.0 + 1e-6 * k for k in range(7)]
+    times = tmp_path / "times.txt"
+    times.write_text("".join(f"{t!r}\n" for t in stamps))
+    summary, rows = _replay(tmp_path, str(folder), "--target", str(_target_png(tmp_path, sim)),
+                            "--times", str(times), *_flags(sim), name="epoch")  # fmt: skip
+    assert [float(r["t_s"]) for r in rows] == stamps  # was %.10g: 1311877821 for all

@@ -72,8 +72,10 @@ def test_compressed_png_and_jpeg(ext, fmt):
     assert out.shape == big.shape and np.abs(out.astype(int) - big).mean() <= tol
     with pytest.raises(InvalidParameterError, match="'tiff' is not supported"):
         compressed_to_array(msgs.CompressedImage(format="tiff", data=buf.tobytes()))
-    with pytest.raises(InvalidParameterError, match="could not be decoded"):
+    with pytest.raises(InvalidParameterError, match="neither PNG nor JPEG"):
         compressed_to_array(msgs.CompressedImage(format="png", data=b"\x00" * 10))
+    with pytest.raises(InvalidParameterError, match="could not be decoded"):  # header, no data
+        compressed_to_array(msgs.CompressedImage(format=fmt, data=buf.tobytes()[:200]))
 
 
 def test_array_to_image_round_trips():
@@ -176,10 +178,13 @@ class Rig:
         self.status: list[str] = []
         self.values: list[dict[str, str]] = []
         self.cmds: list[msgs.Twist] = []
-        self.lock = threading.Lock()
+        self.lock = threading.RLock()  # stream_until calls wanted() under it
         self.peer.subscribe("/epihome/status", msgs.DiagnosticArray, self._on_status)
         self.peer.subscribe("/cmd_vel", msgs.Twist, self._on_cmd)
         self.image = self.peer.publisher("/camera/image_raw", msgs.Image, sensor=True)
+        self.compressed = self.peer.publisher(
+            "/camera/image_raw/compressed", msgs.CompressedImage, sensor=True
+        )
         self.info = self.peer.publisher("/camera/camera_info", msgs.CameraInfo, sensor=True)
         self.node.start()
         time.sleep(0.5)  # discovery
@@ -209,13 +214,21 @@ class Rig:
         returns those values."""
         end = time.monotonic() + timeout
         while time.monotonic() < end:
-            self.image.write(make_image())
+            self.send(make_image())
             time.sleep(0.1)
             with self.lock:
                 hit = [v for v in self.values if wanted(v)]
             if hit:
                 return hit
         raise AssertionError(f"no such frame status in {timeout:g} s: {self.values[-3:]}")
+
+    def send(self, msg) -> None:  # noqa: ANN001
+        """Publish an Image or a CompressedImage on the node's image topic."""
+        (self.compressed if isinstance(msg, msgs.CompressedImage) else self.image).write(msg)
+
+    def moving(self) -> list[msgs.Twist]:
+        with self.lock:
+            return [c for c in self.cmds if c.linear.x != 0.0 or c.angular.z != 0.0]
 
     def close(self) -> None:
         self.node.stop(zero_repeats=1)
@@ -463,3 +476,121 @@ def test_a_stalled_status_write_holds_back_no_zero_command(rig, world):
         assert node.stats.zero_commands_sent >= sent + 2
     finally:
         node._status_lock.release()
+
+
+# ---------------------------------------------------------------- issue #23: hostile inputs
+def _compressed(img: np.ndarray) -> msgs.CompressedImage:
+    ok, buf = cv2.imencode(".png", cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
+    assert ok
+    return msgs.CompressedImage(
+        header=msgs.Header(stamp=msgs.time_from_s(time.time()), frame_id="camera"),
+        format="png", data=buf.tobytes(),
+    )  # fmt: skip
+
+
+def test_a_png_bomb_is_refused_by_its_header_and_the_node_goes_on(rig, world):
+    from test_hostile_inputs import png_bomb
+
+    r = rig(compressed=True)
+    r.info.write(info_msg(world))
+    time.sleep(0.3)
+    frame = world.render((-0.1, -0.5, 0.0))
+    r.stream_until(lambda: _compressed(frame), lambda v: "t_s" in v)
+    bomb = msgs.CompressedImage(
+        header=msgs.Header(stamp=msgs.time_from_s(time.time()), frame_id="camera"),
+        format="png", data=png_bomb(20000, 20000),
+    )  # fmt: skip
+    r.compressed.write(bomb)
+    assert "compressed image is 20000x20000 px by its header" in r.until("bad input")
+    n_moving = len(r.moving())
+    r.stream_until(lambda: _compressed(frame), lambda v: len(r.moving()) > n_moving + 3)
+
+
+def test_a_stuck_worker_is_stopped_by_the_watchdog_and_the_dropped_frames_bridged(rig, world):
+    """Issue #23 items 1 and 4: the worker held up 1.5 s by one frame (the real controller,
+    delayed). A zero goes out within watchdog_s of the last command; that frame's command is
+    withheld; the frames dropped meanwhile are the node's own gap: the next frame is accepted
+    and the estimators go on, with no "frames were lost" refusal."""
+    r = rig()
+    r.info.write(info_msg(world))
+    time.sleep(0.3)
+    frame = world.render((-0.1, -0.5, 0.0))
+    times: list[tuple[float, bool]] = []  # (receive s, moving) of every command
+
+    def timed(m: msgs.Twist) -> None:
+        times.append((time.monotonic(), m.linear.x != 0.0 or m.angular.z != 0.0))
+
+    r.peer.subscribe("/cmd_vel", msgs.Twist, timed)
+    r.stream_until(lambda: array_to_image(frame, msgs.time_from_s(time.time())),
+                   lambda v: len(r.moving()) > 5)  # fmt: skip
+    ctl = r.node._ctl
+    real_step, stalled = ctl.step, []
+
+    def slow_step(*args, **kw):  # noqa: ANN002, ANN003, ANN202
+        if not stalled:
+            stalled.append(time.monotonic())
+            time.sleep(1.5)
+        return real_step(*args, **kw)
+
+    ctl.step = slow_step
+    n_status = len(r.status)
+    end = time.monotonic() + 4.0
+    while time.monotonic() < end:
+        r.image.write(array_to_image(frame, msgs.time_from_s(time.time())))
+        time.sleep(1 / 12)
+    with r.lock:
+        after = r.status[n_status:]
+        values = r.values[-1]
+    assert stalled and any(
+        s.startswith("watchdog: no command for") and "the worker has been on one frame" in s
+        for s in after
+    ), after
+    assert any(s.startswith("late frame: the frame took") for s in after), after
+    assert not any("frames were lost" in s for s in after), after
+    assert r.node.stats.own_gaps_bridged >= 1 and int(values["own_gaps_bridged"]) >= 1
+    assert int(values["frames_dropped"]) >= 10 and float(values["frames_dropped_per_s"]) > 0
+    # the longest a moving command stood before the next command: the watchdog's bound
+    # (0.5 s) plus its 50 ms period and loopback delivery; 1.5 s without the command watchdog
+    gaps = [b[0] - a[0] for a, b in zip(times, times[1:], strict=False) if a[1]]
+    assert max(gaps) < r.node.config.watchdog_s + 0.4, max(gaps)
+    moving_after = [t for t, m in times if m and t > stalled[0] + 1.5]
+    assert len(moving_after) >= 5  # it drove on, without a restart
+
+
+def test_an_implausible_camera_info_is_refused_and_each_frame_says_why(rig, world):
+    r = rig()
+    bad = info_msg(world)
+    bad.d = [1e6] * 5
+    r.info.write(bad)
+    assert "distortion" in r.until("no camera model: camera_info refused: implausible")
+    n = len(r.status)
+    r.image.write(array_to_image(world.render((-0.1, -0.5, 0.0)), msgs.time_from_s(time.time())))
+    time.sleep(0.5)
+    with r.lock:
+        assert any("camera_info refused: implausible" in s for s in r.status[n:]), r.status[n:]
+        assert all(c.linear.x == 0.0 and c.angular.z == 0.0 for c in r.cmds)
+
+
+def test_a_camera_info_that_changes_mid_run_stops_the_robot_for_good(rig, world):
+    r = rig()
+    r.info.write(info_msg(world))
+    time.sleep(0.3)
+    frame = world.render((-0.1, -0.5, 0.0))
+    r.stream_until(lambda: array_to_image(frame, msgs.time_from_s(time.time())),
+                   lambda v: len(r.moving()) > 3)  # fmt: skip
+    r.info.write(info_msg(world))  # the same calibration again: nothing happens
+    changed = info_msg(world)
+    changed.k = [changed.k[0] * 1.1] + list(changed.k[1:])
+    r.info.write(changed)
+    msg = r.until("camera model changed")
+    assert "K (320.0," in msg and "restart the node" in msg, msg
+    with r.lock:
+        n = len(r.cmds)
+    end = time.monotonic() + 1.5
+    while time.monotonic() < end:
+        r.image.write(array_to_image(frame, msgs.time_from_s(time.time())))
+        time.sleep(0.1)
+    with r.lock:
+        later = r.cmds[n:]
+        assert r.status[-1].startswith("camera model changed"), r.status[-3:]
+    assert len(later) >= 5 and all(c.linear.x == 0.0 and c.angular.z == 0.0 for c in later)

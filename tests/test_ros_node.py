@@ -140,8 +140,10 @@ def run_until_settled(watcher: Watcher, robot: subprocess.Popen, limit_s: float)
     return err
 
 
-#: plumb_bob k1 = -0.25, stated in the simulated robot's camera_info
-DISTORTION = "-0.25,0,0,0,0"
+#: plumb_bob k1 = -0.25, k2 = 0.08, stated in the simulated robot's camera_info: a strong
+#: barrel lens that is monotonic over the whole image (k1 = -0.25 alone folds back at the
+#: corners of this 45 deg camera, and the node now refuses it as no real lens)
+DISTORTION = "-0.25,0.08,0,0,0"
 
 
 @pytest.fixture(scope="module")
@@ -284,7 +286,7 @@ def _write_distorted_target(path: Path) -> None:
     from epihome.world.room import RoomWorld, world_camera
 
     cam = world_camera()
-    lens = dataclasses.replace(cam, distortion=Distortion("plumb_bob", (-0.25, 0, 0, 0, 0)))
+    lens = dataclasses.replace(cam, distortion=Distortion("plumb_bob", (-0.25, 0.08, 0, 0, 0)))
     mx, my = distortion_maps(lens)
     with RoomWorld(cam) as w:
         img = cv2.remap(w.render((0.0, 0.0, 0.0)), mx, my, cv2.INTER_LINEAR)

@@ -75,6 +75,33 @@ def warn(message: str) -> None:
     click.echo(f"epihome: warning: {message}", err=True)
 
 
+def warn_if_not_certified(gains: Any, observer: str | None = None) -> None:
+    """One warning line if a certificate that matters for this run fails (the scaled one only
+    when the law runs on rho / rho0, observer ``"none"``): ``simulate``, ``replay`` and
+    ``node`` say it alike."""
+    from epihome.control.stability import certify
+
+    report = certify(gains)
+    certs = [report.local, report.global_] + ([report.scaled] if observer == "none" else [])
+    failing = [c for c in certs if not c.holds]
+    if not failing:
+        return
+    first = failing[0]
+    condition = first.condition.split(" (margin")[0]
+    margin = f"; margin {first.margin:.3g}" if math.isfinite(first.margin) else ""
+    rest = [c.name for c in failing[1:]]
+    also = (
+        f", and so do{'es' if len(rest) == 1 else ''} the {' and '.join(rest)} one" if rest else ""
+    )
+    also += "s" if len(rest) > 1 else ""
+    warn(
+        f"gains k_rho={gains.k_rho:g}, k_phi={gains.k_phi:g}, k_alpha={gains.k_alpha:g} are not "
+        f"proven stable: the {first.name} certificate fails ({condition}{margin}){also}; running "
+        f"anyway (sufficient conditions; see 'epihome certify --k-rho {gains.k_rho:g} --k-phi "
+        f"{gains.k_phi:g} --k-alpha {gains.k_alpha:g}')"
+    )
+
+
 # --------------------------------------------------------------------------------------------
 # option types
 # --------------------------------------------------------------------------------------------
@@ -122,6 +149,12 @@ class FiniteFloat(click.FloatRange):
     ) -> None:
         super().__init__(min=min, max=max, min_open=min_open, max_open=max_open)
         self.example = example
+
+    def _describe_range(self) -> str:
+        # Click writes "[x<=None]" in --help for a range with no bound at all
+        if self.min is None and self.max is None:
+            return ""
+        return super()._describe_range()
 
     def expected(self) -> str:
         """``a finite number > 0`` and the like."""
@@ -327,11 +360,11 @@ def check_out_dir(path: Path, option: str = "--out") -> Path:
     return path
 
 
-def check_out_file(path: Path, option: str = "--out") -> Path:
+def check_out_file(path: Path, option: str = "--out", example: str = "target.png") -> Path:
     """Fail unless the file ``path`` can be written (its folder may not exist yet). Creates
-    nothing."""
+    nothing. ``example``: a file name for the message."""
     if path.is_dir():
-        fail(f"{option} {str(path)!r} is a folder; give a file name, e.g. {option} target.png")
+        fail(f"{option} {str(path)!r} is a folder; give a file name, e.g. {option} {example}")
     if path.exists():
         if not os.access(path, os.W_OK):
             fail(f"{option} {str(path)!r}: the file is not writable; choose another {option}")

@@ -17,6 +17,7 @@ from epihome.cli.app import (
     figure,
 )
 from epihome.errors import InvalidParameterError
+from epihome.sim.truth import MAX_START_M
 
 #: Memory of a recorded batch run per robot and control step (bytes): the batch record, the
 #: per-robot trajectories cut from it and their figure (measured: about 170 B).
@@ -34,7 +35,8 @@ def law_grid_memory_bytes(n_per_side: int, n_steps: int) -> int:
 @click.option("--out", type=click.Path(path_type=Path), help="Output folder [runs/<timestamp>].")
 @click.option("--n-per-side", type=BoundedInt(min=2), default=5, show_default=True,
               help="Grid points per side (origin excluded).")  # fmt: skip
-@click.option("--half-width", type=FiniteFloat(min=0.1), default=4.0, show_default=True,
+@click.option("--half-width", type=FiniteFloat(min=0.1, max=MAX_START_M), default=4.0,
+              show_default=True,
               help="Half width of the grid (m).")  # fmt: skip
 def law_grid(out: Path | None, n_per_side: int, half_width: float) -> None:
     """Law only (true state): grid starts with phi(0) = 0 and 90 deg; alpha* = 0, alpha* = pi

@@ -292,9 +292,10 @@ def pose(
     warning "no baseline: the same view, or a pure rotation" with the numbers, exit code 0.
 
     Warnings (JSON list "warnings"; lines "warning: ..." in the text): no baseline, little
-    parallax (median below 3 thresholds), principal point outside the image, fewer than 30 %
-    of the matches as inliers, fewer than 90 % of the inliers in front of both cameras, and
-    the estimator's own.
+    parallax (median below 3 thresholds), fewer than 30 % of the matches as inliers, fewer
+    than 90 % of the inliers in front of both cameras, and the estimator's own. Intrinsics no
+    camera has (a principal point outside the image, a focal length far from the image's
+    size, see ``PinholeCamera.check_plausible``) are refused.
 
     JSON keys: rotation_deg, rotation_axis (null for no rotation), translation_direction (t),
     camera2_center_direction (-R^T t), camera2_rotation_axis, R, no_baseline, parallax_rad
@@ -320,7 +321,7 @@ def pose(
     try:
         camera = PinholeCamera.from_intrinsics(
             fx, fy, cx, cy, img1.shape[1], img1.shape[0], origin_px=(0.0, 0.0)
-        )
+        ).check_plausible()
     except EpihomeError as exc:
         fail(f"invalid intrinsics: {_one_line(exc)}")
 

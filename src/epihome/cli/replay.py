@@ -24,6 +24,7 @@ from epihome.cli.app import (
     fail,
     read_rgb,
     refuse_given,
+    warn_if_not_certified,
 )
 from epihome.errors import EpihomeError
 
@@ -56,6 +57,9 @@ from epihome.errors import EpihomeError
 @click.option("--velocities-from", type=click.Choice(["odometry", "truth", "none"]),
               default=None, help="What drives the filter's prediction and the scale observer "
               "[odometry with --odom-topic, else none].")  # fmt: skip
+@click.option("--max-gap-s", type=FiniteFloat(min=0, min_open=True), default=None,
+              help="Largest gap between two frames to accept (s) [2.5 frame periods of the "
+              "source, at least 0.5].")  # fmt: skip
 @click.option("--camera-offset-m", type=FiniteFloat(), default=0.0, show_default=True,
               help="Camera distance ahead of the rotation axis (m).")  # fmt: skip
 @click.option("--k-rho", type=FiniteFloat(min=0, min_open=True), help="Gain on rho (1/s).")
@@ -73,7 +77,8 @@ def replay_cmd(
     cx: float | None, cy: float | None, camera_info: Path | None, image_topic: str | None,
     camera_info_topic: str | None, odom_topic: str | None, rate_hz: float | None,
     times: Path | None, truth: Path | None, truth_format: str | None, truth_times: Path | None,
-    target_frame: int | None, velocities_from: str | None, camera_offset_m: float,
+    target_frame: int | None, velocities_from: str | None, max_gap_s: float | None,
+    camera_offset_m: float,
     k_rho: float | None, k_phi: float | None, k_alpha: float | None, params: Path | None,
     out: Path | None, record: Path | None,
 ) -> None:  # fmt: skip
@@ -86,6 +91,7 @@ def replay_cmd(
         TRUTH_COLUMNS,
         ReplayConfig,
         evaluate,
+        gap_for_rate,
         replay,
         truth_motion,
     )
@@ -101,14 +107,14 @@ def replay_cmd(
     if camera_info is not None:
         refuse_given(ctx, ("fx", "fy", "cx", "cy"), "--camera-info gives the intrinsics")
     if truth is None:
-        refuse_given(ctx, ("truth_format", "truth_times", "target_frame"), "they need --truth")
+        refuse_given(ctx, ("truth_format", "truth_times", "target_frame"), "needs --truth")
         if velocities_from == "truth":
             fail("--velocities-from truth needs --truth FILE")
     if velocities_from == "odometry" and odom_topic is None:
         fail("--velocities-from odometry needs --odom-topic TOPIC (nav_msgs/Odometry)")
     mode = velocities_from or ("odometry" if odom_topic is not None else "none")
     out_dir = check_out_dir(out) if out is not None else default_out_dir()
-    record_path = check_out_file(record, "--record") if record is not None else None
+    record_path = check_out_file(record, "--record", "run.mcap") if record is not None else None
     rgb = read_rgb(target)
     try:
         flat = read_params(params) if params is not None else {}
@@ -116,6 +122,9 @@ def replay_cmd(
             flat, {"k_rho": k_rho, "k_phi": k_phi, "k_alpha": k_alpha}
         )
         homing = replace(homing, camera_offset_m=camera_offset_m)
+        warn_if_not_certified(
+            homing.gains, homing.observer if isinstance(homing.observer, str) else None
+        )
         traj = None
         if truth is not None:
             fmt = truth_format or ("csv" if truth.suffix.lower() == ".csv" else None)
@@ -146,7 +155,27 @@ def replay_cmd(
         elif mode == "truth":
             assert traj is not None
             motion_of = truth_motion(traj, camera_offset_m)
-        click.echo(f"epihome replay: {src.describe()}; motion: {mode}", err=True)
+        if max_gap_s is not None:
+            gap_how = "--max-gap-s"
+        elif "homing.max_gap_s" in flat:
+            max_gap_s, gap_how = homing.max_gap_s, "--params"
+        else:
+            max_gap_s = gap_for_rate(src.rate_hz, homing.max_gap_s)
+            gap_how = (
+                f"2.5 frame periods at the source's {src.rate_hz:.4g} Hz, at least "
+                f"{homing.max_gap_s:g} s; --max-gap-s to set"
+                if src.rate_hz is not None
+                else "the source states no rate; --max-gap-s to set"
+            )
+        try:
+            homing = replace(homing, max_gap_s=max_gap_s)
+        except EpihomeError as exc:
+            fail(str(exc))
+        click.echo(
+            f"epihome replay: {src.describe()}; motion: {mode}; max_gap_s {max_gap_s:.4g} s "
+            f"({gap_how})",
+            err=True,
+        )
         recorder = None
         try:
             if record_path is not None:
@@ -177,6 +206,12 @@ def replay_cmd(
     write_json(out_dir / "summary.json", summary)
     _plot(result, out_dir / "replay.png", f"replay of {source.name}")
     s = result.summary
+    if s["frames_ok"] == 0:
+        reason, n = next(iter(s["no_state_reasons"].items()), ("", 0))
+        fail(
+            f"no frame of {s['frames']} gave a state estimate; the most common reason ({n} "
+            f"frames): {reason} (wrote {out_dir / 'frames.csv'} and summary.json)"
+        )
     line = (
         f"epihome replay: {s['frames']} frames ({s['frames_ok']} with a command) at "
         f"{s['frames_per_s']:.1f} frames/s"
@@ -202,7 +237,8 @@ def _camera(src: Any, intrinsics: tuple, camera_info: Path | None) -> Any:
                 fail(f"{src.describe()}: no images")
             h, w = first.image.shape[:2]
             fx, fy, cx, cy = intrinsics
-            return PinholeCamera.from_intrinsics(fx, fy, cx, cy, w, h, origin_px=(0.0, 0.0))
+            camera = PinholeCamera.from_intrinsics(fx, fy, cx, cy, w, h, origin_px=(0.0, 0.0))
+            return camera.check_plausible()
     except EpihomeError as exc:
         fail(str(exc))
     if src.camera is None:
@@ -228,12 +264,15 @@ def _write_rows(path: Path, rows: list[dict[str, Any]], columns: tuple[str, ...]
         w = csv.writer(fh)
         w.writerow(columns)
         for row in rows:
-            w.writerow([_cell(row.get(c, math.nan)) for c in columns])
+            w.writerow([_cell(row.get(c, math.nan), c) for c in columns])
 
 
-def _cell(value: Any) -> Any:
+def _cell(value: Any, column: str = "") -> Any:
     if isinstance(value, float):
-        return "nan" if not math.isfinite(value) else f"{value:.10g}"
+        if not math.isfinite(value):
+            return "nan"
+        # stamps at full precision: an epoch stamp (1311877820.525446 s) has 16 digits
+        return repr(value) if column == "t_s" else f"{value:.10g}"
     return value
 
 

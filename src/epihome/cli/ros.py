@@ -30,6 +30,7 @@ from epihome.cli.app import (
     given,
     parse_triple,
     read_rgb,
+    warn_if_not_certified,
 )
 from epihome.errors import EpihomeError
 
@@ -59,7 +60,7 @@ def _open_recorder(path: Path | None, camera: Any = None) -> Any:
         return None
     from epihome.io.mcap_log import McapRecorder
 
-    check_out_file(path, "--record")
+    check_out_file(path, "--record", "run.mcap")
     path.parent.mkdir(parents=True, exist_ok=True)
     try:
         return McapRecorder(path, camera=camera)
@@ -152,6 +153,8 @@ def node(
         config = NodeConfig(homing=homing, image=image, **node_kw)  # fmt: skip
     except EpihomeError as exc:
         fail(str(exc))
+    observer = homing.observer if isinstance(homing.observer, str) else None
+    warn_if_not_certified(homing.gains, observer)
     rgb = read_rgb(target) if target is not None else None
     recorder = _open_recorder(record, camera)
     if loopback:
@@ -225,11 +228,12 @@ def sim_robot(
         if distortion is not None:
             coeffs = [float(c) for c in distortion.split(",")]
             published = replace(cam, distortion=Distortion("plumb_bob", coeffs))
+            published.check_plausible()  # the lens its images are rendered through
         config = SimRobotConfig(start=(x, z, math.radians(phi_deg)), rate_hz=rate)
+    except EpihomeError as exc:  # first: it is a ValueError too
+        fail(str(exc) if distortion is None else f"--distortion {distortion!r}: {exc}")
     except ValueError:
         fail(f"--distortion {distortion!r}: expected K1,K2,P1,P2,K3 (numbers)")
-    except EpihomeError as exc:
-        fail(str(exc))
     if loopback:
         _use_loopback()
     stop = threading.Event()

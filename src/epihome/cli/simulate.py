@@ -36,18 +36,17 @@ from epihome.cli.app import (
     given,
     param_option,
     parse_triple,
-    warn,
+    warn_if_not_certified,
 )
 from epihome.control.law import Gains, PolarLaw, Saturation
 from epihome.control.limits import RobotLimits
-from epihome.control.stability import certify
 from epihome.errors import EpihomeError, InvalidParameterError
 from epihome.experiments.report import write_run
 from epihome.perception.camera import PinholeCamera
 from epihome.perception.scene import reference_scene
 from epihome.pipeline.homing import HomingConfig
 from epihome.sim.recording import StepSink
-from epihome.sim.truth import DEFAULT_DT, SimConfig, simulate_truth
+from epihome.sim.truth import DEFAULT_DT, SimConfig, check_starts, simulate_truth
 from epihome.sim.vision import VisionConfig, simulate_vision
 
 SUMMARY_KEYS = (
@@ -327,16 +326,17 @@ def simulate(
             saturation=Saturation.p3dx() if saturation == "p3dx" else None,
         )
         config = SimConfig(dt, duration, position_tol, heading_tol, alpha_star, not horizon)
+        check_starts([x, z, math.radians(phi_deg)])
     except InvalidParameterError as exc:
-        fail(str(exc))
+        fail(f"--start: {exc}" if "start" in str(exc) else str(exc))
     if mode == "images":
         check_steps(duration, dt, MAX_IMAGE_FRAMES, "frames", "MAX_IMAGE_FRAMES")
     else:
         check_steps(duration, dt)
     robot_limits = None if truth else _limits(limits, published)
     out_dir = check_out_dir(out or default_out_dir())
-    record_path = check_out_file(record, "--record") if record is not None else None
-    _warn_if_not_certified(law.gains, observer)
+    record_path = check_out_file(record, "--record", "run.mcap") if record is not None else None
+    warn_if_not_certified(law.gains, observer)
 
     start_pose = np.array([x, z, math.radians(phi_deg)])
     gains = {"k_rho": k_rho, "k_phi": k_phi, "k_alpha": k_alpha}
@@ -364,7 +364,9 @@ def simulate(
         else:
             try:
                 cam = PinholeCamera.reference()
+                # wrong on purpose, but a model some camera could have (--ctrl-focal-mm 1e-300)
                 ctrl = cam.with_errors(focal_mm=ctrl_focal_mm, x0=ctrl_x0, y0=ctrl_y0)
+                ctrl.check_plausible()
                 threshold_px = threshold_px or max(1.0, 3.0 * noise_px)
                 homing = scheme(focal_px=cam.fx, threshold_px=threshold_px, **common)
                 vis = VisionConfig(camera=cam, ctrl_camera=ctrl, noise_px=noise_px,
@@ -434,30 +436,6 @@ def _limits(text: str | None, published: bool) -> RobotLimits | None:
         )
 
 
-def _warn_if_not_certified(gains: Gains, observer: str | None) -> None:
-    """One warning line if a certificate that matters for this run fails (the scaled one only
-    when the law runs on rho / rho0, ``--observer none``)."""
-    report = certify(gains)
-    certs = [report.local, report.global_] + ([report.scaled] if observer == "none" else [])
-    failing = [c for c in certs if not c.holds]
-    if not failing:
-        return
-    first = failing[0]
-    condition = first.condition.split(" (margin")[0]
-    margin = f"; margin {first.margin:.3g}" if math.isfinite(first.margin) else ""
-    rest = [c.name for c in failing[1:]]
-    also = (
-        f", and so do{'es' if len(rest) == 1 else ''} the {' and '.join(rest)} one" if rest else ""
-    )
-    also += "s" if len(rest) > 1 else ""
-    warn(
-        f"gains k_rho={gains.k_rho:g}, k_phi={gains.k_phi:g}, k_alpha={gains.k_alpha:g} are not "
-        f"proven stable: the {first.name} certificate fails ({condition}{margin}){also}; running "
-        f"anyway (sufficient conditions; see 'epihome certify --k-rho {gains.k_rho:g} --k-phi "
-        f"{gains.k_phi:g} --k-alpha {gains.k_alpha:g}')"
-    )
-
-
 def _run_images(
     start_pose: np.ndarray, out_dir: Path, where: str, scheme: Callable[..., HomingConfig],
     common: dict, context: dict, resolution: str, lens_mm: float, video: bool,
@@ -478,7 +456,7 @@ def _run_images(
             focal_mm=focal_err,
             x0=None if x0_err is None else cam.cx + x0_err,
             y0=None if y0_err is None else cam.cy + y0_err,
-        )
+        ).check_plausible()
         homing = scheme(threshold_px=threshold_px or 1.0, **common)
         image = ImageConfig.published() if no_replenish else ImageConfig()
         writer = FrameWriter(out_dir, video=video, fps=1.0 / config.dt)

@@ -36,6 +36,11 @@ from epihome.robot.kinematics import TWO_PI, alpha_wrap_low
 AlphaStarChoice = Literal["auto", "0", "pi"] | float
 
 
+#: Largest gain (1/s): a time constant of 1 ms, far past any control period (a gain above
+#: 1 / dt already overshoots in one step); 1e308 gave inf and NaN velocities
+MAX_GAIN = 1e3
+
+
 @dataclass(frozen=True)
 class Gains:
     """Gains of the polar law (1/s). All three must be positive and finite."""
@@ -47,12 +52,13 @@ class Gains:
     def __post_init__(self) -> None:
         for name in ("k_rho", "k_phi", "k_alpha"):
             value = getattr(self, name)
-            if not isinstance(value, int | float | np.floating | np.integer) or not (
-                math.isfinite(value) and value > 0
-            ):
+            if isinstance(value, bool | np.bool_) or not isinstance(
+                value, int | float | np.floating | np.integer
+            ) or not (math.isfinite(value) and 0 < value <= MAX_GAIN):  # fmt: skip
                 raise InvalidParameterError(
-                    f"{name} must be a positive finite number (1/s), got {value!r}; "
-                    "the reference gains are k_rho=0.03, k_phi=0.1, k_alpha=0.2"
+                    f"{name} must be a positive finite number (1/s) up to MAX_GAIN = "
+                    f"{MAX_GAIN:g}, got {value!r}; the reference gains are k_rho=0.03, "
+                    "k_phi=0.1, k_alpha=0.2"
                 )
             object.__setattr__(self, name, float(value))
 

@@ -18,6 +18,7 @@ initialization are recorded as ``not initialized`` (initialization is retried on
 from __future__ import annotations
 
 import math
+import re
 import time
 from collections import Counter
 from collections.abc import Callable, Iterable
@@ -46,11 +47,32 @@ from epihome.sim.metrics import settled_from
 #: ``frames.csv`` columns (the issue's, then the truth's where there is one).
 FRAME_COLUMNS = (
     "t_s", "status", "rho_hat_m", "rho_bar", "psi_deg", "alpha_deg", "phi_deg", "v_m_s",
-    "omega_rad_s", "n_tracks", "n_inliers", "frame_ms",
+    "omega_rad_s", "n_tracks", "n_inliers", "frame_ms", "message",
 )  # fmt: skip
 TRUTH_COLUMNS = ("rho_true_m", "psi_true_deg", "alpha_true_deg", "phi_true_deg")
 #: the scale counts as converged once it stays within this fraction of its final value
 SCALE_SETTLED_REL = 0.05
+#: :func:`gap_for_rate`: a frame may come this many frame periods after the previous one
+GAP_FRAME_PERIODS = 2.5
+#: statuses of a frame with a state estimate
+STATE_STATUSES = ("ok", "arrived")
+
+
+def gap_for_rate(rate_hz: float | None, default_s: float) -> float:
+    """The largest gap between frames to accept (s) for a source of ``rate_hz`` frames per
+    second: ``GAP_FRAME_PERIODS`` (2.5) frame periods, and never less than ``default_s`` (the
+    controller's ``max_gap_s``, 0.5 s, set for a live camera of 10 Hz and more). A keyframe
+    recording at 1 Hz then gets 2.5 s instead of having every frame refused."""
+    if rate_hz is None or not math.isfinite(rate_hz) or rate_hz <= 0:
+        return default_s
+    return max(default_s, GAP_FRAME_PERIODS / rate_hz)
+
+
+def reason_of(status: str, message: str) -> str:
+    """A frame's status and message with the numbers taken out (``N``), up to the first
+    ``;``: the key under which ``summary.json`` counts the frames without a state."""
+    text = re.sub(r"[-+]?\d+(\.\d*)?(e[-+]?\d+)?", "N", message.split(";", 1)[0]).strip()
+    return f"{status}: {text}" if text else status
 
 
 @dataclass(frozen=True)
@@ -159,7 +181,10 @@ def replay(
         arr["scale"], statuses, names,
     )  # fmt: skip
     counts = Counter(statuses)
-    ok = sum(counts[s] for s in ("ok", "arrived"))
+    ok = sum(counts[s] for s in STATE_STATUSES)
+    reasons = Counter(
+        reason_of(r["status"], r["message"]) for r in rows if r["status"] not in STATE_STATUSES
+    )
     if motion is not None:
         source = motion.source
     elif motion_of is not None:
@@ -172,6 +197,9 @@ def replay(
         "frames_per_s": len(rows) / elapsed if elapsed > 0 else math.nan,
         "duration_s": float(arr["t"][-1] - arr["t"][0]),
         "statuses": dict(counts),
+        # why the frames without a state had none, most common first
+        "no_state_reasons": dict(reasons.most_common()),
+        "max_gap_s": cfg.homing.max_gap_s,
         "initialized_at_s": initialized_at,
         "initialization_error": init_error if initialized_at is None else "",
         "motion_source": source,
@@ -321,6 +349,7 @@ def _row(t: float, cmd: Command, info: Any) -> dict[str, Any]:
         "n_tracks": info.n_tracked if info is not None else 0,
         "n_inliers": cmd.n_inliers,
         "frame_ms": info.total_ms if info is not None else math.nan,
+        "message": cmd.message,
     }
 
 
@@ -335,6 +364,8 @@ __all__ = [
     "ReplayConfig",
     "ReplayResult",
     "evaluate",
+    "gap_for_rate",
+    "reason_of",
     "replay",
     "truth_motion",
 ]

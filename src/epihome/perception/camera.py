@@ -35,6 +35,7 @@ state.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -53,6 +54,11 @@ RngLike = np.random.Generator | int
 
 #: Smallest depth (metres) at which a point counts as in front of a camera.
 MIN_DEPTH_M = 1e-9
+#: :meth:`PinholeCamera.check_plausible`: bounds on the half field of view of the pinhole (deg),
+#: the skew against fx, and the factor by which the distortion may scale a normalized radius.
+MIN_HALF_FOV_DEG, MAX_HALF_FOV_DEG = 0.5, 85.0
+MAX_SKEW_RATIO = 0.1
+MAX_DISTORTION_RATIO = 10.0
 
 
 def as_generator(rng: RngLike) -> np.random.Generator:
@@ -246,6 +252,7 @@ class PinholeCamera:
         height: float,
         *,
         origin_px: tuple[float, float] = (0.0, 0.0),
+        check: bool = True,
     ) -> PinholeCamera:
         """Camera from the fields of a ROS ``sensor_msgs/CameraInfo``.
 
@@ -256,7 +263,9 @@ class PinholeCamera:
         The pixel origin is the image corner ``(0, 0)`` as in ROS (override with
         ``origin_px``). ``R`` and ``P`` of the message (rectification, stereo) are not used: the
         camera images raw (unrectified) pixels. An uncalibrated ``camera_info`` (``K`` all
-        zero, ``fx = 0`` or ``fy = 0``) is refused.
+        zero, ``fx = 0`` or ``fy = 0``) is refused, and so (``check``, default on) is a model
+        no real camera has (:meth:`check_plausible`: the loaders of YAML and OpenCV files and
+        the ROS node all come through here).
         """
         try:
             k = np.asarray(K, dtype=float)
@@ -290,13 +299,14 @@ class PinholeCamera:
                     f"camera_info {name} must be the image {name} in px (> 0), got {value!r}; "
                     f"set image_{name} to the size of the calibrated images"
                 )
-        return cls(
+        camera = cls(
             k,
             width,
             height,
             origin_px=origin_px,
             distortion=_camera_info_distortion(distortion_model, D),
         )
+        return camera.check_plausible() if check else camera
 
     @classmethod
     def from_camera_info_msg(cls, msg: Any) -> PinholeCamera:
@@ -433,6 +443,102 @@ class PinholeCamera:
             f"PinholeCamera(fx={self.fx:g}, fy={self.fy:g}, cx={self.cx:g}, cy={self.cy:g}, "
             f"skew={self.skew:g}, size={self.width:g}x{self.height:g}{f})"
         )
+
+    # ----------------------------------------------------------------------------- checks
+    def check_plausible(self) -> PinholeCamera:
+        """Refuse a camera model that cannot describe a real camera; return ``self`` if it can.
+
+        Run on every model that comes from outside (``camera_info``, a YAML or OpenCV file,
+        ``--fx ...`` flags) before it images anything: the constructors alone accept any
+        finite ``K``, so that experiments can hand a controller a deliberately wrong one.
+        Raises :class:`~epihome.errors.InvalidParameterError` naming every failed condition:
+
+        * focal lengths: the pinhole half field of view ``atan((W / 2) / fx)`` (and
+          ``atan((H / 2) / fy)``) between ``MIN_HALF_FOV_DEG`` (0.5) and ``MAX_HALF_FOV_DEG``
+          (85), i.e. ``0.044 W <= fx <= 57 W``; ``fy / fx`` within ``[1/2, 2]``;
+        * principal point inside the image (``[u_min, u_max] x [v_min, v_max]``);
+        * skew ``|s| <= MAX_SKEW_RATIO fx`` (0.1, an axis angle of 5.7 deg);
+        * distortion, on a grid of ``64`` rays from the principal point to the image border,
+          ``48`` pixels each: every pixel undistorts (inside the model's valid domain), the
+          undistorted radius increases strictly along each ray (the radial map is monotonic,
+          so no two pixels see one ray), distorting it again gives the pixel back within
+          0.05 px, and no pixel's normalized radius changes by more than a factor
+          ``MAX_DISTORTION_RATIO`` (10) either way.
+        """
+        fails = []
+        u_min, u_max, v_min, v_max = self.bounds_px
+        for f, extent, name in ((self.fx, self.width, "fx"), (self.fy, self.height, "fy")):
+            half = math.degrees(math.atan(0.5 * extent / f))
+            if not MIN_HALF_FOV_DEG <= half <= MAX_HALF_FOV_DEG:
+                lo = 0.5 * extent / math.tan(math.radians(MAX_HALF_FOV_DEG))
+                hi = 0.5 * extent / math.tan(math.radians(MIN_HALF_FOV_DEG))
+                fails.append(
+                    f"{name} = {f:g} px gives a half field of view of {half:.3g} deg over "
+                    f"{extent:g} px (a real lens: {lo:.3g} <= {name} <= {hi:.3g} px)"
+                )
+        if not 0.5 <= self.fy / self.fx <= 2.0:
+            fails.append(f"fy / fx = {self.fy / self.fx:.3g} (pixels that unequal: 0.5 to 2)")
+        if not (u_min <= self.cx <= u_max and v_min <= self.cy <= v_max):
+            fails.append(
+                f"the principal point ({self.cx:g}, {self.cy:g}) px is outside the image "
+                f"[{u_min:g}, {u_max:g}] x [{v_min:g}, {v_max:g}]"
+            )
+        if abs(self.skew) > MAX_SKEW_RATIO * self.fx:
+            fails.append(
+                f"skew = {self.skew:g} px is more than {MAX_SKEW_RATIO:g} fx = "
+                f"{MAX_SKEW_RATIO * self.fx:g} px"
+            )
+        if not fails and self._lens is not None:
+            fails += self._distortion_failures()
+        if fails:
+            raise InvalidParameterError(
+                f"implausible camera model {self!r}: " + "; ".join(fails)
+                + ". Recalibrate, or check the units and the order of the numbers"
+            )  # fmt: skip
+        return self
+
+    def _distortion_failures(self) -> list[str]:
+        """The distortion conditions of :meth:`check_plausible` (a list of what fails)."""
+        u_min, u_max, v_min, v_max = self.bounds_px
+        cx, cy = self.cx, self.cy
+        a = np.linspace(0.0, 2.0 * np.pi, 64, endpoint=False)
+        d = np.column_stack([np.cos(a), np.sin(a)])
+        with np.errstate(divide="ignore"):  # length of each ray from (cx, cy) to the border
+            tx = np.where(d[:, 0] > 0, (u_max - cx) / d[:, 0], (u_min - cx) / d[:, 0])
+            ty = np.where(d[:, 1] > 0, (v_max - cy) / d[:, 1], (v_min - cy) / d[:, 1])
+        reach = np.minimum(np.abs(tx), np.abs(ty))
+        s = np.linspace(1.0 / 48.0, 1.0, 48)
+        uv = np.array([cx, cy]) + (reach[:, None, None] * s[None, :, None]) * d[:, None, :]
+        uv = uv.reshape(-1, 2)
+        xn = self.normalize(uv)[:, :2]
+        xd = (np.column_stack([uv, np.ones(len(uv))]) @ self.K_inv.T)[:, :2]
+        bad = ~np.isfinite(xn).all(axis=1)
+        if bad.any():
+            u, v = uv[np.argmax(bad)]
+            return [
+                f"the {self.distortion.model} distortion {list(self.distortion.coefficients)} "
+                f"cannot be inverted at {int(bad.sum())} of {len(uv)} pixels sampled across "
+                f"the image (e.g. ({u:.0f}, {v:.0f}) px): the model folds back inside the image"
+            ]
+        fails = []
+        rn = np.hypot(xn[:, 0], xn[:, 1]).reshape(len(a), len(s))
+        if not np.all(np.diff(rn, axis=1) > 0.0):
+            fails.append(
+                f"the {self.distortion.model} distortion is not monotonic across the image "
+                "(two pixels on one ray from the principal point see the same direction)"
+            )
+        back = self.denormalize(xn)
+        err = np.max(np.hypot(*(back - uv).T))
+        if not err <= 0.05:
+            fails.append(f"undistorting and distorting again moves a pixel by {err:.3g} px")
+        ratio = rn.reshape(-1) / np.hypot(xd[:, 0], xd[:, 1])
+        if not (1.0 / MAX_DISTORTION_RATIO <= ratio.min() and ratio.max() <= MAX_DISTORTION_RATIO):
+            fails.append(
+                f"the distortion scales normalized radii by {ratio.min():.3g} to "
+                f"{ratio.max():.3g} across the image (a real lens: within "
+                f"{1 / MAX_DISTORTION_RATIO:g} to {MAX_DISTORTION_RATIO:g})"
+            )
+        return fails
 
     # ----------------------------------------------------------------------------- imaging
     def project(

@@ -73,7 +73,7 @@ from epihome.estimation import decompose_essential, make_estimator
 from epihome.estimation.base import EssentialEstimate, as_homogeneous, sampson_distance
 from epihome.estimation.consistency import InlierConsistency
 from epihome.estimation.decompose import triangulate_depths
-from epihome.observer.scale import ScaleObserver, make_observer
+from epihome.observer.scale import OBSERVERS, ScaleObserver, make_observer
 from epihome.robot.kinematics import wrap_angle
 from epihome.state.essential import essential_ct, essential_cv
 from epihome.state.filter import StateFilter
@@ -229,6 +229,11 @@ class HomingConfig:
                 "e.g. RobotLimits.p3dx()"
             )
         choose_alpha_star(0.0, self.alpha_star)
+        if isinstance(self.observer, str) and self.observer not in OBSERVERS:
+            raise InvalidParameterError(  # here, not at the first frame
+                f"observer must be one of {', '.join(OBSERVERS)} (or a ScaleObserver), got "
+                f"{self.observer!r}"
+            )
 
     @property
     def match_px(self) -> float:
@@ -754,9 +759,12 @@ class VisualHomingController:
             return refused
         return self.control(x_c, ids, float(t), motion)
 
-    def admit(self, t: float) -> Command | None:
+    def admit(self, t: float, gap_s: float | None = None) -> Command | None:
         """Check a frame's timestamp (s): None if it is accepted, else the stop command.
 
+        ``gap_s``: a larger gap to accept for this frame alone (s; None: ``max_gap_s``), for a
+        caller that knows the gap is its own doing, e.g. a node that dropped the frames in
+        between while it was busy and knows the commands that moved the robot meanwhile.
         Accepted: finite, and ``0 < t - t_prev <= max_gap_s`` for ``t_prev`` the previous
         accepted frame's time or, right after a refusal, the refused frame's (so a clock that
         jumped for good is followed from its second frame on); the first frame after
@@ -771,6 +779,8 @@ class VisualHomingController:
         if not math.isfinite(t):
             return self._refuse(None, f"t = {t!r} s is not finite: the clock is broken")
         gap = self.config.max_gap_s
+        if gap_s is not None and math.isfinite(gap_s):
+            gap = max(gap, float(gap_s))
         refs = [r for r in (self._clock, self._refused_t) if r is not None]
         # the first frame may carry the time of initialize() (its image may be the first
         # image), and may come up to FIRST_FRAME_GAP_S later: feature matching in initialize()

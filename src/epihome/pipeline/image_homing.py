@@ -474,14 +474,16 @@ class ImageHomingController:
 
     # ------------------------------------------------------------------ the control step
     def step(
-        self, image: ArrayLike, t: float, motion: tuple[float, float] | None = None
-    ) -> Command:
+        self, image: ArrayLike, t: float, motion: tuple[float, float] | None = None,
+        gap_s: float | None = None,
+    ) -> Command:  # fmt: skip
         """One frame at time ``t`` (s) -> command. Never raises; ``status`` says why a
         command is zero. ``motion``: the robot's measured mean ``(v, omega)`` since the last
         frame when the commands are not what moved it (open loop; see
-        :meth:`VisualHomingController.step`)."""
+        :meth:`VisualHomingController.step`). ``gap_s``: a longer gap since the last frame to
+        accept for this frame (s; see :meth:`VisualHomingController.admit`)."""
         tic = time.perf_counter()
-        refused = self.core.admit(t)  # closed, or a timestamp that is not usable
+        refused = self.core.admit(t, gap_s)  # closed, or a timestamp that is not usable
         if refused is not None:
             return self._stopped(refused, tic)
         try:

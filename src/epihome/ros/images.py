@@ -5,7 +5,8 @@ The controller takes ``(H, W)`` grey or ``(H, W, 3)`` RGB uint8 arrays. Encoding
 ``mono16`` (scaled to 8 bits by its high byte, a fixed mapping so that a feature looks the
 same from frame to frame); rows may be padded (``step`` > ``width x bytes per pixel``). Any
 other encoding is refused with an error naming it. Compressed images: ``jpeg`` and ``png``
-(image_transport's ``format`` field, e.g. ``"rgb8; jpeg compressed bgr8"``), decoded by OpenCV.
+(image_transport's ``format`` field, e.g. ``"rgb8; jpeg compressed bgr8"``), decoded by OpenCV
+once their header says they have the camera's size.
 """
 
 from __future__ import annotations
@@ -28,6 +29,11 @@ ENCODINGS: dict[str, tuple[int, int]] = {
     "mono16": (1, 2),
 }
 COMPRESSED_FORMATS = ("jpeg", "png")
+#: Largest compressed image decoded when the camera model's size is not known (px): 4096^2.
+MAX_PIXELS = 4096 * 4096
+#: How far into a JPEG the frame header is looked for (bytes; EXIF thumbnails come first).
+MAX_HEADER_BYTES = 1 << 20
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
 
 def image_to_array(msg: Any) -> NDArray[np.uint8]:
@@ -63,14 +69,33 @@ def image_to_array(msg: Any) -> NDArray[np.uint8]:
     return img
 
 
-def compressed_to_array(msg: Any) -> NDArray[np.uint8]:
-    """A ``sensor_msgs/CompressedImage`` (jpeg or png) as ``(H, W)`` or ``(H, W, 3)`` RGB."""
+def compressed_to_array(
+    msg: Any, size: tuple[int, int] | None = None, max_pixels: int = MAX_PIXELS
+) -> NDArray[np.uint8]:
+    """A ``sensor_msgs/CompressedImage`` (jpeg or png) as ``(H, W)`` or ``(H, W, 3)`` RGB.
+
+    The image size is read from the file's header (PNG ``IHDR``, JPEG ``SOFn``) before it is
+    decoded, and the image is refused unless it is ``size = (width, height)`` px (the camera
+    model's) or, without ``size``, at most ``max_pixels``: a few hundred kB of PNG can decode to
+    gigabytes (a decompression bomb) and would hold the decoder for seconds."""
     fmt = str(msg.format).lower()
     if not any(f in fmt for f in COMPRESSED_FORMATS):
         raise InvalidParameterError(
             f"compressed image format {msg.format!r} is not supported: use jpeg or png"
         )
     buf = _octets(msg.data)
+    w, h = header_size(buf)
+    if size is not None and (w, h) != (int(size[0]), int(size[1])):
+        raise InvalidParameterError(
+            f"compressed image is {w}x{h} px by its header, the camera model {int(size[0])}x"
+            f"{int(size[1])} px: refused before decoding (publish the calibrated size, or the "
+            "camera_info of this stream)"
+        )
+    if w * h > max_pixels:
+        raise InvalidParameterError(
+            f"compressed image is {w}x{h} px by its header, more than {max_pixels:,} pixels: "
+            "refused before decoding"
+        )
     img = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED) if buf.size else None
     if img is None:
         raise InvalidParameterError(
@@ -82,6 +107,47 @@ def compressed_to_array(msg: Any) -> NDArray[np.uint8]:
         code = cv2.COLOR_BGR2RGB if img.shape[2] == 3 else cv2.COLOR_BGRA2RGB
         img = cv2.cvtColor(img, code)
     return img
+
+
+def header_size(buf: NDArray[np.uint8] | bytes) -> tuple[int, int]:
+    """``(width, height)`` px of a PNG or JPEG file, read from its header (no decoding).
+
+    PNG: the ``IHDR`` chunk that must follow the signature. JPEG: the first start-of-frame
+    segment (``SOF0``-``SOF15`` but ``DHT``, ``JPG``, ``DAC``), found by walking the segments
+    from ``SOI``. Anything else, or a header cut short, is refused."""
+    b = bytes(buf[:MAX_HEADER_BYTES]) if not isinstance(buf, bytes) else buf[:MAX_HEADER_BYTES]
+    if b[:8] == _PNG_SIGNATURE:
+        if len(b) < 24 or b[12:16] != b"IHDR":
+            raise InvalidParameterError("PNG image without an IHDR chunk: the data is malformed")
+        return int.from_bytes(b[16:20], "big"), int.from_bytes(b[20:24], "big")
+    if b[:2] == b"\xff\xd8":
+        i = 2
+        while i + 4 <= len(b):
+            if b[i] != 0xFF:
+                break
+            marker = b[i + 1]
+            if marker == 0xFF:  # fill byte
+                i += 1
+                continue
+            if marker in (0x01, *range(0xD0, 0xD8)):  # segments without a length
+                i += 2
+                continue
+            length = int.from_bytes(b[i + 2 : i + 4], "big")
+            if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):
+                if i + 9 > len(b) or length < 7:
+                    break
+                h = int.from_bytes(b[i + 5 : i + 7], "big")
+                return int.from_bytes(b[i + 7 : i + 9], "big"), h
+            if length < 2:
+                break
+            i += 2 + length
+        raise InvalidParameterError(
+            f"JPEG image without a readable frame header in its first {len(b)} bytes: the data "
+            "is malformed"
+        )
+    raise InvalidParameterError(
+        f"compressed image data is neither PNG nor JPEG (starts with {b[:8].hex() or 'nothing'})"
+    )
 
 
 def _octets(data: Any) -> NDArray[np.uint8]:
@@ -113,7 +179,9 @@ def array_to_image(img: NDArray[np.uint8], stamp: Any, frame_id: str = "camera")
 __all__ = [
     "COMPRESSED_FORMATS",
     "ENCODINGS",
+    "MAX_PIXELS",
     "array_to_image",
     "compressed_to_array",
+    "header_size",
     "image_to_array",
 ]

@@ -13,11 +13,27 @@ Data flow (each arrow a ROS 2 topic, names remappable)::
 Threads. Cyclone's listener thread only stores the newest image in a one-frame slot; a frame
 that arrives while the previous one is still being processed is dropped and counted (never
 queued: the robot must act on the newest view). One worker thread converts and runs
-:class:`~epihome.pipeline.image_homing.ImageHomingController`; a watchdog thread sends a zero
-command when no image has arrived for ``watchdog_s`` (0.5 s), so a slow frame never delays the
-stop. Every stop status, an arrival, a bad message, a missing camera model or target, and
-:meth:`HomingNode.stop` (SIGINT/SIGTERM in the CLI: sent 3 times) publish a zero command; the
-node never raises on a message.
+:class:`~epihome.pipeline.image_homing.ImageHomingController`. A watchdog thread sends a zero
+command when no image has arrived for ``watchdog_s`` (0.5 s), and when the last command was not
+zero and no command has followed it for ``watchdog_s`` (the worker held up by one frame, say);
+the command such a frame yields is then withheld too (status ``late frame``), as it comes from
+an image more than ``watchdog_s`` old. Every stop status, an arrival, a bad message, a missing
+camera model or target, and :meth:`HomingNode.stop` (SIGINT/SIGTERM in the CLI: sent 3 times)
+publish a zero command; the node never raises on a message.
+
+Dropped frames. A gap the node made itself, frames dropped while the worker was busy, is not a
+fault of the stream: when the stream itself had no stamp gap over ``max_gap_s``, the next frame
+is accepted, the mean of the commands sent meanwhile is the robot's motion over it, and the
+estimators go on (no restart). The status counts the dropped frames (``frames_dropped``,
+``frames_dropped_per_s`` over the last 5 s) and the gaps so bridged (``own_gaps_bridged``).
+
+Input checks. A compressed image is refused by the size in its header (PNG ``IHDR``, JPEG
+``SOF``) before it is decoded unless it has the camera model's size (a small PNG can decode to
+gigabytes). A ``camera_info`` that fails
+:meth:`~epihome.perception.camera.PinholeCamera.check_plausible` is refused with the reason. The
+first valid ``camera_info`` is the model for the whole run: one that differs from it later stops
+the robot for good (status ``camera model changed``; every later frame gets a zero command and
+the difference); restart the node to use a new calibration.
 
 Status: ``diagnostic_msgs/DiagnosticArray`` with one ``DiagnosticStatus`` ("epihome homing"):
 level OK (moving, aligning, arrived) / WARN (stopped: the message says why) / ERROR (no camera
@@ -43,12 +59,14 @@ from __future__ import annotations
 import math
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
+from epihome.checks import as_flag
 from epihome.errors import EpihomeError, InvalidParameterError
 from epihome.io.mcap_log import GuardedRecorder
 from epihome.perception.camera import PinholeCamera
@@ -67,10 +85,14 @@ NO_CAMERA = "no camera model"
 NO_TARGET = "no target"
 NOT_INITIALIZED = "not initialized"
 WATCHDOG = "watchdog"
+CAMERA_CHANGED = "camera model changed"
+LATE = "late frame"
 TARGET_CAPTURED = "target captured"
 SHUTDOWN = "shutdown"
 #: An initialization that failed is retried at most this often (s).
 INIT_RETRY_S = 1.0
+#: The window of the status value ``frames_dropped_per_s`` (s).
+DROP_WINDOW_S = 5.0
 
 
 @dataclass(frozen=True)
@@ -107,7 +129,11 @@ class NodeConfig:
     topics: NodeTopics = field(default_factory=NodeTopics)
 
     def __post_init__(self) -> None:
-        if not (isinstance(self.watchdog_s, int | float) and 0 < self.watchdog_s < math.inf):
+        for name in ("stamped", "compressed", "capture_target", "debug_image"):
+            as_flag(getattr(self, name), name)
+        if isinstance(self.watchdog_s, bool) or not (
+            isinstance(self.watchdog_s, int | float) and 0 < self.watchdog_s < math.inf
+        ):
             raise InvalidParameterError(
                 f"watchdog_s must be a positive duration (s), got {self.watchdog_s!r}"
             )
@@ -120,11 +146,32 @@ class NodeStats:
     frames_received: int = 0
     frames_processed: int = 0
     frames_dropped: int = 0
+    own_gaps_bridged: int = 0  # frames accepted past max_gap_s because the node dropped frames
+    late_frames: int = 0  # frames whose command was withheld: older than watchdog_s
     commands_sent: int = 0
     zero_commands_sent: int = 0
     watchdog_stops: int = 0
     last_status: str = ""
     last_message: str = ""
+
+
+def _camera_info_fields(msg: Any) -> tuple:
+    """``(K, D, model, width, height)`` of a CameraInfo, as :meth:`PinholeCamera.
+    from_camera_info` takes them."""
+    K = tuple(float(x) for x in msg.k)
+    D = tuple(float(x) for x in msg.d)
+    return K, D, str(msg.distortion_model), int(msg.width), int(msg.height)
+
+
+def _same_fields(a: tuple, b: tuple) -> bool:
+    # a driver republishes the same numbers; any change is a new calibration
+    return a[2:] == b[2:] and np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
+
+
+def _fields_diff(old: tuple, new: tuple) -> str:
+    names = ("K", "D", "distortion_model", "width", "height")
+    parts = [f"{n} {o!r} -> {m!r}" for n, o, m in zip(names, old, new, strict=True) if o != m]
+    return "; ".join(parts)
 
 
 def pose_from_state(rho: float, psi: float, phi: float) -> tuple[NDArray, NDArray]:
@@ -185,6 +232,22 @@ class HomingNode:
         self._last_image_mono: float | None = None
         self._timed_out = False
         self._last_zero_mono = -math.inf
+        # what went out on cmd_vel, (monotonic s, v, omega): the robot's motion over a gap
+        self._cmd_log: deque[tuple[float, float, float]] = deque(maxlen=4096)
+        self._last_cmd_mono: float | None = None
+        self._moving = False  # the last command sent was not zero
+        self._busy_since = math.inf
+        self._drops: deque[float] = deque(maxlen=4096)  # monotonic time of each dropped frame
+        # the stream's own largest stamp gap since the frame last taken by the worker (s), and
+        # the frames dropped since then: a gap over max_gap_s is the node's doing only if
+        # frames were dropped while the stream itself stayed within max_gap_s
+        self._rx_last_t: float | None = None
+        self._rx_gap = 0.0
+        self._rx_dropped = 0
+        self._prev_frame: tuple[float, float] | None = None  # (t s, monotonic s) last stepped
+        self._camera_info_fields: tuple | None = None  # the accepted camera_info's numbers
+        self._camera_refused = ""  # why the last camera_info was refused
+        self._camera_fault = ""  # set once the camera_info changed: the node stays stopped
         self._threads: list[threading.Thread] = []
         # an MCAP log (epihome.io.mcap_log.McapRecorder): each frame after its command, and
         # every zero command; a failing recorder is dropped, never the robot's commands
@@ -242,29 +305,55 @@ class HomingNode:
     # ------------------------------------------------------------------ DDS callbacks
     def _on_image(self, msg: Any) -> None:
         wall, mono = time.time(), time.monotonic()
+        try:
+            t = msgs.stamp_to_s(msg.header.stamp) or wall
+        except (AttributeError, TypeError, ValueError):
+            t = wall
         with self._lock:
             self.stats.frames_received += 1
             self._last_image_mono = mono
+            if self._rx_last_t is not None:
+                self._rx_gap = max(self._rx_gap, t - self._rx_last_t)
+            self._rx_last_t = t
             if self._busy or self._slot is not None:
                 self.stats.frames_dropped += 1
+                self._rx_dropped += 1
+                self._drops.append(mono)
                 if self._busy:
                     return
             self._slot = (msg, wall, mono)
         self._wake.set()
 
     def _on_camera_info(self, msg: Any) -> None:
-        if not self._camera_from_topic or self._camera is not None:
-            return  # the first valid camera_info is the model for the whole run
+        if not self._camera_from_topic:
+            return  # the model was given (--camera-info YAML)
         try:
-            cam = PinholeCamera.from_camera_info(
-                msg.k, msg.d, msg.distortion_model, int(msg.width), int(msg.height)
+            fields = _camera_info_fields(msg)
+        except (TypeError, ValueError) as exc:
+            self._camera_refused = f"camera_info refused: malformed ({exc})"
+            self._publish_status(NO_CAMERA, self._camera_refused, LEVEL_ERROR)
+            return
+        if self._camera_info_fields is not None:
+            # the first valid camera_info is the model for the whole run
+            if self._camera_fault or _same_fields(fields, self._camera_info_fields):
+                return
+            self._camera_fault = (
+                f"camera_info changed mid-run ({_fields_diff(self._camera_info_fields, fields)}): "
+                "the estimate rests on the first model, so the robot stays stopped; restart "
+                "the node to use the new calibration"
             )
+            self._zero(CAMERA_CHANGED, self._camera_fault, LEVEL_ERROR)
+            return
+        try:
+            cam = PinholeCamera.from_camera_info(*fields)
         except EpihomeError as exc:
-            self._publish_status(NO_CAMERA, f"camera_info refused: {exc}", LEVEL_ERROR)
+            self._camera_refused = f"camera_info refused: {exc}"
+            self._publish_status(NO_CAMERA, self._camera_refused, LEVEL_ERROR)
             return
         with self._lock:
             if self._camera is None:
-                self._camera = cam
+                self._camera, self._camera_info_fields = cam, fields
+                self._camera_refused = ""
 
     def _on_capture(self, msg: Any) -> None:
         with self._lock:
@@ -278,42 +367,76 @@ class HomingNode:
             with self._lock:
                 item, self._slot = self._slot, None
                 self._busy = item is not None
+                if item is not None:
+                    self._busy_since = time.monotonic()
+                    gaps = (self._rx_gap, self._rx_dropped)
+                    self._rx_gap, self._rx_dropped = 0.0, 0
             if item is None:
                 continue
             try:
-                self._process(*item)
+                self._process(*item, *gaps)
             except Exception as exc:  # noqa: BLE001 (a message must never kill the node)
                 self._zero(BAD_INPUT, f"unexpected {type(exc).__name__}: {exc}", LEVEL_ERROR)
             finally:
                 with self._lock:
                     self._busy = False
+                    self._busy_since = math.inf
                     self.stats.frames_processed += 1
 
     def _watch(self) -> None:
-        period = min(0.05, self.config.watchdog_s / 5)
+        limit = self.config.watchdog_s
+        period = min(0.05, limit / 5)
         while not self._stop.wait(period):
             now = time.monotonic()
             with self._lock:
-                last = self._last_image_mono
-            if last is None or now - last <= self.config.watchdog_s:
+                last_image, busy_since = self._last_image_mono, self._busy_since
+            last_cmd = self._last_cmd_mono
+            if last_image is None:
+                continue  # nothing seen, nothing commanded yet
+            no_image = now - last_image > limit
+            # a stopped robot stays stopped; a moving one must hear from the node every
+            # watchdog_s
+            no_cmd = last_cmd is not None and self._moving and now - last_cmd > limit
+            if not (no_image or no_cmd):
                 self._timed_out = False
                 continue
-            # first at the timeout, then every watchdog_s while no image comes
-            if not self._timed_out or now - self._last_zero_mono >= self.config.watchdog_s:
-                if not self._timed_out:
-                    self.stats.watchdog_stops += 1
-                self._timed_out = True
-                self._zero(
-                    WATCHDOG, f"no image for {now - last:.2f} s (> {self.config.watchdog_s:g} s)",
-                    LEVEL_STALE,
-                )  # fmt: skip
+            # first at the timeout, then every watchdog_s while it lasts
+            if self._timed_out and now - self._last_zero_mono < limit:
+                continue
+            if not self._timed_out:
+                self.stats.watchdog_stops += 1
+            self._timed_out = True
+            if no_image:
+                why = f"no image for {now - last_image:.2f} s (> {limit:g} s)"
+            else:
+                why = f"no command for {now - last_cmd:.2f} s (> {limit:g} s)"
+                if now > busy_since:
+                    why += f": the worker has been on one frame for {now - busy_since:.2f} s"
+            self._zero(WATCHDOG, why, LEVEL_STALE)
 
     # ------------------------------------------------------------------ one frame
-    def _process(self, msg: Any, wall: float, mono: float) -> None:
+    def _process(
+        self, msg: Any, wall: float, mono: float, rx_gap: float = 0.0, rx_dropped: int = 0
+    ) -> None:
         tic = time.perf_counter()
         wait_ms = 1e3 * (time.monotonic() - mono)
+        if self._camera_fault:
+            self._zero(CAMERA_CHANGED, self._camera_fault, LEVEL_ERROR)
+            return
+        with self._lock:
+            camera = self._camera
+        if camera is None:
+            why = self._camera_refused or (
+                f"waiting for camera_info on {self.config.topics.camera_info} (or pass "
+                "--camera-info YAML)"
+            )
+            self._zero(NO_CAMERA, why, LEVEL_ERROR)
+            return
         try:
-            img = compressed_to_array(msg) if self.config.compressed else image_to_array(msg)
+            if self.config.compressed:  # the size from the header first: a PNG can be a bomb
+                img = compressed_to_array(msg, (int(camera.width), int(camera.height)))
+            else:
+                img = image_to_array(msg)
         except InvalidParameterError as exc:
             self._zero(BAD_INPUT, str(exc), LEVEL_ERROR)
             return
@@ -321,12 +444,8 @@ class HomingNode:
         if t == 0.0:
             t, source = wall, "receive time"
         with self._lock:
-            camera, capture = self._camera, self._capture_next
+            capture = self._capture_next
             self._capture_next = False
-        if camera is None:
-            self._zero(NO_CAMERA, f"waiting for camera_info on {self.config.topics.camera_info} "
-                       "(or pass --camera-info YAML)", LEVEL_ERROR)  # fmt: skip
-            return
         if capture:
             self._target = np.array(img, copy=True)
             self._initialized = False
@@ -345,11 +464,24 @@ class HomingNode:
                 return
         if not self._initialized:
             self._initialize(img, t, mono)
+            self._prev_frame = (t, mono)
             return
-        cmd = self._ctl.step(img, t)
+        gap_s, motion = self._own_gap(t, mono, rx_gap, rx_dropped)
+        cmd = self._ctl.step(img, t, motion=motion, gap_s=gap_s)
+        self._prev_frame = (t, mono)
         frame = self._ctl.last_frame
         frame_ms = 1e3 * (time.perf_counter() - tic)
         v, w = (cmd.v, cmd.omega) if cmd.ok and cmd.status != ARRIVED else (0.0, 0.0)
+        age_s = time.monotonic() - mono
+        if age_s > self.config.watchdog_s and (v != 0.0 or w != 0.0):
+            # the watchdog has stopped the robot meanwhile; a command from an image this old
+            # would drive it on a stale view
+            self.stats.late_frames += 1
+            self._ctl.core.note_stop(t)
+            self._zero(LATE, f"the frame took {age_s:.2f} s from arrival to command (> "
+                       f"watchdog_s = {self.config.watchdog_s:g} s): its command is withheld",
+                       LEVEL_WARN)  # fmt: skip
+            return
         self._write_cmd(v, w, stamp=msg.header.stamp)
         level = LEVEL_OK if cmd.ok else (LEVEL_ERROR if cmd.status == BAD_INPUT else LEVEL_WARN)
         self._publish_status(
@@ -362,6 +494,36 @@ class HomingNode:
         if self._debug_writer is not None and frame is not None:
             self._publish_debug(img, frame, t, msg.header.stamp)
         self._record("step", t, cmd, frame=frame, image=img)
+
+    def _own_gap(
+        self, t: float, mono: float, rx_gap: float, rx_dropped: int
+    ) -> tuple[float | None, tuple[float, float] | None]:
+        """``(gap_s, motion)`` for the controller: a gap since the last stepped frame that the
+        node made itself (it dropped frames; the stream stayed within ``max_gap_s``) is
+        accepted, and the robot's motion over it is the mean of the commands sent meanwhile;
+        ``(None, None)`` otherwise (the controller's own rules)."""
+        if self._prev_frame is None or rx_dropped == 0:
+            return None, None
+        t0, mono0 = self._prev_frame
+        if rx_gap > self.config.homing.max_gap_s or not t > t0:
+            return None, None  # the stream itself had a gap: a fault of the stream
+        if t - t0 > self.config.homing.max_gap_s:
+            self.stats.own_gaps_bridged += 1
+        return t - t0, self._mean_command(mono0, mono)
+
+    def _mean_command(self, a: float, b: float) -> tuple[float, float]:
+        """Time-weighted mean of the commands in force over monotonic ``[a, b]`` (s)."""
+        with self._pub_lock:
+            log = list(self._cmd_log)
+        if not log or b <= a:
+            return (log[-1][1], log[-1][2]) if log else (0.0, 0.0)
+        ts = np.array([c[0] for c in log])
+        vw = np.array([c[1:] for c in log])
+        i0 = max(int(np.searchsorted(ts, a, side="right")) - 1, 0)  # in force at a
+        edges = np.clip(np.append(ts[i0:], b), a, b)
+        dt = np.diff(edges)
+        v, w = (dt @ vw[i0:]) / (b - a) if dt.sum() > 0 else vw[i0]
+        return float(v), float(w)
 
     def _initialize(self, img: NDArray, t: float, mono: float) -> None:
         if mono - self._last_init_try < INIT_RETRY_S:
@@ -407,6 +569,10 @@ class HomingNode:
             else:
                 self._cmd_writer.write(twist)
             self.stats.commands_sent += 1
+            now = time.monotonic()
+            self._last_cmd_mono = now
+            self._moving = v != 0.0 or omega != 0.0
+            self._cmd_log.append((now, float(v), float(omega)))
             if v == 0.0 and omega == 0.0:
                 self.stats.zero_commands_sent += 1
                 self._last_zero_mono = time.monotonic()
@@ -418,7 +584,9 @@ class HomingNode:
         force: bool = False,
     ) -> None:  # fmt: skip
         values = {"status": status, "frames_received": self.stats.frames_received,
-                  "frames_dropped": self.stats.frames_dropped}  # fmt: skip
+                  "frames_dropped": self.stats.frames_dropped,
+                  "frames_dropped_per_s": f"{self._drop_rate():.2f}",
+                  "own_gaps_bridged": self.stats.own_gaps_bridged}  # fmt: skip
         if t is not None:
             values.update(t_s=f"{t:.6f}", stamp_source=source, frame_ms=f"{frame_ms:.2f}",
                           wait_ms=f"{wait_ms:.2f}", image_age_ms=f"{age_ms:.2f}",
@@ -452,6 +620,13 @@ class HomingNode:
             self.stats.last_status, self.stats.last_message = status, message
         finally:
             self._status_lock.release()
+
+    def _drop_rate(self, window_s: float = DROP_WINDOW_S) -> float:
+        """Frames dropped per second over the last ``window_s`` (s)."""
+        now = time.monotonic()
+        with self._lock:
+            n = sum(1 for m in self._drops if now - m <= window_s)
+        return n / window_s
 
     def _publish_pose(self, cmd: Command, stamp: Any) -> None:
         pose = msgs.PoseStamped(

@@ -30,9 +30,11 @@ import dataclasses
 from pathlib import Path
 from typing import Any
 
+from epihome.checks import as_choice, as_flag, as_number, like_default
 from epihome.control.law import Gains
 from epihome.control.limits import RobotLimits
 from epihome.errors import InvalidParameterError
+from epihome.observer.scale import OBSERVERS
 from epihome.pipeline.homing import HomingConfig
 from epihome.pipeline.image_homing import ImageConfig
 
@@ -114,11 +116,20 @@ def configs_from_params(
     flat: dict[str, Any], gains: dict[str, float] | None = None
 ) -> tuple[HomingConfig, ImageConfig, dict[str, Any]]:
     """``(HomingConfig, ImageConfig, node settings)`` from :func:`read_params`'s dict;
-    ``gains`` (from the command line) override the file's."""
-    g = {k: float(flat[k]) for k in GAIN_KEYS if k in flat}
+    ``gains`` (from the command line) override the file's. Each value is made the type of its
+    field first (:func:`epihome.checks.like_default`: ``k_rho: fast`` or ``true`` and
+    ``stamped: "yes"`` are refused, a YAML ``1e9`` is the number); the config objects then
+    check the ranges."""
+    g = {k: as_number(flat[k], k, "1/s", positive=True) for k in GAIN_KEYS if k in flat}
     g.update({k: v for k, v in (gains or {}).items() if v is not None})
-    homing_kw = {k.split(".", 1)[1]: v for k, v in flat.items() if k.startswith("homing.")}
-    image_kw = {k.split(".", 1)[1]: v for k, v in flat.items() if k.startswith("image.")}
+    homing_kw = {
+        k.split(".", 1)[1]: _typed(HOMING_KEYS, k, v) for k, v in flat.items()
+        if k.startswith("homing.")
+    }  # fmt: skip
+    image_kw = {
+        k.split(".", 1)[1]: _typed(IMAGE_KEYS, k, v) for k, v in flat.items()
+        if k.startswith("image.")
+    }  # fmt: skip
     if "limits" in flat:
         homing_kw["limits"] = parse_limits(flat["limits"])
     base = Gains()
@@ -130,8 +141,20 @@ def configs_from_params(
         image = ImageConfig(**image_kw)
     except TypeError as exc:  # a value of the wrong kind for a field
         raise InvalidParameterError(f"parameters: {exc}") from None
-    node = {k: flat[k] for k in NODE_KEYS if k in flat}
+    node = {
+        k: as_number(flat[k], k, "s", positive=True) if k == "watchdog_s" else as_flag(flat[k], k)
+        for k in NODE_KEYS if k in flat
+    }  # fmt: skip
     return homing, image, node
+
+
+def _typed(fields: dict[str, Any], key: str, value: Any) -> Any:
+    name = key.split(".", 1)[1]
+    if name == "observer":
+        return as_choice(value, key, OBSERVERS)
+    f = fields[name]
+    default = f.default if f.default is not dataclasses.MISSING else None
+    return like_default(value, default, key)
 
 
 __all__ = ["configs_from_params", "parse_limits", "read_params"]

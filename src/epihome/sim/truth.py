@@ -25,6 +25,9 @@ from epihome.errors import InvalidParameterError
 from epihome.robot.kinematics import TWO_PI, UnicycleBatch, cartesian_to_polar
 from epihome.sim.metrics import run_metrics
 
+#: Farthest start from the target (m, in x or z): far beyond any camera's view of the target,
+#: and far below where the law's squares overflow (1e308 gave inf and NaN)
+MAX_START_M = 1e6
 DEFAULT_DT = 1.0 / 12.0  # s: the 12 Hz of the original real experiments
 
 
@@ -160,6 +163,23 @@ class BatchResult:
         )
 
 
+def check_starts(starts: ArrayLike) -> NDArray:
+    """Start poses ``(N, 3)`` (x m, z m, phi rad) as a float array, or an error naming the
+    problem: the shape, NaN or inf, or a start farther than ``MAX_START_M`` in x or z."""
+    starts = np.atleast_2d(np.asarray(starts, dtype=float))
+    if starts.ndim != 2 or starts.shape[1] != 3:
+        raise InvalidParameterError(f"starts must have shape (N, 3), got {starts.shape}")
+    if not np.all(np.isfinite(starts)):
+        raise InvalidParameterError("starts contain NaN or inf; give finite (x m, z m, phi rad)")
+    far = float(np.max(np.abs(starts[:, :2]))) if starts.size else 0.0
+    if not far <= MAX_START_M:
+        raise InvalidParameterError(
+            f"a start is {far:.3g} m from the target, more than MAX_START_M = {MAX_START_M:g} m: "
+            "give starts within it (a homing run starts where the target is in view)"
+        )
+    return starts
+
+
 def simulate_batch(
     starts: ArrayLike,
     law: PolarLaw | None = None,
@@ -173,11 +193,7 @@ def simulate_batch(
     """
     law = law or PolarLaw()
     config = config or SimConfig()
-    starts = np.atleast_2d(np.asarray(starts, dtype=float))
-    if starts.ndim != 2 or starts.shape[1] != 3:
-        raise InvalidParameterError(f"starts must have shape (N, 3), got {starts.shape}")
-    if not np.all(np.isfinite(starts)):
-        raise InvalidParameterError("starts contain NaN or inf; give finite (x m, z m, phi rad)")
+    starts = check_starts(starts)
     n = starts.shape[0]
     steps = config.n_steps
     dt = config.dt
