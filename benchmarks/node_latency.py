@@ -21,20 +21,16 @@ import json
 import math
 import os
 import random
-import subprocess
 import sys
-import tempfile
 import threading
 import time
-from pathlib import Path
 
-import cv2
 import numpy as np
+from _node import node_process, publish_frames
 
 from epihome.ros import msgs
 from epihome.ros.dds import RosPeer, loopback_xml
 from epihome.ros.images import array_to_image
-from epihome.ros.sim_robot import camera_info_msg
 from epihome.world.room import RoomWorld
 
 FLOOR_MS = 15.0  # issue #11: median at most 15 ms
@@ -55,19 +51,8 @@ def main(argv: list[str] | None = None) -> int:
         poses = start + np.linspace(0, 1, args.frames)[:, None] * (goal - start)
         frames = [world.render(p) for p in poses]
         camera = world.camera
-    with tempfile.TemporaryDirectory() as tmp:
-        target_png = Path(tmp) / "target.png"
-        cv2.imwrite(str(target_png), cv2.cvtColor(target, cv2.COLOR_RGB2BGR))
-        node = subprocess.Popen(
-            [sys.executable, "-m", "epihome.cli", "node", "--target", str(target_png),
-             "--stamped", "--domain-id", str(domain)],
-            stderr=subprocess.DEVNULL,
-        )  # fmt: skip
-        try:
-            result = _measure(domain, frames, camera, args.rate)
-        finally:
-            node.terminate()
-            node.wait(timeout=10)
+    with node_process(target, domain, "--stamped"):
+        result = _measure(domain, frames, camera, args.rate)
     if args.json:
         print(json.dumps(result))
     else:
@@ -105,22 +90,13 @@ def _measure(domain: int, frames: list, camera, rate: float) -> dict:  # noqa: A
 
     peer.subscribe("/cmd_vel", msgs.TwistStamped, on_cmd)
     peer.subscribe("/epihome/status", msgs.DiagnosticArray, on_status)
-    image_w = peer.publisher("/camera/image_raw", msgs.Image, sensor=True)
-    info_w = peer.publisher("/camera/camera_info", msgs.CameraInfo, sensor=True)
-    msgs_out = [array_to_image(f, msgs.Time()) for f in frames]
-    time.sleep(3.0)  # the node process starts and discovers us
-    t0 = time.monotonic()
-    for k, m in enumerate(msgs_out):
-        stamp = msgs.time_from_s(time.time())
-        m.header.stamp = stamp
-        info_w.write(camera_info_msg(camera, stamp, "camera"))
-        key = (int(stamp.sec), int(stamp.nanosec))
+
+    def on_send(stamp: msgs.Time) -> None:
         with lock:
-            sent[key] = time.monotonic()
-        image_w.write(m)
-        delay = t0 + (k + 1) / rate - time.monotonic()
-        if delay > 0:
-            time.sleep(delay)
+            sent[(int(stamp.sec), int(stamp.nanosec))] = time.monotonic()
+
+    msgs_out = [array_to_image(f, msgs.Time()) for f in frames]
+    publish_frames(peer, msgs_out, camera, rate, on_send)
     time.sleep(1.0)
     peer.close()
     keys = sorted(sent)[WARMUP:]

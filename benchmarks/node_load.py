@@ -24,20 +24,16 @@ import math
 import multiprocessing
 import os
 import random
-import subprocess
 import sys
-import tempfile
 import threading
 import time
-from pathlib import Path
 
-import cv2
 import numpy as np
+from _node import node_process, publish_frames
 
 from epihome.ros import msgs
 from epihome.ros.dds import RosPeer, loopback_xml
 from epihome.ros.images import array_to_image
-from epihome.ros.sim_robot import camera_info_msg
 from epihome.world.room import RoomWorld
 
 WATCHDOG_S = 0.5  # the node's default
@@ -69,21 +65,12 @@ def main(argv: list[str] | None = None) -> int:
     if not args.no_load:
         load = multiprocessing.Process(target=_busy, daemon=True)
         load.start()
-    with tempfile.TemporaryDirectory() as tmp:
-        target_png = Path(tmp) / "target.png"
-        cv2.imwrite(str(target_png), cv2.cvtColor(target, cv2.COLOR_RGB2BGR))
-        node = subprocess.Popen(
-            [sys.executable, "-m", "epihome.cli", "node", "--target", str(target_png),
-             "--domain-id", str(domain), *GAINS],
-            stderr=subprocess.DEVNULL,
-        )  # fmt: skip
-        try:
+    try:
+        with node_process(target, domain, *GAINS):
             result = _measure(domain, frames, camera, args.rate)
-        finally:
-            node.terminate()
-            node.wait(timeout=10)
-            if load is not None:
-                load.terminate()
+    finally:
+        if load is not None:
+            load.terminate()
     result["load"] = "none" if args.no_load else "one core busy"
     floor_gap = WATCHDOG_S + 1.0 / args.rate
     result["floor_max_command_gap_s"] = floor_gap
@@ -121,18 +108,7 @@ def _measure(domain: int, frames: list, camera, rate: float) -> dict:  # noqa: A
 
     peer.subscribe("/cmd_vel", msgs.Twist, on_cmd)
     peer.subscribe("/epihome/status", msgs.DiagnosticArray, on_status)
-    image_w = peer.publisher("/camera/image_raw", msgs.Image, sensor=True)
-    info_w = peer.publisher("/camera/camera_info", msgs.CameraInfo, sensor=True)
-    time.sleep(3.0)  # the node process starts and discovers us
-    t0 = time.monotonic()
-    for k, m in enumerate(frames):
-        stamp = msgs.time_from_s(time.time())
-        m.header.stamp = stamp
-        info_w.write(camera_info_msg(camera, stamp, "camera"))
-        image_w.write(m)
-        delay = t0 + (k + 1) / rate - time.monotonic()
-        if delay > 0:
-            time.sleep(delay)
+    t0 = publish_frames(peer, frames, camera, rate)
     time.sleep(1.0)
     peer.close()
     with lock:
