@@ -234,6 +234,12 @@ def test_the_library_refuses_a_boolean_gain_and_an_unknown_observer():
         Gains(True, 0.1, 0.2)
     with pytest.raises(InvalidParameterError, match="observer must be one of none, paper, lsq"):
         HomingConfig(observer="bogus")
+    from epihome.pipeline.image_homing import ImageConfig
+
+    with pytest.raises(InvalidParameterError, match="max_gap_s must be positive, got True"):
+        HomingConfig(max_gap_s=True)
+    with pytest.raises(InvalidParameterError, match="max_tracks must be an integer >= 1"):
+        ImageConfig(max_tracks=True)
 
 
 @pytest.mark.parametrize("command", ["replay", "node"])

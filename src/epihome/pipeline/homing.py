@@ -214,7 +214,9 @@ class HomingConfig:
             )
         for name in ("threshold_px", "focal_px", "L_rho", "max_gap_s"):
             value = getattr(self, name)
-            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+            if isinstance(value, bool) or not (
+                isinstance(value, int | float) and math.isfinite(value) and value > 0
+            ):
                 raise InvalidParameterError(f"{name} must be positive, got {value!r}")
         match = self.arrive_match_px
         if match is not None and not (isinstance(match, int | float) and 0 < match < math.inf):

@@ -171,7 +171,7 @@ class ImageConfig:
             "transfer_min_inliers", "starved_min_inliers",
         ):  # fmt: skip
             value = getattr(self, name)
-            if not (isinstance(value, int) and value >= 1):
+            if isinstance(value, bool) or not (isinstance(value, int) and value >= 1):
                 raise InvalidParameterError(f"{name} must be an integer >= 1, got {value!r}")
         if not 0 < self.ratio <= 1:
             raise InvalidParameterError(f"ratio must be in (0, 1], got {self.ratio!r}")
