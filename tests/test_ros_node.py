@@ -177,7 +177,9 @@ def test_sim_robot_and_node_drive_to_the_goal_through_a_distorted_lens(
     assert summary["final_position_error_m"] < 0.05, (summary, node_err)
     assert abs(summary["final_heading_error_deg"]) < 2.0, summary
     rows = (tmp_path / "robot" / "trajectory.csv").read_text().splitlines()
-    assert rows[0] == "t_s,x_m,z_m,phi_deg,v_m_s,omega_rad_s" and len(rows) > 500
+    # a row per published frame (12 Hz): the drive takes 40-50 s, more under load
+    assert rows[0] == "t_s,x_m,z_m,phi_deg,v_m_s,omega_rad_s"
+    assert len(rows) - 1 >= summary["frames_published"] > 300, (len(rows), summary)
     # what went over the wire is ROS 2 CDR as rosbags writes it
     ts = get_typestore(Stores.ROS2_JAZZY)
     _, twist = next((t, c) for t, c in watcher.cmds if c.linear.x != 0.0)

@@ -131,9 +131,12 @@ _PUBLISHED_GOLDEN = {
 #: gave v[60] 4.2e-10 away from the Intel value. Perturbing the start and the scene points by
 #: 1e-13 to 1e-11 relative (16 draws each, README Development) moved steps 0-120 by at most
 #: 6e-9, and step 240 by 2.5e-6; at 1e-10, 3 of 16 draws took another RANSAC branch between
-#: steps 120 and 240 and ended 0.78 away, so no stored step past 120 is compared. A real change
-#: of the path (threshold_px 1.5 -> 1.6) moves step 60 by 0.13.
-_GOLDEN_TOL = 1e-6
+#: steps 120 and 240 and ended 0.78 away, so no stored step past 120 is compared. OpenBLAS's
+#: other kernels (OPENBLAS_CORETYPE Sandybridge, Nehalem, Prescott) moved step 60 by 5.1e-7 and
+#: step 120 by 1.2e-6 (NumPy's or OpenCV's SIMD dispatch off: 1.6e-9). A real change of the
+#: path (threshold_px 1.5 -> 1.6) moves step 60 by 0.13: 1e-4 is 80 times the largest machine
+#: difference seen and 1300 times below that change.
+_GOLDEN_TOL = 1e-4
 
 
 def test_published_switch_reproduces_the_published_trajectory():

@@ -245,6 +245,7 @@ class HomingNode:
         self._rx_gap = 0.0
         self._rx_dropped = 0
         self._prev_frame: tuple[float, float] | None = None  # (t s, monotonic s) last stepped
+        self._step_mono = -math.inf  # monotonic s of the last stepped frame's command
         self._camera_info_fields: tuple | None = None  # the accepted camera_info's numbers
         self._camera_refused = ""  # why the last camera_info was refused
         self._camera_fault = ""  # set once the camera_info changed: the node stays stopped
@@ -466,7 +467,12 @@ class HomingNode:
             self._initialize(img, t, mono)
             self._prev_frame = (t, mono)
             return
-        gap_s, motion = self._own_gap(t, mono, rx_gap, rx_dropped)
+        # a zero sent since the last step (the watchdog's, a bad image's) stopped the robot
+        # without the controller: its limiter must ramp up from rest again
+        stopped = self._last_zero_mono > self._step_mono
+        if stopped:
+            self._ctl.core.note_stop()
+        gap_s, motion = self._own_gap(t, mono, rx_gap, rx_dropped, stopped)
         cmd = self._ctl.step(img, t, motion=motion, gap_s=gap_s)
         self._prev_frame = (t, mono)
         frame = self._ctl.last_frame
@@ -483,6 +489,7 @@ class HomingNode:
                        LEVEL_WARN)  # fmt: skip
             return
         self._write_cmd(v, w, stamp=msg.header.stamp)
+        self._step_mono = time.monotonic()
         level = LEVEL_OK if cmd.ok else (LEVEL_ERROR if cmd.status == BAD_INPUT else LEVEL_WARN)
         self._publish_status(
             cmd.status, cmd.message, level, cmd=cmd, t=t, source=source, frame_ms=frame_ms,
@@ -496,20 +503,22 @@ class HomingNode:
         self._record("step", t, cmd, frame=frame, image=img)
 
     def _own_gap(
-        self, t: float, mono: float, rx_gap: float, rx_dropped: int
+        self, t: float, mono: float, rx_gap: float, rx_dropped: int, stopped: bool = False
     ) -> tuple[float | None, tuple[float, float] | None]:
         """``(gap_s, motion)`` for the controller: a gap since the last stepped frame that the
         node made itself (it dropped frames; the stream stayed within ``max_gap_s``) is
-        accepted, and the robot's motion over it is the mean of the commands sent meanwhile;
-        ``(None, None)`` otherwise (the controller's own rules)."""
-        if self._prev_frame is None or rx_dropped == 0:
+        accepted, and the robot's motion over it is the mean of the commands sent meanwhile,
+        as it is after a zero the controller did not send (``stopped``); ``None`` for the
+        controller's own rules (its last command is the motion, ``max_gap_s`` the gap)."""
+        if self._prev_frame is None or not (rx_dropped or stopped):
             return None, None
         t0, mono0 = self._prev_frame
-        if rx_gap > self.config.homing.max_gap_s or not t > t0:
-            return None, None  # the stream itself had a gap: a fault of the stream
+        motion = self._mean_command(mono0, mono)
+        if not rx_dropped or rx_gap > self.config.homing.max_gap_s or not t > t0:
+            return None, motion  # a gap of the stream itself is not bridged
         if t - t0 > self.config.homing.max_gap_s:
             self.stats.own_gaps_bridged += 1
-        return t - t0, self._mean_command(mono0, mono)
+        return t - t0, motion
 
     def _mean_command(self, a: float, b: float) -> tuple[float, float]:
         """Time-weighted mean of the commands in force over monotonic ``[a, b]`` (s)."""
