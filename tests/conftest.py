@@ -3,9 +3,13 @@ tests, and the portability switches of the suite (README, Development).
 
 ``EPIHOME_TEST_PERTURB=1e-12`` multiplies every start pose and every scene point that enters a
 closed loop (``simulate_batch``/``simulate_truth``, ``simulate_vision``, ``simulate_images``)
-by ``1 + eps u``, ``u`` uniform in ``[-1, 1]``: another machine's last bits, imitated. A test
-that fails under it depends on the last bits of floating point. It acts in the test process
-only, not in the subprocesses some tests start (the CLI, the ROS 2 node).
+by ``1 + eps u``, ``u`` in ``[-1, 1]`` a hash of the number's own bits (and of
+``EPIHOME_TEST_PERTURB_SEED``): another machine's last bits, imitated. As on another machine,
+the same number is always perturbed the same way, so two runs of the same inputs in one test
+(A/B comparisons, a batch against its single runs, forked worker processes) still agree
+exactly. A test that fails under it depends on the last bits of floating point. It acts in
+the test process and its forks, not in the programs some tests start (the CLI, the ROS 2
+node).
 
 Hypothesis draws new examples on every run unless ``CI`` is set: then the ``ci`` profile
 (derandomized, no example database) makes the suite the same on every run and machine.
@@ -70,11 +74,19 @@ def _perturb_closed_loop_inputs(eps: float) -> None:
     import epihome.sim.truth as truth
     import epihome.sim.vision as vision
 
-    rng = np.random.default_rng(int(os.environ.get("EPIHOME_TEST_PERTURB_SEED", "0")))
+    seed = np.uint64(
+        int(os.environ.get("EPIHOME_TEST_PERTURB_SEED", "0")) * 0x2545F4914F6CDD1D % 2**64
+    )
 
     def nudge(a: object) -> np.ndarray:
-        a = np.asarray(a, dtype=float)
-        return a * (1.0 + eps * rng.uniform(-1.0, 1.0, a.shape))
+        a = np.array(a, dtype=float)  # a copy: the caller's array is left alone
+        with np.errstate(over="ignore"):  # uint64 arithmetic wraps, as a hash should
+            h = (a.view(np.uint64) ^ seed) * np.uint64(0x9E3779B97F4A7C15)
+            h ^= h >> np.uint64(29)
+            h *= np.uint64(0xBF58476D1CE4E5B9)
+            h ^= h >> np.uint64(32)
+        u = (h >> np.uint64(11)).astype(float) * 2.0**-52 - 1.0  # in [-1, 1)
+        return a * (1.0 + eps * u)
 
     def wrap(module: object, name: str, n_args: int) -> None:
         orig = getattr(module, name)

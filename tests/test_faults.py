@@ -80,7 +80,11 @@ def test_fault_all_tracks_lost_for_one_second_images():
     faster = Gains(k_rho=0.24, k_phi=0.8, k_alpha=1.6)
     r = run_case(BY_NAME["all tracks lost 1 s"], STARTS[0], faster, duration_s=150.0)
     _check(r)
-    assert r.outcome == "arrived" and r.extra["points_reacquired"] > 0  # it found them again
+    # the controller's "arrived", or the simulation's "converged" (the true state inside the
+    # tolerance first): which comes first is a matter of one frame (a 1e-12 relative nudge of
+    # the start turned one into the other, README Development); both end at the goal
+    assert r.outcome in ("arrived", "converged"), r
+    assert r.extra["points_reacquired"] > 0  # it found them again
 
 
 def test_campaign_runs_in_processes_as_in_one():
