@@ -6,6 +6,7 @@ per fault, the issue's reproductions among them); ``-m slow`` runs the whole cam
 from __future__ import annotations
 
 import math
+import os
 
 import pytest
 
@@ -87,6 +88,11 @@ def test_fault_all_tracks_lost_for_one_second_images():
     assert r.extra["points_reacquired"] > 0  # it found them again
 
 
+@pytest.mark.skipif(
+    bool(os.environ.get("EPIHOME_TEST_PERTURB")),
+    reason="the campaign's workers are spawned: the test process's perturbation does not reach "
+    "them, so the two sides differ by it (without it the comparison is exact)",
+)
 def test_campaign_runs_in_processes_as_in_one():
     cases, starts = [BY_NAME["one stamp 1 s back"]], STARTS[:2]
     one = run_campaign(cases, starts, FAST, duration_s=12.0)

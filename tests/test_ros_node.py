@@ -140,10 +140,12 @@ def run_until_settled(watcher: Watcher, robot: subprocess.Popen, limit_s: float)
     return err
 
 
-#: plumb_bob k1 = -0.25, k2 = 0.08, stated in the simulated robot's camera_info: a strong
-#: barrel lens that is monotonic over the whole image (k1 = -0.25 alone folds back at the
-#: corners of this 45 deg camera, and the node now refuses it as no real lens)
-DISTORTION = "-0.25,0.08,0,0,0"
+#: plumb_bob k1 = -0.35, k2 = 0.1, stated in the simulated robot's camera_info: a strong barrel
+#: lens, monotonic for every radius (1 - 1.05 r^2 + 0.5 r^4 > 0); k1 = -0.25 alone folds back
+#: before the corners of this 45 deg camera, and the node refuses it as no real lens. With
+#: k1 = -0.25, k2 = 0.08 the lens left out once still arrived 3.3 cm from the goal; with this
+#: one it stopped after 5-7 s, 56 cm away (2 runs), and arrives 1.7-2.3 mm away when stated
+DISTORTION = "-0.35,0.1,0,0,0"
 
 
 @pytest.fixture(scope="module")
@@ -288,7 +290,7 @@ def _write_distorted_target(path: Path) -> None:
     from epihome.world.room import RoomWorld, world_camera
 
     cam = world_camera()
-    lens = dataclasses.replace(cam, distortion=Distortion("plumb_bob", (-0.25, 0.08, 0, 0, 0)))
+    lens = dataclasses.replace(cam, distortion=Distortion("plumb_bob", (-0.35, 0.1, 0, 0, 0)))
     mx, my = distortion_maps(lens)
     with RoomWorld(cam) as w:
         img = cv2.remap(w.render((0.0, 0.0, 0.0)), mx, my, cv2.INTER_LINEAR)

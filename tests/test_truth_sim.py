@@ -152,9 +152,13 @@ def test_reference_gains_have_a_non_target_equilibrium():
     assert (rho, alpha, phi) == pytest.approx((2.0, -math.pi / 2, -math.pi))
     v, w = PolarLaw(g)(rho, alpha, phi)
     assert abs(float(v)) < 1e-15 and abs(float(w)) < 1e-15
-    run = simulate_truth(start, config=SimConfig(duration=60.0))
+    # the closed loop from 1e-6 rad inside the wrap of phi: phi = -pi exactly sits on the wrap,
+    # where the last bit decides +pi or -pi (a 1e-15 nudge across it moved the robot 5 cm in
+    # 1 s); from inside, the robot stays within 1.1e-6 of its start for 60 s
+    near = start + np.array([0.0, 0.0, 1e-6])
+    run = simulate_truth(near, config=SimConfig(duration=60.0))
     assert not run.converged and run.stop_reason == "time limit"
-    np.testing.assert_allclose(run.pose[-1], start, atol=1e-9)
+    np.testing.assert_allclose(run.pose[-1], near, rtol=0, atol=1e-5)
 
 
 # --------------------------------------------------------------------------------------------
