@@ -27,15 +27,12 @@ def as_number(
     unit: str = "",
     *,
     positive: bool = False,
-    nonnegative: bool = False,
     integer: bool = False,
     finite: bool = True,
 ) -> float:
     """``value`` as a float (an int if ``integer``), or an error naming ``name`` (``unit``:
     what it is measured in, for the message)."""
-    what = ("a positive " if positive else "a non-negative " if nonnegative else "a ") + (
-        "whole number" if integer else "number"
-    )
+    what = ("a positive " if positive else "a ") + ("whole number" if integer else "number")
     what += f" ({unit})" if unit else ""
     x: Any = value
     if isinstance(value, str):
@@ -50,8 +47,6 @@ def as_number(
     if math.isnan(x) or (finite and not math.isfinite(x)):
         raise InvalidParameterError(f"{name} must be {what} (finite), got {value!r}")
     if positive and not x > 0:
-        raise InvalidParameterError(f"{name} must be {what}, got {value!r}")
-    if nonnegative and not x >= 0:
         raise InvalidParameterError(f"{name} must be {what}, got {value!r}")
     if integer:
         if x != math.floor(x):

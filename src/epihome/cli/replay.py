@@ -88,6 +88,7 @@ def replay_cmd(
     Writes frames.csv, summary.json and replay.png to --out."""
     from epihome.experiments.replay import (
         FRAME_COLUMNS,
+        GAP_FRAME_PERIODS,
         TRUTH_COLUMNS,
         ReplayConfig,
         evaluate,
@@ -162,8 +163,8 @@ def replay_cmd(
         else:
             max_gap_s = gap_for_rate(src.rate_hz, homing.max_gap_s)
             gap_how = (
-                f"2.5 frame periods at the source's {src.rate_hz:.4g} Hz, at least "
-                f"{homing.max_gap_s:g} s; --max-gap-s to set"
+                f"{GAP_FRAME_PERIODS:g} frame periods at the source's {src.rate_hz:.4g} Hz, at "
+                f"least {homing.max_gap_s:g} s; --max-gap-s to set"
                 if src.rate_hz is not None
                 else "the source states no rate; --max-gap-s to set"
             )

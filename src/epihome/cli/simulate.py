@@ -326,9 +326,12 @@ def simulate(
             saturation=Saturation.p3dx() if saturation == "p3dx" else None,
         )
         config = SimConfig(dt, duration, position_tol, heading_tol, alpha_star, not horizon)
+    except InvalidParameterError as exc:
+        fail(str(exc))
+    try:
         check_starts([x, z, math.radians(phi_deg)])
     except InvalidParameterError as exc:
-        fail(f"--start: {exc}" if "start" in str(exc) else str(exc))
+        fail(f"--start: {exc}")
     if mode == "images":
         check_steps(duration, dt, MAX_IMAGE_FRAMES, "frames", "MAX_IMAGE_FRAMES")
     else:

@@ -115,7 +115,8 @@ def header_size(buf: NDArray[np.uint8] | bytes) -> tuple[int, int]:
     PNG: the ``IHDR`` chunk that must follow the signature. JPEG: the first start-of-frame
     segment (``SOF0``-``SOF15`` but ``DHT``, ``JPG``, ``DAC``), found by walking the segments
     from ``SOI``. Anything else, or a header cut short, is refused."""
-    b = bytes(buf[:MAX_HEADER_BYTES]) if not isinstance(buf, bytes) else buf[:MAX_HEADER_BYTES]
+    # a view, not a copy: the walk reads a few bytes of each segment header
+    b = memoryview(buf).cast("B")[:MAX_HEADER_BYTES]
     if b[:8] == _PNG_SIGNATURE:
         if len(b) < 24 or b[12:16] != b"IHDR":
             raise InvalidParameterError("PNG image without an IHDR chunk: the data is malformed")

@@ -163,11 +163,6 @@ def _camera_info_fields(msg: Any) -> tuple:
     return K, D, str(msg.distortion_model), int(msg.width), int(msg.height)
 
 
-def _same_fields(a: tuple, b: tuple) -> bool:
-    # a driver republishes the same numbers; any change is a new calibration
-    return a[2:] == b[2:] and np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
-
-
 def _fields_diff(old: tuple, new: tuple) -> str:
     names = ("K", "D", "distortion_model", "width", "height")
     parts = [f"{n} {o!r} -> {m!r}" for n, o, m in zip(names, old, new, strict=True) if o != m]
@@ -336,7 +331,8 @@ class HomingNode:
             return
         if self._camera_info_fields is not None:
             # the first valid camera_info is the model for the whole run
-            if self._camera_fault or _same_fields(fields, self._camera_info_fields):
+            # a driver republishes the same numbers; any change is a new calibration
+            if self._camera_fault or fields == self._camera_info_fields:
                 return
             self._camera_fault = (
                 f"camera_info changed mid-run ({_fields_diff(self._camera_info_fields, fields)}): "
@@ -522,17 +518,22 @@ class HomingNode:
 
     def _mean_command(self, a: float, b: float) -> tuple[float, float]:
         """Time-weighted mean of the commands in force over monotonic ``[a, b]`` (s)."""
-        with self._pub_lock:
-            log = list(self._cmd_log)
-        if not log or b <= a:
-            return (log[-1][1], log[-1][2]) if log else (0.0, 0.0)
-        ts = np.array([c[0] for c in log])
-        vw = np.array([c[1:] for c in log])
-        i0 = max(int(np.searchsorted(ts, a, side="right")) - 1, 0)  # in force at a
-        edges = np.clip(np.append(ts[i0:], b), a, b)
-        dt = np.diff(edges)
-        v, w = (dt @ vw[i0:]) / (b - a) if dt.sum() > 0 else vw[i0]
-        return float(v), float(w)
+        with self._pub_lock:  # the commands since a, and the one in force at a
+            recent = []
+            for c in reversed(self._cmd_log):
+                recent.append(c)
+                if c[0] <= a:
+                    break
+        if not recent:
+            return 0.0, 0.0
+        if b <= a:
+            return recent[0][1], recent[0][2]
+        v = w = 0.0
+        end = b
+        for t0, cv, cw in recent:  # newest first: each holds until the next one (or b)
+            dt = max(end - max(t0, a), 0.0)
+            v, w, end = v + cv * dt, w + cw * dt, min(end, t0)
+        return v / (b - a), w / (b - a)
 
     def _initialize(self, img: NDArray, t: float, mono: float) -> None:
         if mono - self._last_init_try < INIT_RETRY_S:
@@ -584,7 +585,7 @@ class HomingNode:
             self._cmd_log.append((now, float(v), float(omega)))
             if v == 0.0 and omega == 0.0:
                 self.stats.zero_commands_sent += 1
-                self._last_zero_mono = time.monotonic()
+                self._last_zero_mono = now
 
     def _publish_status(
         self, status: str, message: str, level: int, cmd: Command | None = None,
@@ -630,12 +631,14 @@ class HomingNode:
         finally:
             self._status_lock.release()
 
-    def _drop_rate(self, window_s: float = DROP_WINDOW_S) -> float:
-        """Frames dropped per second over the last ``window_s`` (s)."""
+    def _drop_rate(self) -> float:
+        """Frames dropped per second over the last ``DROP_WINDOW_S`` (s)."""
         now = time.monotonic()
-        with self._lock:
-            n = sum(1 for m in self._drops if now - m <= window_s)
-        return n / window_s
+        with self._lock:  # the window's drops only: older ones are let go
+            while self._drops and now - self._drops[0] > DROP_WINDOW_S:
+                self._drops.popleft()
+            n = len(self._drops)
+        return n / DROP_WINDOW_S
 
     def _publish_pose(self, cmd: Command, stamp: Any) -> None:
         pose = msgs.PoseStamped(
