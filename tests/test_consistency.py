@@ -55,7 +55,7 @@ def test_a_frame_without_points_is_not_counted_and_reset_starts_over():
 def test_retention_must_be_a_fraction(bad):
     with pytest.raises(InvalidParameterError, match="min_retention"):
         InlierConsistency(bad)
-    with pytest.raises(InvalidParameterError, match="min_retention"):
+    with pytest.raises(InvalidParameterError, match="min_inlier_retention must be a number > 0"):
         HomingConfig(min_inlier_retention=bad)
 
 

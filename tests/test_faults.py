@@ -1,7 +1,8 @@
 """The fault campaign (issue #10): every fault ends arrived within bounds or stopped with a
-reason, never a false "arrived", and |v| stays within v_max and 1.5 x the ground-truth law's
-peak + 0.05 m/s. The default suite runs each fault once (4x the reference gains, one start
-per fault, the issue's reproductions among them); ``-m slow`` runs the whole campaign."""
+reason, never a false "arrived"; |v| stays within v_max and 1.5 x the ground-truth law's peak
++ 0.05 m/s, and |omega| within omega_max and 1.5 x its peak + 0.05 rad/s. The default suite
+runs each fault once (4x the reference gains, one start per fault, the issue's reproductions
+among them); ``-m slow`` runs the whole campaign."""
 
 from __future__ import annotations
 
@@ -30,12 +31,15 @@ QUICK = {
     "50% outliers": 1, "2 px noise": 2, "focal 3 mm": 0, "focal 4.5 mm": 0, "focal 7.5 mm": 0,
     "focal 9 mm": 2, "x0 +10 px": 2, "x0 -10 px": 0, "y0 +10 px": 1, "y0 -10 px": 2,
     "every 3rd frame dropped": 0, "+-20 ms jitter": 1, "one stamp 1 s back": 2,
-    "all tracks lost 1 s": 0,
+    "all tracks lost 1 s": 0, "focal 4.5 mm, images (true 3)": 1,
 }  # fmt: skip
+# in the whole campaign only (-m slow): the occluder also runs in tests/test_image_loop.py
+SLOW_ONLY = {"occluder", "focal 2.25 mm, images (true 3)"}
 
 
 def _check(r: FaultResult) -> None:
     assert r.peak_v <= r.v_bound + 1e-12, (r.case, r.peak_v, r.v_bound)
+    assert r.peak_omega <= r.omega_bound + 1e-12, (r.case, r.peak_omega, r.omega_bound)
     assert r.outcome != "time limit", r
     if r.outcome == "arrived":
         assert r.final_error_m <= ARRIVE_BOUND_M and abs(r.final_heading_deg) <= 2.0, r
@@ -44,9 +48,8 @@ def _check(r: FaultResult) -> None:
     assert r.passed
 
 
-def test_every_fault_is_in_the_quick_campaign_or_covered_elsewhere():
-    # the occluder runs in tests/test_image_loop.py (published vs ours through a swept band)
-    assert set(QUICK) | {"occluder"} == set(BY_NAME)
+def test_every_fault_is_in_the_quick_campaign_or_the_slow_one():
+    assert set(QUICK) | SLOW_ONLY == set(BY_NAME) and not set(QUICK) & SLOW_ONLY
 
 
 POINT_FAULTS = [n for n, c in BY_NAME.items() if c.loop == "points" and n != "focal 9 mm"]
@@ -88,6 +91,32 @@ def test_fault_all_tracks_lost_for_one_second_images():
     assert r.extra["points_reacquired"] > 0  # it found them again
 
 
+@pytest.mark.parametrize(
+    "name,start",
+    [("x0 -10 px", 2), ("2 px noise", 1)],
+    ids=["leaving-the-terminal-phase", "aligning"],
+)
+def test_the_end_of_a_run_turns_no_faster_than_the_law_at_the_reference_gains(name, start):
+    """At the reference gains the omega bound is 0.076-0.109 rad/s. x0 -10 px from (3, -8,
+    40): 1.8 mm from the goal the terminal phase let go and the law, with its bearing 173 deg
+    off, turned at 0.144 rad/s; 2 px noise from (-2, -10, 0): the alignment of a 28 deg
+    heading error at k_align 0.3 1/s turned at 0.146 rad/s. Now 0.017 and 0.050."""
+    r = run_case(BY_NAME[name], STARTS[start], Gains(), duration_s=450.0)
+    _check(r)
+    assert r.outcome == "arrived", r
+
+
+def test_a_wrong_focal_length_in_the_image_loop_stops_before_it_spins():
+    """Issue #23: the controller's focal length 1.5 x the rendered camera's. The tracks keep
+    95 % inliers (no "tracks inconsistent"); near the goal the state drifted from the motion,
+    the filter re-initialized on it (rho 35 % lower, alpha -176 -> 83 deg) and omega reached
+    1.195 rad/s (bound 0.287). The jump is now refused."""
+    r = run_case(BY_NAME["focal 4.5 mm, images (true 3)"], STARTS[1], FAST, duration_s=150.0)
+    _check(r)
+    assert r.outcome == "stopped" and r.reason.startswith("estimate jumped"), r
+    assert r.peak_omega < 0.5 * r.omega_bound, r
+
+
 @pytest.mark.skipif(
     bool(os.environ.get("EPIHOME_TEST_PERTURB")),
     reason="the campaign's workers are spawned: the test process's perturbation does not reach "
@@ -111,6 +140,9 @@ def test_fault_table_has_one_row_per_run():
     table = fault_table(rows).splitlines()
     assert len(table) == 4 and "| yes |" in table[2] and "| NO |" in table[3]
     assert "stopped: too few correspondences" in table[3]
+    assert "peak abs(omega) / bound" in table[0] and "0.000 / inf rad/s" in table[2]
+    spin = FaultResult("z", (1.0, 2.0, 3.0), "stopped", "why", 1.0, 0.0, 0.1, 0.3, 1.2, 0.29)
+    assert not spin.turn_ok and not spin.passed  # within the speed bound, spinning
 
 
 @pytest.mark.slow

@@ -206,10 +206,14 @@ def _params(tmp_path, body: str):  # noqa: ANN202
 @pytest.mark.parametrize(
     "body,match",
     [
-        ("    k_rho: fast\n", r"k_rho must be a positive number \(1/s\), got the text 'fast'"),
-        ("    k_rho: true\n", r"k_rho must be a positive number \(1/s\), got a boolean True"),
-        ('    stamped: "yes"\n', r"stamped must be true or false, got str 'yes'"),
-        ("    watchdog_s: 0\n", r"watchdog_s must be a positive number \(s\)"),
+        (
+            "    k_rho: fast\n",
+            r"k_rho must be a number \(1/s\) > 0 and <= 1000 \(MAX_GAIN\), "
+            r"got the text 'fast'",
+        ),
+        ("    k_rho: true\n", r"k_rho must be a number \(1/s\) > 0 .*, got a boolean True"),
+        ('    stamped: "yes"\n', r"stamped must be true or false, got the text 'yes'"),
+        ("    watchdog_s: 0\n", r"watchdog_s must be a number \(s\) > 0, got 0"),
         ("    homing:\n      observer: bogus\n", r"homing.observer must be one of none, paper"),
         ("    homing:\n      state_filter: 1\n", r"homing.state_filter must be true or false"),
         ("    image:\n      max_tracks: many\n", r"image.max_tracks must be a whole number"),
@@ -230,16 +234,99 @@ def test_the_library_refuses_a_boolean_gain_and_an_unknown_observer():
     from epihome.control.law import Gains
     from epihome.pipeline.homing import HomingConfig
 
-    with pytest.raises(InvalidParameterError, match="k_rho must be a positive finite number"):
+    with pytest.raises(InvalidParameterError, match="k_rho must be a number .*, got a boolean"):
         Gains(True, 0.1, 0.2)
     with pytest.raises(InvalidParameterError, match="observer must be one of none, paper, lsq"):
         HomingConfig(observer="bogus")
     from epihome.pipeline.image_homing import ImageConfig
 
-    with pytest.raises(InvalidParameterError, match="max_gap_s must be positive, got True"):
+    with pytest.raises(InvalidParameterError, match="max_gap_s must be a number .*, got a bool"):
         HomingConfig(max_gap_s=True)
-    with pytest.raises(InvalidParameterError, match="max_tracks must be an integer >= 1"):
+    refused = "max_tracks must be a whole number >= 1, got a boolean"
+    with pytest.raises(InvalidParameterError, match=refused):
         ImageConfig(max_tracks=True)
+
+
+# (config class, field, a value it refuses, the parameters-file key, a CLI command and flag)
+ONE_CHECK = [
+    ("Gains", "k_rho", 1e308, "k_rho", ["certify"], "--k-rho"),
+    ("Gains", "k_alpha", 0.0, "k_alpha", ["certify"], "--k-alpha"),
+    ("HomingConfig", "max_gap_s", -1.0, "homing.max_gap_s", ["replay", "S", "--target", "T"],
+     "--max-gap-s"),
+    ("HomingConfig", "threshold_px", 0.0, "homing.threshold_px", ["simulate", "--start=1,-4,0"],
+     "--threshold-px"),
+    ("SimConfig", "dt", 0.0, None, ["simulate", "--start=1,-4,0"], "--dt"),
+]  # fmt: skip
+
+
+def _config_class(name: str) -> type:
+    from epihome.control.law import Gains
+    from epihome.pipeline.homing import HomingConfig
+    from epihome.sim.truth import SimConfig
+
+    return {"Gains": Gains, "HomingConfig": HomingConfig, "SimConfig": SimConfig}[name]
+
+
+@pytest.mark.parametrize("cls_name,name,value,key,command,flag", ONE_CHECK,
+                         ids=[c[1] for c in ONE_CHECK])  # fmt: skip
+def test_one_check_refuses_a_value_alike_from_python_yaml_and_the_command_line(
+    tmp_path, capsys, cls_name, name, value, key, command, flag
+):
+    """Issue #23 item 6: the config field's check is the parameters file's and the flag's: the
+    same value is refused with the same phrase, from each of the three."""
+    import re
+
+    from epihome.checks import field_check
+
+    cls = _config_class(cls_name)
+    phrase = field_check(cls, name).describe()
+    with pytest.raises(InvalidParameterError, match=re.escape(f"{name} must be {phrase}")):
+        cls(**{name: value})
+    if key is not None:
+        head, _, leaf = key.rpartition(".")
+        body = f"    {head}:\n      {leaf}: {value!r}\n" if head else f"    {leaf}: {value!r}\n"
+        with pytest.raises(InvalidParameterError, match=re.escape(f"{key} must be {phrase}")):
+            _params(tmp_path, body)
+    args = [a.replace("S", str(tmp_path)).replace("T", str(tmp_path / "t.png")) for a in command]
+    err = _error([*args, flag, repr(value)], capsys)
+    assert f"{flag} '{value!r}': expected {phrase}" in err, err
+
+
+def test_every_flag_that_sets_a_config_field_runs_that_fields_check():
+    import click
+
+    from epihome.checks import field_check
+    from epihome.cli.app import FieldFloat, app
+
+    expected = {
+        ("certify", "--k-rho"): ("Gains", "k_rho"),
+        ("simulate", "--k-phi"): ("Gains", "k_phi"),
+        ("simulate", "--duration"): ("SimConfig", "duration"),
+        ("simulate", "--position-tol"): ("SimConfig", "position_tol_m"),
+        ("simulate", "--l-rho"): ("HomingConfig", "L_rho"),
+        ("replay", "--k-alpha"): ("Gains", "k_alpha"),
+        ("replay", "--camera-offset-m"): ("HomingConfig", "camera_offset_m"),
+        ("node", "--k-rho"): ("Gains", "k_rho"),
+    }
+    for (command, flag), (cls_name, name) in expected.items():
+        cmd = app.commands[command]
+        param = next(p for p in cmd.params if isinstance(p, click.Option) and flag in p.opts)
+        assert isinstance(param.type, FieldFloat), (command, flag)
+        assert param.type.check is field_check(_config_class(cls_name), name), (command, flag)
+
+
+def test_every_scalar_field_of_the_configs_declares_its_check():
+    """A new field must say what it accepts, or the file and the flags cannot check it; the
+    fields left out are objects with their own checks or take several kinds of value."""
+    from epihome.pipeline.image_homing import ImageConfig
+    from epihome.ros.node import NodeConfig
+
+    own = {"gains", "saturation", "observer", "y_ratio", "alpha_star", "limits", "tracker",
+           "grid", "topics", "homing", "image", "frame_id", "base_frame_id"}  # fmt: skip
+    for cls in (*map(_config_class, ("Gains", "HomingConfig", "SimConfig")), ImageConfig,
+                NodeConfig):  # fmt: skip
+        for f in dataclasses.fields(cls):
+            assert f.name in own or "check" in f.metadata, (cls.__name__, f.name)
 
 
 @pytest.mark.parametrize("command", ["replay", "node"])

@@ -78,12 +78,10 @@ class _TwinOnFrames:
         return getattr(self.real, name)
 
 
-@pytest.mark.parametrize("prior", [True, False])
-def test_a_contradicting_sample_is_replaced_by_the_predicted_model(prior):
-    """Eight frames in a row of a wrong sampled E: with the prior hypothesis the controller
-    keeps the true state (the prediction's model, refined, explains the points); without it
-    the filter gates the frames, then after ``max_rejects`` re-initializes on the wrong
-    state."""
+def _twin_run(**config):
+    """Eight frames in a row (20-27) of a wrong sampled E; returns the commands, the heading
+    errors (deg), the filter's re-initializations, the controller and its first command
+    after a new initialize()."""
     cam = PinholeCamera.reference()
     uv_t, _ = cam.project(SCENE.points, np.zeros(3), 0.0)
     ids = np.arange(len(SCENE.points))
@@ -93,18 +91,62 @@ def test_a_contradicting_sample_is_replaced_by_the_predicted_model(prior):
         uv, _ = cam.project_pose(SCENE.points, p)
         return cam.normalize(uv)
 
-    ctl = VisualHomingController(HomingConfig(prior_hypothesis=prior))
+    ctl = VisualHomingController(HomingConfig(**config))
     ctl.initialize(frame(pose), cam.normalize(uv_t), ids)
     ctl.estimator = _TwinOnFrames(ctl.estimator, set(range(20, 28)))
-    phi_err = []
+    cmds, phi_err = [], []
     for k in range(1, 40):
         cmd = ctl.step(frame(pose), ids, k / 12)
-        assert cmd.ok, cmd.message
+        cmds.append(cmd)
         phi_err.append(abs(math.degrees(cmd.phi - pose[2])))
         pose = integrate_exact(pose, cmd.v, cmd.omega, 1 / 12)
-    if prior:
-        assert ctl.n_prior_chosen == 8
-        assert max(phi_err) < 0.01  # noise-free: the refined model is the true one
-    else:
-        assert ctl.n_prior_chosen == 0
-        assert max(phi_err[25:28]) > 5.0  # re-initialized on the wrong state
+    n_reinit = ctl.filter.n_reinitialized
+    ctl.initialize(frame(pose), cam.normalize(uv_t), ids)  # a new run clears any latch
+    ctl.estimator = ctl.estimator.real
+    after = ctl.step(frame(pose), ids, 40 / 12)
+    return cmds, phi_err, n_reinit, ctl, after
+
+
+def test_a_contradicting_sample_is_replaced_by_the_predicted_model():
+    """With the prior hypothesis the controller keeps the true state: the prediction's model,
+    refined, explains the points."""
+    cmds, phi_err, _, ctl, _ = _twin_run(prior_hypothesis=True)
+    assert all(c.ok for c in cmds), [c.message for c in cmds if not c.ok]
+    assert ctl.n_prior_chosen == 8
+    assert max(phi_err) < 0.01  # noise-free: the refined model is the true one
+
+
+def test_without_the_prior_a_jump_to_the_twin_stops_the_robot_until_initialize():
+    """Without the prior the filter gates the wrong frames, then after ``max_rejects``
+    re-initializes on the wrong state; that jump (metres, with the robot moving centimetres)
+    is refused: "estimate jumped", latched while good frames come back, cleared by
+    initialize(). With the check off, the controller drives on the wrong state."""
+    cmds, _, n_reinit, ctl, after = _twin_run(prior_hypothesis=False)
+    first = 19 + ctl.filter.max_rejects  # the sixth wrong frame (call 25 is frame 25)
+    assert all(c.ok for c in cmds[: first - 1])
+    jumped = [c for c in cmds[first - 1 :]]
+    assert all(c.status == "estimate jumped" and c.v == c.omega == 0.0 for c in jumped)
+    assert "jumped" in jumped[0].message and "initialize()" in jumped[0].message
+    assert n_reinit == 1
+    assert after.ok, after.message
+
+    cmds, phi_err, _, ctl, _ = _twin_run(prior_hypothesis=False, max_state_jump=None)
+    assert all(c.ok for c in cmds)
+    assert ctl.n_prior_chosen == 0
+    assert max(phi_err[25:28]) > 5.0  # re-initialized on the wrong state
+
+
+def test_the_filter_reports_how_far_a_reinitialization_moved_it():
+    f = StateFilter(max_rejects=3)
+    f.reset(2.0, 0.1, 0.0)  # q = (0, 2) in units of Y
+    w = 0.5  # Y = 2 m
+    for k in range(3):
+        out = f.update(2.0, 0.1, 0.6, w)  # the bearing 0.6 rad off: rejected
+        assert not out.accepted
+        assert out.reinitialized == (k == 2)
+    z = StateFilter.measurement(2.0, 0.1, 0.6)
+    # the move, and the distance the filter had, both in metres (Y = 1 / w)
+    assert out.jump_m == pytest.approx(math.hypot(z[0] - 0.0, z[1] - 2.0) / w, rel=1e-9)
+    assert out.jump_from_m == pytest.approx(2.0 / w, rel=1e-9)
+    assert f.n_reinitialized == 1
+    assert f.update(2.0, 0.1, 0.6, w).jump_m == 0.0  # now on it: accepted, no jump

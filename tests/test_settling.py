@@ -67,9 +67,28 @@ def test_terminal_phase_ignores_a_single_noisy_sample():
     for _ in range(12):
         v, w, mode = tp(0.001, 0.0, 0.1, -0.01, 0.02)
     assert mode == ALIGN and v == 0.0 and w == pytest.approx(-tp.k_align * 0.1)
-    # hysteresis: a sample just outside the entry radius does not leave it, far outside does
+    # hysteresis: a sample just outside the entry radius does not leave it, and neither does
+    # one far outside (a single noisy sample used to hand the law back its lost bearing);
+    # twelve in a row do
     assert tp(0.006, 0.0, 0.1, -0.01, 0.02)[2] == ALIGN
-    assert tp(0.1, 0.0, 0.1, -0.01, 0.02)[2] == APPROACH
+    assert tp(0.1, 0.0, 0.1, -0.01, 0.02)[2] == ALIGN
+    assert tp(0.001, 0.0, 0.1, -0.01, 0.02)[2] == ALIGN  # back inside: the count restarts
+    modes = [tp(0.1, 0.0, 0.1, -0.01, 0.02)[2] for _ in range(12)]
+    assert modes == [ALIGN] * 11 + [APPROACH]
+
+
+def test_terminal_alignment_turns_at_the_laws_own_in_place_rate():
+    # omega of the law with v = 0 and psi = 0 (alpha = phi): -(k_alpha - k_phi) phi
+    from epihome.control.law import Gains, PolarLaw
+
+    for gains in (Gains(), Gains(0.12, 0.4, 0.8)):
+        tp = TerminalPhase.for_gains(gains.k_rho, gains.k_phi, gains.k_alpha)
+        phi = 0.3
+        _, w_law = PolarLaw(gains)(1e-9, phi, phi, 0.0)
+        assert tp.k_align == pytest.approx(gains.k_alpha - gains.k_phi)
+        assert -tp.k_align * phi == pytest.approx(float(w_law), rel=1e-6)
+    # gains that fail the local certificate (k_alpha <= k_phi) still align, at k_rho
+    assert TerminalPhase.for_gains(0.05, 0.3, 0.2).k_align == 0.05
 
 
 def test_terminal_phase_arrives_once_aligned():

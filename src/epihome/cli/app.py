@@ -182,6 +182,41 @@ class FiniteFloat(click.FloatRange):
         return number
 
 
+class FieldFloat(FiniteFloat):
+    """A flag that sets the number field ``name`` of the config class ``cls``: its range (in
+    ``--help``) and its check are the field's own :class:`epihome.checks.Check`, so the flag,
+    a ``--params`` file and the config object refuse the same values in the same words."""
+
+    def __init__(self, cls: type, name: str, example: str | None = None) -> None:
+        from epihome.checks import field_check
+
+        check = field_check(cls, name)
+        if check is None or check.kind != "number":
+            raise TypeError(f"{cls.__name__}.{name} has no number check")
+
+        def tidy(x: float | None) -> float | None:  # --help prints 0, not 0.0
+            return int(x) if x is not None and float(x).is_integer() else x
+
+        super().__init__(tidy(check.lo), tidy(check.hi), check.lo_open, check.hi_open, example)
+        self.check = check
+
+    def expected(self) -> str:
+        return self.check.describe()
+
+    def convert(
+        self, value: Any, param: click.Parameter | None, ctx: click.Context | None
+    ) -> float:
+        from epihome.errors import InvalidParameterError
+
+        try:
+            return self.check(value, option_name(param), text=True)
+        except InvalidParameterError:
+            fail(
+                f"{option_name(param)} {value!r}: expected {self.expected()}"
+                f"{_example(param, self.example)}"
+            )
+
+
 class BoundedInt(click.IntRange):
     """An integer in ``[min, max]`` (either may be None), with a one-line error naming the
     option, the value and the range (and ``budget``, the constant that sets ``max``)."""

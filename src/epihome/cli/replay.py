@@ -16,6 +16,7 @@ from typing import Any
 import click
 
 from epihome.cli.app import (
+    FieldFloat,
     FiniteFloat,
     app,
     check_out_dir,
@@ -26,7 +27,9 @@ from epihome.cli.app import (
     refuse_given,
     warn_if_not_certified,
 )
+from epihome.control.law import Gains
 from epihome.errors import EpihomeError
+from epihome.pipeline.homing import HomingConfig
 
 
 @app.command("replay")
@@ -57,14 +60,15 @@ from epihome.errors import EpihomeError
 @click.option("--velocities-from", type=click.Choice(["odometry", "truth", "none"]),
               default=None, help="What drives the filter's prediction and the scale observer "
               "[odometry with --odom-topic, else none].")  # fmt: skip
-@click.option("--max-gap-s", type=FiniteFloat(min=0, min_open=True), default=None,
+@click.option("--max-gap-s", type=FieldFloat(HomingConfig, "max_gap_s"), default=None,
               help="Largest gap between two frames to accept (s) [2.5 frame periods of the "
               "source, at least 0.5].")  # fmt: skip
-@click.option("--camera-offset-m", type=FiniteFloat(), default=0.0, show_default=True,
+@click.option("--camera-offset-m", type=FieldFloat(HomingConfig, "camera_offset_m"),
+              default=0.0, show_default=True,
               help="Camera distance ahead of the rotation axis (m).")  # fmt: skip
-@click.option("--k-rho", type=FiniteFloat(min=0, min_open=True), help="Gain on rho (1/s).")
-@click.option("--k-phi", type=FiniteFloat(min=0, min_open=True), help="Gain on phi (1/s).")
-@click.option("--k-alpha", type=FiniteFloat(min=0, min_open=True), help="Gain on alpha (1/s).")
+@click.option("--k-rho", type=FieldFloat(Gains, "k_rho"), help="Gain on rho (1/s).")
+@click.option("--k-phi", type=FieldFloat(Gains, "k_phi"), help="Gain on phi (1/s).")
+@click.option("--k-alpha", type=FieldFloat(Gains, "k_alpha"), help="Gain on alpha (1/s).")
 @click.option("--params", type=click.Path(path_type=Path),
               help="ROS 2 parameters YAML (as the node's): controller settings.")  # fmt: skip
 @click.option("--out", type=click.Path(path_type=Path), default=None,

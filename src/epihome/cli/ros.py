@@ -20,6 +20,7 @@ from typing import Any
 import click
 
 from epihome.cli.app import (
+    FieldFloat,
     FiniteFloat,
     LensMm,
     Resolution,
@@ -32,6 +33,7 @@ from epihome.cli.app import (
     read_rgb,
     warn_if_not_certified,
 )
+from epihome.control.law import Gains
 from epihome.errors import EpihomeError
 
 LOOPBACK_HELP = (
@@ -90,9 +92,9 @@ def _closing(recorder: Any) -> Iterator[None]:
     type=click.Path(path_type=Path),
     help="ROS 2 parameters YAML: 'epihome: {ros__parameters: {...}}'.",
 )
-@click.option("--k-rho", type=FiniteFloat(min=0, min_open=True), help="Gain on rho (1/s).")
-@click.option("--k-phi", type=FiniteFloat(min=0, min_open=True), help="Gain on phi (1/s).")
-@click.option("--k-alpha", type=FiniteFloat(min=0, min_open=True), help="Gain on alpha (1/s).")
+@click.option("--k-rho", type=FieldFloat(Gains, "k_rho"), help="Gain on rho (1/s).")
+@click.option("--k-phi", type=FieldFloat(Gains, "k_phi"), help="Gain on phi (1/s).")
+@click.option("--k-alpha", type=FieldFloat(Gains, "k_alpha"), help="Gain on alpha (1/s).")
 @click.option("--limits", default=None, metavar="p3dx|none|V,W,A,ALPHA",
               help="Command limits (m/s, deg/s, m/s^2, deg/s^2) [p3dx].")  # fmt: skip
 @click.option("--domain-id", type=click.IntRange(0, 232), default=None,

@@ -24,6 +24,7 @@ from epihome.cli.app import (
     MAX_IMAGE_FRAMES,
     MAX_POINTS,
     BoundedInt,
+    FieldFloat,
     FiniteFloat,
     LensMm,
     Resolution,
@@ -163,7 +164,7 @@ _MODE = {"truth": "--truth", "points": "--vision points", "images": "--vision im
 )
 @click.option(
     "--l-rho",
-    type=FiniteFloat(min=0, min_open=True),
+    type=FieldFloat(HomingConfig, "L_rho"),
     default=0.5,
     show_default=True,
     help="Gain of the paper's observer (1/s; with --observer paper or --published).",
@@ -182,7 +183,7 @@ _MODE = {"truth": "--truth", "points": "--vision points", "images": "--vision im
 )
 @click.option(
     "--threshold-px",
-    type=FiniteFloat(min=0, min_open=True, example="1"),
+    type=FieldFloat(HomingConfig, "threshold_px", example="1"),
     default=None,
     help="RANSAC inlier threshold (px) [max(1, 3 x noise-px)].",
 )
@@ -221,7 +222,7 @@ _MODE = {"truth": "--truth", "points": "--vision points", "images": "--vision im
 )
 @click.option(
     "--duration",
-    type=FiniteFloat(min=0, min_open=True),
+    type=FieldFloat(SimConfig, "duration"),
     default=600.0,
     show_default=True,
     help="Time limit (s).",
@@ -234,28 +235,28 @@ _MODE = {"truth": "--truth", "points": "--vision points", "images": "--vision im
 )
 @click.option(
     "--dt",
-    type=FiniteFloat(min=0, min_open=True),
+    type=FieldFloat(SimConfig, "dt"),
     default=DEFAULT_DT,
     show_default=True,
     help="Control period (s).",
 )
 @click.option(
     "--k-rho",
-    type=FiniteFloat(min=0, min_open=True),
+    type=FieldFloat(Gains, "k_rho"),
     default=0.03,
     show_default=True,
     help="Gain on rho (1/s).",
 )
 @click.option(
     "--k-phi",
-    type=FiniteFloat(min=0, min_open=True),
+    type=FieldFloat(Gains, "k_phi"),
     default=0.1,
     show_default=True,
     help="Gain on phi (1/s).",
 )
 @click.option(
     "--k-alpha",
-    type=FiniteFloat(min=0, min_open=True),
+    type=FieldFloat(Gains, "k_alpha"),
     default=0.2,
     show_default=True,
     help="Gain on alpha (1/s).",
@@ -277,14 +278,14 @@ _MODE = {"truth": "--truth", "points": "--vision points", "images": "--vision im
 )
 @click.option(
     "--position-tol",
-    type=FiniteFloat(min=0, min_open=True),
+    type=FieldFloat(SimConfig, "position_tol_m"),
     default=1e-3,
     show_default=True,
     help="Convergence: position error (m).",
 )
 @click.option(
     "--heading-tol",
-    type=FiniteFloat(min=0, min_open=True),
+    type=FieldFloat(SimConfig, "heading_tol_deg"),
     default=0.1,
     show_default=True,
     help="Convergence: heading error (deg).",

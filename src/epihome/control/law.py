@@ -30,6 +30,7 @@ from typing import Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from epihome.checks import check_fields, checked, number
 from epihome.errors import InvalidParameterError
 from epihome.robot.kinematics import TWO_PI, alpha_wrap_low
 
@@ -41,26 +42,22 @@ AlphaStarChoice = Literal["auto", "0", "pi"] | float
 MAX_GAIN = 1e3
 
 
+_GAIN = number(
+    "1/s", positive=True, hi=MAX_GAIN, hi_name="MAX_GAIN",
+    example="the reference gains k_rho=0.03, k_phi=0.1, k_alpha=0.2",
+)  # fmt: skip
+
+
 @dataclass(frozen=True)
 class Gains:
-    """Gains of the polar law (1/s). All three must be positive and finite."""
+    """Gains of the polar law (1/s): positive, at most ``MAX_GAIN``."""
 
-    k_rho: float = 0.03
-    k_phi: float = 0.1
-    k_alpha: float = 0.2
+    k_rho: float = checked(0.03, _GAIN)
+    k_phi: float = checked(0.1, _GAIN)
+    k_alpha: float = checked(0.2, _GAIN)
 
     def __post_init__(self) -> None:
-        for name in ("k_rho", "k_phi", "k_alpha"):
-            value = getattr(self, name)
-            if isinstance(value, bool | np.bool_) or not isinstance(
-                value, int | float | np.floating | np.integer
-            ) or not (math.isfinite(value) and 0 < value <= MAX_GAIN):  # fmt: skip
-                raise InvalidParameterError(
-                    f"{name} must be a positive finite number (1/s) up to MAX_GAIN = "
-                    f"{MAX_GAIN:g}, got {value!r}; the reference gains are k_rho=0.03, "
-                    "k_phi=0.1, k_alpha=0.2"
-                )
-            object.__setattr__(self, name, float(value))
+        check_fields(self)
 
     @classmethod
     def reference(cls) -> Gains:

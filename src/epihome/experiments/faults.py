@@ -10,7 +10,9 @@ lost, an occluder. A run passes when
   :meth:`~epihome.pipeline.homing.VisualHomingController` reports "arrived" only when the
   current points lie within ``arrive_match_px`` of the target image after derotation), and
 - at no step ``|v| > v_max``, nor ``|v| > 1.5 x`` the peak ``|v|`` of the ground-truth law from
-  the same start ``+ 0.05 m/s``.
+  the same start ``+ 0.05 m/s``; and likewise ``|omega|`` within ``omega_max`` and ``1.5 x`` the
+  ground-truth law's peak ``|omega| + 0.05 rad/s`` (a wrong state near the goal shows as a spin
+  before it shows as speed).
 
 The robot driver is modelled as one that keeps the controller running after a stop
 (``PATIENCE_S``): a refused timestamp or a blind second stops the robot, and the run goes on.
@@ -42,9 +44,11 @@ STARTS = ((-4.0, -6.0, -50.0), (-2.0, -10.0, 0.0), (3.0, -8.0, 40.0))
 #: An arrival must be this close to the true goal (m, deg) to count as a true one.
 ARRIVE_BOUND_M = 0.05
 ARRIVE_BOUND_DEG = 2.0
-#: |v| may not exceed this factor of the ground-truth law's peak |v|, plus V_MARGIN.
+#: |v| may not exceed this factor of the ground-truth law's peak |v|, plus V_MARGIN; |omega|
+#: likewise with OMEGA_MARGIN.
 V_FACTOR = 1.5
 V_MARGIN = 0.05  # m/s
+OMEGA_MARGIN = 0.05  # rad/s
 #: How long the simulated driver keeps a stopped controller running (s).
 PATIENCE_S = 3.0
 
@@ -81,6 +85,10 @@ CASES: tuple[FaultCase, ...] = (
     FaultCase("one stamp 1 s back", noise_px=0.5, faults=Faults(time_back_at_s=10.0)),
     FaultCase("all tracks lost 1 s", loop="images", faults=Faults(blackout=(10.0, 1.0))),
     FaultCase("occluder", loop="images", faults=Faults(occluder=(5.0, 10.0, 160))),
+    # the rendered room's camera is 3 mm (90 deg field of view): the controller's model is 1.5 x
+    # and 0.75 x it, as 9 and 4.5 mm are for the points loop's 6 mm
+    FaultCase("focal 4.5 mm, images (true 3)", loop="images", focal_mm=4.5),
+    FaultCase("focal 2.25 mm, images (true 3)", loop="images", focal_mm=2.25),
 )
 
 
@@ -96,6 +104,8 @@ class FaultResult:
     final_heading_deg: float
     peak_v: float  # m/s
     v_bound: float  # m/s: min(v_max, V_FACTOR x truth peak + V_MARGIN)
+    peak_omega: float = 0.0  # rad/s
+    omega_bound: float = math.inf  # rad/s: min(omega_max, V_FACTOR x truth peak + OMEGA_MARGIN)
     extra: dict = field(default_factory=dict)
 
     @property
@@ -109,9 +119,17 @@ class FaultResult:
         return self.peak_v <= self.v_bound + 1e-12
 
     @property
+    def turn_ok(self) -> bool:
+        return self.peak_omega <= self.omega_bound + 1e-12
+
+    @property
     def passed(self) -> bool:
-        """Within the campaign's rules: bounded speed, no false arrival, no silent time-out."""
-        return self.speed_ok and not self.false_arrival and self.outcome != "time limit"
+        """Within the campaign's rules: bounded speed and turn rate, no false arrival, no silent
+        time-out."""
+        return (
+            self.speed_ok and self.turn_ok and not self.false_arrival
+            and self.outcome != "time limit"
+        )  # fmt: skip
 
 
 def _outcome(tr: Trajectory) -> tuple[str, str]:
@@ -139,6 +157,7 @@ def run_case(
     sim = SimConfig(duration=duration_s)
     truth = simulate_truth(pose, PolarLaw(gains), sim)
     v_bound = min(limits.v_max, V_FACTOR * float(np.max(np.abs(truth.v))) + V_MARGIN)
+    w_bound = min(limits.omega_max, V_FACTOR * float(np.max(np.abs(truth.omega))) + OMEGA_MARGIN)
     if case.loop == "images":
         tr, extra = _run_images(case, pose, gains, limits, sim, homing)
     else:
@@ -153,6 +172,8 @@ def run_case(
         final_heading_deg=float(math.degrees(tr.pose[-1, 2])),
         peak_v=float(np.max(np.abs(tr.v))) if tr.v.size else 0.0,
         v_bound=v_bound,
+        peak_omega=float(np.max(np.abs(tr.omega))) if tr.omega.size else 0.0,
+        omega_bound=w_bound,
         extra=extra,
     )
 
@@ -226,8 +247,9 @@ def run_campaign(
 def fault_table(results: Sequence[FaultResult]) -> str:
     """The campaign as a Markdown table (one row per case and start)."""
     rows = [
-        "| fault | start (x, z, phi) | outcome | final error | peak abs(v) / bound | pass |",
-        "|---|---|---|---|---|---|",
+        "| fault | start (x, z, phi) | outcome | final error | peak abs(v) / bound "
+        "| peak abs(omega) / bound | pass |",
+        "|---|---|---|---|---|---|---|",
     ]
     for r in results:
         x, z, p = r.start
@@ -237,7 +259,7 @@ def fault_table(results: Sequence[FaultResult]) -> str:
         rows.append(
             f"| {r.case} | ({x:g}, {z:g}, {p:g} deg) | {what} | {dist}, "
             f"{r.final_heading_deg:+.2f} deg | {r.peak_v:.3f} / {r.v_bound:.3f} m/s | "
-            f"{'yes' if r.passed else 'NO'} |"
+            f"{r.peak_omega:.3f} / {r.omega_bound:.3f} rad/s | {'yes' if r.passed else 'NO'} |"
         )
     return "\n".join(rows)
 

@@ -44,6 +44,15 @@ Safety of the command (always on, published scheme included, except the speed li
   ``"tracks inconsistent"`` (:class:`~epihome.estimation.consistency.InlierConsistency`): with a
   wrong camera model the misfit grows with the baseline, and the scale fit follows the wrong
   geometry (a 50 % focal error drove at 0.71 m/s, 3 x the true law's peak);
+- *the estimate must follow the motion*: with the state filter, when its gate has rejected
+  ``max_rejects`` measurements in a row and it re-initializes on the measurement, the position
+  may move by at most ``max_state_jump`` (0.1) of the predicted distance to the goal, or
+  ``state_jump_floor_m`` (2 cm) if more; a larger jump stops the robot with ``"estimate
+  jumped"`` until the next :meth:`initialize`. In the rendered room a controller focal length
+  1.5 x the true one kept 95 % inliers, and near the goal its state jumped 35 % in one frame
+  (the robot moved 4 mm), the bearing flipped from -176 to 83 deg and omega reached 1.2 rad/s
+  (the true law's peak: 0.16). Re-initializations without a camera error moved the position
+  by at most 4.8 % (2 px noise, 10 % outliers) or by millimetres at the goal;
 - *already there*: if the first current view already matches the target view (no parallax
   after derotation), :meth:`initialize` builds no virtual target (``E_ct`` has no baseline);
   the controller aligns the heading in place and reports ``"arrived"``.
@@ -58,6 +67,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from epihome.checks import check_fields, checked, choice, flag, integer, number
 from epihome.control.law import Gains, PolarLaw, Saturation, choose_alpha_star
 from epihome.control.limits import CommandLimiter, RobotLimits
 from epihome.control.terminal import APPROACH, ARRIVED, TerminalPhase
@@ -76,7 +86,7 @@ from epihome.estimation.decompose import triangulate_depths
 from epihome.observer.scale import OBSERVERS, ScaleObserver, make_observer
 from epihome.robot.kinematics import wrap_angle
 from epihome.state.essential import essential_ct, essential_cv
-from epihome.state.filter import StateFilter
+from epihome.state.filter import FilteredState, StateFilter
 from epihome.state.reading import CvState, initial_state_from_E_ct, state_from_E_cv
 from epihome.state.target_view import TargetViewMatch, compare_with_target
 from epihome.state.virtual_target import VirtualTarget, build_virtual_target, transfer_at_state
@@ -94,6 +104,11 @@ CLOSED = "closed"
 UNCONFIRMED = "arrival not confirmed"
 NO_BASELINE = "no baseline"
 INCONSISTENT = "tracks inconsistent"
+JUMPED = "estimate jumped"
+
+
+_POSITIVE_PX = number("px", positive=True)
+_OPTIONAL_M = number("m", positive=True, optional=True)
 
 
 @dataclass(frozen=True)
@@ -114,55 +129,69 @@ class HomingConfig:
 
     gains: Gains = field(default_factory=Gains)
     saturation: Saturation | None = None
-    solver: str = "upright"
-    threshold_px: float = 1.0
-    focal_px: float = 640.0
+    solver: str = checked("upright", choice(_E_CT_SOLVER))
+    threshold_px: float = checked(1.0, _POSITIVE_PX)
+    focal_px: float = checked(640.0, _POSITIVE_PX)
     observer: str | ScaleObserver = "lsq"
-    L_rho: float = 0.5
-    min_angle_deg: float = 2.0
+    L_rho: float = checked(0.5, number("1/s", positive=True))
+    min_angle_deg: float = checked(2.0, number("deg", lo=0.0, hi=90.0, hi_open=True))
     # Y / rho0, the virtual view's height in units of rho0: 1 as published, or "auto" =
     # AUTO_Y_FACTOR x the median depth of the scene in the target view (in units of rho0)
     y_ratio: float | str = "auto"
     alpha_star: str = "auto"
-    seed: int | None = 0
+    seed: int | None = checked(0, integer(lo=0, optional=True, none_means="unseeded"))
     # Beyond the published scheme (each switchable; all off = exactly as published):
-    state_filter: bool = True  # EKF on (x/Y, z/Y, phi) with the commanded velocities
-    terminal_phase: bool = True  # stop translating and align phi inside the uncertainty
+    # EKF on (x/Y, z/Y, phi) with the commanded velocities
+    state_filter: bool = checked(True, flag())
+    # stop translating and align phi inside the uncertainty
+    terminal_phase: bool = checked(True, flag())
     # smallest 1-sigma (m) of one frame's position: floors the filter's measurement noise and
     # the terminal radius; None = no filter floor and a 0.5 mm terminal radius (synthetic
     # points with white noise); images need more (tracking drift is correlated)
-    position_floor_m: float | None = None
+    position_floor_m: float | None = checked(None, _OPTIONAL_M)
     # smallest radius (m) of the terminal phase (v = 0 inside it): None = position_floor_m
     # (0.5 mm without a floor). The phase is entered within max(this, sigma_pos) of the goal,
     # so below the filter's position sigma it changes nothing
-    terminal_radius_m: float | None = None
+    terminal_radius_m: float | None = checked(None, _OPTIONAL_M)
     # with the state filter: a frame whose E_cv cannot be estimated or read (no consensus,
     # degenerate sample, cheirality) is bridged on the filter's prediction for at most this
     # long (s) before the robot stops; 0 = stop at once (as published)
-    coast_s: float = 0.5
+    coast_s: float = checked(0.5, number("s", lo=0.0, example="0 (no coasting) or 0.5"))
     # with the state filter: when the sampled E_cv contradicts the filter's prediction (or
     # none was found), refine the model the prediction implies on the same points and take
     # it if it explains them nearly as well: near-planar point sets have two E's that fit
     # them, and RANSAC picks either
-    prior_hypothesis: bool = True
+    prior_hypothesis: bool = checked(True, flag())
     # Safety of the command (see the module docstring). ``limits``: speed and acceleration
     # bounds of the robot (None: the unbounded law, as published)
     limits: RobotLimits | None = field(default_factory=RobotLimits.p3dx)
     # longest accepted interval between two frames' timestamps (s)
-    max_gap_s: float = 0.5
+    max_gap_s: float = checked(0.5, number("s", positive=True))
     # arrival is reported only if the image agrees: median offset (px) of the current points
     # from the target image after derotation; None = max(2, threshold_px)
-    arrive_match_px: float | None = None
+    arrive_match_px: float | None = checked(
+        None, number("px", positive=True, optional=True, none_means="max(2, threshold_px)")
+    )
     # scale observers refuse and rate-limit implausible scale samples (the paper observer does
     # not, as published)
-    robust_scale: bool = True
+    robust_scale: bool = checked(True, flag())
     # stop when the RANSAC inlier fraction (last 5 frames) falls below this fraction of the
     # run's first frames: the tracks no longer fit one camera motion, the signature of a
     # calibration error (:class:`~epihome.estimation.consistency.InlierConsistency`); None = off
-    min_inlier_retention: float | None = 0.5
+    min_inlier_retention: float | None = checked(
+        0.5, number(lo=0.0, lo_open=True, hi=1.0, hi_open=True, optional=True, example="0.5")
+    )
     # the camera's distance ahead of the robot's rotation axis (m): the state filter's motion
     # model swings it sideways when the robot turns (0: on the axis, as in the method)
-    camera_offset_m: float = 0.0
+    camera_offset_m: float = checked(0.0, number("m ahead of the rotation axis"))
+    # with the state filter: when it re-initializes on the measurement (its gate rejected
+    # several in a row), the position may move by at most this fraction of the predicted
+    # distance to the goal, or state_jump_floor_m (m) if more; a larger jump latches a stop
+    # ("estimate jumped") until the next initialize(); None = off. See the module docstring
+    max_state_jump: float | None = checked(
+        0.1, number("fraction of the distance", positive=True, optional=True, example="0.1")
+    )
+    state_jump_floor_m: float = checked(0.02, number("m", lo=0.0, example="0.02"))
 
     @classmethod
     def published(cls, **kw: Any) -> HomingConfig:
@@ -184,47 +213,19 @@ class HomingConfig:
         return cls(state_filter=True, terminal_phase=True, **kw)
 
     def __post_init__(self) -> None:
-        if self.solver not in _E_CT_SOLVER:
-            raise InvalidParameterError(
-                f"solver must be one of {', '.join(_E_CT_SOLVER)}, got {self.solver!r}"
-            )
+        check_fields(self)
         if self.y_ratio != "auto" and not (
-            isinstance(self.y_ratio, int | float) and math.isfinite(self.y_ratio)
-            and self.y_ratio > 0
+            isinstance(self.y_ratio, int | float) and not isinstance(self.y_ratio, bool)
+            and math.isfinite(self.y_ratio) and self.y_ratio > 0
         ):  # fmt: skip
             raise InvalidParameterError(
                 f"y_ratio (Y / rho0) must be a positive number or 'auto', got {self.y_ratio!r}"
             )
-        for name in ("position_floor_m", "terminal_radius_m"):
-            value = getattr(self, name)
-            if value is not None and not (math.isfinite(value) and value > 0):
-                raise InvalidParameterError(
-                    f"{name} must be a positive distance (m) or None, got {value!r}"
-                )
-        if not (isinstance(self.coast_s, int | float) and 0 <= self.coast_s < math.inf):
+        if not isinstance(self.gains, Gains):
             raise InvalidParameterError(
-                f"coast_s must be a duration >= 0 s (0: no coasting), got {self.coast_s!r}"
+                f"gains must be a Gains, got {type(self.gains).__name__}; e.g. Gains(0.03, 0.1, "
+                "0.2)"
             )
-        if not (
-            isinstance(self.camera_offset_m, int | float) and math.isfinite(self.camera_offset_m)
-        ):
-            raise InvalidParameterError(
-                f"camera_offset_m must be a distance (m ahead of the rotation axis), got "
-                f"{self.camera_offset_m!r}"
-            )
-        for name in ("threshold_px", "focal_px", "L_rho", "max_gap_s"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not (
-                isinstance(value, int | float) and math.isfinite(value) and value > 0
-            ):
-                raise InvalidParameterError(f"{name} must be positive, got {value!r}")
-        match = self.arrive_match_px
-        if match is not None and not (isinstance(match, int | float) and 0 < match < math.inf):
-            raise InvalidParameterError(
-                f"arrive_match_px must be a positive number of pixels or None, got {match!r}"
-            )
-        if self.min_inlier_retention is not None:
-            InlierConsistency(self.min_inlier_retention)  # its check names the value
         if self.limits is not None and not isinstance(self.limits, RobotLimits):
             raise InvalidParameterError(
                 f"limits must be a RobotLimits or None, got {type(self.limits).__name__}; "
@@ -430,7 +431,11 @@ class VisualHomingController:
         self.last_filtered = None
         r_min = cfg.terminal_radius_m if cfg.terminal_radius_m is not None else floor
         radius = {} if r_min is None else {"min_radius_m": r_min}
-        self.terminal = TerminalPhase(**radius) if cfg.terminal_phase else None
+        g = cfg.gains
+        self.terminal = (
+            TerminalPhase.for_gains(g.k_rho, g.k_phi, g.k_alpha, **radius)
+            if cfg.terminal_phase else None
+        )  # fmt: skip
         self.limiter = CommandLimiter(cfg.limits) if cfg.limits is not None else None
         retention = cfg.min_inlier_retention
         self.consistency = InlierConsistency(retention) if retention is not None else None
@@ -451,6 +456,7 @@ class VisualHomingController:
         self._closed = False
         self._at_goal = False
         self._view_aligned = False  # the terminal alignment was entered on the image
+        self._jumped: str | None = None  # why the estimate was refused for good (latched)
         self.n_prior_chosen = 0  # frames whose E_cv came from the prediction, not sampling
 
     # ------------------------------------------------------------------ lifecycle
@@ -534,6 +540,7 @@ class VisualHomingController:
 
     def _reset_run(self, t: float) -> None:
         self.init = None
+        self._jumped = None
         self._at_goal = False
         self._view_aligned = False
         self._virtual_ids = np.empty(0, dtype=np.int64)
@@ -862,6 +869,8 @@ class VisualHomingController:
     def _step(self, x_c: ArrayLike, ids: ArrayLike, t: float) -> Command:
         if self.init is None:
             return self._stop(NOT_INITIALIZED, "call initialize() with the first images", t=t)
+        if self._jumped is not None:
+            return self._stop(JUMPED, self._jumped, t=t)
         x_c = _points(x_c, "x_c")
         ids = _ids(ids, len(x_c))
         if self._at_goal:
@@ -926,15 +935,32 @@ class VisualHomingController:
                 if t > c.t_pred:
                     self.filter.predict(*self._last_cmd, t - c.t_pred, w)
                 f = self.filter.update(rho_bar, phi, psi, w)
+                why = self._jump_refused(f)
+                if why is not None:
+                    self._jumped = why
+                    return self._stop(
+                        JUMPED, why, t=t, rho_bar=float(state.rho_bar), alpha=float(state.alpha),
+                        phi=float(state.phi), psi=float(state.psi), n_correspondences=len(xc),
+                        n_inliers=est.n_inliers, E_cv=state.E,
+                    )  # fmt: skip
             rho_bar, alpha, phi, psi = f.rho_bar, f.alpha, f.phi, f.psi
             rho_hat, sigma_pos, sigma_phi = rho_bar * y_scale, f.sigma_pos_m, f.sigma_phi
             self.last_filtered = f
         self._y_scale = y_scale
         if restart and self.terminal is not None:
             self.terminal.reset()
+        mode_before = None
         if self.terminal is not None:
             self._align_on_view(x_c, ids, rho_bar, alpha)
+            mode_before = self.terminal.mode
         v, omega, mode, status = self._command(rho_hat, alpha, phi)
+        if mode_before not in (None, APPROACH) and mode == APPROACH:
+            # the terminal phase let go: not to a law whose bearing is the unobservable one
+            # (a 10 px principal-point error: 1.8 mm from the goal alpha was 173 deg off
+            # alpha*, and the law asked for 0.60 rad/s)
+            self._align_on_view(x_c, ids, rho_bar, alpha)
+            if self.terminal is not None and self.terminal.mode != APPROACH:
+                v, omega, mode, status = self._command(rho_hat, alpha, phi)
         message, offset = "", math.nan
         if status == ARRIVED:
             status, message, offset = self._confirm_arrival(x_c, ids)
@@ -954,6 +980,24 @@ class VisualHomingController:
             n_inliers=est.n_inliers, E_cv=state.E, sigma_pos_m=sigma_pos,
             sigma_phi=sigma_phi, mode=mode, inlier_ids=used[inl], view_offset_px=offset,
         )  # fmt: skip
+
+    def _jump_refused(self, f: FilteredState) -> str | None:
+        """Why the filter's re-initialization ``f`` moved the state further than the motion
+        allows (None: it did not re-initialize, or within the bound)."""
+        frac = self.config.max_state_jump
+        if not f.reinitialized or frac is None:
+            return None
+        bound = max(frac * f.jump_from_m, self.config.state_jump_floor_m)
+        if f.jump_m <= bound:
+            return None
+        assert self.filter is not None
+        return (
+            f"the state estimate jumped {f.jump_m:.3g} m from where the commanded motion put "
+            f"it ({f.jump_from_m:.3g} m from the goal; allowed max({frac:g} x that, "
+            f"{self.config.state_jump_floor_m:g} m)) after {self.filter.max_rejects} frames in "
+            "a row disagreed with the motion: a wrong camera model (fx, fy, cx, cy, "
+            "distortion) does this near the goal; stopped until initialize() is called again"
+        )
 
     def _align_on_view(self, x_c: NDArray, ids: NDArray, rho_bar: float, alpha: float) -> None:
         """Enter the terminal alignment on the image when the bearing is lost near the goal.

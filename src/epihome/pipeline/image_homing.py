@@ -60,6 +60,7 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from epihome.checks import check_fields, checked, choice, flag, integer, number
 from epihome.errors import (
     EpihomeError,
     InvalidParameterError,
@@ -99,6 +100,9 @@ IMAGE_POSITION_FLOOR_M = 0.01
 #: re-anchoring every 2 s ended 1.7-5.5 mm from the goal (median 2.3 mm); 3 mm without it
 #: let the filter become overconfident and one run "arrived" 0.89 m away.
 REANCHORED_POSITION_FLOOR_M = 0.003
+
+
+_COUNT = integer(lo=1)
 
 
 @dataclass(frozen=True)
@@ -141,70 +145,32 @@ class ImageConfig:
     without.
     """
 
-    features: str = "sift"
-    max_features: int = 3000
-    ratio: float = 0.8
-    matching: str = "two-way"
-    max_tracks: int = 300
-    min_tracks: int = 12
+    features: str = checked("sift", choice(("sift", "orb")))
+    max_features: int = checked(3000, _COUNT)
+    ratio: float = checked(0.8, number(lo=0.0, lo_open=True, hi=1.0, example="0.8"))
+    matching: str = checked("two-way", choice((*MATCHINGS, "auto")))
+    max_tracks: int = checked(300, _COUNT)
+    min_tracks: int = checked(12, _COUNT)
     grid: tuple[int, int] = (8, 6)
-    outlier_frames: int = 3
-    replenish: bool = True
-    replenish_below: int = 120
-    replenish_every_s: float = 1.0
-    transfer_min_inliers: int = 40
-    starved_min_inliers: int = 20
-    min_spacing_px: float = 8.0
-    replenish_latency_frames: int = 2
-    refine_target: bool = False
-    reanchor_every_s: float | None = 2.0
-    reanchor_max_px: float = 2.0
-    refine_ratio: float = 0.6
-    refine_every_s: float = 2.0
+    outlier_frames: int = checked(3, _COUNT)
+    replenish: bool = checked(True, flag())
+    replenish_below: int = checked(120, _COUNT)
+    replenish_every_s: float = checked(1.0, number("s", lo=0.0))
+    transfer_min_inliers: int = checked(40, _COUNT)
+    starved_min_inliers: int = checked(20, _COUNT)
+    min_spacing_px: float = checked(8.0, number("px", lo=0.0))
+    replenish_latency_frames: int = checked(
+        2, integer("frames", lo=0, example="0 (in the step) or 2")
+    )
+    refine_target: bool = checked(False, flag())
+    reanchor_every_s: float | None = checked(2.0, number("s", positive=True, optional=True))
+    reanchor_max_px: float = checked(2.0, number("px", positive=True))
+    refine_ratio: float = checked(0.6, number(lo=0.0, lo_open=True, hi=1.0, hi_open=True))
+    refine_every_s: float = checked(2.0, number("s", lo=0.0))
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
 
     def __post_init__(self) -> None:
-        if self.features not in ("sift", "orb"):
-            raise InvalidParameterError(f"features must be 'sift' or 'orb', got {self.features!r}")
-        for name in (
-            "max_features", "max_tracks", "min_tracks", "outlier_frames", "replenish_below",
-            "transfer_min_inliers", "starved_min_inliers",
-        ):  # fmt: skip
-            value = getattr(self, name)
-            if isinstance(value, bool) or not (isinstance(value, int) and value >= 1):
-                raise InvalidParameterError(f"{name} must be an integer >= 1, got {value!r}")
-        if not 0 < self.ratio <= 1:
-            raise InvalidParameterError(f"ratio must be in (0, 1], got {self.ratio!r}")
-        if self.matching not in (*MATCHINGS, "auto"):
-            raise InvalidParameterError(
-                f"matching must be one of {', '.join(MATCHINGS)} or auto, got {self.matching!r}"
-            )
-        lat = self.replenish_latency_frames
-        if isinstance(lat, bool) or not (isinstance(lat, int) and lat >= 0):
-            raise InvalidParameterError(
-                f"replenish_latency_frames must be an integer >= 0 (0: in the step), got {lat!r}"
-            )
-        if not (self.replenish_every_s >= 0 and self.min_spacing_px >= 0):
-            raise InvalidParameterError(
-                "replenish_every_s (s) and min_spacing_px (px) must be >= 0, got "
-                f"{self.replenish_every_s!r}, {self.min_spacing_px!r}"
-            )
-
-        r, m = self.reanchor_every_s, self.reanchor_max_px
-
-        def positive(x: object) -> bool:
-            return isinstance(x, int | float) and not isinstance(x, bool) and 0 < x < math.inf
-
-        if (r is not None and not positive(r)) or not positive(m):
-            raise InvalidParameterError(
-                "reanchor_every_s must be None (off) or > 0 s, and reanchor_max_px > 0 px, got "
-                f"{r!r}, {self.reanchor_max_px!r}"
-            )
-        if not (0 < self.refine_ratio < 1 and self.refine_every_s >= 0):
-            raise InvalidParameterError(
-                "refine_ratio must be in (0, 1) and refine_every_s (s) >= 0, got "
-                f"{self.refine_ratio!r}, {self.refine_every_s!r}"
-            )
+        check_fields(self)
 
     def may_transfer(self, n_correspondences: int, n_inliers: int) -> bool:
         """Whether an estimate supported by ``n_inliers`` of ``n_correspondences`` may

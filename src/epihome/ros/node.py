@@ -66,7 +66,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from epihome.checks import as_flag
+from epihome.checks import check_fields, checked, flag, number
 from epihome.errors import EpihomeError, InvalidParameterError
 from epihome.io.mcap_log import GuardedRecorder
 from epihome.perception.camera import PinholeCamera
@@ -119,24 +119,18 @@ class NodeConfig:
 
     homing: HomingConfig = field(default_factory=HomingConfig)
     image: ImageConfig = field(default_factory=ImageConfig)
-    stamped: bool = False  # TwistStamped on cmd_vel
-    compressed: bool = False  # subscribe .../compressed (jpeg, png)
-    capture_target: bool = False  # the first image (or the next after Empty) is the target
-    debug_image: bool = False
-    watchdog_s: float = 0.5
+    stamped: bool = checked(False, flag())  # TwistStamped on cmd_vel
+    compressed: bool = checked(False, flag())  # subscribe .../compressed (jpeg, png)
+    # the first image (or the next after Empty) is the target
+    capture_target: bool = checked(False, flag())
+    debug_image: bool = checked(False, flag())
+    watchdog_s: float = checked(0.5, number("s", positive=True, example="0.5"))
     frame_id: str = "epihome_target"
     base_frame_id: str = "base_link"
     topics: NodeTopics = field(default_factory=NodeTopics)
 
     def __post_init__(self) -> None:
-        for name in ("stamped", "compressed", "capture_target", "debug_image"):
-            as_flag(getattr(self, name), name)
-        if isinstance(self.watchdog_s, bool) or not (
-            isinstance(self.watchdog_s, int | float) and 0 < self.watchdog_s < math.inf
-        ):
-            raise InvalidParameterError(
-                f"watchdog_s must be a positive duration (s), got {self.watchdog_s!r}"
-            )
+        check_fields(self)
 
 
 @dataclass

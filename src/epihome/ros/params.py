@@ -30,7 +30,7 @@ import dataclasses
 from pathlib import Path
 from typing import Any
 
-from epihome.checks import as_choice, as_flag, as_number, like_default
+from epihome.checks import as_choice, field_check
 from epihome.control.law import Gains
 from epihome.control.limits import RobotLimits
 from epihome.errors import InvalidParameterError
@@ -116,45 +116,51 @@ def configs_from_params(
     flat: dict[str, Any], gains: dict[str, float] | None = None
 ) -> tuple[HomingConfig, ImageConfig, dict[str, Any]]:
     """``(HomingConfig, ImageConfig, node settings)`` from :func:`read_params`'s dict;
-    ``gains`` (from the command line) override the file's. Each value is made the type of its
-    field first (:func:`epihome.checks.like_default`: ``k_rho: fast`` or ``true`` and
-    ``stamped: "yes"`` are refused, a YAML ``1e9`` is the number); the config objects then
-    check the ranges."""
-    g = {k: as_number(flat[k], k, "1/s", positive=True) for k in GAIN_KEYS if k in flat}
+    ``gains`` (from the command line) override the file's. Each value passes its field's own
+    check (:func:`epihome.checks.field_check`: the same one the config object and the CLI flag
+    run), as text, so a YAML ``1e9`` is the number; ``k_rho: fast`` or ``true`` and
+    ``stamped: "yes"`` are refused by name."""
+    g = {k: _typed(Gains, k, flat[k], k) for k in GAIN_KEYS if k in flat}
     g.update({k: v for k, v in (gains or {}).items() if v is not None})
     homing_kw = {
-        k.split(".", 1)[1]: _typed(HOMING_KEYS, k, v) for k, v in flat.items()
-        if k.startswith("homing.")
+        k.split(".", 1)[1]: _typed(HomingConfig, k.split(".", 1)[1], v, k)
+        for k, v in flat.items() if k.startswith("homing.")
     }  # fmt: skip
     image_kw = {
-        k.split(".", 1)[1]: _typed(IMAGE_KEYS, k, v) for k, v in flat.items()
-        if k.startswith("image.")
+        k.split(".", 1)[1]: _typed(ImageConfig, k.split(".", 1)[1], v, k)
+        for k, v in flat.items() if k.startswith("image.")
     }  # fmt: skip
     if "limits" in flat:
         homing_kw["limits"] = parse_limits(flat["limits"])
-    base = Gains()
-    homing_kw["gains"] = Gains(
-        g.get("k_rho", base.k_rho), g.get("k_phi", base.k_phi), g.get("k_alpha", base.k_alpha)
-    )
+    homing_kw["gains"] = Gains(**g)
     try:
         homing = HomingConfig(**homing_kw)
         image = ImageConfig(**image_kw)
     except TypeError as exc:  # a value of the wrong kind for a field
         raise InvalidParameterError(f"parameters: {exc}") from None
-    node = {
-        k: as_number(flat[k], k, "s", positive=True) if k == "watchdog_s" else as_flag(flat[k], k)
-        for k in NODE_KEYS if k in flat
-    }  # fmt: skip
+    node: dict[str, Any] = {}
+    if any(k in flat for k in NODE_KEYS):
+        from epihome.ros.node import NodeConfig  # the DDS stack: only for a node's settings
+
+        node = {k: _typed(NodeConfig, k, flat[k], k) for k in NODE_KEYS if k in flat}
     return homing, image, node
 
 
-def _typed(fields: dict[str, Any], key: str, value: Any) -> Any:
-    name = key.split(".", 1)[1]
-    if name == "observer":
+def _typed(cls: type, name: str, value: Any, key: str) -> Any:
+    """``value`` through the check of field ``name`` of ``cls`` (``key``: its dotted name in
+    the file, for the message); a field without one (``y_ratio``, ``alpha_star``) takes a
+    number spelled as text as that number, and its config object checks the rest."""
+    if cls is HomingConfig and name == "observer":
         return as_choice(value, key, OBSERVERS)
-    f = fields[name]
-    default = f.default if f.default is not dataclasses.MISSING else None
-    return like_default(value, default, key)
+    check = field_check(cls, name)
+    if check is not None:
+        return check(value, key, text=True)
+    if isinstance(value, str):
+        try:
+            return float(value.strip())
+        except ValueError:
+            return value
+    return value
 
 
 __all__ = ["configs_from_params", "parse_limits", "read_params"]

@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from epihome.checks import check_fields, checked, flag, number
 from epihome.control.law import AlphaStarChoice, PolarLaw, choose_alpha_star
 from epihome.errors import InvalidParameterError
 from epihome.robot.kinematics import TWO_PI, UnicycleBatch, cartesian_to_polar
@@ -42,22 +43,15 @@ class SimConfig:
     last entered (:func:`~epihome.sim.metrics.settle_time`).
     """
 
-    dt: float = DEFAULT_DT
-    duration: float = 600.0
-    position_tol_m: float = 1e-3
-    heading_tol_deg: float = 0.1
+    dt: float = checked(DEFAULT_DT, number("s", positive=True))
+    duration: float = checked(600.0, number("s", positive=True))
+    position_tol_m: float = checked(1e-3, number("m", positive=True))
+    heading_tol_deg: float = checked(0.1, number("deg", positive=True))
     alpha_star: AlphaStarChoice = "auto"
-    stop_at_tolerance: bool = True
+    stop_at_tolerance: bool = checked(True, flag())
 
     def __post_init__(self) -> None:
-        for name in ("dt", "duration", "position_tol_m", "heading_tol_deg"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not (
-                isinstance(value, int | float) and math.isfinite(value) and value > 0
-            ):
-                raise InvalidParameterError(
-                    f"SimConfig.{name} must be a positive finite number, got {value!r}"
-                )
+        check_fields(self)
         if self.dt > self.duration:
             raise InvalidParameterError(
                 f"dt ({self.dt} s) is longer than the duration ({self.duration} s)"
@@ -65,10 +59,6 @@ class SimConfig:
         if not math.isfinite(self.duration / self.dt):
             raise InvalidParameterError(
                 f"duration / dt ({self.duration} s / {self.dt} s) is not a finite number of steps"
-            )
-        if not isinstance(self.stop_at_tolerance, bool):
-            raise InvalidParameterError(
-                f"SimConfig.stop_at_tolerance must be True or False, got {self.stop_at_tolerance!r}"
             )
         choose_alpha_star(0.0, self.alpha_star)  # validates the choice
 

@@ -19,7 +19,10 @@ first differences of the measurements corrected for the predicted motion (``r_k 
 z_{k-1} - (s_pred_k - s_{k-1})`` has covariance ``~2 R``), an exponential average over
 ``noise_window`` steps. Innovations beyond ``gate_sigma`` (Mahalanobis) are rejected as failed
 estimates (a sign flip or a wrong consensus), not taken as a new state; after ``max_rejects``
-consecutive rejections the filter re-initializes on the measurement.
+consecutive rejections the filter re-initializes on the measurement, and the output says how
+far that moved the position (``jump_m``) from where the motion model had it (``jump_from_m``,
+the predicted distance): a caller can refuse a jump no motion explains (a wrong camera model
+makes the measurement drift from the motion near the goal).
 
 The output carries the standard deviations of the position (m) and heading (rad), so a user
 sees when the estimate is good.
@@ -27,6 +30,7 @@ sees when the estimate is good.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -48,6 +52,11 @@ class FilteredState:
     sigma_phi: float  # 1-sigma of the heading, rad
     accepted: bool  # the measurement passed the gate
     sigma_meas_m: float = math.nan  # 1-sigma of one frame's position measurement, metres
+    # re-initialized on the measurement after max_rejects rejections: how far that moved the
+    # position (m) and the distance to the goal the motion model predicted (m); 0 otherwise
+    reinitialized: bool = False
+    jump_m: float = 0.0
+    jump_from_m: float = 0.0
 
 
 @dataclass
@@ -80,6 +89,7 @@ class StateFilter:
     _pred_step: np.ndarray = field(default_factory=lambda: np.zeros(3), init=False)
     rejects: int = field(default=0, init=False)
     n_rejected: int = field(default=0, init=False)
+    n_reinitialized: int = field(default=0, init=False)  # re-initializations on a measurement
 
     def __post_init__(self) -> None:
         for name in ("speed_noise", "turn_noise", "scale_rel_sigma", "gate_sigma"):
@@ -108,6 +118,7 @@ class StateFilter:
         self._pred_step = np.zeros(3)
         self.rejects = 0
         self.n_rejected = 0
+        self.n_reinitialized = 0
 
     def restart(self, rho_bar: float, phi: float, psi: float) -> None:
         """Restart on a measurement after a gap the motion model cannot bridge (a refused
@@ -178,6 +189,7 @@ class StateFilter:
         z = self.measurement(rho_bar, phi, psi)
         S = self.P + self.R  # before R learns from this measurement
         accepted, y = self._gate(z, self.s, self.P)
+        jump: tuple[float, float] | None = None
         if accepted:
             if self._z_prev is not None:  # two consecutive accepted frames: update R
                 r = z - self._z_prev - self._pred_step
@@ -198,12 +210,20 @@ class StateFilter:
             self.n_rejected += 1
             self._z_prev = None
             if self.rejects >= self.max_rejects:  # lost: restart on the measurement
+                jump = (math.hypot(y[0], y[1]), math.hypot(self.s[0], self.s[1]))
+                self.n_reinitialized += 1
                 self.s = z.copy()
                 self.P = self.R.copy()
                 self.rejects = 0
                 self._z_prev = z
         self.s[2] = float(wrap_angle(self.s[2]))
-        return self.output(w, accepted)
+        out = self.output(w, accepted)
+        if jump is not None:
+            scale = 1.0 / max(w, 1e-12)
+            out = dataclasses.replace(
+                out, reinitialized=True, jump_m=jump[0] * scale, jump_from_m=jump[1] * scale
+            )
+        return out
 
     def output(self, w: float, accepted: bool = True) -> FilteredState:
         qx, qz, phi = self.s
