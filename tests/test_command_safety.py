@@ -359,7 +359,9 @@ def test_at_the_goal_position_but_turned_the_robot_turns_in_place_and_arrives():
     ctl = VisualHomingController()
     ctl.initialize(view(p), xt, ids)
     assert ctl.at_goal
-    for k in range(1, 600):
+    # the alignment turns at the law's own in-place rate, k_alpha - k_phi = 0.1 1/s at the
+    # reference gains: 10 deg down to the 0.1 deg tolerance takes about 46 s, then confirmed
+    for k in range(1, 1200):
         cmd = ctl.step(view(p), ids, k / 12)
         assert cmd.v == 0.0 and cmd.ok
         if cmd.status == ARRIVED:

@@ -59,8 +59,11 @@ POINT_FAULTS = [n for n, c in BY_NAME.items() if c.loop == "points" and n != "fo
 def test_fault_points(name):
     r = run_case(BY_NAME[name], STARTS[QUICK[name]], FAST, duration_s=150.0)
     _check(r)
-    if name.startswith("focal"):  # found by the inlier fraction, long before the goal
-        assert r.reason.startswith("tracks inconsistent"), r
+    if name.startswith("focal"):
+        # found long before the goal: by the inlier fraction, or by a state that jumps away
+        # from the commanded motion (7.5 mm from (-4, -6, -50 deg) at 4x: 0.33 m of 2.2 m)
+        assert r.reason.startswith(("tracks inconsistent", "estimate jumped")), r
+        assert r.final_error_m > 1.0, r
     if name.startswith(("x0", "y0")):
         # x0 off by 10 px: 1-2 cm from the goal the bearing swung, the robot turned 137-144
         # deg and lost the scene ("too few"); the alignment now starts on the image
@@ -69,8 +72,10 @@ def test_fault_points(name):
 
 def test_focal_9_mm_is_no_longer_a_false_arrival():
     case, start = BY_NAME["focal 9 mm"], STARTS[QUICK["focal 9 mm"]]
-    # the arrival check alone (without the consistency stop, which ends this run first)
-    r = run_case(case, start, FAST, duration_s=150.0, min_inlier_retention=None)
+    # the arrival check alone (without the consistency and the jump stops, which end this run
+    # first)
+    r = run_case(case, start, FAST, duration_s=150.0, min_inlier_retention=None,
+                 max_state_jump=None)  # fmt: skip
     _check(r)
     assert r.outcome == "stopped" and r.reason.startswith("arrival not confirmed"), r
     assert r.final_error_m > ARRIVE_BOUND_M  # the state estimate converged away from the goal

@@ -150,3 +150,20 @@ def test_the_filter_reports_how_far_a_reinitialization_moved_it():
     assert out.jump_from_m == pytest.approx(2.0 / w, rel=1e-9)
     assert f.n_reinitialized == 1
     assert f.update(2.0, 0.1, 0.6, w).jump_m == 0.0  # now on it: accepted, no jump
+
+
+def test_a_jump_within_the_scales_own_uncertainty_is_not_a_camera_fault():
+    """From the near start (-0.2, 0.3, 45 deg) at 0.5 px the scale starts 14 x off and the
+    filter, predicting with it, falls behind: its re-initializations moved 12.8 % (before the
+    first scale fit) and 12.9 % (the fit's sigma 81 %) of the distance. Those are the scale
+    catching up, not a wrong camera: the run goes on (it stopped "estimate jumped" with a plain
+    10 % bound)."""
+    from epihome.sim.truth import SimConfig
+    from epihome.sim.vision import VisionConfig, simulate_vision
+
+    cfg = HomingConfig.ours(threshold_px=1.5, seed=1)
+    vis = VisionConfig(camera=PinholeCamera.reference(), noise_px=0.5, outliers=0.1, seed=1)
+    start = np.array([-0.2, 0.3, math.radians(45.0)])
+    run = simulate_vision(start, SCENE.points, cfg, vis,
+                          SimConfig(duration=30.0, stop_at_tolerance=False))  # fmt: skip
+    assert run.trajectory.stop_reason == "horizon", run.trajectory.stop_reason

@@ -46,13 +46,16 @@ Safety of the command (always on, published scheme included, except the speed li
   geometry (a 50 % focal error drove at 0.71 m/s, 3 x the true law's peak);
 - *the estimate must follow the motion*: with the state filter, when its gate has rejected
   ``max_rejects`` measurements in a row and it re-initializes on the measurement, the position
-  may move by at most ``max_state_jump`` (0.1) of the predicted distance to the goal, or
-  ``state_jump_floor_m`` (2 cm) if more; a larger jump stops the robot with ``"estimate
-  jumped"`` until the next :meth:`initialize`. In the rendered room a controller focal length
-  1.5 x the true one kept 95 % inliers, and near the goal its state jumped 35 % in one frame
-  (the robot moved 4 mm), the bearing flipped from -176 to 83 deg and omega reached 1.2 rad/s
-  (the true law's peak: 0.16). Re-initializations without a camera error moved the position
-  by at most 4.8 % (2 px noise, 10 % outliers) or by millimetres at the goal;
+  may move by at most ``max_state_jump`` (0.1) plus the scale's relative 1-sigma times the
+  predicted distance to the goal, or ``state_jump_floor_m`` (2 cm) if more (no bound before the
+  first scale fit); a larger jump stops the robot with ``"estimate jumped"`` until the next
+  :meth:`initialize`. In the rendered room a controller focal length 1.5 x the true one kept
+  95 % inliers, and near the goal its state jumped 18-44 % in one frame (the robot moved 4 mm;
+  the scale fit, wrong, was sure of itself: sigma 0.3 %), the bearing flipped from -176 to 83
+  deg and omega reached 1.2 rad/s (the true law's peak: 0.16). Re-initializations without a
+  camera error moved the position by at most 4.8 % (2 px noise, 10 % outliers, far starts),
+  by millimetres at the goal, and by 12.9 % from the near start (-0.2, 0.3, 45 deg) at 0.5 px
+  while the scale was still 6 x off (sigma 81 %);
 - *already there*: if the first current view already matches the target view (no parallax
   after derotation), :meth:`initialize` builds no virtual target (``E_ct`` has no baseline);
   the controller aligns the heading in place and reports ``"arrived"``.
@@ -185,8 +188,9 @@ class HomingConfig:
     # model swings it sideways when the robot turns (0: on the axis, as in the method)
     camera_offset_m: float = checked(0.0, number("m ahead of the rotation axis"))
     # with the state filter: when it re-initializes on the measurement (its gate rejected
-    # several in a row), the position may move by at most this fraction of the predicted
-    # distance to the goal, or state_jump_floor_m (m) if more; a larger jump latches a stop
+    # several in a row), the position may move by at most this fraction (plus the scale's
+    # relative 1-sigma) of the predicted distance to the goal, or state_jump_floor_m (m) if
+    # more; a larger jump latches a stop
     # ("estimate jumped") until the next initialize(); None = off. See the module docstring
     max_state_jump: float | None = checked(
         0.1, number("fraction of the distance", positive=True, optional=True, example="0.1")
@@ -983,20 +987,30 @@ class VisualHomingController:
 
     def _jump_refused(self, f: FilteredState) -> str | None:
         """Why the filter's re-initialization ``f`` moved the state further than the motion
-        allows (None: it did not re-initialize, or within the bound)."""
+        allows (None: it did not re-initialize, or within the bound).
+
+        The filter predicts the motion with the scale estimate, so a jump within the scale's
+        own relative uncertainty of the distance is the scale catching up, not a wrong camera:
+        the bound is ``(max_state_jump + sigma_Y / Y) x distance`` (measured: from (-0.2, 0.3,
+        45 deg) at 0.5 px, re-initializations moved 12.9 % with sigma_Y / Y = 0.81; a wrong
+        focal length in the image loop, 18-44 % with 0.003). Before the first scale fit there
+        is no bound (the scale is the prior: the first jumps correct it)."""
         frac = self.config.max_state_jump
-        if not f.reinitialized or frac is None:
+        if not f.reinitialized or frac is None or self.observer.scale is None:
             return None
-        bound = max(frac * f.jump_from_m, self.config.state_jump_floor_m)
+        sigma = self.observer.scale_sigma
+        rel = sigma / self.observer.scale if math.isfinite(sigma) else 0.0
+        bound = max((frac + rel) * f.jump_from_m, self.config.state_jump_floor_m)
         if f.jump_m <= bound:
             return None
         assert self.filter is not None
         return (
             f"the state estimate jumped {f.jump_m:.3g} m from where the commanded motion put "
-            f"it ({f.jump_from_m:.3g} m from the goal; allowed max({frac:g} x that, "
-            f"{self.config.state_jump_floor_m:g} m)) after {self.filter.max_rejects} frames in "
-            "a row disagreed with the motion: a wrong camera model (fx, fy, cx, cy, "
-            "distortion) does this near the goal; stopped until initialize() is called again"
+            f"it ({f.jump_from_m:.3g} m from the goal; allowed max(({frac:g} + the scale's "
+            f"relative sigma {rel:.2g}) x that, {self.config.state_jump_floor_m:g} m)) after "
+            f"{self.filter.max_rejects} frames in a row disagreed with the motion: a wrong "
+            "camera model (fx, fy, cx, cy, distortion) does this near the goal; stopped until "
+            "initialize() is called again"
         )
 
     def _align_on_view(self, x_c: NDArray, ids: NDArray, rho_bar: float, alpha: float) -> None:
