@@ -104,6 +104,24 @@ def test_certify_table_not_certified(runner, capsys):
     assert res.exit_code == 0 and "not certified" not in res.stdout and "yes" in res.stdout
 
 
+def test_certify_names_each_figure_by_its_equation(runner):
+    """Issue #24 item 9: the local row's 0.93 read like the left side of (58); each figure
+    is now named by its equation (k_alpha - k_phi - k_rho, the left sides of (57) and (58))."""
+    res = runner.invoke(app, ["certify"], terminal_width=200, env={"COLUMNS": "200"})
+    assert res.exit_code == 0, res.output
+    lines = {ln.split("│")[1].strip(): ln for ln in res.stdout.splitlines() if "│" in ln
+             and ln.split("│")[1].strip()}  # fmt: skip
+    assert "k_alpha - k_phi - k_rho" in lines["local exponential"]
+    assert "0.07" in lines["local exponential"] and "0.93" not in lines["local exponential"]
+    assert "left side of (57)" in lines["global asymptotic"] and "0.5781" in lines[
+        "global asymptotic"]  # fmt: skip
+    assert "left side of (58)" in lines["global under unknown rho scale"]
+    d = json.loads(runner.invoke(app, ["certify", "--json"]).stdout)
+    assert d["local"]["left_side"] is None and d["local"]["value"] == pytest.approx(0.07)
+    assert d["scaled"]["quantity"] == "left side of (58)"
+    assert d["scaled"]["value"] == pytest.approx(0.9315, abs=1e-4)
+
+
 def test_certify_table_local_holds_global_not(runner):
     res = runner.invoke(app, ["certify", "--k-rho", "0.1", "--k-phi", "0.1", "--k-alpha", "0.3"])
     assert res.exit_code == 0

@@ -17,7 +17,7 @@ EXPECTED_PNGS = [
     "law_grid_phi90_alpha0.png", "law_grid_phi90_alphapi.png", "law_grid_phi90_rule.png",
     "E_entries.png", "observer_near.png", "full_scheme.png",
     "calib_focal.png", "calib_x0.png", "calib_y0.png", "noise_errors.png",
-    "robot_published.png", "robot_ours.png",
+    "robot_published.png", "robot_ours.png", "tracks.png",
 ]  # fmt: skip
 
 
@@ -49,7 +49,7 @@ def test_reproduce_quick_writes_every_file(tmp_path):
     f3 = [r for r in rows if r["group"] == "calib_focal" and r["value"] == 3.0]
     assert {r["solver"] for r in f3} == {"8point_lsq", "upright"}
     x10 = [r for r in rows if r["group"] == "calib_x0" and r["value"] == 10.0]
-    assert x10 and all("-1.79" in r["paper_value"] for r in x10)
+    assert x10 and all("1.79 deg (no sign given)" in r["paper_value"] for r in x10)
     assert "Beyond the paper" in report and "settle time (s)" in report
     # the opening table: paper item | paper value | ours | verdict (issue #14, item 4)
     head = report.split("## Against the paper", 1)[1].split("\n## ", 1)[0]
@@ -58,8 +58,15 @@ def test_reproduce_quick_writes_every_file(tmp_path):
         line = next(ln for ln in head.splitlines() if item in ln)
         assert ours in line and line.rstrip().endswith("| agrees |"), line
     for item in ("Fig. 3", "Fig. 6", "Figs. 7-8", "Fig. 9", "Fig. 10", "x0 = +10 px",
-                 "real-platform analogue"):  # fmt: skip
+                 "rendered real platform", "Prop. 2", "Prop. 3", "(28)",
+                 "stability region enlarged"):  # fmt: skip
         assert item in head, item
+    # every row has one of the three verdicts (issue #24)
+    rows = [ln for ln in head.splitlines() if ln.startswith("| ") and "---" not in ln][1:]
+    for ln in rows:
+        verdict = ln.rstrip(" |").rsplit("| ", 1)[1]
+        assert verdict.split(":")[0] in ("agrees", "differs", "not tested"), ln
+    assert "### Fig. 12 analogue" in report
     assert report.index("## Against the paper") < report.index("## Law only")
 
 
@@ -169,16 +176,17 @@ def test_runs_go_costliest_first_and_report_in_the_order_they_finish(monkeypatch
 
 def test_fig3_both_columns_and_the_rules_benefit_in_path_and_cusps(tmp_path):
     """alpha* = 0 and alpha* = pi for every start (the paper's two columns) and the rule;
-    from behind the target at phi(0) = 0 the rule takes alpha* = 0's short paths: measured
-    7.09 m with alpha* = pi down to 4.67 m, 10 of 10 cusps gone."""
+    from behind the target (z < 0, the paper's side) at phi(0) = 0 the rule shortens alpha* =
+    0's paths (the left column): measured 7.09 m down to 4.67 m, 10 of 10 cusps gone."""
     from epihome.experiments.law_grid import run_law_grid
 
     cases = {(c.phi0_deg, c.alpha_star): c for c in run_law_grid(tmp_path, n_per_side=5)}
     assert set(cases) == {(p, a) for p in (0.0, 90.0) for a in ("0", "pi", "rule")}
     for c in cases.values():
         assert c.n_converged == c.n_starts == 24 and c.figure.is_file()
-    pi, rule = cases[(0.0, "pi")], cases[(0.0, "rule")]
-    assert pi.n_behind == 10 and pi.n_behind_with_cusps == 10 and rule.n_behind_with_cusps == 0
-    assert pi.behind_median_path_length_m == pytest.approx(7.09, abs=0.01)
+    zero, rule = cases[(0.0, "0")], cases[(0.0, "rule")]
+    assert zero.n_behind == 10 and zero.n_behind_with_cusps == 10
+    assert rule.n_behind_with_cusps == 0 and cases[(0.0, "pi")].n_behind_with_cusps == 0
+    assert zero.behind_median_path_length_m == pytest.approx(7.09, abs=0.01)
     assert rule.behind_median_path_length_m == pytest.approx(4.67, abs=0.01)
     assert rule.n_with_cusps == 0 and cases[(0.0, "0")].n_with_cusps == 10

@@ -33,8 +33,10 @@ from epihome.io import to_jsonable
 def certify(k_rho: float, k_phi: float, k_alpha: float, rho0: float | None, as_json: bool) -> None:
     """Local, global and unknown-scale stability certificates (docs/method.md section 4).
 
-    JSON keys: local, global, scaled (each with holds, margin, left_side: the paper's left-hand
-    side, < 1 holds), lambda_max_P, P, eigenvalues,
+    JSON keys: local, global, scaled (each with holds, margin, quantity and value: the figure
+    the condition compares, named by its equation: k_alpha - k_phi - k_rho > 0, the left side
+    of (57) or of (58) < 1; left_side: the paper's left-hand side, null for local),
+    lambda_max_P, P, eigenvalues,
     rho0_interval ([low, high], high null when unbounded; null when empty). The certificates
     are sufficient conditions: "not certified" is not "unstable".
     """
@@ -47,16 +49,14 @@ def certify(k_rho: float, k_phi: float, k_alpha: float, rho0: float | None, as_j
         return
     console = Console()
     table = Table(title=f"k_rho={k_rho:g}, k_phi={k_phi:g}, k_alpha={k_alpha:g}")
-    for col in ("certificate", "holds", "left side", "margin", "condition"):
-        table.add_column(col, justify="right" if col in ("margin", "left side") else "left")
+    for col in ("certificate", "holds", "figure", "value", "margin", "condition"):
+        table.add_column(col, justify="right" if col in ("margin", "value") else "left",
+                         no_wrap=col in ("holds", "value", "margin"))  # fmt: skip
     for cert in (report.local, report.global_, report.scaled):
         margin = "n/a" if cert.margin != cert.margin else f"{cert.margin:.4g}"
-        left = (
-            "-" if cert.name == "local" or cert.margin != cert.margin else (f"{cert.left_side:.4g}")
-        )
-        table.add_row(
-            cert.name, "yes" if cert.holds else "not certified", left, margin, cert.condition
-        )
+        value = "n/a" if cert.value != cert.value else f"{cert.value:.4g}"
+        table.add_row(cert.name, "yes" if cert.holds else "not certified", cert.quantity, value,
+                      margin, cert.condition)  # fmt: skip
     console.print(table)
     eig = ", ".join(f"{z.real:.4g}{z.imag:+.4g}j" for z in report.eigenvalues)
     console.print(f"eigenvalues of A: {eig}")

@@ -101,28 +101,42 @@ def lambda_max_closed_form(gains: Gains) -> float:
 
 @dataclass(frozen=True)
 class Certificate:
-    """One sufficient condition: whether it holds, and its margin ``1 - left side``."""
+    """One sufficient condition: whether it holds, and its margin ``1 - left side``.
+
+    ``quantity`` names the figure the condition compares, by its equation: ``"k_alpha - k_phi
+    - k_rho"`` (local, ``> 0``), ``"left side of (57)"`` (global, ``< 1``), ``"left side of
+    (58)"`` (unknown scale, ``< 1``); ``value`` is that figure."""
 
     name: str
     holds: bool
     margin: float
     condition: str
+    quantity: str = "left side"
 
     @property
     def left_side(self) -> float:
         """``1 - margin``: the left-hand side of the condition as the paper prints it (its
-        (57) and (58) for the global and the scaled certificates; ``< 1`` holds). For the
-        local condition ``k_alpha - k_phi - k_rho > 0`` it is ``1 - (k_alpha - k_phi -
-        k_rho)``, of no meaning of its own."""
-        return 1.0 - self.margin
+        (57) and (58) for the global and the scaled certificates; ``< 1`` holds). The local
+        condition has none (NaN): its figure is ``k_alpha - k_phi - k_rho`` (:attr:`value`)."""
+        return math.nan if self.name == LOCAL else 1.0 - self.margin
+
+    @property
+    def value(self) -> float:
+        """The figure named by :attr:`quantity`."""
+        return self.margin if self.name == LOCAL else self.left_side
 
     def as_dict(self) -> dict:
         return {
             "holds": self.holds,
             "margin": _finite_or_none(self.margin),
             "left_side": _finite_or_none(self.left_side),
+            "quantity": self.quantity,
+            "value": _finite_or_none(self.value),
             "condition": self.condition,
         }
+
+
+LOCAL = "local exponential"
 
 
 @dataclass(frozen=True)
@@ -177,10 +191,11 @@ def certify(gains: Gains, rho0: float | None = None) -> StabilityReport:
     c = ka - kp - kr
     eig = characteristic_roots(gains)
     local = Certificate(
-        "local exponential",
+        LOCAL,
         bool(c > 0),
         c,
-        "k_alpha - k_phi - k_rho > 0 (margin = k_alpha - k_phi - k_rho)",
+        "k_alpha - k_phi - k_rho > 0 (the margin is this figure itself)",
+        "k_alpha - k_phi - k_rho",
     )
     notes = []
     if c <= 0:
@@ -193,8 +208,8 @@ def certify(gains: Gains, rho0: float | None = None) -> StabilityReport:
         return StabilityReport(
             gains,
             local,
-            Certificate("global asymptotic", False, nan, fail),
-            Certificate("global under unknown rho scale", False, nan, fail),
+            Certificate("global asymptotic", False, nan, fail, "left side of (57)"),
+            Certificate("global under unknown rho scale", False, nan, fail, "left side of (58)"),
             eig,
             None,
             None,
@@ -210,6 +225,7 @@ def certify(gains: Gains, rho0: float | None = None) -> StabilityReport:
         bool(lhs_global < 1.0),
         1.0 - lhs_global,
         "2 k_rho^2 (1 + 2/(3 pi))^2 lambda_max(P) < 1",
+        "left side of (57)",
     )
     n0 = SCALED_FACTOR if rho0 is None else max(SCALED_FACTOR, (1.0 - 1.0 / rho0) ** 2)
     lhs_scaled = 2.0 * kr**2 * n0 * lam
@@ -218,6 +234,7 @@ def certify(gains: Gains, rho0: float | None = None) -> StabilityReport:
         bool(lhs_scaled < 1.0),
         1.0 - lhs_scaled,
         "2 k_rho^2 max{((3pi+2)/(3pi-2))^2, (1 - 1/rho0)^2} lambda_max(P) < 1",
+        "left side of (58)",
     )
     interval = rho0_interval(gains)
     for cert in (global_, scaled):

@@ -3,7 +3,8 @@
 Starts on a grid around the target with ``phi(0) = 0`` and with ``phi(0) = pi/2``; with
 ``alpha* = 0`` forced, ``alpha* = pi`` forced (the two columns of the paper's Fig. 3) and the
 section-3 rule; top views of the paths, and per case the path lengths and cusps (the rule's
-benefit shows there, mostly for the starts behind the target, ``z > 0``).
+benefit shows there, for the starts behind the target: ``z < 0``, docs/method.md section 3,
+where ``alpha* = 0`` forced, the paper's left column, turns back once).
 """
 
 from __future__ import annotations
@@ -64,9 +65,10 @@ class LawGridCase:
     figure: Path
     n_with_cusps: int = 0
     median_path_length_m: float = float("nan")
-    n_behind: int = 0  # starts behind the target (z > 0)
+    n_behind: int = 0  # starts behind the target (z < 0, docs/method.md section 3)
     n_behind_with_cusps: int = 0
     behind_median_path_length_m: float = float("nan")
+    behind_max_cusps: int = 0
 
 
 #: (SimConfig alpha_star, file tag, LawGridCase.alpha_star, title) of the three columns
@@ -94,7 +96,7 @@ def run_law_grid(
     cases = []
     for phi0_deg in (0.0, 90.0):
         starts = grid_starts(half_width_m, n_per_side, np.radians(phi0_deg))
-        behind = starts[:, 1] > 0.0
+        behind = starts[:, 1] < 0.0
         for choice, tag, label, name in _CASES:
             cfg = SimConfig(base.dt, base.duration, base.position_tol_m, base.heading_tol_deg,
                             choice)  # fmt: skip
@@ -124,6 +126,7 @@ def run_law_grid(
                     behind_median_path_length_m=float(np.median(res.path_length_m[behind]))
                     if behind.any()
                     else float("nan"),
+                    behind_max_cusps=int(res.cusps[behind].max()) if behind.any() else 0,
                 )
             )
     return cases

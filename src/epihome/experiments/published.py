@@ -19,8 +19,25 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from epihome.control.law import Gains
 from epihome.errors import InvalidParameterError
 from epihome.experiments._pool import process_pool
+from epihome.experiments.claims import (
+    AGREES,
+    DIFFERS,
+    PAPER_FOCAL,
+    PAPER_ROBOT,
+    PAPER_X0,
+    PAPER_X0_PLUS_10,
+    PAPER_Y0,
+    Claim,
+    calibration_claims,
+    certificate_claims,
+    law_grid_claims,
+    observer_claims,
+    robot_claim,
+    sign_claim,
+)
 from epihome.experiments.law_grid import run_law_grid
 from epihome.observer import NoObserver
 from epihome.perception.camera import PinholeCamera
@@ -32,9 +49,10 @@ from epihome.plotting.experiments import (
     plot_observer,
     plot_sweep,
 )
+from epihome.plotting.tracks import plot_tracks
 from epihome.plotting.trajectory import plot_runs
 from epihome.sim.metrics import cv_entry_deviation, essential_direction_error_deg
-from epihome.sim.truth import SimConfig
+from epihome.sim.truth import SimConfig, simulate_truth
 from epihome.sim.vision import VisionConfig, VisionRun, simulate_vision
 
 if TYPE_CHECKING:  # the rendered room (MuJoCo) is imported only by the runs that use it
@@ -74,6 +92,7 @@ class Job:
     value: float | None = None
     paper: str | None = None
     resolution: str | None = None  # rendered room at this resolution (images), else points
+    tracks: bool = False  # rendered runs: keep the point tracks (the Fig. 12 analogue)
 
     @property
     def cost(self) -> float:
@@ -99,8 +118,8 @@ def run_job(job: Job) -> tuple[Job, VisionRun | ImageRun]:
     if job.resolution is not None:
         return job, _run_images(job)
     scene = reference_scene(job.scene_seed)
-    x, z, phi_deg = job.start_deg
-    start = np.array([x, z, math.radians(phi_deg)])
+    x, z, _ = job.start_deg
+    start = _start_rad(job)
     homing = _homing(job)
     if job.true_scale:
         homing["observer"] = NoObserver(y_prior=math.hypot(x, z))
@@ -124,21 +143,19 @@ def _run_images(job: Job) -> ImageRun:
     (the image controller), as ``epihome simulate --vision images`` builds it."""
     from epihome.pipeline.image_homing import ImageConfig, ImageHomingController
     from epihome.sim.image_loop import simulate_images
+    from epihome.sim.tracks import TrackRecorder
     from epihome.world.room import RoomWorld, world_camera
 
-    x, z, phi_deg = job.start_deg
     cam = world_camera(job.resolution)
     published = job.scheme == "published"
     make = HomingConfig.published if published else HomingConfig.ours
     homing = make(**_homing(job))
     image = ImageConfig.published() if published else ImageConfig()
     with RoomWorld(cam) as world, ImageHomingController(cam, homing, image) as controller:
-        return simulate_images(
-            np.array([x, z, math.radians(phi_deg)]),
-            world,
-            sim=SimConfig(duration=job.duration_s),
-            controller=controller,
-        )
+        tracks = TrackRecorder(controller) if job.tracks else None
+        run = simulate_images(_start_rad(job), world, sim=SimConfig(duration=job.duration_s),
+                              controller=controller, frame_sink=tracks)  # fmt: skip
+    return replace(run, tracks=tracks.log()) if tracks is not None else run
 
 
 _CTRL_OPTION = {"focal_mm": "--ctrl-focal-mm", "x0": "--ctrl-x0", "y0": "--ctrl-y0"}
@@ -177,16 +194,11 @@ def job_command(job: Job) -> str:
 
 
 #: Starts of the real-platform analogue (the paper's Figs. 12-13 give paths of about 1.5-2.5
-#: m; these are chosen, not read off them) and its horizon (s): runs end on arrival.
+#: m; these are chosen, not read off them) and its horizon (s): the law with the true state
+#: settles (1 mm, 0.1 deg) from them at 248, 259 and 267 s (measured); runs end on arrival.
 ROBOT_STARTS_DEG = ((-0.4, -1.6, -10.0), (0.8, -2.0, 20.0), (-1.0, -2.5, -25.0))
-ROBOT_DURATION_S = 120.0
+ROBOT_DURATION_S = 300.0
 ROBOT_RESOLUTION = "800x600"
-PAPER_ROBOT = "final error around several centimeters"
-
-#: The paper's words for the calibration rows (quoted by issue #14 from its section 5).
-PAPER_FOCAL = "converges: the variation of f only affects the convergence time"
-PAPER_OFFSET = "converges with a final heading error only"
-PAPER_X0_PLUS_10 = "final heading -1.79 deg"
 
 
 def published_jobs(quick: bool = False, seed: int = 1, scene_seed: int = 0) -> list[Job]:
@@ -222,7 +234,8 @@ def published_jobs(quick: bool = False, seed: int = 1, scene_seed: int = 0) -> l
                             paper=PAPER_FOCAL))  # fmt: skip
         for key in ("x0", "y0"):
             for o in offsets:
-                quote = PAPER_X0_PLUS_10 if (key, o) == ("x0", 10.0) else PAPER_OFFSET
+                quote = {"x0": PAPER_X0, "y0": PAPER_Y0}[key]
+                quote = PAPER_X0_PLUS_10 if (key, o) == ("x0", 10.0) else quote
                 jobs.append(Job(f"calib_{key}", f"{key} = {o:+g} px, {tag}", calib,
                                 duration_s=dur, ctrl_camera={key: o},
                                 homing={"solver": solver}, value=o, paper=quote))  # fmt: skip
@@ -236,12 +249,13 @@ def published_jobs(quick: bool = False, seed: int = 1, scene_seed: int = 0) -> l
                 vis = {"noise_px": n, "outliers": 0.1, "seed": seed + k}
                 jobs.append(Job("noise_ours", f"{n:g} px, seed {seed + k}", s, duration_s=dur,
                                 scheme="ours", value=n, vision=vis))  # fmt: skip
-    for s in ROBOT_STARTS_DEG[:1] if quick else ROBOT_STARTS_DEG:
+    for i, s in enumerate(ROBOT_STARTS_DEG[:1] if quick else ROBOT_STARTS_DEG):
         for scheme in ("published", "ours"):
-            # quick: 5 s of rendering (a figure, not a result)
+            # quick: 5 s of rendering (a figure, not a result); the first start of epihome's
+            # scheme keeps its tracks for the Fig. 12 analogue
             jobs.append(Job("robot", scheme, s, duration_s=5.0 if quick else ROBOT_DURATION_S,
-                            scheme=scheme, resolution=ROBOT_RESOLUTION,
-                            paper=PAPER_ROBOT))  # fmt: skip
+                            scheme=scheme, resolution=ROBOT_RESOLUTION, paper=PAPER_ROBOT,
+                            tracks=i == 0 and scheme == "ours"))  # fmt: skip
     return [replace(j, scene_seed=scene_seed) for j in jobs]
 
 
@@ -368,15 +382,19 @@ def reproduce(
     def group(name: str) -> Results:
         return [r for r in results if r[0].group == name]
 
-    duration = jobs[0].duration_s if jobs else law_cfg.duration
+    points = [j for j in jobs if j.resolution is None]
+    duration = points[0].duration_s if points else law_cfg.duration
+    rendered = [j for j in jobs if j.resolution is not None]
+    robot_s = rendered[0].duration_s if rendered else ROBOT_DURATION_S
     lines = ["# epihome: the published experiments (docs/method.md section 10)", ""]
     lines += [
         "Reference camera 640 x 480 (f mx = 640, f my = 480 px, principal point 0), reference",
         f"scene (150 points, scene seed {scene_seed}), gains k_rho = 0.03, k_phi = 0.1, "
         "k_alpha = 0.2, 12 Hz,",
         "field of view unbounded (as published), upright robust solver for E_cv, planar for",
-        f"E_ct0, RANSAC threshold max(1, 3 x noise) px. Every run goes on for {duration:g} s "
-        f"(law grid {law_cfg.duration:g} s); settled = inside 1 mm and 0.1 deg from its last "
+        f"E_ct0, RANSAC threshold max(1, 3 x noise) px. Every run of points goes on for "
+        f"{duration:g} s (law grid {law_cfg.duration:g} s; the rendered runs end on arrival or "
+        f"at {robot_s:g} s); settled = inside 1 mm and 0.1 deg from its last "
         "entry to the end of the run (settle time: that entry; '-': not settled at the end). "
         "Final phi is signed. `results.json` has every row, with the `epihome simulate` "
         "command that re-runs it.",
@@ -410,44 +428,13 @@ Results = list[tuple[Job, "VisionRun | ImageRun"]]
 
 
 def _paper_table(results: Results, law_cases: list) -> list[str]:
-    """The report's opening table: paper item | paper value or claim | ours | verdict."""
-    from epihome.control.law import Gains
-    from epihome.control.stability import RHO0_FIRST_TERM, certify
-
-    cert = certify(Gains(0.03, 0.1, 0.2))
-    lo = cert.rho0_interval[0] if cert.rho0_interval else math.nan
-    lam = cert.lambda_max_P if cert.lambda_max_P is not None else math.nan
-
-    def near(ours: float, paper: float, tol: float) -> str:
-        return "agrees" if abs(ours - paper) <= tol else "differs"
-
-    rows = [
-        ("lambda_max(P), reference gains", "218.5", f"{lam:.2f}", near(lam, 218.5, 0.1)),
-        ("left side of (57), global", "0.58", f"{cert.global_.left_side:.3f}",
-         near(cert.global_.left_side, 0.58, 0.005)),
-        ("left side of (58), unknown scale", "0.93", f"{cert.scaled.left_side:.3f}",
-         near(cert.scaled.left_side, 0.93, 0.005)),
-        ("rho0 bound", "rho0 >= 0.3939", f"(3 pi - 2)/(6 pi) = {RHO0_FIRST_TERM:.4f}; the "
-         f"certificate holds from rho0 > {lo:.4f}", near(RHO0_FIRST_TERM, 0.3939, 5e-5)),
-    ]  # fmt: skip
+    """The report's opening table: paper item | paper value or claim | ours | verdict (and
+    its note); every row from :mod:`epihome.experiments.claims`."""
+    gains = Gains(0.03, 0.1, 0.2)
+    rows = certificate_claims(gains) + [sign_claim()]
     if law_cases:
-        conv = sum(c.n_converged for c in law_cases)
-        n = sum(c.n_starts for c in law_cases)
-        rows.append(("Fig. 3, law only", "converges from every start", f"{conv}/{n} starts",
-                     "agrees" if conv == n else "differs"))  # fmt: skip
-        for phi0 in sorted({c.phi0_deg for c in law_cases}):
-            case = {c.alpha_star: c for c in law_cases if c.phi0_deg == phi0}
-            if {"pi", "rule"} <= set(case):
-                pi, rule = case["pi"], case["rule"]
-                rows.append((f"Fig. 3, phi(0) = {phi0:g} deg, the alpha* rule",
-                             "shorter paths, no cusps from behind the target",
-                             f"behind the target: median path {pi.behind_median_path_length_m:.2f}"
-                             f" m with alpha* = pi, {rule.behind_median_path_length_m:.2f} m with "
-                             f"the rule; with cusps {pi.n_behind_with_cusps}/{pi.n_behind} -> "
-                             f"{rule.n_behind_with_cusps}/{rule.n_behind}",
-                             "agrees" if rule.behind_median_path_length_m
-                             <= pi.behind_median_path_length_m else "differs"))  # fmt: skip
-    by = {}
+        rows += law_grid_claims(law_cases)
+    by: dict[str, Results] = {}
     for j, r in results:
         by.setdefault(j.group, []).append((j, r))
     if "degeneracy" in by:
@@ -455,76 +442,57 @@ def _paper_table(results: Results, law_cases: list) -> list[str]:
         # agrees: E_ct's estimate at least 10x further off at the end than at the start, and
         # E_cv's within 0.02 throughout (about 1 deg of phi = atan2(-E11, -E13))
         ok = d["ct_end_deg"] > 10 * d["ct_start_deg"] and d["cv_dev"] < 0.02
-        rows.append(("Fig. 6, E_ct against E_cv", "E_ct degenerates, E_cv stays defined",
-                     f"||E_ct|| ends at {d['ratio']:.1e} of its start; its estimate "
-                     f"{d['ct_start_deg']:.2f} -> {d['ct_end_deg']:.1f} deg off; E_cv's within "
-                     f"{d['cv_dev']:.2g} throughout", "agrees" if ok else "differs"))  # fmt: skip
+        rows.append(
+            Claim(
+                "Fig. 6, E_ct against E_cv",
+                "E_ct degenerates, E_cv stays defined",
+                f"||E_ct|| ends at {d['ratio']:.1e} of its start; its estimate "
+                f"{d['ct_start_deg']:.2f} -> {d['ct_end_deg']:.1f} deg off; E_cv's "
+                f"within {d['cv_dev']:.2g} throughout",
+                AGREES if ok else DIFFERS,
+            )
+        )
     if "observer" in by:
+        runs: dict[tuple[float, float, float], dict[str, Any]] = {}
         for j, r in by["observer"]:
-            tr = r.trajectory
-            paper = j.label == "paper"
-            verdict = ("agrees" if tr.converged else "differs") if paper else "-"
-            rows.append((f"Figs. 7-8, start {_start_text(j)}, observer {j.label}",
-                         "converges" if paper else "-", _settled_text(tr), verdict))  # fmt: skip
+            runs.setdefault(j.start_deg, {})[j.label] = r.trajectory
+        rows += observer_claims(runs, gains)
     if "full" in by:
         settled = [r.trajectory for _, r in by["full"]]
-        rows.append(("Fig. 9, full scheme", "converges from the three starts",
-                     f"{sum(t.converged for t in settled)}/{len(settled)} settled, by "
-                     f"{_fmt(max((t.converge_time_s or math.inf) for t in settled))} s",
-                     "agrees" if all(t.converged for t in settled) else "differs"))  # fmt: skip
-    for key, what in (("calib_focal", "f"), ("calib_x0", "x0"), ("calib_y0", "y0")):
-        lin = [(j, r) for j, r in by.get(key, []) if j.homing.get("solver") == "8point_lsq"]
-        if not lin:
-            continue
-        settled = [r.trajectory.converged for _, r in lin]
-        recs = [row(j, r) for j, r in lin]
-        phis = ", ".join(f"{rec['value']:+g}: {rec['final_phi_deg']:+.2f}" for rec in recs)
-        claim = PAPER_FOCAL if key == "calib_focal" else PAPER_OFFSET
-        if key == "calib_focal":
-            times = ", ".join(
-                f"{rec['value']:g} mm: {_fmt(rec['settle_time_s'])} s"
-                if rec["settle_time_s"] is not None
-                else f"{rec['value']:g} mm: ends at phi {rec['final_phi_deg']:+.2f} deg"
-                for rec in recs
+        rows.append(
+            Claim(
+                "Fig. 9, full scheme",
+                "converges from the three starts",
+                f"{sum(t.converged for t in settled)}/{len(settled)} settled, by "
+                f"{_fmt(max((t.converge_time_s or math.inf) for t in settled))} s",
+                AGREES if all(t.converged for t in settled) else DIFFERS,
             )
-            rows.append((f"Fig. 10, controller's {what}, as published", claim,
-                         f"{sum(settled)}/{len(lin)} settled within 1 mm / 0.1 deg ({times})",
-                         "agrees" if all(settled) else "differs"))  # fmt: skip
-        else:
-            pos = max(rec["final_position_error_m"] for rec in recs)
-            rows.append((f"Fig. 10, controller's {what}, as published", claim,
-                         f"final position within {pos:.2g} m; final phi (deg) {phis}",
-                         "agrees" if pos < 0.01 else "differs"))  # fmt: skip
-        if key == "calib_x0":
-            plus = [rec for rec in recs if rec["value"] == 10.0]
-            if plus:
-                phi = plus[0]["final_phi_deg"]
-                rows.append(("Fig. 10, x0 = +10 px", PAPER_X0_PLUS_10, f"{phi:+.2f} deg",
-                             "agrees" if abs(phi + 1.79) < 0.3 else "differs"))  # fmt: skip
+        )
+    for key in ("calib_focal", "calib_x0", "calib_y0"):
+        lin = [(j, r) for j, r in by.get(key, []) if j.homing.get("solver") == "8point_lsq"]
+        robust = [row(j, r) for j, r in by.get(key, []) if j.homing.get("solver") != "8point_lsq"]
+        rows += calibration_claims(key, [row(j, r) for j, r in lin], robust,
+                                   [r.trajectory for _, r in lin])  # fmt: skip
     for j, r in by.get("robot", []):
-        rec = row(j, r)
-        err, head = rec["final_position_error_m"], rec["final_heading_error_deg"]
-        rows.append((f"Figs. 12-13, real-platform analogue {_start_text(j)}, {j.label}",
-                     PAPER_ROBOT, f"{100 * err:.1f} cm, {head:.2f} deg after "
-                     f"{r.trajectory.t[-1]:.0f} s ({rec['stop_reason']})",
-                     # several centimetres, and a heading a robot would accept (a few degrees)
-                     "agrees" if err < 0.1 and head < 5.0 else "differs"))  # fmt: skip
+        truth = simulate_truth(_start_rad(j), config=SimConfig(duration=j.duration_s))
+        frame = float(np.median(r.frame_ms)) if len(r.frame_ms) else math.nan
+        rows.append(robot_claim(_start_text(j), j.label, row(j, r), r.trajectory, truth, frame))
     out = [
         "## Against the paper",
+        "",
+        "Verdicts: agrees / differs / not tested, each from the numbers in its row; after the "
+        "colon, what the verdict leaves out.",
         "",
         "| paper item | paper value or claim | ours | verdict |",
         "|---|---|---|---|",
     ]
-    out += [f"| {a} | {b} | {c} | {d} |" for a, b, c, d in rows]
+    out += ["| {} | {} | {} | {} |".format(*c.cells()) for c in rows]
     return out + [""]
 
 
-def _settled_text(tr: Any) -> str:
-    m = tr.metrics()
-    if tr.converged:
-        return f"settled at {tr.converge_time_s:.1f} s"
-    return (f"not settled: ends {m['final_position_error_m']:.3g} m, "
-            f"{m['final_heading_error_deg']:.3g} deg away ({tr.stop_reason})")  # fmt: skip
+def _start_rad(job: Job) -> np.ndarray:
+    x, z, phi_deg = job.start_deg
+    return np.array([x, z, math.radians(phi_deg)])
 
 
 def _start_text(job: Job) -> str:
@@ -534,15 +502,18 @@ def _start_text(job: Job) -> str:
 def _section_law(law_cases: list) -> list[str]:
     lines = ["## Law only (true state, no vision): Fig. 3", "",
              "Both columns of the paper's Fig. 3 (alpha* = 0 and alpha* = pi for every start) "
-             "and the section-3 rule. Behind the target: the starts with z > 0.", "",
+             "and the section-3 rule. Behind the target: the starts with z < 0 "
+             "(docs/method.md section 3), where alpha* = 0 forced is the paper's left column.",
+             "",
              "| phi(0) (deg) | alpha* | converged | starts with cusps | max cusps | median path "
-             "(m) | behind: median path (m) | behind: with cusps | median converge time (s) | "
-             "figure |", "|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+             "(m) | behind: median path (m) | behind: with cusps | behind: max cusps | median "
+             "converge time (s) | figure |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for c in law_cases:
         lines.append(f"| {c.phi0_deg:g} | {c.alpha_star} | {c.n_converged}/{c.n_starts} | "
                      f"{c.n_with_cusps} | {c.max_cusps} | {c.median_path_length_m:.2f} | "
                      f"{c.behind_median_path_length_m:.2f} | "
-                     f"{c.n_behind_with_cusps}/{c.n_behind} | "
+                     f"{c.n_behind_with_cusps}/{c.n_behind} | {c.behind_max_cusps} | "
                      f"{_fmt(c.median_converge_time_s)} | ![]({c.figure.name}) |")  # fmt: skip
     return lines
 
@@ -650,9 +621,9 @@ def _section_robot(out: Path, runs: Results) -> list[str]:
              "matrix every frame), 12 Hz, the reference gains; the published scheme (paper "
              "observer, no replenishment) and epihome's (state filter, terminal phase, "
              "integral scale, replenished and re-anchored tracks, P3-DX limits). Three starts "
-             f"chosen of the paper's size; runs end on arrival or after {ROBOT_DURATION_S:g} s. "
-             "The paper reports no number but a final error 'around several centimeters'.",
-             ""]  # fmt: skip
+             f"chosen of the paper's size; runs end on arrival or after {ROBOT_DURATION_S:g} s "
+             "(the law with the true state settles from them by 267 s). The paper reports no "
+             "number but a final error 'around several centimeters'.", ""]  # fmt: skip
     for scheme in ("published", "ours"):
         these = [(j, r) for j, r in runs if j.scheme == scheme]
         if not these:
@@ -661,7 +632,28 @@ def _section_robot(out: Path, runs: Results) -> list[str]:
                         title=f"rendered room {ROBOT_RESOLUTION}, {scheme} scheme")  # fmt: skip
         fig.savefig(out / f"robot_{scheme}.png", dpi=100)
         lines += [f"![](robot_{scheme}.png)", ""]
-    return lines + _table(runs)
+    lines += _table(runs)
+    frame = [(j, np.asarray(r.frame_ms), np.asarray(r.render_ms)) for j, r in runs]
+    lines += ["", "Controller time per frame (median / 95th percentile, ms; without rendering) "
+              "and the rate it allows against the paper's 12 Hz: " + "; ".join(
+                  f"{_start_text(j)} {j.scheme}: {np.median(f):.0f} / "
+                  f"{np.percentile(f, 95):.0f} ms ({1e3 / np.median(f):.0f} Hz)"
+                  for j, f, _ in frame if f.size) + ". Rendering a frame took a median "
+              f"{np.median(np.concatenate([r for *_, r in frame])):.0f} ms more."]  # fmt: skip
+    logged = [(j, r) for j, r in runs if r.tracks is not None]
+    if logged:
+        j, r = logged[0]
+        fig = plot_tracks(r.tracks, title=f"rendered room, {j.scheme} scheme, start "
+                          f"{_start_text(j)}")  # fmt: skip
+        fig.savefig(out / "tracks.png", dpi=90)
+        lines += ["", "### Fig. 12 analogue: initial features, virtual points, point tracks",
+                  "", f"From {_start_text(j)}, {j.scheme} scheme: the target image's features "
+                  "matched at the start, the same points in the first image with the path of "
+                  "every track over the run (replenished tracks included), and the virtual "
+                  "points: the transfer of the matches into the virtual view above the "
+                  "target (the box is the camera's 800 x 600 frame).", "", "![](tracks.png)",
+                  ""]  # fmt: skip
+    return lines
 
 
 def _section_noise(out: Path, published: Results, ours: Results) -> list[str]:
@@ -693,9 +685,12 @@ def _section_noise(out: Path, published: Results, ours: Results) -> list[str]:
             lines.append(f"| ({s[0]:g}, {s[1]:g}, {s[2]:g}) | {n:g} | {np.median(pos):.4f} / "
                          f"{max(pos):.4f} | {np.median(head):.3f} / {max(head):.3f} | "
                          f"{settled}/{len(rs)} | {', '.join(reasons)} |")  # fmt: skip
-    fig = plot_noise_errors(
-        [(j.value, row(j, r)["final_position_error_m"]) for j, r in published],
-        [(j.value, row(j, r)["final_position_error_m"]) for j, r in ours],
-    )
+
+    def errors(runs: Results) -> list[tuple[float, float, float]]:
+        recs = [(j.value, row(j, r)) for j, r in runs]
+        return [(v, rec["final_position_error_m"], rec["final_heading_error_deg"])
+                for v, rec in recs]  # fmt: skip
+
+    fig = plot_noise_errors(errors(published), errors(ours))
     fig.savefig(out / "noise_errors.png", dpi=100)
     return lines + ["", "![](noise_errors.png)", ""]

@@ -85,25 +85,30 @@ def plot_sweep(runs: Sequence[Trajectory], labels: Sequence[str], title: str = "
 
 
 def plot_noise_errors(
-    published: Sequence[tuple[float, float]], ours: Sequence[tuple[float, float]]
+    published: Sequence[tuple[float, float, float]], ours: Sequence[tuple[float, float, float]]
 ) -> Figure:
-    """Final position error (m, log scale) against image noise (px): every run as a dot, the
-    median as a line, for the published scheme and for epihome's."""
-    fig = Figure(figsize=(7, 4.5), layout="constrained")
-    ax = fig.add_subplot()
+    """Final position error (m) and final heading error (deg), both log scale, against image
+    noise (px): every run ``(noise, position error, heading error)`` as a dot, the median as a
+    line, for the published scheme and for epihome's. Errors below the axis floor (1e-5 m,
+    1e-3 deg) are drawn on it."""
+    fig = Figure(figsize=(11, 4.5), layout="constrained")
+    ax_pos, ax_head = fig.subplots(1, 2)
+    floors = (1e-5, 1e-3)
     for data, label, marker in ((published, "published", "o"), (ours, "epihome", "s")):
         if not data:
             continue
         arr = np.array(data, dtype=float)
-        (line,) = ax.plot(arr[:, 0], np.maximum(arr[:, 1], 1e-5), marker, alpha=0.5,
-                          label=f"{label}: runs")  # fmt: skip
         levels = np.unique(arr[:, 0])
-        med = [np.median(arr[arr[:, 0] == n, 1]) for n in levels]
-        ax.plot(levels, np.maximum(med, 1e-5), "-", color=line.get_color(),
-                label=f"{label}: median")  # fmt: skip
-    ax.set_yscale("log")
-    ax.set_xlabel("image noise (px), 10% outliers")
-    ax.set_ylabel("final position error (m)")
-    ax.grid(True, which="both", lw=0.3)
-    ax.legend(fontsize=8)
+        for ax, col, floor in ((ax_pos, 1, floors[0]), (ax_head, 2, floors[1])):
+            (line,) = ax.plot(arr[:, 0], np.maximum(arr[:, col], floor), marker, alpha=0.5,
+                              label=f"{label}: runs")  # fmt: skip
+            med = [np.median(arr[arr[:, 0] == n, col]) for n in levels]
+            ax.plot(levels, np.maximum(med, floor), "-", color=line.get_color(),
+                    label=f"{label}: median")  # fmt: skip
+    for ax, what in ((ax_pos, "final position error (m)"), (ax_head, "final heading error (deg)")):
+        ax.set_yscale("log")
+        ax.set_xlabel("image noise (px), 10% outliers")
+        ax.set_ylabel(what)
+        ax.grid(True, which="both", lw=0.3)
+        ax.legend(fontsize=8)
     return fig

@@ -32,6 +32,7 @@ from epihome.pipeline.image_homing import FrameInfo, ImageConfig, ImageHomingCon
 from epihome.robot.kinematics import UnicycleBatch
 from epihome.sim.faults import Faults
 from epihome.sim.recording import Patience, StepRecorder, StepSink
+from epihome.sim.tracks import TrackLog
 from epihome.sim.truth import SimConfig, Trajectory
 from epihome.world.room import RoomWorld
 
@@ -59,6 +60,7 @@ class ImageRun:
     replenish_times_s: list[float]
     n_refinements: int = 0  # virtual targets rebuilt from closer views
     n_reanchored: int = 0  # tracks moved to a fresh match of their target feature
+    tracks: TrackLog | None = None  # with a TrackRecorder (the paper's Fig. 12)
 
     def summary(self) -> dict:
         """What ``summary.json`` adds for an image run."""

@@ -3,11 +3,16 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from epihome.robot.kinematics import wrap_angle
+
+if TYPE_CHECKING:  # sim.truth imports this module
+    from epihome.sim.truth import Trajectory
 
 
 def count_cusps(v: ArrayLike) -> int:
@@ -116,3 +121,29 @@ def cv_entry_deviation(E_cv_hat: ArrayLike, E_cv_true: ArrayLike) -> NDArray:
     g = g / np.hypot(g[:, 0, 0], g[:, 0, 2])[:, None, None]
     h = h / np.hypot(h[:, 0, 0], h[:, 0, 2])[:, None, None]
     return np.max(np.abs(h - g), axis=(1, 2))
+
+
+def oscillation(t: ArrayLike, phi: ArrayLike) -> dict[str, float | int]:
+    """How a heading ``phi(t)`` (rad) swings: the number of sign changes (exact zeros
+    skipped), the peak ``|phi|`` (deg) after the first sign change (over the whole run if it
+    never changes sign) and when it occurs (s)."""
+    t = np.asarray(t, dtype=float)
+    phi = np.asarray(phi, dtype=float)
+    nonzero = np.flatnonzero(np.sign(phi) != 0)
+    sign = np.sign(phi[nonzero])
+    flips = nonzero[1:][sign[1:] != sign[:-1]]
+    after = int(flips[0]) if flips.size else 0
+    k = after + int(np.argmax(np.abs(phi[after:])))
+    return {"sign_changes": int(flips.size), "peak_deg": float(np.degrees(abs(phi[k]))),
+            "peak_t_s": float(t[k])}  # fmt: skip
+
+
+def trajectory_spread(runs: Sequence[Trajectory]) -> dict[str, float]:
+    """How far apart runs on one time base are: the largest ``|rho_i(t) - rho_0(t)|`` (m) and
+    ``|phi_i(t) - phi_0(t)|`` (deg, wrapped) against the first run, over the steps they all
+    have."""
+    n = min(len(tr.t) for tr in runs)
+    rho = np.stack([tr.state[:n, 0] for tr in runs])
+    phi = np.stack([tr.state[:n, 2] for tr in runs])
+    return {"rho_m": float(np.max(np.abs(rho - rho[0]))),
+            "phi_deg": float(np.degrees(np.max(np.abs(wrap_angle(phi - phi[0])))))}  # fmt: skip
