@@ -633,6 +633,18 @@ def _section_robot(out: Path, runs: Results) -> list[str]:
         fig.savefig(out / f"robot_{scheme}.png", dpi=100)
         lines += [f"![](robot_{scheme}.png)", ""]
     lines += _table(runs)
+    arrived = [(j, r) for j, r in runs if r.trajectory.stop_reason == "arrived"]
+    if arrived:
+        lines += [
+            "",
+            "'arrived' is the controller's own arrival, confirmed by the image (within "
+            "its uncertainty, a few mm here: so no settle time inside 1 mm); arrival "
+            "times: "
+            + "; ".join(
+                f"{_start_text(j)} {j.scheme}: {r.trajectory.t[-1]:.0f} s" for j, r in arrived
+            )
+            + ".",
+        ]
     frame = [(j, np.asarray(r.frame_ms), np.asarray(r.render_ms)) for j, r in runs]
     lines += ["", "Controller time per frame (median / 95th percentile, ms; without rendering) "
               "and the rate it allows against the paper's 12 Hz: " + "; ".join(
