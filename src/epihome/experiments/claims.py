@@ -103,7 +103,8 @@ def resting_point_claim(gains: Gains, hold_s: float = 60.0) -> Claim:
     )
     if not rest:
         return Claim("Prop. 2, global asymptotic stability", paper, ours, AGREES,
-                     "no resting point away from the target at these gains")  # fmt: skip
+                     "no resting point at (rho, -pi/2, -pi) at these gains, the only family "
+                     "checked")  # fmt: skip
     return Claim("Prop. 2, global asymptotic stability", paper, ours, DIFFERS,
                  "a resting point away from the target (k_alpha = 2 k_phi): the certificate "
                  "treats the angles as unwrapped")  # fmt: skip
