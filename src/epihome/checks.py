@@ -173,27 +173,8 @@ def check_fields(obj: Any) -> None:
             object.__setattr__(obj, f.name, check(getattr(obj, f.name), f.name))
 
 
-def as_number(value: Any, name: str, unit: str = "", *, positive: bool = False) -> float:
-    """``value`` (text allowed) as a finite number, for a parameter that is not a config
-    field."""
-    return number(unit, positive=positive)(value, name, text=True)
-
-
-def as_flag(value: Any, name: str) -> bool:
-    """``value`` as a bool: only ``True``/``False`` (YAML ``true``/``false``) are flags."""
-    return flag()(value, name)
-
-
-def as_choice(value: Any, name: str, choices: Iterable[str]) -> str:
-    """``value`` as one of ``choices`` (strings), or an error listing them."""
-    return choice(choices)(value, name)
-
-
 __all__ = [
     "Check",
-    "as_choice",
-    "as_flag",
-    "as_number",
     "check_fields",
     "checked",
     "choice",

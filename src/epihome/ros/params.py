@@ -30,7 +30,7 @@ import dataclasses
 from pathlib import Path
 from typing import Any
 
-from epihome.checks import as_choice, field_check
+from epihome.checks import choice, field_check
 from epihome.control.law import Gains
 from epihome.control.limits import RobotLimits
 from epihome.errors import InvalidParameterError
@@ -151,7 +151,7 @@ def _typed(cls: type, name: str, value: Any, key: str) -> Any:
     the file, for the message); a field without one (``y_ratio``, ``alpha_star``) takes a
     number spelled as text as that number, and its config object checks the rest."""
     if cls is HomingConfig and name == "observer":
-        return as_choice(value, key, OBSERVERS)
+        return choice(OBSERVERS)(value, key)
     check = field_check(cls, name)
     if check is not None:
         return check(value, key, text=True)
