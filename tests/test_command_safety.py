@@ -250,10 +250,10 @@ def test_a_persistent_clock_jump_is_refused_once_then_followed():
     x0, xt = view(start), CAM.normalize(CAM.project(SCENE.points, np.zeros(3), 0.0)[0])
     ids = np.arange(len(x0))
     ctl.initialize(x0, xt, ids)
-    vs = [ctl.step(x0, ids, k / 12).v for k in range(1, 24)]
-    jump = ctl.step(x0, ids, 100 + 24 / 12)
+    vs = [ctl.step((x0, ids), k / 12).v for k in range(1, 24)]
+    jump = ctl.step((x0, ids), 100 + 24 / 12)
     assert jump.status == BAD_INPUT and "jumped" in jump.message and "max_gap_s" in jump.message
-    after = [ctl.step(x0, ids, 100 + k / 12) for k in range(25, 40)]
+    after = [ctl.step((x0, ids), 100 + k / 12) for k in range(25, 40)]
     assert all(c.status == OK for c in after)
     assert max(abs(c.v) for c in after) <= max(abs(v) for v in vs) + 1e-9
 
@@ -264,10 +264,10 @@ def test_a_non_finite_time_is_bad_input(bad):
     x0, xt = view(pose(-4, -6, -50)), CAM.normalize(CAM.project(SCENE.points, np.zeros(3), 0.0)[0])
     ids = np.arange(len(x0))
     ctl.initialize(x0, xt, ids)
-    assert ctl.step(x0, ids, 1 / 12).status == OK
-    cmd = ctl.step(x0, ids, bad)
+    assert ctl.step((x0, ids), 1 / 12).status == OK
+    cmd = ctl.step((x0, ids), bad)
     assert (cmd.status, cmd.v, cmd.omega) == (BAD_INPUT, 0.0, 0.0) and "t =" in cmd.message
-    assert ctl.step(x0, ids, 2 / 12).status == OK
+    assert ctl.step((x0, ids), 2 / 12).status == OK
 
 
 def test_image_controller_checks_time_too(world):
@@ -292,7 +292,7 @@ def test_closed_controllers_say_closed_and_start_nothing(world):
     ids = np.arange(len(x0))
     with VisualHomingController() as ctl:
         ctl.initialize(x0, xt, ids)
-    cmd = ctl.step(x0, ids, 1 / 12)
+    cmd = ctl.step((x0, ids), 1 / 12)
     assert (cmd.status, cmd.v, cmd.omega) == (CLOSED, 0.0, 0.0)
     with ImageHomingController(world.camera) as ictl:
         img = world.render(pose(-1, -3, -20))
@@ -333,7 +333,7 @@ def test_malformed_step_input_is_bad_input_with_the_reason():
         (x0[:, :1], ids, "shape"),
         (None, ids, "x_c is None"),
     ]):  # fmt: skip
-        cmd = ctl.step(x, i, (k + 1) / 12)
+        cmd = ctl.step((x, i), (k + 1) / 12)
         assert (cmd.status, cmd.v) == (BAD_INPUT, 0.0), cmd
         assert words in cmd.message
 
@@ -345,7 +345,7 @@ def test_starting_at_the_goal_reports_arrived_with_the_reason():
     ctl = VisualHomingController()
     init = ctl.initialize(xt, xt, ids)
     assert init.at_goal is not None and init.virtual is None and ctl.at_goal
-    statuses = [ctl.step(xt, ids, k / 12) for k in range(1, 30)]
+    statuses = [ctl.step((xt, ids), k / 12) for k in range(1, 30)]
     assert statuses[-1].status == ARRIVED and "no baseline" in statuses[-1].message
     assert all(c.v == 0.0 for c in statuses)
 
@@ -362,7 +362,7 @@ def test_at_the_goal_position_but_turned_the_robot_turns_in_place_and_arrives():
     # the alignment turns at the law's own in-place rate, k_alpha - k_phi = 0.1 1/s at the
     # reference gains: 10 deg down to the 0.1 deg tolerance takes about 46 s, then confirmed
     for k in range(1, 1200):
-        cmd = ctl.step(view(p), ids, k / 12)
+        cmd = ctl.step((view(p), ids), k / 12)
         assert cmd.v == 0.0 and cmd.ok
         if cmd.status == ARRIVED:
             break
@@ -371,7 +371,7 @@ def test_at_the_goal_position_but_turned_the_robot_turns_in_place_and_arrives():
     # the published scheme cannot turn in place: it says so
     pub = VisualHomingController(HomingConfig.published())
     pub.initialize(view(pose(0, 0, 10)), xt, ids)
-    cmd = pub.step(view(pose(0, 0, 10)), ids, 1 / 12)
+    cmd = pub.step((view(pose(0, 0, 10)), ids), 1 / 12)
     assert cmd.status == "no baseline" and "+10.00 deg" in cmd.message and cmd.v == 0.0
 
 

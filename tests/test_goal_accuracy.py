@@ -39,7 +39,7 @@ def reading(ctl: VisualHomingController, pose) -> tuple[float, float, float]:  #
     xc, xv, _ = ctl.matched(view(pose), IDS)
     est = ctl.estimator(xc, xv)
     s = state_from_E_cv(est.E, x_c=xc[est.inliers], x_v=xv[est.inliers], alpha_star=ctl.alpha_star)
-    rho = s.rho_bar * ctl._y_scale
+    rho = s.rho_bar * ctl.scale
     return -rho * math.sin(s.psi), rho * math.cos(s.psi), s.phi
 
 
@@ -53,7 +53,7 @@ def drive(start, steps: int, noise_px: float = 1.0, seed: int = 3):  # noqa: ANN
     ctl = VisualHomingController(HomingConfig())
     ctl.initialize(x0, view((0.0, 0.0, 0.0)), IDS)
     for k in range(1, steps + 1):
-        cmd = ctl.step(view(pose), IDS, k / 12)
+        cmd = ctl.step((view(pose), IDS), k / 12)
         assert cmd.ok, cmd
         pose = integrate_exact(pose, cmd.v, cmd.omega, 1 / 12)
     return ctl, pose
@@ -65,8 +65,8 @@ def test_a_closer_view_rebuilds_the_virtual_target_on_the_new_reading():
     frame read; E_ct0's error (1 px on the first matches) is gone from the reading."""
     start = SCENE.starts[2]  # (3, -8, 40 deg)
     ctl, pose = drive(start, 600)
-    ctl.step(view(pose), IDS, 601 / 12)  # the reading of this very view
-    rho_read = ctl._prev.rho_bar * ctl._y_scale
+    ctl.step((view(pose), IDS), 601 / 12)  # the reading of this very view
+    rho_read = ctl.estimate.prev.rho_bar * ctl.scale
     x0, z0, phi0 = reading(ctl, pose)
     rep = ctl.refine_target(view(pose), IDS)
     assert rep.accepted and rep.reason == "", rep
@@ -82,17 +82,19 @@ def test_a_closer_view_rebuilds_the_virtual_target_on_the_new_reading():
     err0, err1 = math.hypot(x0 - pose[0], z0 - pose[1]), math.hypot(x1 - pose[0], z1 - pose[1])
     assert abs(math.remainder(phi0 - pose[2], math.tau)) > 1e-5 and err1 < err0
     # the controller goes on from it without a jump
-    cmd = ctl.step(view(pose), IDS, 602 / 12)
+    cmd = ctl.step((view(pose), IDS), 602 / 12)
     assert cmd.ok and abs(cmd.phi - pose[2]) < math.radians(0.2)
 
 
 def test_a_view_that_contradicts_the_filter_is_refused():
     ctl, pose = drive(SCENE.starts[2], 600)
-    vids, vpts = ctl.virtual_ids.copy(), ctl._virtual_pts.copy()
+    vids, vpts = ctl.virtual_ids.copy(), ctl.geometry.virtual_points.copy()
     elsewhere = pose + np.array([0.6, 0.0, math.radians(3.0)])  # not where the filter is
     rep = ctl.refine_target(view(elsewhere), IDS)
     assert not rep.accepted and rep.reason.startswith("E_ct disagrees with the filter"), rep
-    assert np.array_equal(ctl.virtual_ids, vids) and np.array_equal(ctl._virtual_pts, vpts)
+    assert np.array_equal(ctl.virtual_ids, vids) and np.array_equal(
+        ctl.geometry.virtual_points, vpts
+    )
 
 
 def test_no_baseline_and_too_few_matches_are_refused():

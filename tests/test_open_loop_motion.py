@@ -35,7 +35,7 @@ def _run(motion_of, steps: int = 80, rng_px: float = 0.3) -> list:
     for k in range(1, steps):
         uv, _ = CAM.project_pose(SCENE.points, pose)
         x = CAM.normalize(uv + rng.normal(scale=rng_px, size=uv.shape))
-        cmd = ctl.step(x, IDS, k / 12, motion=motion_of(prev))
+        cmd = ctl.step((x, IDS), k / 12, motion=motion_of(prev))
         pose = integrate_exact(pose, cmd.v, cmd.omega, 1 / 12)
         prev = (cmd.v, cmd.omega)
         cmds.append(cmd)
@@ -64,7 +64,7 @@ def test_bad_motion_stops_and_names_it(bad):
     ctl = VisualHomingController(HomingConfig())
     uv_t, _ = CAM.project(SCENE.points, np.zeros(3), 0.0)
     ctl.initialize(_points(pose), CAM.normalize(uv_t), IDS)
-    cmd = ctl.step(_points(pose), IDS, 1 / 12, motion=bad)
+    cmd = ctl.step((_points(pose), IDS), 1 / 12, motion=bad)
     assert cmd.status == BAD_INPUT and (cmd.v, cmd.omega) == (0.0, 0.0)
     assert "motion" in cmd.message
 

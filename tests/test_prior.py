@@ -96,14 +96,14 @@ def _twin_run(**config):
     ctl.estimator = _TwinOnFrames(ctl.estimator, set(range(20, 28)))
     cmds, phi_err = [], []
     for k in range(1, 40):
-        cmd = ctl.step(frame(pose), ids, k / 12)
+        cmd = ctl.step((frame(pose), ids), k / 12)
         cmds.append(cmd)
         phi_err.append(abs(math.degrees(cmd.phi - pose[2])))
         pose = integrate_exact(pose, cmd.v, cmd.omega, 1 / 12)
     n_reinit = ctl.filter.n_reinitialized
     ctl.initialize(frame(pose), cam.normalize(uv_t), ids)  # a new run clears any latch
     ctl.estimator = ctl.estimator.real
-    after = ctl.step(frame(pose), ids, 40 / 12)
+    after = ctl.step((frame(pose), ids), 40 / 12)
     return cmds, phi_err, n_reinit, ctl, after
 
 

@@ -60,7 +60,7 @@ def test_controller_uses_the_height_and_reads_rho_bar_in_units_of_Y():
         ctl = VisualHomingController(cfg)
         init = ctl.initialize(x_c, x_t, ids)
         assert init.y_ratio == pytest.approx(expected)
-        cmd = ctl.step(x_c, ids, 1 / 12)
+        cmd = ctl.step((x_c, ids), 1 / 12)
         assert cmd.rho_bar == pytest.approx(1.0 / expected, rel=1e-6)  # rho / Y at t = 0
     ctl = VisualHomingController(HomingConfig())  # ours: "auto"
     assert AUTO_Y_RANGE[0] <= ctl.initialize(x_c, x_t, ids).y_ratio <= AUTO_Y_RANGE[1]

@@ -88,7 +88,7 @@ def test_losing_all_points_stops_the_robot_and_says_why():
 
 def test_controller_never_raises_and_stops():
     ctl = VisualHomingController()
-    cmd = ctl.step(np.zeros((10, 3)), np.arange(10), 0.0)
+    cmd = ctl.step((np.zeros((10, 3)), np.arange(10)), 0.0)
     assert cmd.status == NOT_INITIALIZED and (cmd.v, cmd.omega) == (0.0, 0.0)
     cam = PinholeCamera.reference()
     uv_t, d_t = cam.project(SCENE.points, np.zeros(3), 0.0)
@@ -98,21 +98,21 @@ def test_controller_never_raises_and_stops():
     ctl.initialize(cam.normalize(uv_c), cam.normalize(uv_t), ids)
     bad = cam.normalize(uv_c)
     bad[3, 0] = np.nan
-    cmd = ctl.step(bad, ids, 1 / 12)
+    cmd = ctl.step((bad, ids), 1 / 12)
     assert cmd.status == BAD_INPUT and cmd.v == 0.0
-    cmd = ctl.step(cam.normalize(uv_c)[:2], ids[:2], 2 / 12)
+    cmd = ctl.step((cam.normalize(uv_c)[:2], ids[:2]), 2 / 12)
     assert cmd.status == TOO_FEW and cmd.omega == 0.0
     # random garbage: no consensus -> stop with a reason, no exception (no coasting here)
     rng = np.random.default_rng(0)
     published = VisualHomingController(HomingConfig.published())
     published.initialize(cam.normalize(uv_c), cam.normalize(uv_t), ids)
     for c in (ctl, published):
-        cmd = c.step(rng.normal(size=(100, 3)), ids[:100], 3 / 12 if c is ctl else 1 / 12)
+        cmd = c.step((rng.normal(size=(100, 3)), ids[:100]), 3 / 12 if c is ctl else 1 / 12)
         if c is ctl:  # ours bridges a failed frame on the filter's prediction
             assert cmd.ok and cmd.message.startswith("coasting") and cmd.E_cv is None
         else:
             assert not cmd.ok and cmd.v == 0.0 and "NoConsensusError" in cmd.message
-        cmd = c.step(cam.normalize(uv_c), ids, 4 / 12)
+        cmd = c.step((cam.normalize(uv_c), ids), 4 / 12)
         assert cmd.ok and cmd.v != 0.0 and cmd.message in ("", "limited (acceleration)")
 
 
@@ -137,7 +137,7 @@ def test_failed_estimates_are_bridged_for_coast_s_then_stop():
         cmds, poses = [], []
         for k in range(1, 60):
             x = garbage if k in bad_frames else _frames(pose, cam)
-            cmd = ctl.step(x, ids, k / 12)
+            cmd = ctl.step((x, ids), k / 12)
             pose = integrate_exact(pose, cmd.v, cmd.omega, 1 / 12)
             cmds.append(cmd)
             poses.append(pose)
@@ -168,7 +168,7 @@ def test_initial_state_and_scale_match_the_true_pose():
     assert init.virtual.initial.phi0 == pytest.approx(pose[2], abs=1e-9)
     assert math.cos(init.virtual.initial.psi0 - psi) == pytest.approx(1.0, abs=1e-12)
     assert init.alpha_star == pytest.approx(math.pi)  # behind the target: the rule picks pi
-    cmd = ctl.step(cam.normalize(uv_c), np.arange(len(uv_c)), 1 / 12)
+    cmd = ctl.step((cam.normalize(uv_c), np.arange(len(uv_c))), 1 / 12)
     assert cmd.rho_bar == pytest.approx(1.0, abs=1e-9)
     assert cmd.phi == pytest.approx(pose[2], abs=1e-9)
 

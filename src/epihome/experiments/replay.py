@@ -168,7 +168,7 @@ def replay(
             rows.append(_row(t, cmd, info))
             if on_frame is not None:
                 on_frame(k, frame, cmd, info)
-        core_filter = ctl.core.filter
+        core_filter = ctl.filter
         rejections = core_filter.n_rejected if core_filter is not None else None
     finally:
         ctl.close()

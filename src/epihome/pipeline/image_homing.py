@@ -55,18 +55,14 @@ import math
 import time
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from epihome.checks import check_fields, checked, choice, flag, integer, number
-from epihome.errors import (
-    EpihomeError,
-    InvalidParameterError,
-    NoConsensusError,
-    TooFewPointsError,
-)
+from epihome.errors import InvalidParameterError, NoConsensusError, TooFewPointsError
 from epihome.estimation.base import sampson_distance
 from epihome.perception.camera import PinholeCamera
 from epihome.perception.features import (
@@ -77,9 +73,8 @@ from epihome.perception.features import (
     match_features_with,
 )
 from epihome.perception.tracking import LKTracker, TrackerConfig
+from epihome.pipeline.controller import History
 from epihome.pipeline.homing import (
-    BAD_INPUT,
-    ESTIMATE_FAILED,
     NOT_INITIALIZED,
     TOO_FEW,
     Command,
@@ -293,6 +288,7 @@ class ImageHomingController:
             homing = replace(homing, position_floor_m=floor)
         self.homing_config = replace(homing, focal_px=float(camera.fx))
         self.core = VisualHomingController(self.homing_config)
+        self.history = History()
         self.tracker = LKTracker(self.image_config.tracker)
         self.init: ImageInitialization | None = None
         self.last_frame: FrameInfo | None = None
@@ -335,6 +331,11 @@ class ImageHomingController:
     @property
     def closed(self) -> bool:
         return self.core.closed
+
+    @property
+    def filter(self) -> Any:
+        """The state filter of the correspondence controller (None when off)."""
+        return self.core.filter
 
     def __enter__(self) -> ImageHomingController:
         return self
@@ -432,6 +433,7 @@ class ImageHomingController:
         self._refine_rho = None
         self._last_refine_t = float(t)
         self.last_refinement = None
+        self.history.clear()
         self.init = ImageInitialization(len(f_t), len(f_c), len(i_c), len(keep), core_init)
         self.last_frame = FrameInfo(
             self._uv.copy(), self._ids.copy(), np.ones(len(keep), dtype=bool), np.empty((0, 2))
@@ -449,22 +451,24 @@ class ImageHomingController:
         :meth:`VisualHomingController.step`). ``gap_s``: a longer gap since the last frame to
         accept for this frame (s; see :meth:`VisualHomingController.admit`)."""
         tic = time.perf_counter()
-        refused = self.core.admit(t, gap_s)  # closed, or a timestamp that is not usable
-        if refused is not None:
-            return self._stopped(refused, tic)
-        try:
-            return self._step(image, float(t), tic, motion)
-        except InvalidParameterError as exc:
-            return self._stop(BAD_INPUT, str(exc), tic)
-        except EpihomeError as exc:
-            status = TOO_FEW if isinstance(exc, TooFewPointsError) else ESTIMATE_FAILED
-            return self._stop(status, f"{type(exc).__name__}: {exc}", tic)
-        except Exception as exc:  # noqa: BLE001 (the robot must get a stop, not a traceback)
-            return self._stop(ESTIMATE_FAILED, f"unexpected {type(exc).__name__}: {exc}", tic)
+        sup = self.core.supervisor  # the same supervisor in front of every command
+        cmd = sup.admit(t, gap_s)  # closed, or a timestamp that is not usable
+        if cmd is not None:
+            cmd = self._stopped(cmd, tic)
+        else:
+            try:
+                cmd = self._step(image, float(t), tic, motion)
+            except Exception as exc:  # noqa: BLE001 (the robot must get a stop, not a traceback)
+                cmd = self._stopped(sup.failure(exc, n_correspondences=len(self._ids)), tic)
+        self.history.append(t, cmd)
+        return cmd
 
-    def _stop(self, status: str, message: str, tic: float, t: float | None = None) -> Command:
+    def note_stop(self, t: float | None = None) -> None:
+        """The robot was stopped upstream (e.g. a bad image): predict with zero velocity."""
         self.core.note_stop(t)
-        cmd = Command(0.0, 0.0, status, message, n_correspondences=len(self._ids))
+
+    def _stop(self, status: str, message: str, tic: float) -> Command:
+        cmd = self.core.supervisor.stop(status, message, n_correspondences=len(self._ids))
         return self._stopped(cmd, tic)
 
     def _stopped(self, cmd: Command, tic: float) -> Command:

@@ -461,7 +461,7 @@ class HomingNode:
         # without the controller: its limiter must ramp up from rest again
         stopped = self._last_zero_mono > self._step_mono
         if stopped:
-            self._ctl.core.note_stop()
+            self._ctl.note_stop()
         gap_s, motion = self._own_gap(t, mono, rx_gap, rx_dropped, stopped)
         cmd = self._ctl.step(img, t, motion=motion, gap_s=gap_s)
         self._prev_frame = (t, mono)
@@ -473,7 +473,7 @@ class HomingNode:
             # the watchdog has stopped the robot meanwhile; a command from an image this old
             # would drive it on a stale view
             self.stats.late_frames += 1
-            self._ctl.core.note_stop(t)
+            self._ctl.note_stop(t)
             self._zero(LATE, f"the frame took {age_s:.2f} s from arrival to command (> "
                        f"watchdog_s = {self.config.watchdog_s:g} s): its command is withheld",
                        LEVEL_WARN)  # fmt: skip

@@ -205,7 +205,7 @@ def simulate_vision(
             uv_c, ids_c = _observe(cam, pts, np.array([x, 0.0, z]), phi, vision, rng)
         x_c = ctrl_cam.normalize(uv_c)
         stamp = t if fault_rng is None else faults.stamp(t, dt, fault_rng)  # type: ignore[union-attr]
-        cmd = ctl.step(x_c, ids_c, stamp)
+        cmd = ctl.step((x_c, ids_c), stamp)
         step_ms.append(1e3 * (time.perf_counter() - tic))
         stop_here = done and sim.stop_at_tolerance
         v, w = (0.0, 0.0) if stop_here else (cmd.v, cmd.omega)

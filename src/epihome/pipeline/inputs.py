@@ -1,0 +1,78 @@
+"""Checks of what a caller hands a controller: points, ids, measured motion.
+
+Each returns the value in the form the stages use, or raises
+:class:`~epihome.errors.InvalidParameterError` naming the value and the fix (the controller
+turns that into a stop, never a traceback into the robot).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from epihome.errors import DegenerateInputError, InvalidParameterError
+from epihome.estimation.base import as_homogeneous
+
+
+def as_points(value: ArrayLike, name: str) -> NDArray:
+    """``(N, 3)`` finite homogeneous points, or InvalidParameterError naming the problem."""
+    if value is None:
+        raise InvalidParameterError(
+            f"{name} is None: pass an (N, 2) or (N, 3) array of normalized image points"
+        )
+    try:
+        return as_homogeneous(value, name)
+    except InvalidParameterError:
+        raise
+    except DegenerateInputError as exc:  # NaN/inf or points at infinity: bad input here
+        raise InvalidParameterError(str(exc)) from None
+    except (TypeError, ValueError) as exc:
+        raise InvalidParameterError(
+            f"{name} must be an (N, 2) or (N, 3) array of numbers: {exc}"
+        ) from None
+
+
+def as_ids(value: ArrayLike, n: int, name: str = "ids") -> NDArray:
+    """A 1-D array of ``n`` distinct integer ids, or InvalidParameterError naming the problem."""
+    if value is None:
+        raise InvalidParameterError(f"{name} is None: pass one integer id per point")
+    ids = np.asarray(value)
+    if ids.ndim != 1 or len(ids) != n:
+        raise InvalidParameterError(
+            f"{name} must be one id per point: {n} points, {name} of shape {ids.shape}"
+        )
+    if ids.dtype.kind not in "iu":
+        if ids.dtype.kind == "f" and np.all(np.isfinite(ids)) and np.all(ids == np.round(ids)):
+            ids = ids.astype(np.int64)
+        elif n:
+            raise InvalidParameterError(
+                f"{name} must be integers (a track or scene point index), got dtype {ids.dtype}"
+            )
+        else:
+            ids = ids.astype(np.int64)
+    if n > 1:
+        srt = np.sort(ids)
+        dup = srt[1:][srt[1:] == srt[:-1]]
+        if dup.size:
+            raise InvalidParameterError(
+                f"{name} repeat: {np.unique(dup).size} id(s) occur more than once (first "
+                f"{int(dup[0])}); each id names one point, give each match once"
+            )
+    return ids
+
+
+def as_motion(motion: tuple[float, float]) -> tuple[float, float]:
+    try:
+        v, omega = (float(m) for m in motion)
+    except (TypeError, ValueError):
+        raise InvalidParameterError(
+            f"motion must be (v m/s, omega rad/s), got {motion!r}"
+        ) from None
+    if not (math.isfinite(v) and math.isfinite(omega)):
+        raise InvalidParameterError(
+            f"motion ({v!r}, {omega!r}) is not finite: the odometry is broken; pass (0, 0) to "
+            "predict no motion"
+        )
+    return v, omega
