@@ -15,9 +15,9 @@ import datetime as _dt
 import math
 import os
 import tempfile
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from pathlib import Path
-from typing import Any, NoReturn
+from typing import Any, NoReturn, TypeVar
 
 import click
 from click.core import ParameterSource
@@ -304,6 +304,47 @@ class LensMm(FiniteFloat):
                     "90 deg, 6 mm = 53 deg)"
                 )
         return super().convert(value, param, ctx)
+
+
+# --------------------------------------------------------------------------------------------
+# options several commands share (one definition, so their --help and checks cannot drift)
+# --------------------------------------------------------------------------------------------
+
+_F = TypeVar("_F", bound=Callable[..., Any])
+#: The law's gains as options: the field of ``Gains`` and the state variable it multiplies.
+_GAIN_OPTIONS = (("k_rho", "rho"), ("k_phi", "phi"), ("k_alpha", "alpha"))
+
+
+def gain_options(defaults: bool = True) -> Callable[[_F], _F]:
+    """``--k-rho``, ``--k-phi``, ``--k-alpha``, checked as the fields of
+    :class:`~epihome.control.law.Gains`. With ``defaults`` they default to the reference gains
+    (shown in ``--help``); without, to None (``replay`` and ``node`` then take a ``--params``
+    file's)."""
+    from epihome.control.law import Gains
+
+    reference = Gains.reference()
+
+    def decorate(f: _F) -> _F:
+        # applied last to first, as stacked decorators are, so --help lists them in order
+        for name, state in reversed(_GAIN_OPTIONS):
+            shown = {"default": getattr(reference, name), "show_default": True}
+            f = click.option(
+                f"--{name.replace('_', '-')}",
+                type=FieldFloat(Gains, name),
+                help=f"Gain on {state} (1/s).",
+                **(shown if defaults else {}),
+            )(f)
+        return f
+
+    return decorate
+
+
+def out_dir_option() -> Callable[[_F], _F]:
+    """``--out``: the folder a command writes its run to (:func:`default_out_dir` if not
+    given)."""
+    return click.option(
+        "--out", type=click.Path(path_type=Path), help="Output folder [runs/<timestamp>]."
+    )
 
 
 # --------------------------------------------------------------------------------------------

@@ -8,7 +8,7 @@ import click
 from rich.console import Console
 from rich.table import Table
 
-from epihome.cli.app import FieldFloat, FiniteFloat, app, fail
+from epihome.cli.app import FiniteFloat, app, fail, gain_options
 from epihome.control.law import Gains
 from epihome.control.stability import RHO0_FIRST_TERM
 from epihome.control.stability import certify as certify_gains
@@ -17,12 +17,7 @@ from epihome.io import to_jsonable
 
 
 @app.command()
-@click.option("--k-rho", type=FieldFloat(Gains, "k_rho"), default=0.03, show_default=True,
-              help="Gain on rho (1/s).")  # fmt: skip
-@click.option("--k-phi", type=FieldFloat(Gains, "k_phi"), default=0.1, show_default=True,
-              help="Gain on phi (1/s).")  # fmt: skip
-@click.option("--k-alpha", type=FieldFloat(Gains, "k_alpha"), default=0.2,
-              show_default=True, help="Gain on alpha (1/s).")  # fmt: skip
+@gain_options()
 @click.option(
     "--rho0",
     type=FiniteFloat(min=0, min_open=True, example="2"),

@@ -15,6 +15,7 @@ from epihome.cli.app import (
     default_out_dir,
     fail,
     figure,
+    out_dir_option,
 )
 from epihome.errors import InvalidParameterError
 from epihome.sim.truth import MAX_START_M
@@ -32,7 +33,7 @@ def law_grid_memory_bytes(n_per_side: int, n_steps: int) -> int:
 
 
 @figure.command("law-grid")
-@click.option("--out", type=click.Path(path_type=Path), help="Output folder [runs/<timestamp>].")
+@out_dir_option()
 @click.option("--n-per-side", type=BoundedInt(min=2), default=5, show_default=True,
               help="Grid points per side (origin excluded).")  # fmt: skip
 @click.option("--half-width", type=FiniteFloat(min=0.1, max=MAX_START_M), default=4.0,

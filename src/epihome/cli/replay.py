@@ -23,11 +23,12 @@ from epihome.cli.app import (
     check_out_file,
     default_out_dir,
     fail,
+    gain_options,
+    out_dir_option,
     read_rgb,
     refuse_given,
     warn_if_not_certified,
 )
-from epihome.control.law import Gains
 from epihome.errors import EpihomeError
 from epihome.pipeline.homing import HomingConfig
 
@@ -66,13 +67,10 @@ from epihome.pipeline.homing import HomingConfig
 @click.option("--camera-offset-m", type=FieldFloat(HomingConfig, "camera_offset_m"),
               default=0.0, show_default=True,
               help="Camera distance ahead of the rotation axis (m).")  # fmt: skip
-@click.option("--k-rho", type=FieldFloat(Gains, "k_rho"), help="Gain on rho (1/s).")
-@click.option("--k-phi", type=FieldFloat(Gains, "k_phi"), help="Gain on phi (1/s).")
-@click.option("--k-alpha", type=FieldFloat(Gains, "k_alpha"), help="Gain on alpha (1/s).")
+@gain_options(defaults=False)
 @click.option("--params", type=click.Path(path_type=Path),
               help="ROS 2 parameters YAML (as the node's): controller settings.")  # fmt: skip
-@click.option("--out", type=click.Path(path_type=Path), default=None,
-              help="Output folder [runs/<timestamp>].")  # fmt: skip
+@out_dir_option()
 @click.option("--record", type=click.Path(path_type=Path), default=None,
               help="Also write the run as an MCAP file for Foxglove.")  # fmt: skip
 @click.pass_context

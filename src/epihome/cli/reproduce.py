@@ -15,12 +15,20 @@ from rich.progress import (
     TimeRemainingColumn,
 )
 
-from epihome.cli.app import MAX_WORKERS, BoundedInt, app, check_out_dir, default_out_dir, fail
+from epihome.cli.app import (
+    MAX_WORKERS,
+    BoundedInt,
+    app,
+    check_out_dir,
+    default_out_dir,
+    fail,
+    out_dir_option,
+)
 from epihome.errors import InvalidParameterError
 
 
 @app.command()
-@click.option("--out", type=click.Path(path_type=Path), help="Output folder [runs/<timestamp>].")
+@out_dir_option()
 @click.option(
     "--quick",
     is_flag=True,

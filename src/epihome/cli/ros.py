@@ -13,14 +13,13 @@ import signal
 import sys
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
 import click
 
 from epihome.cli.app import (
-    FieldFloat,
     FiniteFloat,
     LensMm,
     Resolution,
@@ -28,18 +27,25 @@ from epihome.cli.app import (
     check_out_dir,
     check_out_file,
     fail,
+    gain_options,
     given,
     parse_triple,
     read_rgb,
     warn_if_not_certified,
 )
-from epihome.control.law import Gains
 from epihome.errors import EpihomeError
+from epihome.ros.dds import DOMAIN_ID_MAX
 
 LOOPBACK_HELP = (
     "Restrict Cyclone DDS to this machine (interface lo, no multicast, peer 127.0.0.1), unless "
     "CYCLONEDDS_URI is already set."
 )
+
+
+def _domain_id_option() -> Callable[[Callable[..., Any]], Callable[..., Any]]:
+    """``--domain-id`` of ``node`` and ``sim-robot`` (None: ``ROS_DOMAIN_ID`` or 0)."""
+    return click.option("--domain-id", type=click.IntRange(0, DOMAIN_ID_MAX), default=None,
+                        help="ROS 2 domain id [ROS_DOMAIN_ID or 0].")  # fmt: skip
 
 
 def _use_loopback() -> None:
@@ -92,13 +98,10 @@ def _closing(recorder: Any) -> Iterator[None]:
     type=click.Path(path_type=Path),
     help="ROS 2 parameters YAML: 'epihome: {ros__parameters: {...}}'.",
 )
-@click.option("--k-rho", type=FieldFloat(Gains, "k_rho"), help="Gain on rho (1/s).")
-@click.option("--k-phi", type=FieldFloat(Gains, "k_phi"), help="Gain on phi (1/s).")
-@click.option("--k-alpha", type=FieldFloat(Gains, "k_alpha"), help="Gain on alpha (1/s).")
+@gain_options(defaults=False)
 @click.option("--limits", default=None, metavar="p3dx|none|V,W,A,ALPHA",
               help="Command limits (m/s, deg/s, m/s^2, deg/s^2) [p3dx].")  # fmt: skip
-@click.option("--domain-id", type=click.IntRange(0, 232), default=None,
-              help="ROS 2 domain id [ROS_DOMAIN_ID or 0].")  # fmt: skip
+@_domain_id_option()
 @click.option("--duration", type=FiniteFloat(min=0, min_open=True), default=None,
               help="Stop after this long (s) [until SIGINT/SIGTERM].")  # fmt: skip
 @click.option("--stamped", is_flag=True, help="Publish geometry_msgs/TwistStamped on cmd_vel.")
@@ -199,8 +202,7 @@ def node(
               help="Focal length on the 6 x 6 mm sensor (mm), as capture-target's.")  # fmt: skip
 @click.option("--distortion", default=None, metavar="K1,K2,P1,P2,K3",
               help="plumb_bob distortion of the lens (stated in camera_info).")  # fmt: skip
-@click.option("--domain-id", type=click.IntRange(0, 232), default=None,
-              help="ROS 2 domain id [ROS_DOMAIN_ID or 0].")  # fmt: skip
+@_domain_id_option()
 @click.option("--duration", type=FiniteFloat(min=0, min_open=True), default=120.0,
               show_default=True, help="Run time (s).")  # fmt: skip
 @click.option("--out", type=click.Path(path_type=Path), default=None,

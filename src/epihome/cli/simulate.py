@@ -34,7 +34,9 @@ from epihome.cli.app import (
     check_steps,
     default_out_dir,
     fail,
+    gain_options,
     given,
+    out_dir_option,
     param_option,
     parse_triple,
     warn_if_not_certified,
@@ -240,27 +242,7 @@ _MODE = {"truth": "--truth", "points": "--vision points", "images": "--vision im
     show_default=True,
     help="Control period (s).",
 )
-@click.option(
-    "--k-rho",
-    type=FieldFloat(Gains, "k_rho"),
-    default=0.03,
-    show_default=True,
-    help="Gain on rho (1/s).",
-)
-@click.option(
-    "--k-phi",
-    type=FieldFloat(Gains, "k_phi"),
-    default=0.1,
-    show_default=True,
-    help="Gain on phi (1/s).",
-)
-@click.option(
-    "--k-alpha",
-    type=FieldFloat(Gains, "k_alpha"),
-    default=0.2,
-    show_default=True,
-    help="Gain on alpha (1/s).",
-)
+@gain_options()
 @click.option(
     "--saturation",
     type=click.Choice(["none", "p3dx"]),
@@ -290,7 +272,7 @@ _MODE = {"truth": "--truth", "points": "--vision points", "images": "--vision im
     show_default=True,
     help="Convergence: heading error (deg).",
 )
-@click.option("--out", type=click.Path(path_type=Path), help="Output folder [runs/<timestamp>].")
+@out_dir_option()
 @click.option(
     "--record",
     type=click.Path(path_type=Path),
