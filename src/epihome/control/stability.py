@@ -137,6 +137,26 @@ class Certificate:
 
 
 LOCAL = "local exponential"
+#: The two Lyapunov certificates, each ``left side < 1``: (name, condition, quantity).
+_GLOBAL = (
+    "global asymptotic",
+    "2 k_rho^2 (1 + 2/(3 pi))^2 lambda_max(P) < 1",
+    "left side of (57)",
+)
+_SCALED = (
+    "global under unknown rho scale",
+    "2 k_rho^2 max{((3pi+2)/(3pi-2))^2, (1 - 1/rho0)^2} lambda_max(P) < 1",
+    "left side of (58)",
+)
+
+
+def _below_one(
+    spec: tuple[str, str, str], left_side: float, condition: str | None = None
+) -> Certificate:
+    """The certificate ``spec`` at ``left_side`` (NaN when it does not apply, ``condition``
+    then saying why): it holds if ``left_side < 1``, with margin ``1 - left_side``."""
+    name, cond, quantity = spec
+    return Certificate(name, bool(left_side < 1.0), 1.0 - left_side, condition or cond, quantity)
 
 
 @dataclass(frozen=True)
@@ -199,43 +219,18 @@ def certify(gains: Gains, rho0: float | None = None) -> StabilityReport:
     )
     notes = []
     if c <= 0:
-        nan = float("nan")
         notes.append(
             "A is not Hurwitz (k_alpha - k_phi - k_rho <= 0): no quadratic Lyapunov function "
             "exists, so neither global certificate applies. Not certified is not proven unstable."
         )
         fail = "requires k_alpha - k_phi - k_rho > 0"
-        return StabilityReport(
-            gains,
-            local,
-            Certificate("global asymptotic", False, nan, fail, "left side of (57)"),
-            Certificate("global under unknown rho scale", False, nan, fail, "left side of (58)"),
-            eig,
-            None,
-            None,
-            None,
-            rho0,
-            notes,
-        )
+        global_, scaled = (_below_one(spec, math.nan, fail) for spec in (_GLOBAL, _SCALED))
+        return StabilityReport(gains, local, global_, scaled, eig, None, None, None, rho0, notes)
     P = lyapunov_P_closed_form(gains)
     lam = lambda_max_closed_form(gains)
-    lhs_global = 2.0 * kr**2 * GLOBAL_FACTOR * lam
-    global_ = Certificate(
-        "global asymptotic",
-        bool(lhs_global < 1.0),
-        1.0 - lhs_global,
-        "2 k_rho^2 (1 + 2/(3 pi))^2 lambda_max(P) < 1",
-        "left side of (57)",
-    )
+    global_ = _below_one(_GLOBAL, 2.0 * kr**2 * GLOBAL_FACTOR * lam)
     n0 = SCALED_FACTOR if rho0 is None else max(SCALED_FACTOR, (1.0 - 1.0 / rho0) ** 2)
-    lhs_scaled = 2.0 * kr**2 * n0 * lam
-    scaled = Certificate(
-        "global under unknown rho scale",
-        bool(lhs_scaled < 1.0),
-        1.0 - lhs_scaled,
-        "2 k_rho^2 max{((3pi+2)/(3pi-2))^2, (1 - 1/rho0)^2} lambda_max(P) < 1",
-        "left side of (58)",
-    )
+    scaled = _below_one(_SCALED, 2.0 * kr**2 * n0 * lam)
     interval = rho0_interval(gains)
     for cert in (global_, scaled):
         if not cert.holds:
