@@ -98,22 +98,17 @@ def camera_rotation(phi: ArrayLike) -> FloatArray:
 
 
 def _positive_finite(value: float, name: str, unit: str) -> float:
+    return _finite(value, name, unit, positive=True)
+
+
+def _finite(value: float, name: str, unit: str, positive: bool = False) -> float:
     try:
         x = float(value)
     except (TypeError, ValueError):
         raise InvalidParameterError(f"{name} must be a number ({unit}), got {value!r}") from None
-    if not np.isfinite(x) or x <= 0.0:
-        raise InvalidParameterError(f"{name} must be a finite positive number ({unit}), got {x!r}")
-    return x
-
-
-def _finite(value: float, name: str, unit: str) -> float:
-    try:
-        x = float(value)
-    except (TypeError, ValueError):
-        raise InvalidParameterError(f"{name} must be a number ({unit}), got {value!r}") from None
-    if not np.isfinite(x):
-        raise InvalidParameterError(f"{name} must be finite ({unit}), got {x!r}")
+    if not np.isfinite(x) or (positive and x <= 0.0):
+        what = "a finite positive number" if positive else "finite"
+        raise InvalidParameterError(f"{name} must be {what} ({unit}), got {x!r}")
     return x
 
 
