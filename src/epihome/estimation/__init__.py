@@ -13,7 +13,12 @@ Convention ``x2^T E x1 = 0`` with ``x = K^-1 (u, v, 1)``, ``E = [t]_x R``, ``X2 
 - :mod:`.planar`: 2-point minimal solver for planar motion (``E_ct``), structured least
   squares and exact projection.
 - :mod:`.decompose`: ``(R, t)`` by cheirality, pose errors.
-- :mod:`.robust`: vectorized LO-MSAC (:class:`RobustEstimator`), OpenCV wrapper, factory.
+- :mod:`.robust`: vectorized LO-MSAC (:class:`RobustEstimator`) and the factory
+  (:func:`make_estimator`), composed of :mod:`.sampling` (minimal samples, stopping bound,
+  consensus significance), :mod:`.scoring` (Sampson distances of one or many hypotheses),
+  :mod:`.strategies` (each solver's hypotheses and refits), :mod:`.local_opt` (local
+  optimization) and :mod:`.structure` (the structure check).
+- :mod:`.baselines`: the OpenCV wrapper and the all-points 8-point least squares.
 - :mod:`.degeneracy`: a dominant plane? A robust homography against the essential matrix
   (:func:`check_plane`, GRIC), with the homography decomposition's motions.
 - :mod:`.parallax`: is there a baseline? A robust pure-rotation fit against an essential
