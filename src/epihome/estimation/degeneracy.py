@@ -90,6 +90,7 @@ from epihome.estimation.base import (
 from epihome.estimation.decompose import skew
 from epihome.estimation.parallax import ROTATION_INLIER_FACTOR, SIGMA_PER_THRESHOLD, _gric
 from epihome.estimation.robust import make_estimator
+from epihome.estimation.sampling import msac_best, samples_needed
 
 FloatArray = NDArray[np.float64]
 
@@ -225,13 +226,10 @@ def _fit_homography(
         if Hs.shape[0] == 0:
             continue
         d2 = homography_residuals_sq(Hs, h1t, x2t)
-        costs = np.minimum(d2, thr2).sum(axis=1)
-        k = int(np.argmin(costs))
-        if costs[k] < best_cost:
-            best_cost, best_H = float(costs[k]), Hs[k]
-            w4 = (np.count_nonzero(d2[k] <= thr2) / n) ** 4  # all-inlier sample probability
-            if w4 > 0.0:
-                bound = math.log(1.0 - _CONFIDENCE) / math.log1p(-min(w4, 1.0 - 1e-12))
+        k, cost, n_in = msac_best(d2, thr2)
+        if cost < best_cost:
+            best_cost, best_H = cost, Hs[k]
+            bound = samples_needed((n_in / n) ** 4, _CONFIDENCE)  # all-inlier samples of 4
     if best_H is None:
         raise DegenerateInputError(
             f"no 4 of the {n} matches determine a homography ({drawn} samples): points "

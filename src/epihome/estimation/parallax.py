@@ -74,6 +74,7 @@ from epihome.errors import DegenerateInputError, EpihomeError, InvalidParameterE
 from epihome.estimation.base import EssentialEstimate, as_correspondences
 from epihome.estimation.decompose import rotation_angle_deg
 from epihome.estimation.robust import make_estimator
+from epihome.estimation.sampling import msac_best, samples_needed
 
 FloatArray = NDArray[np.float64]
 
@@ -218,13 +219,10 @@ def _fit_rotation(
             c_sub = np.minimum(0.5 * _transfer_sq(Rs, *sub), thr2).sum(axis=1)
             Rs = Rs[np.argpartition(c_sub, _PREEMPT_KEEP)[:_PREEMPT_KEEP]]
         d2 = 0.5 * _transfer_sq(Rs, h1t, x2t)  # isometric approximation of d_R^2
-        costs = np.minimum(d2, thr2).sum(axis=1)
-        k = int(np.argmin(costs))
-        if costs[k] < best_cost:
-            best_cost, best_R = float(costs[k]), Rs[k]
-            w2 = (np.count_nonzero(d2[k] <= thr2) / n) ** 2  # all-inlier pair probability
-            if w2 > 0.0:
-                bound = math.log(1.0 - _CONFIDENCE) / math.log1p(-min(w2, 1.0 - 1e-12))
+        k, cost, n_in = msac_best(d2, thr2)
+        if cost < best_cost:
+            best_cost, best_R = cost, Rs[k]
+            bound = samples_needed((n_in / n) ** 2, _CONFIDENCE)  # all-inlier pairs
     d2 = rotation_residuals_sq(best_R, h1, h2)
     cost = float(np.minimum(d2, thr2).sum())
     for _ in range(_REFITS):

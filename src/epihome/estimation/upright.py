@@ -43,6 +43,7 @@ horizontal block disagrees with it by ``theta - atan2(-a, c) -> 90 deg``;
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -105,6 +106,27 @@ def quartic_real_roots(
     return z.T, rev, valid.T
 
 
+def _ferrari(e: Any, d: Any, c: Any, b: Any) -> tuple[Any, ...]:
+    """Ferrari's reduction of the monic quartic ``z^4 + b z^3 + c z^2 + d z + e``, for arrays
+    (:func:`_quartic_cm`) and plain floats (:func:`_real_quartic_roots_scalar`) alike.
+
+    With ``z = y - b / 4`` the depressed quartic is ``y^4 + p y^2 + qq y + r``; its resolvent
+    cubic in ``m`` is ``m^3 + p m^2 + (p^2 / 4 - r) m + c0`` with ``c0 = -qq^2 / 8``, and
+    ``m + p / 3`` solves the depressed cubic ``w^3 + P w + Q``. Returns
+    ``(b / 4, p, qq, r, p^2, c0, P, Q)``.
+    """
+    b4 = 0.25 * b
+    b4s = b4 * b4
+    p = c - 6.0 * b4s
+    qq = d - 2.0 * b4 * (c - 4.0 * b4s)
+    r = e - b4 * (d - b4 * (c - 3.0 * b4s))
+    pp = p * p
+    c0 = -0.125 * qq * qq
+    P = -pp / 12.0 - r
+    Q = p * (r / 3.0 - pp / 108.0) + c0
+    return b4, p, qq, r, pp, c0, P, Q
+
+
 def _quartic_cm(q: FloatArray, imag_tol: float, polish: bool) -> tuple[FloatArray, ...]:
     """:func:`quartic_real_roots` on coefficient-major ``(5, S)`` input, ``(4, S)`` output.
 
@@ -117,15 +139,7 @@ def _quartic_cm(q: FloatArray, imag_tol: float, polish: bool) -> tuple[FloatArra
     D = co[1] * il
     C = co[2] * il
     B = co[3] * il
-    B4 = 0.25 * B
-    B4s = B4 * B4
-    p = C - 6.0 * B4s
-    qq = D - 2.0 * B4 * (C - 4.0 * B4s)
-    r = E0 - B4 * (D - B4 * (C - 3.0 * B4s))
-    pp = p * p
-    c = -0.125 * qq * qq
-    P = -pp / 12.0 - r
-    Q = p * (r / 3.0 - pp / 108.0) + c
+    B4, p, qq, r, pp, c, P, Q = _ferrari(E0, D, C, B)
     delta = 0.25 * Q * Q + P * P * P / 27.0
     sd = np.sqrt(np.abs(delta))
     hq = -0.5 * Q
@@ -191,14 +205,7 @@ def _real_quartic_roots_scalar(q: list[float]) -> list[tuple[float, float]]:
         return []
     il = 1.0 / co[4]
     e, d, c, b = co[0] * il, co[1] * il, co[2] * il, co[3] * il
-    b4 = 0.25 * b
-    b4s = b4 * b4
-    p = c - 6.0 * b4s
-    qq = d - 2.0 * b4 * (c - 4.0 * b4s)
-    r = e - b4 * (d - b4 * (c - 3.0 * b4s))
-    pp = p * p
-    P = -pp / 12.0 - r
-    Q = p * (r / 3.0 - pp / 108.0) - 0.125 * qq * qq
+    b4, p, qq, r, pp, c_, P, Q = _ferrari(e, d, c, b)
     delta = 0.25 * Q * Q + P * P * P / 27.0
     if delta > 0:
         sd = math.sqrt(delta)
@@ -209,7 +216,6 @@ def _real_quartic_roots_scalar(q: list[float]) -> list[tuple[float, float]]:
         w = 2.0 * rho * math.cos(math.acos(min(1.0, max(-1.0, arg))) / 3.0)
     m = w - p / 3.0
     b_ = 0.25 * pp - r
-    c_ = -0.125 * qq * qq
     dfm = (3.0 * m + 2.0 * p) * m + b_
     if dfm != 0.0:
         m -= (((m + p) * m + b_) * m + c_) / dfm
