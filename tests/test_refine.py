@@ -20,12 +20,12 @@ from epihome.estimation import (
     sampson_distance,
     upright_essential,
 )
+from epihome.estimation.base import signed_sampson_residuals as _residuals
 from epihome.estimation.refine import (
     _General,
     _lm,
     _Planar,
     _point_rows,
-    _residuals,
     _residuals_jacobian,
     _rho,
     _rho_curvature,

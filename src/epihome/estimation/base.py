@@ -11,6 +11,15 @@ image space, in normalized image units)::
 
     d = |x2^T E x1| / sqrt((E x1)_1^2 + (E x1)_2^2 + (E^T x2)_1^2 + (E^T x2)_2^2)
 
+The Sampson distance is computed in four places, each in the layout its callers need (the
+same formula; results agree to rounding, not bit for bit): :func:`sampson_error_sq` for a stack
+of matrices (the reference, behind :func:`sampson_distance`); :func:`sampson_weights` and
+:func:`signed_sampson_residuals` for one matrix, row by row; the robust estimator's
+:func:`~epihome.estimation.scoring.sampson_sq` (one or many hypotheses, float64 or float32,
+from one preparation of the points); and the Levenberg-Marquardt's residuals with their
+Jacobian (:mod:`epihome.estimation.refine`). The tests check each against
+:func:`sampson_distance`.
+
 Hartley normalization: ``T = [[s, 0, -s cx], [0, s, -s cy], [0, 0, 1]]`` with ``(cx, cy)`` the
 centroid and ``s = sqrt(2) / mean distance to it``, so that ``T x`` has centroid 0 and mean
 distance ``sqrt(2)``. A matrix ``F`` fitted to normalized points ``T2 x2, T1 x1`` maps back as
@@ -226,16 +235,30 @@ def sampson_error_sq(E: FloatArray, x1: FloatArray, x2: FloatArray) -> FloatArra
     return num * num / np.maximum(den, 1e-300)
 
 
+def _sampson_rows(E: FloatArray, x1: FloatArray, x2: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """``E x1`` as rows ``(N, 3)`` and the squared gradient norms ``|grad|^2`` ``(N,)`` of one
+    ``(3, 3)`` ``E`` (homogeneous points, no validation)."""
+    Ex1 = x1 @ E.T
+    Etx2 = x2 @ E
+    return Ex1, Ex1[:, 0] ** 2 + Ex1[:, 1] ** 2 + Etx2[:, 0] ** 2 + Etx2[:, 1] ** 2
+
+
 def sampson_weights(E: FloatArray, x1: FloatArray, x2: FloatArray) -> FloatArray:
     """``1 / |grad|`` of each correspondence for ``E`` (``(N,)``; homogeneous points).
 
     Weighting the algebraic residuals ``x2^T E x1`` by these turns a linear least-squares fit
     into one step of iteratively reweighted minimization of the Sampson error.
     """
-    Ex1 = x1 @ E.T
-    Etx2 = x2 @ E
-    den = Ex1[:, 0] ** 2 + Ex1[:, 1] ** 2 + Etx2[:, 0] ** 2 + Etx2[:, 1] ** 2
+    _, den = _sampson_rows(E, x1, x2)
     return 1.0 / np.sqrt(np.maximum(den, 1e-300))
+
+
+def signed_sampson_residuals(E: FloatArray, x1: FloatArray, x2: FloatArray) -> FloatArray:
+    """Signed Sampson residuals ``x2^T E x1 / |grad|`` ``(N,)`` of one ``(3, 3)`` ``E``
+    (homogeneous points, no validation); their squares are :func:`sampson_error_sq`'s."""
+    Ex1, den = _sampson_rows(E, x1, x2)
+    a = np.einsum("ni,ni->n", Ex1, x2)
+    return a / np.sqrt(np.maximum(den, 1e-300))
 
 
 def sampson_distance(E: ArrayLike, x1: ArrayLike, x2: ArrayLike) -> FloatArray:

@@ -97,6 +97,7 @@ from epihome.estimation.base import (
     FloatArray,
     as_correspondences,
     normalize_essential,
+    signed_sampson_residuals,
 )
 from epihome.estimation.decompose import (
     any_pose_checked,
@@ -170,14 +171,6 @@ class RefineResult:
 # --------------------------------------------------------------------------------------------
 # residuals, Jacobian, losses
 # --------------------------------------------------------------------------------------------
-def _residuals(E: FloatArray, x1: FloatArray, x2: FloatArray) -> FloatArray:
-    u = x1 @ E.T  # rows E x1
-    v = x2 @ E  # rows E^T x2
-    a = np.einsum("ni,ni->n", u, x2)
-    g = u[:, 0] ** 2 + u[:, 1] ** 2 + v[:, 0] ** 2 + v[:, 1] ** 2
-    return a / np.sqrt(np.maximum(g, 1e-300))
-
-
 def _point_rows(x1: FloatArray, x2: FloatArray) -> FloatArray:
     """``(5 N, 9)``: the rows mapping ``vec(E)`` (row-major) to, per point, ``a = x2^T E x1``
     (block 0) and the four gradient entries ``(E x1)_1, (E x1)_2, (E^T x2)_1, (E^T x2)_2``
@@ -706,7 +699,7 @@ def refine_checked(
 
     ``atol``: also converged when an accepted step lowers the cost by less than this
     (absolute, cost units): a tolerance on the step's size against the estimate's own
-    uncertainty (see :meth:`~epihome.estimation.RobustEstimator` ``_polish``).
+    uncertainty (see :func:`~epihome.estimation.local_opt.polish`).
 
     ``h1``, ``h2``: ``(N, 3)`` finite homogeneous points; ``scale`` > 0; ``E0`` finite
     ``(3, 3)``. The start pose of the structured manifolds is decomposed by cheirality on the
@@ -833,7 +826,7 @@ def sampson_residuals(E: ArrayLike, x1: ArrayLike, x2: ArrayLike) -> FloatArray:
     if Ea.shape != (3, 3):
         raise InvalidParameterError(f"E must be (3, 3), got {Ea.shape}")
     h1, h2 = _prepare(x1, x2, None, 1, "sampson_residuals")[:2]
-    return _residuals(Ea, h1, h2)
+    return signed_sampson_residuals(Ea, h1, h2)
 
 
 def robust_cost(
@@ -851,4 +844,4 @@ def robust_cost(
     if Ea.shape != (3, 3):
         raise InvalidParameterError(f"E must be (3, 3), got {Ea.shape}")
     h1, h2, w = _prepare(x1, x2, weights, 1, "robust_cost")
-    return _cost(_residuals(Ea, h1, h2), w, loss, c)
+    return _cost(signed_sampson_residuals(Ea, h1, h2), w, loss, c)
