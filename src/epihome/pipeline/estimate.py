@@ -4,7 +4,7 @@ One frame goes through two calls, so that the supervisor's consistency check sit
 them (a frame it refuses reaches neither the observer nor the filter):
 
 - :meth:`StateEstimator.measure`: the robust ``E_cv`` of the current/virtual pairs and its
-  reading (docs/method.md section 7); with the state filter and its *prior hypothesis*, the
+  reading (docs/method.md section 8); with the state filter and its *prior hypothesis*, the
   model the filter's prediction implies, refined on the same points, when the gate refuses the
   sampled one (near-planar point sets fit two essential matrices);
 - :meth:`StateEstimator.update`: the observer's scale ``Y`` (``rho_hat = Y rho_bar``) from the

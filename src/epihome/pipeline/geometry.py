@@ -4,7 +4,7 @@ Holds two id-sorted tables: every target-view point seen so far (``target_ids``,
 arrival check on the image) and the virtual points (``virtual_ids``, the partners of ``E_cv``).
 
 - :meth:`TargetGeometry.initialize`: the first current/target matches -> robust ``E_ct0`` ->
-  the virtual view at height ``Y`` (epipolar transfer, docs/method.md section 6) -> ``E_cv0``
+  the virtual view at height ``Y`` (epipolar transfer, docs/method.md section 7) -> ``E_cv0``
   and ``alpha*``; or, when the two views already match, no virtual target (no baseline);
 - :meth:`~TargetGeometry.add_points`: new matches get virtual points by transfer with the
   current state estimate (beyond the paper);

@@ -403,6 +403,14 @@ class VisualHomingController:
     def terminal(self) -> TerminalPhase | None:
         return self.modes.terminal
 
+    @property
+    def consistency(self) -> InlierConsistency | None:
+        return self.supervisor.consistency
+
+    @property
+    def limiter(self) -> CommandLimiter | None:
+        return self.supervisor.limiter
+
     # ------------------------------------------------------------------ lifecycle
     def close(self) -> None:
         """Stop for good: every later :meth:`step` is zero with status ``"closed"``."""

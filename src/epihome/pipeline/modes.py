@@ -1,7 +1,7 @@
 """Stage 3, modes: the law, and what takes over from it near the goal.
 
-- *approach*: the polar law ``(v, omega)`` on ``(rho_hat, alpha, phi)`` (docs/method.md
-  section 8);
+- *approach*: the polar law ``(v, omega)`` on ``(rho_hat, alpha, phi)``
+  (docs/method.md section 2);
 - *terminal* (epihome's scheme): inside its own uncertainty the robot stops translating and
   aligns ``phi`` in place (:class:`~epihome.control.terminal.TerminalPhase`);
 - *align on the view*: a bearing lost near the goal (inside a calibration bias) hands over to
