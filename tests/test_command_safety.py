@@ -299,7 +299,7 @@ def test_closed_controllers_say_closed_and_start_nothing(world):
         ictl.initialize(world.render(pose(0, 0, 0)), img)
     cmd = ictl.step(img, 1 / 12)
     assert (cmd.status, cmd.v) == (CLOSED, 0.0)
-    assert ictl._executor is None  # no replenishment thread was started after close
+    assert ictl.replenisher.executor is None  # no replenishment thread was started after close
     with pytest.raises(InvalidParameterError, match="closed"):
         ictl.initialize(img, img)
 

@@ -132,7 +132,7 @@ def test_the_image_loop_refines_its_virtual_target_on_the_way(world):
             controller=ctl,
         )  # fmt: skip
         assert run.n_refinements >= 1 and run.summary()["target_refinements"] >= 1
-        assert np.isin(ctl._ids, ctl.core.virtual_ids).all()
+        assert np.isin(ctl.tracks.ids, ctl.core.virtual_ids).all()
     tr = run.trajectory
     assert tr.stop_reason in ("arrived", "converged"), tr.stop_reason
     assert math.hypot(*tr.pose[-1, :2]) < 0.05 and abs(math.degrees(tr.pose[-1, 2])) < 2.0
@@ -166,12 +166,12 @@ def _track_errors_px(world, ctl, pose) -> np.ndarray:  # noqa: ANN001
     from epihome.perception.camera import camera_rotation
 
     cam = world.camera
-    uv_t = ctl.target_features.uv[ctl._ids]
+    uv_t = ctl.target_features.uv[ctl.tracks.ids]
     depth = world.render_depth(np.zeros(3))
     d = depth[np.round(uv_t[:, 1]).astype(int), np.round(uv_t[:, 0]).astype(int)]
     P = (cam.normalize(uv_t) * d[:, None]) @ camera_rotation(0.0).T  # the target at the origin
     uv_true, _ = cam.project_pose(P, pose)
-    return np.linalg.norm(ctl._uv - uv_true, axis=1)
+    return np.linalg.norm(ctl.tracks.uv - uv_true, axis=1)
 
 
 def test_reanchoring_keeps_the_tracks_on_their_target_features(world):

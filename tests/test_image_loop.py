@@ -208,7 +208,7 @@ def test_background_replenishment_is_repeatable(world):
                             controller=ctl)
         )  # fmt: skip
         ctl.close()
-        assert ctl._executor is None
+        assert ctl.replenisher.executor is None
     a, b = runs
     assert a.n_added + a.n_reacquired > 0  # replenishment happened
     assert (a.n_added, a.n_reacquired) == (b.n_added, b.n_reacquired)

@@ -142,7 +142,7 @@ def _run(
     target = world.render(TARGET_POSE)
     first = world.render(start)
     init = ctl.initialize(target, first, 0.0)
-    alpha_star = init.core.alpha_star
+    alpha_star = init.alpha_star
     robot = UnicycleBatch([start[0]], [start[1]], [start[2]], wrap=True)
     rec = StepRecorder(("n_tracked", "n_added", "frame_ms", "render_ms"))
     frame_ms, render_ms, wait_ms, n_tracked, repl_t = [], [], [], [], []
@@ -215,7 +215,7 @@ def _run(
         n_target_features=init.n_target_features,
         n_matches0=init.n_matches,
         n_tracks0=init.n_tracks,
-        n_virtual0=init.core.virtual.n_points,
+        n_virtual0=init.n_virtual,
         frame_ms=np.array(frame_ms),
         render_ms=np.array(render_ms),
         replenish_wait_ms=np.array(wait_ms),

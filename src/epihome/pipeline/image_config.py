@@ -1,0 +1,163 @@
+"""Settings and per-frame records of the image controller
+(:class:`~epihome.pipeline.image_homing.ImageHomingController`)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from numpy.typing import NDArray
+
+from epihome.checks import check_fields, checked, choice, flag, integer, number
+from epihome.perception.features import MATCHINGS
+from epihome.perception.tracking import TrackerConfig
+from epihome.pipeline.geometry import Initialization
+
+#: Default ``HomingConfig.position_floor_m`` on images (m): tracked features drift from their
+#: true projections (median 0.4 px after 1 s, 1.0 px after 20 s of a run, measured against the
+#: rendered truth), an error that is correlated from frame to frame; without a floor the state
+#: filter became overconfident near the target (1-sigma 0.02 mm against a true error of 2 cm),
+#: gated out the correct measurements and re-initialized with a jump.
+IMAGE_POSITION_FLOOR_M = 0.01
+#: The same default when the tracks are re-anchored (``ImageConfig.reanchor_every_s``): their
+#: drift no longer accumulates. Measured (``benchmarks/image_sweep.py``, 13 runs): 3 mm with
+#: re-anchoring every 2 s ended 1.7-5.5 mm from the goal (median 2.3 mm); 3 mm without it
+#: let the filter become overconfident and one run "arrived" 0.89 m away.
+REANCHORED_POSITION_FLOOR_M = 0.003
+
+
+_COUNT = integer(lo=1)
+
+
+@dataclass(frozen=True)
+class ImageConfig:
+    """Image stages of :class:`ImageHomingController`.
+
+    ``features``: ``"sift"`` or ``"orb"``; ``max_features`` per image; ``ratio`` of Lowe's test;
+    ``matching`` of the target matches at initialization (``"two-way"``, ``"mutual"``,
+    ``"one-way"`` or ``"auto"``: two-way, looser while fewer than 30 survive; see
+    :mod:`epihome.perception.features`; replenishment always matches two-way, as it adds points
+    to an estimate that already runs).
+    ``max_tracks``: most points tracked at once (spread over a ``grid`` of cells);
+    ``min_tracks``: fewer tracks with a virtual point than this stops the robot ("too few
+    correspondences"; a robust E from fewer is not trustworthy).
+    ``outlier_frames``: a track rejected by RANSAC this many frames in a row is dropped.
+    ``replenish`` (ours; off = the published method), ``replenish_below`` (tracks with a
+    virtual point), ``replenish_every_s``, ``min_spacing_px`` of new features from live tracks,
+    ``transfer_min_inliers``: new virtual points are transferred only from an estimate with at
+    least this many inliers (a transfer bakes the state's error at that time into the points
+    for the rest of the run; re-acquiring a known point needs no transfer and is always on);
+    while fewer correspondences than that remain (a run starved of points), an estimate that
+    at least ``starved_min_inliers`` and 90% of them support is enough. Measured on 12 starts
+    around the published ones (4x gains): with 40 alone, starts that began with 36 virtual
+    points never transferred, fell to 19-23 tracks and 1 of 12 ended on a wrong E_cv.
+    ``replenish_latency_frames``: frames between starting a replenishment's detection in the
+    background and using its features (0: in the step itself; see the module docstring).
+    ``refine_target`` (ours, off by default): rebuild the virtual target from closer views
+    (see :meth:`VisualHomingController.refine_target`), tried every ``refine_every_s`` once the
+    estimated distance is below ``refine_ratio`` times the distance it was last built at. Off
+    because it measured no gain (``benchmarks/image_sweep.py``, 13 runs: median 8.88 against
+    8.33 mm, worst 17.1 against 17.7 mm): the final error is the tracks' drift near the goal,
+    which a target rebuilt from the same tracks keeps.
+    ``reanchor_every_s`` (ours; None = off): that often, features detected over the whole
+    image and matched to the target re-anchor the tracks of the same target features (a
+    track moves to its fresh match when within ``reanchor_max_px``), so LK drift does not
+    accumulate; it runs as a background replenishment does, when none is due. With it the
+    default position floor is :data:`REANCHORED_POSITION_FLOOR_M` (3 mm) instead of
+    :data:`IMAGE_POSITION_FLOOR_M` (1 cm). Measured on the 13-run sweep: median final error
+    2.33 mm (worst 5.49 mm, heading within 0.05 deg) against 8.33 mm (17.66 mm, 0.15 deg)
+    without.
+    """
+
+    features: str = checked("sift", choice(("sift", "orb")))
+    max_features: int = checked(3000, _COUNT)
+    ratio: float = checked(0.8, number(lo=0.0, lo_open=True, hi=1.0, example="0.8"))
+    matching: str = checked("two-way", choice((*MATCHINGS, "auto")))
+    max_tracks: int = checked(300, _COUNT)
+    min_tracks: int = checked(12, _COUNT)
+    grid: tuple[int, int] = (8, 6)
+    outlier_frames: int = checked(3, _COUNT)
+    replenish: bool = checked(True, flag())
+    replenish_below: int = checked(120, _COUNT)
+    replenish_every_s: float = checked(1.0, number("s", lo=0.0))
+    transfer_min_inliers: int = checked(40, _COUNT)
+    starved_min_inliers: int = checked(20, _COUNT)
+    min_spacing_px: float = checked(8.0, number("px", lo=0.0))
+    replenish_latency_frames: int = checked(
+        2, integer("frames", lo=0, example="0 (in the step) or 2")
+    )
+    refine_target: bool = checked(False, flag())
+    reanchor_every_s: float | None = checked(2.0, number("s", positive=True, optional=True))
+    reanchor_max_px: float = checked(2.0, number("px", positive=True))
+    refine_ratio: float = checked(0.6, number(lo=0.0, lo_open=True, hi=1.0, hi_open=True))
+    refine_every_s: float = checked(2.0, number("s", lo=0.0))
+    tracker: TrackerConfig = field(default_factory=TrackerConfig)
+
+    def __post_init__(self) -> None:
+        check_fields(self)
+
+    def may_transfer(self, n_correspondences: int, n_inliers: int) -> bool:
+        """Whether an estimate supported by ``n_inliers`` of ``n_correspondences`` may
+        transfer new virtual points (``transfer_min_inliers``, or, while starved of points,
+        ``starved_min_inliers`` and 90%)."""
+        if n_inliers >= self.transfer_min_inliers:
+            return True
+        starved = n_correspondences < self.transfer_min_inliers
+        return starved and n_inliers >= max(self.starved_min_inliers, 0.9 * n_correspondences)
+
+    @classmethod
+    def published(cls, **kw: object) -> ImageConfig:
+        """The published pipeline: no replenishment, no re-anchoring."""
+        kw = {"reanchor_every_s": None, **kw}
+        return cls(replenish=False, **kw)  # type: ignore[arg-type]
+
+
+@dataclass(frozen=True)
+class ImageInitialization:
+    """Outcome of :meth:`ImageHomingController.initialize`."""
+
+    n_target_features: int
+    n_current_features: int
+    n_matches: int
+    n_tracks: int
+    core: Initialization
+
+    @property
+    def alpha_star(self) -> float:
+        return self.core.alpha_star
+
+    @property
+    def n_virtual(self) -> int:
+        """Virtual points built at initialization (0 when started at the goal)."""
+        return self.core.virtual.n_points if self.core.virtual is not None else 0
+
+
+@dataclass(frozen=True, eq=False)
+class FrameInfo:
+    """Per-frame details of :meth:`ImageHomingController.step` (px in OpenCV convention).
+
+    ``uv``, ``ids``: the tracks after this frame; ``inlier``: RANSAC kept the track this frame;
+    ``lost_uv``: tracks dropped this frame (for drawing); ``n_added`` and ``n_reacquired``:
+    replenishment this frame; times in ms: ``track_ms`` (LK + checks), ``control_ms``
+    (estimation + state + observer + law), ``replenish_ms`` (in this step: starting or
+    collecting a background replenishment, or a whole one run in the step), of which
+    ``replenish_wait_ms`` waiting for the background thread, ``total_ms``; ``virtual_uv``:
+    where the virtual camera (the target's K) sees the tracks that have a virtual point (px;
+    None on a stop), for drawing.
+    """
+
+    uv: NDArray
+    ids: NDArray
+    inlier: NDArray
+    lost_uv: NDArray
+    n_added: int = 0
+    n_reacquired: int = 0
+    track_ms: float = 0.0
+    control_ms: float = 0.0
+    replenish_ms: float = 0.0
+    replenish_wait_ms: float = 0.0
+    total_ms: float = 0.0
+    virtual_uv: NDArray | None = None
+
+    @property
+    def n_tracked(self) -> int:
+        return int(len(self.ids))
