@@ -66,5 +66,5 @@ def test_frame_counts_must_be_positive_integers(name):
 
 
 def test_on_by_default_off_as_published():
-    assert VisualHomingController().consistency is not None
-    assert VisualHomingController(HomingConfig.published()).consistency is None
+    assert VisualHomingController().supervisor.consistency is not None
+    assert VisualHomingController(HomingConfig.published()).supervisor.consistency is None

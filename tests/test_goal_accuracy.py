@@ -143,9 +143,10 @@ def test_terminal_radius_sets_the_terminal_phase_apart_from_the_floor():
 
     floor_only = VisualHomingController(HomingConfig(position_floor_m=0.01))
     apart = VisualHomingController(HomingConfig(position_floor_m=0.01, terminal_radius_m=0.002))
-    assert floor_only.terminal.min_radius_m == 0.01 and apart.terminal.min_radius_m == 0.002
+    assert floor_only.modes.terminal.min_radius_m == 0.01
+    assert apart.modes.terminal.min_radius_m == 0.002
     assert apart.filter.min_sigma_m == 0.01  # the filter keeps the floor
-    assert VisualHomingController(HomingConfig()).terminal.min_radius_m == 5e-4
+    assert VisualHomingController(HomingConfig()).modes.terminal.min_radius_m == 5e-4
     for bad in (0.0, -1.0, math.nan, math.inf):
         with pytest.raises(InvalidParameterError, match="terminal_radius_m"):
             HomingConfig(terminal_radius_m=bad)

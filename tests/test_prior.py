@@ -112,7 +112,7 @@ def test_a_contradicting_sample_is_replaced_by_the_predicted_model():
     refined, explains the points."""
     cmds, phi_err, _, ctl, _ = _twin_run(prior_hypothesis=True)
     assert all(c.ok for c in cmds), [c.message for c in cmds if not c.ok]
-    assert ctl.n_prior_chosen == 8
+    assert ctl.estimate.n_prior_chosen == 8
     assert max(phi_err) < 0.01  # noise-free: the refined model is the true one
 
 
@@ -132,7 +132,7 @@ def test_without_the_prior_a_jump_to_the_twin_stops_the_robot_until_initialize()
 
     cmds, phi_err, _, ctl, _ = _twin_run(prior_hypothesis=False, max_state_jump=None)
     assert all(c.ok for c in cmds)
-    assert ctl.n_prior_chosen == 0
+    assert ctl.estimate.n_prior_chosen == 0
     assert max(phi_err[25:28]) > 5.0  # re-initialized on the wrong state
 
 

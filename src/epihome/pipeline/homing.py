@@ -105,11 +105,40 @@ from epihome.pipeline.geometry import (
     TargetRefinement,
     scene_height_ratio,
 )
-from epihome.pipeline.inputs import as_ids, as_motion, as_points
+from epihome.pipeline.inputs import as_ids, as_matches, as_motion, as_points
 from epihome.pipeline.modes import ARRIVE_CHECK_HEADING_RAD, BEARING_LOST_RAD, NEAR_RHO_BAR, Modes
 from epihome.pipeline.supervisor import FIRST_FRAME_GAP_S, Supervisor
 from epihome.state.filter import StateFilter
-from epihome.state.target_view import TargetViewMatch
+
+
+def build_stages(cfg: HomingConfig) -> tuple[TargetGeometry, StateEstimator, Modes, Supervisor]:
+    """The four stages a :class:`HomingConfig` describes, ready to be wired."""
+    kw: dict[str, Any] = {"threshold": cfg.threshold_px / cfg.focal_px}
+    if cfg.solver != "opencv":
+        kw["seed"] = cfg.seed
+    estimator = make_estimator(cfg.solver, **kw)
+    ct_estimator = make_estimator(E_CT_SOLVER[cfg.solver], **kw)
+    observer = cfg.observer
+    if isinstance(observer, str):
+        okw = {"L_rho": cfg.L_rho, "robust": cfg.robust_scale} if observer == "paper" else {}
+        observer = make_observer(observer, **okw)
+    floor = cfg.position_floor_m
+    filt = StateFilter(min_sigma_m=floor or 0.0, camera_offset_m=cfg.camera_offset_m)
+    r_min = cfg.terminal_radius_m if cfg.terminal_radius_m is not None else floor
+    g = cfg.gains
+    terminal = TerminalPhase.for_gains(
+        g.k_rho, g.k_phi, g.k_alpha, **({} if r_min is None else {"min_radius_m": r_min})
+    )
+    retention = cfg.min_inlier_retention
+    geometry = TargetGeometry(cfg, ct_estimator)
+    estimate = StateEstimator(cfg, estimator, observer, filt if cfg.state_filter else None)
+    modes = Modes(PolarLaw(cfg.gains, cfg.saturation), terminal if cfg.terminal_phase else None,
+                  geometry, cfg.match_px, cfg.focal_px)  # fmt: skip
+    supervisor = Supervisor(
+        cfg.max_gap_s, CommandLimiter(cfg.limits) if cfg.limits is not None else None,
+        InlierConsistency(retention) if retention is not None else None,
+    )  # fmt: skip
+    return geometry, estimate, modes, supervisor
 
 
 class VisualHomingController:
@@ -121,34 +150,9 @@ class VisualHomingController:
     """
 
     def __init__(self, config: HomingConfig | None = None) -> None:
-        self.config = cfg = config or HomingConfig()
-        kw: dict[str, Any] = {"threshold": cfg.threshold_px / cfg.focal_px}
-        if cfg.solver != "opencv":
-            kw["seed"] = cfg.seed
-        estimator = make_estimator(cfg.solver, **kw)
-        self.ct_estimator = make_estimator(E_CT_SOLVER[cfg.solver], **kw)
-        observer = cfg.observer
-        if isinstance(observer, str):
-            okw = {"L_rho": cfg.L_rho, "robust": cfg.robust_scale} if observer == "paper" else {}
-            observer = make_observer(observer, **okw)
-        floor = cfg.position_floor_m
-        filt = StateFilter(min_sigma_m=floor or 0.0, camera_offset_m=cfg.camera_offset_m)
-        r_min = cfg.terminal_radius_m if cfg.terminal_radius_m is not None else floor
-        g = cfg.gains
-        terminal = TerminalPhase.for_gains(
-            g.k_rho, g.k_phi, g.k_alpha, **({} if r_min is None else {"min_radius_m": r_min})
-        )
-        retention = cfg.min_inlier_retention
-        self.geometry = TargetGeometry(cfg, self.ct_estimator)
-        self.estimate = StateEstimator(cfg, estimator, observer,
-                                       filt if cfg.state_filter else None)  # fmt: skip
-        self.modes = Modes(PolarLaw(cfg.gains, cfg.saturation),
-                           terminal if cfg.terminal_phase else None, self.geometry,
-                           cfg.match_px, cfg.focal_px)  # fmt: skip
-        self.supervisor = Supervisor(
-            cfg.max_gap_s, CommandLimiter(cfg.limits) if cfg.limits is not None else None,
-            InlierConsistency(retention) if retention is not None else None,
-        )  # fmt: skip
+        self.config = config or HomingConfig()
+        self.geometry, self.estimate, self.modes, self.supervisor = build_stages(self.config)
+        self.ct_estimator = self.geometry.ct_estimator
         self.init: Initialization | None = None
         self.history = History()
 
@@ -156,20 +160,12 @@ class VisualHomingController:
     def initialize(
         self, x_c: ArrayLike, x_t: ArrayLike, ids: ArrayLike, t: float = 0.0
     ) -> Initialization:
-        """Build the virtual target from the first current/target matches (row i of ``x_c``
-        matches row i of ``x_t``; ``ids`` names them: distinct integers). Raises on failure
-        (:class:`InvalidParameterError` for malformed input): without a virtual target there
-        is nothing to servo to, and the robot has not moved yet. If the two views already
-        match (within ``arrive_match_px`` after derotation), no virtual target is built
-        (``Initialization.at_goal``) and the robot aligns its heading in place."""
+        """The virtual target from the first matches (row i of ``x_c`` matches row i of ``x_t``,
+        distinct integer ``ids``); raises on failure (the robot has not moved yet). Views that
+        already match build none (``Initialization.at_goal``): the robot aligns in place."""
         if self.closed:
             raise InvalidParameterError("the controller is closed: build a new one")
-        x_c, x_t = as_points(x_c, "x_c"), as_points(x_t, "x_t")
-        if len(x_c) != len(x_t):
-            raise InvalidParameterError(
-                f"x_c and x_t must have one row per match, got {len(x_c)} and {len(x_t)} rows"
-            )
-        ids = as_ids(ids, len(x_c))
+        x_c, x_t, ids = as_matches(x_c, x_t, ids)
         t = float(t)
         if not math.isfinite(t):
             raise InvalidParameterError(f"t = {t!r}: the start time must be finite (s)")
@@ -193,15 +189,9 @@ class VisualHomingController:
         self, observation: Any, t: float, motion: tuple[float, float] | None = None,
         gap_s: float | None = None,
     ) -> Command:  # fmt: skip
-        """One control period: ``observation = Points(x_c, ids)`` (normalized points, integer
-        ids) at time ``t`` (s) -> command. Never raises; ``status`` not ``"ok"``/``"arrived"``
-        means stop (the command is zero) and ``message`` says why.
-
-        ``motion``: the robot's measured mean velocity ``(v m/s, omega rad/s)`` since the
-        previous frame, for the observer and the filter's prediction. None (closed loop): the
-        command last sent, which the robot executed. Open loop (replay: the robot moved by
-        itself) pass odometry, or ``(0, 0)`` to predict no motion. ``gap_s``: see
-        :meth:`admit`."""
+        """One control period: ``Points(x_c, ids)`` at ``t`` (s) -> command; never raises.
+        ``motion``: the measured mean ``(v m/s, omega rad/s)`` since the last frame when the
+        commands sent did not move the robot (replay: odometry, or ``(0, 0)``)."""
         cmd = self.admit(t, gap_s)
         if cmd is None:
             try:
@@ -288,8 +278,7 @@ class VisualHomingController:
 
     # ------------------------------------------------------------------ the stages' services
     def admit(self, t: float, gap_s: float | None = None) -> Command | None:
-        """Check a frame's timestamp: None if accepted, else the stop
-        (:meth:`Supervisor.admit <epihome.pipeline.supervisor.Supervisor.admit>`)."""
+        """None if the frame's time is accepted, else the stop (:meth:`Supervisor.admit`)."""
         return self.supervisor.admit(t, gap_s)
 
     def note_stop(self, t: float | None = None) -> None:
@@ -299,30 +288,20 @@ class VisualHomingController:
     def add_points(
         self, x_c: ArrayLike, x_t: ArrayLike, ids: ArrayLike, epipolar_px: float | None = None
     ) -> Replenishment:
-        """Add virtual points for new current/target matches, mid-run (beyond the paper), by
-        transfer at the latest (filtered) state; see :meth:`TargetGeometry.add_points
-        <epihome.pipeline.geometry.TargetGeometry.add_points>`."""
+        """Virtual points for new matches by transfer at the latest state (beyond the paper;
+        :meth:`TargetGeometry.add_points <epihome.pipeline.geometry.TargetGeometry.add_points>`)."""
         prev = self.estimate.prev
         if self.init is None or prev is None:
             raise InvalidParameterError("call initialize() before add_points()")
-        xc, xt = as_points(x_c, "x_c"), as_points(x_t, "x_t")
-        if len(xc) != len(xt):
-            raise InvalidParameterError(
-                f"x_c and x_t must have one row per match, got {len(xc)} and {len(xt)} rows"
-            )
-        ids = as_ids(ids, len(xc))
+        xc, xt, ids = as_matches(x_c, x_t, ids)
         f = self.estimate.last_filtered
         s = f if f is not None else prev
         return self.geometry.add_points(xc, xt, ids, s.rho_bar, s.alpha, s.phi, epipolar_px)
 
     def refine_target(self, x_c: ArrayLike, ids: ArrayLike, **kw: Any) -> TargetRefinement:
-        """Rebuild the virtual target from the current view (beyond the paper), if the new
-        ``E_ct``'s reading agrees with the filtered state (lateral position within ``n_sigma``
-        x its sigma or ``lateral_floor_m``, heading within ``n_sigma`` x its sigma or
-        ``phi_floor_deg``); refused with fewer than ``min_inliers`` matches or inliers or a
-        parallax below ``min_parallax_px``. Call it right after :meth:`step` on the same view
-        (``rho_bar`` is that step's). See :meth:`TargetGeometry.refine_target
-        <epihome.pipeline.geometry.TargetGeometry.refine_target>`."""
+        """Rebuild the virtual target from the current view if it agrees with the filtered state
+        (beyond the paper; right after :meth:`step` on the same view; :meth:`TargetGeometry.
+        refine_target <epihome.pipeline.geometry.TargetGeometry.refine_target>`)."""
         prev = self.estimate.prev
         if self.init is None or prev is None or self.geometry.at_goal:
             return TargetRefinement(False, "no virtual target to refine (not initialized)")
@@ -336,15 +315,6 @@ class VisualHomingController:
     def matched(self, x_c: NDArray, ids: NDArray) -> tuple[NDArray, NDArray, NDArray]:
         """``(x_c, x_v, ids)`` of the given points that have a virtual partner."""
         return self.geometry.matched(x_c, ids)
-
-    def correspondences(self, x_c: NDArray, ids: ArrayLike) -> tuple[NDArray, NDArray]:
-        """Current points and their virtual partners, by id (vectorized lookup)."""
-        xc, xv, _ = self.geometry.matched(x_c, ids)
-        return xc, xv
-
-    def view_match(self, x_c: NDArray, ids: NDArray) -> TargetViewMatch | None:
-        """The current points against their target-view positions (None if none is known)."""
-        return self.geometry.view_match(x_c, ids)
 
     @property
     def virtual_ids(self) -> NDArray:
@@ -374,8 +344,7 @@ class VisualHomingController:
 
     @property
     def estimator(self) -> Any:
-        """The ``E_cv`` estimator (replaceable: any :class:`~epihome.estimation.base.
-        EssentialEstimator`)."""
+        """The ``E_cv`` estimator; replaceable by any ``EssentialEstimator``."""
         return self.estimate.estimator
 
     @estimator.setter
@@ -389,27 +358,6 @@ class VisualHomingController:
     @property
     def filter(self) -> StateFilter | None:
         return self.estimate.filter
-
-    @property
-    def last_filtered(self) -> Any:
-        return self.estimate.last_filtered
-
-    @property
-    def n_prior_chosen(self) -> int:
-        """Frames whose ``E_cv`` came from the filter's prediction, not sampling."""
-        return self.estimate.n_prior_chosen
-
-    @property
-    def terminal(self) -> TerminalPhase | None:
-        return self.modes.terminal
-
-    @property
-    def consistency(self) -> InlierConsistency | None:
-        return self.supervisor.consistency
-
-    @property
-    def limiter(self) -> CommandLimiter | None:
-        return self.supervisor.limiter
 
     # ------------------------------------------------------------------ lifecycle
     def close(self) -> None:

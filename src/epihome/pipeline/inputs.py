@@ -63,6 +63,16 @@ def as_ids(value: ArrayLike, n: int, name: str = "ids") -> NDArray:
     return ids
 
 
+def as_matches(x_c: ArrayLike, x_t: ArrayLike, ids: ArrayLike) -> tuple[NDArray, NDArray, NDArray]:
+    """Current and target points, one row per match, and one distinct id per match."""
+    xc, xt = as_points(x_c, "x_c"), as_points(x_t, "x_t")
+    if len(xc) != len(xt):
+        raise InvalidParameterError(
+            f"x_c and x_t must have one row per match, got {len(xc)} and {len(xt)} rows"
+        )
+    return xc, xt, as_ids(ids, len(xc))
+
+
 def as_motion(motion: tuple[float, float]) -> tuple[float, float]:
     try:
         v, omega = (float(m) for m in motion)

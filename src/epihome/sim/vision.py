@@ -116,7 +116,7 @@ def _diagnostic_E_cv(
 ) -> NDArray:
     """``E_cv`` from the (noisy) current points against the controller's virtual points,
     signed and normalized as the controller reads it (NaN where it cannot be estimated)."""
-    xc, xv = ctl.correspondences(x_c, ids_c)
+    xc, xv, _ = ctl.matched(x_c, ids_c)
     try:
         return state_from_E_cv(estimator(xc, xv).E, x_c=xc, x_v=xv).E
     except EpihomeError:  # a diagnostic, not the control path
