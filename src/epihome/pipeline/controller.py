@@ -129,6 +129,9 @@ class Controller(Protocol):
     image) and raises when there is nothing to servo to; ``step`` never raises."""
 
     history: History
+    #: per-frame details of the last step beyond the command (the image controller's
+    #: :class:`~epihome.pipeline.image_config.FrameInfo`; None where a controller has none)
+    last_frame: Any
 
     def initialize(self, *first: Any, t: float = 0.0) -> Any: ...
 

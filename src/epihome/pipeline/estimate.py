@@ -101,6 +101,10 @@ class StateEstimator:
         sigma = getattr(self.observer, "scale_sigma", math.nan)
         return float(sigma) if sigma is not None else math.nan
 
+    def scale_fields(self) -> dict[str, float]:
+        """The scale and its sigma as :class:`~epihome.pipeline.command.Command` fields."""
+        return {"scale_m": self.scale, "sigma_scale_m": self.scale_sigma}
+
     # ------------------------------------------------------------------ a measurement
     def measure(
         self, xc: NDArray, xv: NDArray, t: float, sent: tuple[float, float], restart: bool

@@ -79,7 +79,7 @@ from epihome.control.terminal import ARRIVED, TerminalPhase
 from epihome.errors import InvalidParameterError, TooFewPointsError
 from epihome.estimation import make_estimator
 from epihome.estimation.consistency import InlierConsistency
-from epihome.observer.scale import ScaleObserver, make_observer
+from epihome.observer.scale import make_observer
 from epihome.pipeline.command import (
     BAD_INPUT,
     CLOSED,
@@ -105,10 +105,22 @@ from epihome.pipeline.geometry import (
     TargetRefinement,
     scene_height_ratio,
 )
-from epihome.pipeline.inputs import as_ids, as_matches, as_motion, as_points
+from epihome.pipeline.inputs import as_matches, as_motion, as_observation
 from epihome.pipeline.modes import ARRIVE_CHECK_HEADING_RAD, BEARING_LOST_RAD, NEAR_RHO_BAR, Modes
 from epihome.pipeline.supervisor import FIRST_FRAME_GAP_S, Supervisor
 from epihome.state.filter import StateFilter
+
+
+def _of(stage: str, name: str, doc: str, settable: bool = False) -> Any:
+    """A property that reads (and, if ``settable``, replaces) ``name`` of a stage."""
+
+    def get(self: Any) -> Any:
+        return getattr(getattr(self, stage), name)
+
+    def put(self: Any, value: Any) -> None:
+        setattr(getattr(self, stage), name, value)
+
+    return property(get, put if settable else None, doc=doc)
 
 
 def build_stages(cfg: HomingConfig) -> tuple[TargetGeometry, StateEstimator, Modes, Supervisor]:
@@ -154,7 +166,7 @@ class VisualHomingController:
         self.geometry, self.estimate, self.modes, self.supervisor = build_stages(self.config)
         self.ct_estimator = self.geometry.ct_estimator
         self.init: Initialization | None = None
-        self.history = History()
+        self.history, self.last_frame = History(), None
 
     # ------------------------------------------------------------------ the method
     def initialize(
@@ -222,14 +234,13 @@ class VisualHomingController:
             return sup.stop(NOT_INITIALIZED, "call initialize() with the first images", t=t)
         if sup.latched is not None:
             return sup.stop(JUMPED, sup.latched, t=t)
-        x_c = as_points(x_c, "x_c")
-        ids = as_ids(ids, len(x_c))
+        x_c, ids = as_observation(x_c, ids)
         if self.geometry.at_goal:
             d = modes.at_goal(x_c, ids)
             if d.stop:
                 return sup.stop(d.status, d.message, t=t, **d.fields)
             return sup.send(d.v, d.omega, t, d.message, status=d.status, **d.fields,
-                            **self._scale_fields())  # fmt: skip
+                            **est.scale_fields())  # fmt: skip
         xc, xv, used = self.geometry.matched(x_c, ids)  # current/virtual pairs
         n = len(xc)
         if n < self.estimator.min_points:
@@ -246,7 +257,7 @@ class VisualHomingController:
             return sup.send(v, omega, t, f"coasting on the filter's prediction: "
                             f"{type(failure).__name__}: {failure}", status=OK, mode=mode,
                             coasting=True, n_correspondences=n, **_fields(s),
-                            **self._scale_fields())  # fmt: skip
+                            **est.scale_fields())  # fmt: skip
         why = sup.inconsistent(E.n_inliers, n)  # nothing of this frame reaches the estimators
         if why is not None:
             sup.restart = restart
@@ -271,10 +282,7 @@ class VisualHomingController:
         est.commit(state, t)
         return sup.send(v, omega, t, message, status=status, **_fields(s), **seen,
                         mode=mode, inlier_ids=used[E.inliers], view_offset_px=offset,
-                        **self._scale_fields())  # fmt: skip
-
-    def _scale_fields(self) -> dict[str, float]:
-        return {"scale_m": self.estimate.scale, "sigma_scale_m": self.estimate.scale_sigma}
+                        **est.scale_fields())  # fmt: skip
 
     # ------------------------------------------------------------------ the stages' services
     def admit(self, t: float, gap_s: float | None = None) -> Command | None:
@@ -308,8 +316,7 @@ class VisualHomingController:
         f = self.estimate.last_filtered
         if f is None or not (math.isfinite(f.sigma_pos_m) and math.isfinite(f.sigma_phi)):
             return TargetRefinement(False, "no filtered state (state_filter off?)")
-        x_c = as_points(x_c, "x_c")
-        ids = as_ids(ids, len(x_c))
+        x_c, ids = as_observation(x_c, ids)
         return self.geometry.refine_target(x_c, ids, f, self.estimate.scale, prev.rho_bar, **kw)
 
     def matched(self, x_c: NDArray, ids: NDArray) -> tuple[NDArray, NDArray, NDArray]:
@@ -323,50 +330,19 @@ class VisualHomingController:
             raise InvalidParameterError("call initialize() first")
         return self.geometry.virtual_ids
 
-    @property
-    def target_ids(self) -> NDArray:
-        """Sorted ids whose target-view position is known (the arrival check uses them)."""
-        return self.geometry.target_ids
-
-    @property
-    def at_goal(self) -> bool:
-        """The first view matched the target view: no virtual target, align in place."""
-        return self.geometry.at_goal
-
-    @property
-    def alpha_star(self) -> float:
-        return self.geometry.alpha_star
-
-    @property
-    def scale(self) -> float:
-        """``Y`` (m), the observer's scale of ``rho_bar``: ``rho_hat = Y rho_bar``."""
-        return self.estimate.scale
-
-    @property
-    def estimator(self) -> Any:
-        """The ``E_cv`` estimator; replaceable by any ``EssentialEstimator``."""
-        return self.estimate.estimator
-
-    @estimator.setter
-    def estimator(self, value: Any) -> None:
-        self.estimate.estimator = value
-
-    @property
-    def observer(self) -> ScaleObserver:
-        return self.estimate.observer
-
-    @property
-    def filter(self) -> StateFilter | None:
-        return self.estimate.filter
+    target_ids = _of("geometry", "target_ids", "Sorted ids with a known target-view position.")
+    at_goal = _of("geometry", "at_goal", "The first view was the target view: align in place.")
+    alpha_star = _of("geometry", "alpha_star", "The equivalent target's bearing (rad).")
+    scale = _of("estimate", "scale", "``Y`` (m), the observer's scale: rho_hat = Y rho_bar.")
+    estimator = _of("estimate", "estimator", "The E_cv estimator (any EssentialEstimator).", True)
+    observer = _of("estimate", "observer", "The scale observer (a ScaleObserver).")
+    filter = _of("estimate", "filter", "The state filter (None when off).")
+    closed = _of("supervisor", "closed", "Every later step returns status 'closed'.")
 
     # ------------------------------------------------------------------ lifecycle
     def close(self) -> None:
         """Stop for good: every later :meth:`step` is zero with status ``"closed"``."""
         self.supervisor.close()
-
-    @property
-    def closed(self) -> bool:
-        return self.supervisor.closed
 
     def __enter__(self) -> VisualHomingController:
         return self

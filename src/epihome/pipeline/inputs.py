@@ -63,6 +63,12 @@ def as_ids(value: ArrayLike, n: int, name: str = "ids") -> NDArray:
     return ids
 
 
+def as_observation(x_c: ArrayLike, ids: ArrayLike) -> tuple[NDArray, NDArray]:
+    """Current points and one distinct id per point."""
+    x = as_points(x_c, "x_c")
+    return x, as_ids(ids, len(x))
+
+
 def as_matches(x_c: ArrayLike, x_t: ArrayLike, ids: ArrayLike) -> tuple[NDArray, NDArray, NDArray]:
     """Current and target points, one row per match, and one distinct id per match."""
     xc, xt = as_points(x_c, "x_c"), as_points(x_t, "x_t")
