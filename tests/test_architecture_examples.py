@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from epihome.errors import InvalidParameterError
 from epihome.perception.camera import PinholeCamera
 from epihome.perception.scene import reference_scene
 
@@ -57,5 +58,6 @@ def test_a_new_observer_gives_the_scale():
 def test_a_new_camera_model_is_the_controllers():
     s = _run(3)
     assert s["controller"].camera.distortion is not None
-    with pytest.raises(Exception, match="image has shape"):
-        s["controller"]._gray(np.zeros((10, 10), np.uint8))
+    small = np.zeros((10, 10), np.uint8)
+    with pytest.raises(InvalidParameterError, match="the camera model is 640x480 px"):
+        s["controller"].initialize(small, small)

@@ -35,7 +35,6 @@ import time
 from dataclasses import replace
 from typing import Any
 
-import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -59,6 +58,7 @@ from epihome.pipeline.image_config import (
     ImageConfig,
     ImageInitialization,
 )
+from epihome.pipeline.inputs import as_gray
 from epihome.pipeline.replenish import Found, Replenisher, Tracks, spread_subset
 
 
@@ -147,32 +147,6 @@ class ImageHomingController:
         self.close()
 
     # ------------------------------------------------------------------ helpers
-    def _gray(self, image: ArrayLike) -> NDArray[np.uint8]:
-        """The image as ``(H, W)`` uint8 grey, checked against the camera size."""
-        img = np.asarray(image)
-        W, H = int(self.camera.width), int(self.camera.height)
-        if img.ndim not in (2, 3) or img.shape[:2] != (H, W):
-            raise InvalidParameterError(
-                f"image has shape {img.shape}, the camera model is {W}x{H} px: pass images of "
-                "that size or a camera model of the image's size"
-            )
-        if img.dtype != np.uint8:
-            raise InvalidParameterError(
-                f"image must be 8-bit (uint8), got {img.dtype}; convert it, e.g. "
-                "(img * 255).astype(np.uint8) for floats in [0, 1]"
-            )
-        if img.ndim == 3:
-            if img.shape[2] not in (3, 4):
-                raise InvalidParameterError(
-                    f"colour images must have 3 (RGB) or 4 (RGBA) channels, got {img.shape[2]}"
-                )
-            return cv2.cvtColor(
-                img, cv2.COLOR_RGB2GRAY if img.shape[2] == 3 else cv2.COLOR_RGBA2GRAY
-            )
-        # a copy: the tracker and a background replenishment keep this frame, and a camera
-        # driver may reuse its buffer for the next one
-        return np.array(img, order="C", copy=True)
-
     def _detect(self, gray: NDArray[np.uint8], mask: NDArray | None = None) -> Features:
         c = self.image_config
         f = detect_features(gray, c.features, c.max_features, mask)
@@ -189,8 +163,8 @@ class ImageHomingController:
         Raises on failure (the robot has not moved; there is nothing to servo to)."""
         if self.closed:
             raise InvalidParameterError("the controller is closed: build a new one")
-        g_t = self._gray(target_image)
-        g_c = self._gray(current_image)
+        g_t = as_gray(target_image, self.camera)
+        g_c = as_gray(current_image, self.camera)
         c = self.image_config
         f_t = self._detect(g_t)
         f_c = self._detect(g_c)
@@ -289,7 +263,7 @@ class ImageHomingController:
     ) -> Command:
         if self.init is None:
             return self._stop(NOT_INITIALIZED, "call initialize() with the target image first", tic)
-        gray = self._gray(image)
+        gray = as_gray(image, self.camera)
         tracks, rep = self.tracks, self.replenisher
         res = self.tracker.track(gray, tracks.uv)
         lost_uv = res.uv[~res.ok]

@@ -1,4 +1,4 @@
-"""Checks of what a caller hands a controller: points, ids, measured motion.
+"""Checks of what a caller hands a controller: points, ids, images, measured motion.
 
 Each returns the value in the form the stages use, or raises
 :class:`~epihome.errors.InvalidParameterError` naming the value and the fix (the controller
@@ -9,11 +9,13 @@ from __future__ import annotations
 
 import math
 
+import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from epihome.errors import DegenerateInputError, InvalidParameterError
 from epihome.estimation.base import as_homogeneous
+from epihome.perception.camera import PinholeCamera
 
 
 def as_points(value: ArrayLike, name: str) -> NDArray:
@@ -92,3 +94,28 @@ def as_motion(motion: tuple[float, float]) -> tuple[float, float]:
             "predict no motion"
         )
     return v, omega
+
+
+def as_gray(image: ArrayLike, camera: PinholeCamera) -> NDArray[np.uint8]:
+    """The image as ``(H, W)`` uint8 grey, checked against the camera's size."""
+    img = np.asarray(image)
+    W, H = int(camera.width), int(camera.height)
+    if img.ndim not in (2, 3) or img.shape[:2] != (H, W):
+        raise InvalidParameterError(
+            f"image has shape {img.shape}, the camera model is {W}x{H} px: pass images of "
+            "that size or a camera model of the image's size"
+        )
+    if img.dtype != np.uint8:
+        raise InvalidParameterError(
+            f"image must be 8-bit (uint8), got {img.dtype}; convert it, e.g. "
+            "(img * 255).astype(np.uint8) for floats in [0, 1]"
+        )
+    if img.ndim == 3:
+        if img.shape[2] not in (3, 4):
+            raise InvalidParameterError(
+                f"colour images must have 3 (RGB) or 4 (RGBA) channels, got {img.shape[2]}"
+            )
+        return cv2.cvtColor(img, cv2.COLOR_RGB2GRAY if img.shape[2] == 3 else cv2.COLOR_RGBA2GRAY)
+    # a copy: the tracker and a background replenishment keep this frame, and a camera
+    # driver may reuse its buffer for the next one
+    return np.array(img, order="C", copy=True)
