@@ -85,7 +85,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Any, Protocol, TypedDict, Unpack
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -111,6 +111,7 @@ from epihome.estimation.upright import _upright_from_cs, rotation_y
 __all__ = [
     "LOSSES",
     "MANIFOLDS",
+    "RefineOptions",
     "RefineResult",
     "refine_essential",
     "refine_planar_lm",
@@ -719,25 +720,29 @@ def refine_checked(
     return _refine(man, R0, t0, h1, h2, None, loss, float(scale), max_iter, rtol, atol)
 
 
+class RefineOptions(TypedDict, total=False):
+    """The keywords of :func:`refine_essential`, :func:`refine_upright_lm` and
+    :func:`refine_planar_lm`: those of :func:`refine_pose` but ``manifold`` (documented and
+    defaulted there, so the four agree)."""
+
+    weights: ArrayLike | None
+    loss: str
+    scale: float | None
+    max_iter: int
+    rtol: float
+
+
 def _refine_from_e(
-    E0: ArrayLike, x1: ArrayLike, x2: ArrayLike, manifold: str, **kw: Any
+    E0: ArrayLike, x1: ArrayLike, x2: ArrayLike, manifold: str, options: RefineOptions
 ) -> RefineResult:
     man = _MANIFOLD_TYPES[manifold]()
     _prepare(x1, x2, None, man.min_points, f"{manifold} refinement")  # errors before decompose
     R0, t0, _ = decompose_essential(E0, x1, x2)  # cheirality on all points: a majority vote
-    return refine_pose(R0, t0, x1, x2, manifold=manifold, **kw)
+    return refine_pose(R0, t0, x1, x2, manifold=manifold, **options)
 
 
 def refine_essential(
-    E0: ArrayLike,
-    x1: ArrayLike,
-    x2: ArrayLike,
-    *,
-    weights: ArrayLike | None = None,
-    loss: str = "cauchy",
-    scale: float | None = None,
-    max_iter: int = 20,
-    rtol: float = _RTOL,
+    E0: ArrayLike, x1: ArrayLike, x2: ArrayLike, **options: Unpack[RefineOptions]
 ) -> RefineResult:
     """Refine a general essential matrix ``E0`` over ``SO(3) x S^2`` (5 dof, ``N >= 5``).
 
@@ -749,75 +754,29 @@ def refine_essential(
         InvalidParameterError: see :func:`refine_pose`.
         DegenerateInputError: ``E0`` of rank < 2 or with no point in front of both cameras.
     """
-    return _refine_from_e(
-        E0,
-        x1,
-        x2,
-        "general",
-        weights=weights,
-        loss=loss,
-        scale=scale,
-        max_iter=max_iter,
-        rtol=rtol,
-    )
+    return _refine_from_e(E0, x1, x2, "general", options)
 
 
 def refine_upright_lm(
-    E0: ArrayLike,
-    x1: ArrayLike,
-    x2: ArrayLike,
-    *,
-    weights: ArrayLike | None = None,
-    loss: str = "cauchy",
-    scale: float | None = None,
-    max_iter: int = 20,
-    rtol: float = _RTOL,
+    E0: ArrayLike, x1: ArrayLike, x2: ArrayLike, **options: Unpack[RefineOptions]
 ) -> RefineResult:
     """Refine on the upright manifold (``R_y(theta)``, any ``t``; 3 dof, ``N >= 3``).
 
     (:func:`epihome.estimation.upright.refine_upright` is the structured linear fit.) The
     start is the pose of ``E0`` (need not be upright) projected to the nearest ``R_y``.
     """
-    return _refine_from_e(
-        E0,
-        x1,
-        x2,
-        "upright",
-        weights=weights,
-        loss=loss,
-        scale=scale,
-        max_iter=max_iter,
-        rtol=rtol,
-    )
+    return _refine_from_e(E0, x1, x2, "upright", options)
 
 
 def refine_planar_lm(
-    E0: ArrayLike,
-    x1: ArrayLike,
-    x2: ArrayLike,
-    *,
-    weights: ArrayLike | None = None,
-    loss: str = "cauchy",
-    scale: float | None = None,
-    max_iter: int = 20,
-    rtol: float = _RTOL,
+    E0: ArrayLike, x1: ArrayLike, x2: ArrayLike, **options: Unpack[RefineOptions]
 ) -> RefineResult:
     """Refine on the planar manifold (``R_y(theta)``, ``t = (sin phi, 0, cos phi)``; 2 dof).
 
     (:func:`epihome.estimation.planar.refine_planar` is the structured linear fit.) The start
     is the pose of ``E0`` projected to the nearest ``R_y`` and ``t`` to the x-z plane.
     """
-    return _refine_from_e(
-        E0,
-        x1,
-        x2,
-        "planar",
-        weights=weights,
-        loss=loss,
-        scale=scale,
-        max_iter=max_iter,
-        rtol=rtol,
-    )
+    return _refine_from_e(E0, x1, x2, "planar", options)
 
 
 def sampson_residuals(E: ArrayLike, x1: ArrayLike, x2: ArrayLike) -> FloatArray:
