@@ -278,7 +278,7 @@ def test_structure_check_search_is_bounded_by_the_model_that_would_win(monkeypat
 
     def spy(self, strategy, d, target=0):
         out = run(self, strategy, d, target)
-        calls.append((strategy.name, target, out[4]))
+        calls.append((strategy.name, target, out[1]))  # (model, samples drawn, pose)
         return out
 
     monkeypatch.setattr(robust.RobustEstimator, "_run", spy)

@@ -19,10 +19,12 @@ from epihome.estimation.local_opt import iterated_refits, polish
 from epihome.estimation.refine import _General, _point_rows, _residuals_jacobian
 from epihome.estimation.sampling import draw_samples, msac_best, samples_needed, support
 from epihome.estimation.scoring import (
+    Scored,
     Workspace,
     msac_cost,
     prepare_data,
     score_batch,
+    score_model,
     score_one,
 )
 from epihome.estimation.strategies import STRATEGIES
@@ -244,19 +246,17 @@ def test_iterated_refits_never_raise_the_msac_cost(name, seed):
     E9 = strategy.hypotheses(d, k)
     assert E9.shape[1] > 0
     thr2 = TAU**2
-    starts = [score_one(E9[:, j].reshape(3, 3), d) for j in range(E9.shape[1])]
-    for j, (d2, den) in enumerate(starts):
-        E0 = E9[:, j].reshape(3, 3)
-        cost0 = msac_cost(d2, thr2)
-        E, d2n, denn, cost = iterated_refits(strategy, d, E0, d2, den, cost0, TAU, 4, 2.0)
-        assert cost <= cost0
+    for j in range(E9.shape[1]):
+        start = score_model(E9[:, j].reshape(3, 3), d, thr2)
+        E, d2n, denn, cost = iterated_refits(strategy, d, start, TAU, 4, 2.0)
+        assert cost <= start.cost
         # what it returns is consistent: the cost and residuals of the returned model
         d2c, denc = score_one(E, d)
         np.testing.assert_allclose(d2n, d2c, rtol=1e-12)
         np.testing.assert_allclose(denn, denc, rtol=1e-12)
         assert cost == pytest.approx(msac_cost(d2c, thr2), rel=1e-12)
         # no iterations: the start itself
-        assert iterated_refits(strategy, d, E0, d2, den, cost0, TAU, 0, 2.0)[0] is E0
+        assert iterated_refits(strategy, d, start, TAU, 0, 2.0) is start
 
 
 def test_iterated_refits_improve_a_perturbed_start():
@@ -266,11 +266,10 @@ def test_iterated_refits_improve_a_perturbed_start():
     d = prepare_data(h1, h2)
     strategy.prepare(d)
     E0 = essential_from_pose(rotation_y(0.002) @ R, t + np.array([0.004, 0.0, -0.003]))
-    d2, den = score_one(E0, d)
-    cost0 = msac_cost(d2, TAU**2)
-    _, d2n, _, cost = iterated_refits(strategy, d, E0, d2, den, cost0, TAU, 4, 2.0)
-    assert cost < 0.8 * cost0
-    assert np.count_nonzero(d2n <= TAU**2) > np.count_nonzero(d2 <= TAU**2)
+    start = score_model(E0, d, TAU**2)
+    _, d2n, _, cost = iterated_refits(strategy, d, start, TAU, 4, 2.0)
+    assert cost < 0.8 * start.cost
+    assert np.count_nonzero(d2n <= TAU**2) > np.count_nonzero(start.d2 <= TAU**2)
 
 
 @pytest.mark.parametrize("name", sorted(STRATEGIES))
@@ -279,9 +278,8 @@ def test_polish_returns_the_pose_of_its_essential_matrix(name):
     h1, h2, R, t = _scene(rng, 100, MOTION[name], noise_px=0.5, outliers=0.2)
     strategy = STRATEGIES[name]()
     d = prepare_data(h1, h2)
-    E0 = essential_from_pose(R, t)
-    d2, den = score_one(E0, d)
-    E, d2n, _, cost, pose = polish(strategy, d, E0, d2, den, msac_cost(d2, TAU**2), TAU)
+    start = score_model(essential_from_pose(R, t), d, TAU**2)
+    (E, d2n, _, cost), pose = polish(strategy, d, start, TAU)
     assert pose is not None
     Rp, tp = pose
     np.testing.assert_allclose(Rp @ Rp.T, np.eye(3), atol=1e-12)
@@ -291,6 +289,7 @@ def test_polish_returns_the_pose_of_its_essential_matrix(name):
     np.testing.assert_allclose(E / np.linalg.norm(E), Ep / np.linalg.norm(Ep), atol=1e-12)
     assert cost == pytest.approx(msac_cost(d2n, TAU**2), rel=1e-12)
     # too few inliers: the input unchanged, no pose
-    far = np.full_like(d2, 100.0 * TAU**2)
-    out = polish(strategy, d, E0, far, den, msac_cost(far, TAU**2), TAU)
-    assert out[0] is E0 and out[4] is None
+    far = np.full_like(start.d2, 100.0 * TAU**2)
+    few = Scored(start.E, far, start.den, msac_cost(far, TAU**2))
+    model, pose = polish(strategy, d, few, TAU)
+    assert model is few and pose is None

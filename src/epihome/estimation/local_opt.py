@@ -8,7 +8,7 @@ r"""Local optimization unit of the robust estimator: iterated refits and the man
   refine_checked`), and the pose by the cheirality of the final inliers.
 
 Both take and return the model with its squared Sampson distances ``d2``, squared gradient
-norms ``den`` (:func:`~epihome.estimation.scoring.score_one`) and MSAC cost.
+norms ``den`` and MSAC cost (a :class:`~epihome.estimation.scoring.Scored`).
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ from epihome.errors import EpihomeError
 from epihome.estimation.base import FloatArray
 from epihome.estimation.decompose import decompose_checked, skew
 from epihome.estimation.refine import refine_checked
-from epihome.estimation.scoring import CallData, msac_cost, score_one
+from epihome.estimation.scoring import CallData, Scored, msac_cost, score_model, score_one
 from epihome.estimation.strategies import MANIFOLD
 
 Pose = tuple[FloatArray, FloatArray]  # (R, t) of a refined estimate
@@ -35,17 +35,9 @@ POLISH_STEP_SIGMA = 0.3
 
 
 def iterated_refits(
-    strategy: Any,
-    d: CallData,
-    E: FloatArray,
-    d2: FloatArray,
-    den: FloatArray,
-    cost: float,
-    threshold: float,
-    iterations: int,
-    factor: float,
-) -> tuple[FloatArray, FloatArray, FloatArray, float]:
-    """Iterated Sampson-weighted refits from ``E``; returns the best (E, d2, den, cost).
+    strategy: Any, d: CallData, model: Scored, threshold: float, iterations: int, factor: float
+) -> Scored:
+    """Iterated Sampson-weighted refits from ``model``; returns the best.
 
     The inlier threshold shrinks geometrically from ``factor * threshold`` to ``threshold``
     over the ``iterations``; a refit replaces the current model only if it lowers the MSAC
@@ -56,39 +48,32 @@ def iterated_refits(
     prev = None
     for it in range(n_it):
         f = factor ** (1.0 - it / max(1, n_it - 1))
-        mask = d2 <= thr2 * f * f
+        mask = model.d2 <= thr2 * f * f
         if np.count_nonzero(mask) < strategy.lsq_min:
             break
         if prev is not None and np.array_equal(mask, prev):
             break
         prev = mask
-        En = strategy.fit(d, mask, 1.0 / np.sqrt(den[mask]))
+        En = strategy.fit(d, mask, 1.0 / np.sqrt(model.den[mask]))
         if En is None:
             break
-        d2n, denn = score_one(En, d)
-        costn = msac_cost(d2n, thr2)
-        if costn < cost:
-            E, d2, den, cost = En, d2n, denn, costn
-    return E, d2, den, cost
+        refit = score_model(En, d, thr2)
+        if refit.cost < model.cost:
+            model = refit
+    return model
 
 
 def polish(
-    strategy: Any,
-    d: CallData,
-    E: FloatArray,
-    d2: FloatArray,
-    den: FloatArray,
-    cost: float,
-    threshold: float,
-) -> tuple[FloatArray, FloatArray, FloatArray, float, Pose | None]:
+    strategy: Any, d: CallData, model: Scored, threshold: float
+) -> tuple[Scored, Pose | None]:
     """Levenberg-Marquardt on the solver's manifold (general, upright or planar) over all
     points with a Cauchy loss at the threshold: inliers beyond the threshold still count
     (softly), outliers hardly. The start is :func:`~epihome.estimation.refine.
     refine_checked`'s (any pose of ``E`` on the general manifold; the inliers' cheirality
     on the structured ones); the returned pose is by the cheirality of the final inliers,
     with ``E = [t]_x R``.
-    Returns ``(E, d2, den, MSAC cost, (R, t))``, or the input and None when there are too
-    few inliers or the start has no pose. Measured as the five-point LO (general motion,
+    Returns ``(polished model, (R, t))``, or ``(model, None)`` when there are too few
+    inliers or the start has no pose. Measured as the five-point LO (general motion,
     benchmarks/estimators.py data, 2000 pairs): N = 100, 0.5 px, 20 % outliers: median
     errors 0.109 / 0.328 deg (PoseLib 0.114 / 0.333; the 95 % interval of the median
     difference excludes 0 for the rotation, contains it for the translation); N = 30,
@@ -96,17 +81,17 @@ def polish(
     an MSAC-loss pass after it, changed the medians by under 1 %; a Cauchy scale of 0.5,
     0.7 or 0.85 times the threshold by under 3 % (1.5, 2, 3 times: up to 70 % worse)."""
     thr2 = threshold**2
-    inl = d2 <= thr2
+    inl = model.d2 <= thr2
     if np.count_nonzero(inl) < max(strategy.lsq_min, 8):
-        return E, d2, den, cost, None
+        return model, None
     # Stopping: a Gauss-Newton step of Mahalanobis length m (in the pose's own covariance
     # sigma_r^2 H^-1) lowers the cost by ~m^2 sigma_r^2 / 2, sigma_r^2 the inliers' mean
     # squared residual; the LM stops once an accepted step lowered it by less than that
     # for m = POLISH_STEP_SIGMA
-    sigma2 = float(np.mean(d2[inl]))
+    sigma2 = float(np.mean(model.d2[inl]))
     try:
         res = refine_checked(
-            E, d.h1, d.h2, MANIFOLD[strategy.name], threshold, cheirality=inl,
+            model.E, d.h1, d.h2, MANIFOLD[strategy.name], threshold, cheirality=inl,
             max_iter=20, atol=0.5 * POLISH_STEP_SIGMA**2 * sigma2,
         )  # fmt: skip
         d2n, denn = score_one(res.E, d)
@@ -114,6 +99,6 @@ def polish(
         fin = d2n <= thr2
         R, t, _ = decompose_checked(res.E, d.h1[fin], d.h2[fin])
     except EpihomeError:
-        return E, d2, den, cost, None
+        return model, None
     Ep = res.E if float(np.sum(res.E * (skew(t) @ R))) > 0.0 else -res.E  # = [t]_x R
-    return Ep, d2n, denn, msac_cost(d2n, thr2), (R, t)
+    return Scored(Ep, d2n, denn, msac_cost(d2n, thr2)), (R, t)

@@ -79,12 +79,12 @@ from epihome.estimation.scoring import (
     DEFAULT_FOCAL_PX,
     DEFAULT_THRESHOLD,
     CallData,
+    Scored,
     Workspace,
-    msac_cost,
     prepare_data,
     resolve_threshold,
     score_batch,
-    score_one,
+    score_model,
 )
 from epihome.estimation.strategies import (
     GENERAL,
@@ -350,52 +350,25 @@ class RobustEstimator:
         """Samples needed (:func:`~.sampling.samples_needed`) for ``n_inl`` inliers of ``n``."""
         return samples_needed((n_inl / n) ** m, self.confidence)
 
-    def _lo(
-        self,
-        strategy: Any,
-        d: CallData,
-        E: FloatArray,
-        d2: FloatArray,
-        den: FloatArray,
-        cost: float,
-    ) -> tuple[FloatArray, FloatArray, FloatArray, float]:
+    def _lo(self, strategy: Any, d: CallData, model: Scored) -> Scored:
         """:func:`~.local_opt.iterated_refits` with this estimator's LO settings."""
         return iterated_refits(
-            strategy, d, E, d2, den, cost, self.threshold, self.lo_iterations,
-            self.lo_threshold_factor,
-        )  # fmt: skip
+            strategy, d, model, self.threshold, self.lo_iterations, self.lo_threshold_factor
+        )
 
-    def _polish(
-        self,
-        strategy: Any,
-        d: CallData,
-        E: FloatArray,
-        d2: FloatArray,
-        den: FloatArray,
-        cost: float,
-    ) -> tuple[FloatArray, FloatArray, FloatArray, float, Pose | None]:
+    def _polish(self, strategy: Any, d: CallData, model: Scored) -> tuple[Scored, Pose | None]:
         """:func:`~.local_opt.polish` (the manifold LM) at this threshold."""
-        return polish(strategy, d, E, d2, den, cost, self.threshold)
+        return polish(strategy, d, model, self.threshold)
 
-    def _local(
-        self,
-        strategy: Any,
-        d: CallData,
-        E: FloatArray,
-        d2: FloatArray,
-        den: FloatArray,
-        cost: float,
-    ) -> tuple[FloatArray, FloatArray, FloatArray, float, Pose | None]:
+    def _local(self, strategy: Any, d: CallData, model: Scored) -> tuple[Scored, Pose | None]:
         """Local optimization of a new best: the manifold refinement for the five-point solver
         (with ``final_refinement``), else the iterated refits (:meth:`_lo`)."""
         if strategy.lo_refines and self.final_refinement:
-            return self._polish(strategy, d, E, d2, den, cost)
-        return (*self._lo(strategy, d, E, d2, den, cost), None)
+            return self._polish(strategy, d, model)
+        return self._lo(strategy, d, model), None
 
-    def _run(
-        self, strategy: Any, d: CallData, target: int = 0
-    ) -> tuple[FloatArray, FloatArray, FloatArray, float, int, Pose | None]:
-        """The sampling loop; returns (E, d2, den, cost, samples drawn, pose or None).
+    def _run(self, strategy: Any, d: CallData, target: int = 0) -> tuple[Scored, int, Pose | None]:
+        """The sampling loop; returns (the best model, samples drawn, pose or None).
 
         ``target``: only a model with at least this many inliers matters (the structure
         check), so the stopping bound uses ``max(support, target)``: enough samples to find
@@ -404,7 +377,7 @@ class RobustEstimator:
         m = strategy.m
         thr2 = self.threshold**2
         best_cost = math.inf
-        best: tuple[FloatArray, FloatArray, FloatArray] | None = None
+        best: Scored | None = None
         pose: Pose | None = None
         optimized = True
         best_minimal = None
@@ -440,17 +413,19 @@ class RobustEstimator:
             if not costs[k] < best_cost:
                 continue
             best_cost = float(costs[k])
-            best = (E9[:, k].reshape(3, 3), d2[k].astype(float), den[k].astype(float))
-            best_minimal = best[0]
+            best = Scored(
+                E9[:, k].reshape(3, 3), d2[k].astype(float), den[k].astype(float), best_cost
+            )
+            best_minimal = best.E
             pose = None
             optimized = False
             bound = self._bound(max(self._support(d2[k]), target), n, m)
             if self.local_optimization and drawn < bound and drawn < self.max_iterations:
                 # LO now only if sampling goes on: a tighter bound may end it sooner
-                Eb, d2b, denb, best_cost, pose = self._local(strategy, d, *best, best_cost)
-                best = (Eb, d2b, denb)
+                best, pose = self._local(strategy, d, best)
+                best_cost = best.cost
                 optimized = True
-                bound = self._bound(max(self._support(d2b), target), n, m)
+                bound = self._bound(max(self._support(best.d2), target), n, m)
         self._tested = tested
         if best is None:
             raise NoConsensusError(
@@ -458,14 +433,11 @@ class RobustEstimator:
                 "samples degenerate); check the correspondences"
             )
         if self.local_optimization and not optimized:
-            Eb, d2b, denb, best_cost, pose = self._local(strategy, d, *best, best_cost)
-            best = (Eb, d2b, denb)
-        E = best[0]
-        if E is best_minimal:
+            best, pose = self._local(strategy, d, best)
+        if best.E is best_minimal:
             # the winner is still a minimal hypothesis scored in float32: rescore in float64
-            d2, den = score_one(E, d)
-            return E, d2, den, msac_cost(d2, thr2), drawn, pose
-        return E, best[1], best[2], best_cost, drawn, pose
+            return score_model(best.E, d, thr2), drawn, pose
+        return best, drawn, pose
 
     def _check_structure(
         self, strategy: Any, d: CallData, E: FloatArray, d2: FloatArray, den: FloatArray
@@ -493,8 +465,8 @@ class RobustEstimator:
             min_inlier_ratio=0.0,
             seed=self._rng,
         )
-        Er, d2r, _, costr, _, _ = general._run(general._strategy, d, target=target)
-        return Er, d2r, costr
+        found = general._run(general._strategy, d, target=target)[0]
+        return found.E, found.d2, found.cost
 
     def __call__(self, x1: ArrayLike, x2: ArrayLike) -> EssentialEstimate:
         """Estimate ``E`` (``x2^T E x1 = 0``) robustly; see the class docstring."""
@@ -507,10 +479,10 @@ class RobustEstimator:
             lazy = strategy.lazy_rank and self.local_optimization
             if not lazy and n >= strategy.rank + 1 and rank_deficient(strategy, d):
                 raise degenerate_error(strategy.name, n, "all")
-            E, d2, den, cost, drawn, pose = self._run(strategy, d)
+            best, drawn, pose = self._run(strategy, d)
             if lazy and (d.N9 is None or not d.rank_ok):
                 # the consensus set decides: is its structured system rank deficient?
-                inl = d2 <= self.threshold**2
+                inl = best.d2 <= self.threshold**2
                 if np.count_nonzero(inl) >= strategy.lsq_min:
                     sub = CallData(
                         d.h1[inl], d.h2[inl], d.x12t, d.a9[inl], d.a9t, d.x12t32, d.a9t32
@@ -518,7 +490,8 @@ class RobustEstimator:
                     if rank_deficient(strategy, sub):
                         raise degenerate_error(strategy.name, n, f"the {sub.a9.shape[0]} inlier")
             if self.final_refinement and not (strategy.lo_refines and self.local_optimization):
-                E, d2, den, cost, pose = self._polish(strategy, d, E, d2, den, cost)
+                best, pose = self._polish(strategy, d, best)
+            E, d2, den, cost = best
             method = strategy.name
             structure_ok = True
             warnings: list[str] = []
@@ -553,9 +526,7 @@ class RobustEstimator:
         thr2 = self.threshold**2
         with np.errstate(all="ignore"):
             strategy.prepare(d)
-            d2, den = score_one(E0, d)
-            cost = msac_cost(d2, thr2)
-            E, d2, den, cost = self._lo(strategy, d, E0, d2, den, cost)
+            E, d2, _, cost = self._lo(strategy, d, score_model(E0, d, thr2))
         return _estimate(
             E, d2, d2 <= thr2, n_iterations=0, method=f"{strategy.name} refined", score=cost
         )

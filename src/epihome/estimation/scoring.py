@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -174,3 +175,19 @@ def score_batch(
 def msac_cost(d2: FloatArray, thr2: float) -> float:
     """The truncated-quadratic (MSAC) cost ``sum_i min(d_i^2, thr2)``."""
     return float(np.minimum(d2, thr2).sum())
+
+
+class Scored(NamedTuple):
+    """A model ``E`` with its squared Sampson distances ``d2``, squared gradient norms ``den``
+    (:func:`score_one`) and MSAC cost: what local optimization takes and returns."""
+
+    E: FloatArray
+    d2: FloatArray
+    den: FloatArray
+    cost: float
+
+
+def score_model(E: FloatArray, d: CallData, thr2: float) -> Scored:
+    """``E`` scored in float64 (:func:`score_one`, :func:`msac_cost`)."""
+    d2, den = score_one(E, d)
+    return Scored(E, d2, den, msac_cost(d2, thr2))

@@ -15,7 +15,7 @@ import numpy as np
 from epihome.errors import NoConsensusError
 from epihome.estimation.base import FloatArray
 from epihome.estimation.linear import project_to_essential
-from epihome.estimation.scoring import CallData, msac_cost, score_one
+from epihome.estimation.scoring import CallData, Scored, msac_cost, score_model, score_one
 from epihome.estimation.strategies import EightPointStrategy, _dsyev
 
 #: Samples the structure check's general 8-point LO-MSAC draws at most. It finds a general
@@ -25,8 +25,8 @@ from epihome.estimation.strategies import EightPointStrategy, _dsyev
 #: 2000 cost ~40 ms a frame whenever no essential model fits (a wrong focal length).
 STRUCTURE_CHECK_ITERATIONS = 500
 
-#: ``refit(strategy, d, E, d2, den, cost) -> (E, d2, den, cost)``: the estimator's LO.
-Refit = Callable[..., tuple[FloatArray, FloatArray, FloatArray, float]]
+#: ``refit(strategy, d, model) -> model``: the estimator's LO.
+Refit = Callable[[Any, CallData, Scored], Scored]
 #: ``search(target) -> (E, d2, cost)``: the general LO-MSAC whose stopping bound uses at least
 #: ``target`` inliers (raises NoConsensusError when it finds nothing).
 Search = Callable[[int], tuple[FloatArray, FloatArray, float]]
@@ -96,10 +96,7 @@ def check_structure(
         if not (n_f > margin * n_s and n_f >= n_s + 5):
             return None
         # the structure is violated: best general essential model
-        Ep = project_to_essential(F)
-        d2p, denp = score_one(Ep, d)
-        costp = msac_cost(d2p, thr2)
-        cands.append(refit(g, d, Ep, d2p, denp, costp))
+        cands.append(refit(g, d, score_model(project_to_essential(F), d, thr2)))
         detail = f"a general 3x3 model explains {n_f} points against {n_s}"
     else:
         detail = f"only {n_s} of {n} points fit it"
