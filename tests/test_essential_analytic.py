@@ -9,18 +9,7 @@ from epihome.errors import InvalidParameterError, StateEstimationError
 from epihome.estimation.decompose import cheirality_votes, skew
 from epihome.perception.camera import camera_rotation
 from epihome.robot.kinematics import wrap_angle
-from epihome.state.essential import (
-    cheirality_pose,
-    epipolar_residuals,
-    essential_between,
-    essential_ct,
-    essential_cv,
-    essential_from_poses,
-    essential_tv,
-    is_planar,
-    is_upright,
-    relative_pose,
-)
+from epihome.state import essential as es
 
 
 def _poses(rng: np.random.Generator, n: int) -> np.ndarray:
@@ -73,12 +62,12 @@ def test_formula_equals_cross_matrix_times_rotation() -> None:
     for rho, psi, phi, Y in _poses(rng, 60):
         C_c = np.array([-rho * np.sin(psi), 0.0, rho * np.cos(psi)])
         C_v = np.array([0.0, Y, 0.0])
-        E = essential_cv(rho, phi - psi, phi, Y)
+        E = es.essential_cv(rho, phi - psi, phi, Y)
         np.testing.assert_allclose(E, skew(C_c - C_v) @ camera_rotation(phi), atol=1e-12)
-        np.testing.assert_allclose(E, essential_between(C_c, phi, C_v, 0.0), atol=1e-12)
+        np.testing.assert_allclose(E, es.essential_between(C_c, phi, C_v, 0.0), atol=1e-12)
         np.testing.assert_allclose(
-            essential_ct(rho, phi - psi, phi),
-            essential_between(C_c, phi, np.zeros(3), 0.0),
+            es.essential_ct(rho, phi - psi, phi),
+            es.essential_between(C_c, phi, np.zeros(3), 0.0),
             atol=1e-12,
         )
 
@@ -94,15 +83,21 @@ def test_every_analytic_E_annihilates_projections() -> None:
         _, p_c, p_v = _matched(rng, C_c, phi, C_v, 0.0)
         worst = max(
             worst,
-            np.max(np.abs(epipolar_residuals(_unit(essential_cv(rho, alpha, phi, Y)), p_c, p_v))),
+            np.max(
+                np.abs(es.epipolar_residuals(_unit(es.essential_cv(rho, alpha, phi, Y)), p_c, p_v))
+            ),
         )
         _, p_c, p_t = _matched(rng, C_c, phi, np.zeros(3), 0.0)
         worst = max(
             worst,
-            np.max(np.abs(epipolar_residuals(_unit(essential_ct(rho, alpha, phi)), p_c, p_t))),
+            np.max(
+                np.abs(es.epipolar_residuals(_unit(es.essential_ct(rho, alpha, phi)), p_c, p_t))
+            ),
         )
         _, p_t, p_v = _matched(rng, np.zeros(3), 0.0, C_v, 0.0)
-        worst = max(worst, np.max(np.abs(epipolar_residuals(_unit(essential_tv(Y)), p_t, p_v))))
+        worst = max(
+            worst, np.max(np.abs(es.epipolar_residuals(_unit(es.essential_tv(Y)), p_t, p_v)))
+        )
     assert worst < 1e-12
 
 
@@ -110,57 +105,57 @@ def test_a_wrong_formula_is_caught() -> None:
     """The test can fail: the paper's printed +rho sin(psi) in (3,2) does not annihilate."""
     rng = np.random.default_rng(3)
     rho, psi, phi, Y = 3.0, 0.7, -0.4, 2.0
-    E = essential_cv(rho, phi - psi, phi, Y)
+    E = es.essential_cv(rho, phi - psi, phi, Y)
     E_paper = E.copy()
     E_paper[2, 1] = +rho * np.sin(psi)
     C_c = np.array([-rho * np.sin(psi), 0.0, rho * np.cos(psi)])
     _, p_c, p_v = _matched(rng, C_c, phi, np.array([0.0, Y, 0.0]), 0.0)
-    assert np.max(np.abs(epipolar_residuals(_unit(E_paper), p_c, p_v))) > 1e-3
+    assert np.max(np.abs(es.epipolar_residuals(_unit(E_paper), p_c, p_v))) > 1e-3
 
 
 def test_structure_and_special_cases() -> None:
     rng = np.random.default_rng(4)
     P = _poses(rng, 50)
     rho, psi, phi, Y = P.T
-    E = essential_cv(rho, phi - psi, phi, Y)
+    E = es.essential_cv(rho, phi - psi, phi, Y)
     assert E.shape == (50, 3, 3)
-    assert np.all(is_upright(E))
-    assert not np.any(is_planar(E))  # Y != 0
-    assert np.all(is_planar(essential_ct(rho, phi - psi, phi)))
-    assert np.all(is_upright(essential_ct(rho, phi - psi, phi)))
+    assert np.all(es.is_upright(E))
+    assert not np.any(es.is_planar(E))  # Y != 0
+    assert np.all(es.is_planar(es.essential_ct(rho, phi - psi, phi)))
+    assert np.all(es.is_upright(es.essential_ct(rho, phi - psi, phi)))
     np.testing.assert_array_equal(
-        essential_ct(rho, phi - psi, phi), essential_cv(rho, phi - psi, phi, 0.0)
+        es.essential_ct(rho, phi - psi, phi), es.essential_cv(rho, phi - psi, phi, 0.0)
     )
-    np.testing.assert_array_equal(essential_tv(2.5), essential_cv(0.0, 0.0, 0.0, 2.5))
-    np.testing.assert_array_equal(essential_tv(2.5), [[0, 0, -2.5], [0, 0, 0], [2.5, 0, 0]])
+    np.testing.assert_array_equal(es.essential_tv(2.5), es.essential_cv(0.0, 0.0, 0.0, 2.5))
+    np.testing.assert_array_equal(es.essential_tv(2.5), [[0, 0, -2.5], [0, 0, 0], [2.5, 0, 0]])
     # essential: singular values (s, s, 0)
     sv = np.linalg.svd(E, compute_uv=False)
     np.testing.assert_allclose(sv[:, 0], sv[:, 1], rtol=1e-10)
     assert np.all(sv[:, 2] < 1e-12 * sv[:, 0])
     # scale: linear in (rho, Y)
-    np.testing.assert_allclose(essential_cv(3 * rho, phi - psi, phi, 3 * Y), 3 * E, atol=1e-12)
+    np.testing.assert_allclose(es.essential_cv(3 * rho, phi - psi, phi, 3 * Y), 3 * E, atol=1e-12)
     # a general (tilted) motion is not upright
     R_tilt = np.array([[1, 0, 0], [0, np.cos(0.1), -np.sin(0.1)], [0, np.sin(0.1), np.cos(0.1)]])
-    assert not is_upright(essential_from_poses(R_tilt, [0.3, -1.0, 0.5]))
-    assert not is_planar(essential_from_poses(np.eye(3), [0.3, -1.0, 0.5]))
+    assert not es.is_upright(es.essential_from_poses(R_tilt, [0.3, -1.0, 0.5]))
+    assert not es.is_planar(es.essential_from_poses(np.eye(3), [0.3, -1.0, 0.5]))
 
 
 def test_broadcasting() -> None:
     rho = np.linspace(0.5, 3, 4)[:, None]
     phi = np.linspace(-1, 1, 5)[None, :]
-    E = essential_cv(rho, 0.3, phi, 2.0)
+    E = es.essential_cv(rho, 0.3, phi, 2.0)
     assert E.shape == (4, 5, 3, 3)
-    np.testing.assert_allclose(E[2, 3], essential_cv(rho[2, 0], 0.3, phi[0, 3], 2.0))
-    assert essential_tv(np.array([1.0, 2.0])).shape == (2, 3, 3)
+    np.testing.assert_allclose(E[2, 3], es.essential_cv(rho[2, 0], 0.3, phi[0, 3], 2.0))
+    assert es.essential_tv(np.array([1.0, 2.0])).shape == (2, 3, 3)
 
 
 def test_validation() -> None:
     with pytest.raises(InvalidParameterError, match="rho"):
-        essential_cv(-1.0, 0.0, 0.0, 1.0)
+        es.essential_cv(-1.0, 0.0, 0.0, 1.0)
     with pytest.raises(InvalidParameterError, match="phi"):
-        essential_cv(1.0, 0.0, np.nan, 1.0)
+        es.essential_cv(1.0, 0.0, np.nan, 1.0)
     with pytest.raises(InvalidParameterError, match="Y"):
-        essential_tv(0.0)
+        es.essential_tv(0.0)
 
 
 def test_decomposition_depths_and_cheirality_recover_the_pose() -> None:
@@ -176,18 +171,18 @@ def test_decomposition_depths_and_cheirality_recover_the_pose() -> None:
         X1, X2 = _rays(P, C1, phi), _rays(P, C2, 0.0)
         assert np.all(X1[:, 2] > 0) and np.all(X2[:, 2] > 0)
         p1, p2 = X1 / X1[:, 2:3], X2 / X2[:, 2:3]
-        R_12, t_12 = relative_pose(C1, phi, C2, 0.0)
+        R_12, t_12 = es.relative_pose(C1, phi, C2, 0.0)
         # the relative pose maps camera-1 coordinates to camera-2 coordinates
         np.testing.assert_allclose(X1 @ R_12.T + t_12, X2, atol=1e-12)
-        E = essential_from_poses(R_12, t_12) * rng.choice([-1, 1]) * rng.uniform(0.1, 10)
+        E = es.essential_from_poses(R_12, t_12) * rng.choice([-1, 1]) * rng.uniform(0.1, 10)
         candidates, counts, _ = cheirality_votes(E, p1, p2)
         assert sorted(counts)[-1] == 30 and sorted(counts)[-2] < 30
         for R, t in candidates:
             np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
             assert np.isclose(np.linalg.det(R), 1.0)
-            M = essential_from_poses(R, t)
+            M = es.essential_from_poses(R, t)
             assert np.isclose(abs(np.sum(_unit(M) * _unit(E))), 1.0)
-        R, t_hat, votes = cheirality_pose(E, p1, p2)
+        R, t_hat, votes = es.cheirality_pose(E, p1, p2)
         np.testing.assert_allclose(R, R_12, atol=1e-9)
         np.testing.assert_allclose(t_hat, t_12 / np.linalg.norm(t_12), atol=1e-9)
         assert votes.chosen == 30 and votes.n_points == 30 and votes.runner_up < 30
@@ -195,6 +190,6 @@ def test_decomposition_depths_and_cheirality_recover_the_pose() -> None:
 
 
 def test_cheirality_tie_raises() -> None:
-    E = essential_ct(1.0, 0.2, 0.3)
+    E = es.essential_ct(1.0, 0.2, 0.3)
     with pytest.raises(StateEstimationError, match="tied"):
-        cheirality_pose(E, np.zeros((0, 2)), np.zeros((0, 2)))
+        es.cheirality_pose(E, np.zeros((0, 2)), np.zeros((0, 2)))

@@ -14,15 +14,7 @@ import numpy as np
 import pytest
 
 from epihome.errors import InvalidParameterError
-from epihome.robot.kinematics import (
-    UnicycleBatch,
-    cartesian_rates,
-    cartesian_to_polar,
-    integrate_exact,
-    polar_rates,
-    polar_to_cartesian,
-    wrap_angle,
-)
+from epihome.robot import kinematics as kin
 
 TWO_PI = 2.0 * math.pi
 DT = 1.0 / 12.0
@@ -79,33 +71,33 @@ def direct_step(pose, v, omega, dt):
 
 def test_wrap_angle_intervals():
     a = np.array([-3 * math.pi, -math.pi, -0.5, 0.0, math.pi, 1.5 * math.pi, 7.0])
-    w = wrap_angle(a)
+    w = kin.wrap_angle(a)
     assert np.all(w >= -math.pi) and np.all(w < math.pi)
     np.testing.assert_allclose(np.cos(w), np.cos(a), atol=1e-12)
     np.testing.assert_allclose(np.sin(w), np.sin(a), atol=1e-12)
-    assert wrap_angle(math.pi) == pytest.approx(-math.pi)
-    w0 = wrap_angle(a, low=0.0)
+    assert kin.wrap_angle(math.pi) == pytest.approx(-math.pi)
+    w0 = kin.wrap_angle(a, low=0.0)
     assert np.all(w0 >= 0.0) and np.all(w0 < TWO_PI)
     np.testing.assert_allclose(angle_diff(w0, a), 0.0, atol=1e-12)
-    assert wrap_angle(TWO_PI, low=0.0) == pytest.approx(0.0)
+    assert kin.wrap_angle(TWO_PI, low=0.0) == pytest.approx(0.0)
 
 
 def test_cartesian_to_polar_hand_cases():
     # In front of the target on its axis, facing away: rho = 2, psi = 0, alpha = 0.
-    np.testing.assert_allclose(cartesian_to_polar([0.0, 2.0, 0.0]), [2.0, 0.0, 0.0], atol=1e-15)
+    np.testing.assert_allclose(kin.cartesian_to_polar([0.0, 2.0, 0.0]), [2.0, 0.0, 0.0], atol=1e-15)
     # At x = -2 (psi = atan2(2, 0) = pi/2), heading 0: alpha = -pi/2.
     np.testing.assert_allclose(
-        cartesian_to_polar([-2.0, 0.0, 0.0]), [2.0, -math.pi / 2, 0.0], atol=1e-15
+        kin.cartesian_to_polar([-2.0, 0.0, 0.0]), [2.0, -math.pi / 2, 0.0], atol=1e-15
     )
     # Behind the target (psi = pi), heading pi/4; alpha* = pi wraps alpha to [0, 2 pi):
     # alpha = pi/4 - pi = -3 pi/4 -> 5 pi/4.
     np.testing.assert_allclose(
-        cartesian_to_polar([0.0, -3.0, math.pi / 4], alpha_star=math.pi),
+        kin.cartesian_to_polar([0.0, -3.0, math.pi / 4], alpha_star=math.pi),
         [3.0, 1.25 * math.pi, math.pi / 4],
         atol=1e-15,
     )
     np.testing.assert_allclose(
-        cartesian_to_polar([0.0, -3.0, math.pi / 4], alpha_star=0.0),
+        kin.cartesian_to_polar([0.0, -3.0, math.pi / 4], alpha_star=0.0),
         [3.0, -0.75 * math.pi, math.pi / 4],
         atol=1e-15,
     )
@@ -115,7 +107,7 @@ def test_cartesian_to_polar_hand_cases():
 def test_polar_round_trip_batch(alpha_star, low):
     rng = np.random.default_rng(1)
     poses = random_poses(rng, 500)
-    state = cartesian_to_polar(poses, alpha_star=alpha_star)
+    state = kin.cartesian_to_polar(poses, alpha_star=alpha_star)
     assert state.shape == (500, 3)
     rho, alpha, phi = state.T
     # Against the definition: rho = |(x, z)|, psi = atan2(-x, z), alpha = phi - psi.
@@ -127,10 +119,10 @@ def test_polar_round_trip_batch(alpha_star, low):
     assert np.all(alpha >= low) and np.all(alpha < low + TWO_PI)
     assert np.all(phi >= -math.pi) and np.all(phi < math.pi)
     # Both wraps describe the same angle.
-    other = cartesian_to_polar(poses, alpha_star=math.pi - alpha_star)
+    other = kin.cartesian_to_polar(poses, alpha_star=math.pi - alpha_star)
     np.testing.assert_allclose(angle_diff(other[:, 1], alpha), 0.0, atol=1e-12)
     # And back.
-    back = polar_to_cartesian(state)
+    back = kin.polar_to_cartesian(state)
     np.testing.assert_allclose(back[:, :2], poses[:, :2], atol=1e-12)
     np.testing.assert_allclose(angle_diff(back[:, 2], poses[:, 2]), 0.0, atol=1e-15)
 
@@ -146,7 +138,7 @@ def test_polar_round_trip_from_polar(alpha_star, low):
             rng.uniform(-math.pi, math.pi, n),
         ]
     )
-    again = cartesian_to_polar(polar_to_cartesian(state), alpha_star=alpha_star)
+    again = kin.cartesian_to_polar(kin.polar_to_cartesian(state), alpha_star=alpha_star)
     np.testing.assert_allclose(again[:, 0], state[:, 0], rtol=1e-13)
     np.testing.assert_allclose(angle_diff(again[:, 1], state[:, 1]), 0.0, atol=1e-12)
     np.testing.assert_allclose(angle_diff(again[:, 2], state[:, 2]), 0.0, atol=1e-15)
@@ -156,17 +148,17 @@ def test_polar_round_trip_from_polar(alpha_star, low):
 def test_polar_round_trip_single(alpha_star):
     rng = np.random.default_rng(3)
     for pose in random_poses(rng, 50):
-        state = cartesian_to_polar(pose, alpha_star=alpha_star)
+        state = kin.cartesian_to_polar(pose, alpha_star=alpha_star)
         assert state.shape == (3,)
-        np.testing.assert_allclose(state, cartesian_to_polar(pose[None], alpha_star)[0], 0, 0)
-        back = polar_to_cartesian(state)
+        np.testing.assert_allclose(state, kin.cartesian_to_polar(pose[None], alpha_star)[0], 0, 0)
+        back = kin.polar_to_cartesian(state)
         assert back.shape == (3,)
         np.testing.assert_allclose(back[:2], pose[:2], atol=1e-12)
         assert abs(angle_diff(back[2], pose[2])) < 1e-15
 
 
 def test_polar_at_origin_takes_psi_zero():
-    rho, alpha, phi = cartesian_to_polar([0.0, 0.0, 0.7])
+    rho, alpha, phi = kin.cartesian_to_polar([0.0, 0.0, 0.7])
     assert rho == 0.0 and alpha == pytest.approx(0.7) and phi == pytest.approx(0.7)
 
 
@@ -176,9 +168,9 @@ def test_polar_at_origin_takes_psi_zero():
 
 
 def test_cartesian_rates_hand_values():
-    r = cartesian_rates([1.0, 2.0, math.pi / 2], 0.5, -0.25)
+    r = kin.cartesian_rates([1.0, 2.0, math.pi / 2], 0.5, -0.25)
     np.testing.assert_allclose(r, [-0.5, 0.0, -0.25], atol=1e-16)
-    rb = cartesian_rates(np.zeros((4, 3)), np.array([1.0, 2.0, 3.0, 4.0]), 0.1)
+    rb = kin.cartesian_rates(np.zeros((4, 3)), np.array([1.0, 2.0, 3.0, 4.0]), 0.1)
     np.testing.assert_allclose(rb, np.column_stack([np.zeros(4), [1, 2, 3, 4], np.full(4, 0.1)]))
 
 
@@ -189,20 +181,20 @@ def test_polar_rates_equal_chain_rule_of_cartesian_rates():
     v = rng.uniform(-1.0, 1.0, len(poses))
     omega = rng.uniform(-1.0, 1.0, len(poses))
     x, z = poses[:, 0], poses[:, 1]
-    xd, zd, phid = cartesian_rates(poses, v, omega).T
+    xd, zd, phid = kin.cartesian_rates(poses, v, omega).T
     rho2 = x * x + z * z
     # rho = hypot(x, z); psi = atan2(-x, z); alpha = phi - psi.
     rhod = (x * xd + z * zd) / np.sqrt(rho2)
     psid = (x * zd - z * xd) / rho2
     expected = np.column_stack([rhod, phid - psid, phid])
-    got = polar_rates(cartesian_to_polar(poses), v, omega)
+    got = kin.polar_rates(kin.cartesian_to_polar(poses), v, omega)
     np.testing.assert_allclose(got, expected, rtol=1e-10, atol=1e-12)
 
     # The same by central differences of the map along the Cartesian flow.
     eps = 1e-6
     rates = np.column_stack([xd, zd, phid])
-    sp = cartesian_to_polar(poses + eps * rates)
-    sm = cartesian_to_polar(poses - eps * rates)
+    sp = kin.cartesian_to_polar(poses + eps * rates)
+    sm = kin.cartesian_to_polar(poses - eps * rates)
     fd = np.column_stack(
         [
             (sp[:, 0] - sm[:, 0]) / (2 * eps),
@@ -216,11 +208,11 @@ def test_polar_rates_equal_chain_rule_of_cartesian_rates():
 def test_polar_rates_single_and_singular_at_origin():
     s = np.array([2.0, 0.3, -0.2])
     np.testing.assert_allclose(
-        polar_rates(s, 0.4, 0.1),
+        kin.polar_rates(s, 0.4, 0.1),
         [math.cos(0.3) * 0.4, -math.sin(0.3) * 0.4 / 2.0 + 0.1, 0.1],
         rtol=1e-15,
     )
-    r = polar_rates([0.0, 0.3, 0.0], 0.4, 0.1)
+    r = kin.polar_rates([0.0, 0.3, 0.0], 0.4, 0.1)
     assert not np.isfinite(r[1])
 
 
@@ -246,11 +238,11 @@ def test_integrate_exact_matches_fine_rk4():
     ref = rk4_reference(poses, v, omega, DT)
     # One call per robot (each branch chosen on its own)...
     single = np.array(
-        [integrate_exact(p, vi, wi, DT) for p, vi, wi in zip(poses, v, omega, strict=True)]
+        [kin.integrate_exact(p, vi, wi, DT) for p, vi, wi in zip(poses, v, omega, strict=True)]
     )
     np.testing.assert_allclose(single, ref, rtol=0, atol=1e-9)
     # ...and the whole mixed batch at once (non-series branch with its small-turn fallback).
-    np.testing.assert_allclose(integrate_exact(poses, v, omega, DT), ref, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(kin.integrate_exact(poses, v, omega, DT), ref, rtol=0, atol=1e-9)
 
 
 @pytest.mark.parametrize("dt", [DT, 0.5, 2.0])
@@ -260,7 +252,7 @@ def test_integrate_exact_rk4_per_branch(dt):
     pose = np.array([0.3, -1.2, 2.5])
     ref = rk4_reference(np.tile(pose, (len(omegas), 1)), 0.7, omegas, dt)
     for omega, expected in zip(omegas, ref, strict=True):
-        np.testing.assert_allclose(integrate_exact(pose, 0.7, omega, dt), expected, atol=1e-9)
+        np.testing.assert_allclose(kin.integrate_exact(pose, 0.7, omega, dt), expected, atol=1e-9)
 
 
 def test_straight_line_closed_form():
@@ -268,7 +260,7 @@ def test_straight_line_closed_form():
     poses = random_poses(rng, 50)
     v = rng.uniform(-2.0, 2.0, 50)
     dt = 0.37
-    out = integrate_exact(poses, v, 0.0, dt)
+    out = kin.integrate_exact(poses, v, 0.0, dt)
     phi = poses[:, 2]
     np.testing.assert_allclose(out[:, 0], poses[:, 0] - v * dt * np.sin(phi), atol=1e-14)
     np.testing.assert_allclose(out[:, 1], poses[:, 1] + v * dt * np.cos(phi), atol=1e-14)
@@ -279,7 +271,7 @@ def test_full_circle_returns_to_start():
     pose = np.array([1.5, -2.0, 0.4])
     omega = 0.5
     dt = TWO_PI / omega
-    out = integrate_exact(pose, 0.8, omega, dt)
+    out = kin.integrate_exact(pose, 0.8, omega, dt)
     np.testing.assert_allclose(out[:2], pose[:2], atol=1e-14)
     assert out[2] == pytest.approx(pose[2] + TWO_PI, abs=1e-14)  # not wrapped
 
@@ -297,7 +289,7 @@ def test_full_circle_returns_to_start():
 )
 def test_quarter_circle_hand_computed(v, omega, expected):
     dt = (math.pi / 2) / abs(omega)
-    out = integrate_exact([1.0, -2.0, 0.0], v, omega, dt)
+    out = kin.integrate_exact([1.0, -2.0, 0.0], v, omega, dt)
     np.testing.assert_allclose(out, expected, atol=1e-13)
 
 
@@ -311,7 +303,7 @@ def test_unicycle_batch_many_steps_no_drift(wrap):
     rng = np.random.default_rng(7)
     n, steps = 16, 3000
     poses = random_poses(rng, n, half_width=3.0)
-    robots = UnicycleBatch(poses[:, 0], poses[:, 1], poses[:, 2], wrap=wrap)
+    robots = kin.UnicycleBatch(poses[:, 0], poses[:, 1], poses[:, 2], wrap=wrap)
     ref = poses.copy()
     via_api = poses.copy()
     worst_trig = 0.0
@@ -321,7 +313,7 @@ def test_unicycle_batch_many_steps_no_drift(wrap):
         omega = rng.uniform(-1.0, 1.0, n) * (4.0 if k % 7 == 0 else 1.0)
         robots.step(v, omega, DT)
         ref = direct_step(ref, v, omega, DT)
-        via_api = integrate_exact(via_api, v, omega, DT)
+        via_api = kin.integrate_exact(via_api, v, omega, DT)
         if k % 50 == 49 or k % 256 == 254:  # includes the steps just before each resync
             worst_trig = max(
                 worst_trig,
@@ -343,7 +335,7 @@ def test_unicycle_batch_against_rk4_over_steps():
     rng = np.random.default_rng(8)
     n, steps = 6, 200
     poses = random_poses(rng, n, half_width=2.0)
-    robots = UnicycleBatch(poses[:, 0], poses[:, 1], poses[:, 2], wrap=False)
+    robots = kin.UnicycleBatch(poses[:, 0], poses[:, 1], poses[:, 2], wrap=False)
     ref = poses.copy()
     for _ in range(steps):
         v = rng.uniform(-0.5, 0.5, n)
@@ -363,27 +355,27 @@ def test_batch_vs_single_broadcast():
     poses = random_poses(rng, 10)
     v = rng.uniform(-1, 1, 10)
     omega = rng.uniform(-1, 1, 10)
-    batch = integrate_exact(poses, v, omega, DT)
+    batch = kin.integrate_exact(poses, v, omega, DT)
     assert batch.shape == (10, 3)
     for i in range(10):
-        np.testing.assert_allclose(batch[i], integrate_exact(poses[i], v[i], omega[i], DT))
+        np.testing.assert_allclose(batch[i], kin.integrate_exact(poses[i], v[i], omega[i], DT))
     # Scalar velocities against a batch of poses.
-    scalar = integrate_exact(poses, 0.3, -0.2, DT)
+    scalar = kin.integrate_exact(poses, 0.3, -0.2, DT)
     assert scalar.shape == (10, 3)
-    np.testing.assert_allclose(scalar[4], integrate_exact(poses[4], 0.3, -0.2, DT))
+    np.testing.assert_allclose(scalar[4], kin.integrate_exact(poses[4], 0.3, -0.2, DT))
     # One pose against a batch of velocities.
-    fan = integrate_exact(poses[0], v, omega, DT)
+    fan = kin.integrate_exact(poses[0], v, omega, DT)
     assert fan.shape == (10, 3)
-    np.testing.assert_allclose(fan[7], integrate_exact(poses[0], v[7], omega[7], DT))
+    np.testing.assert_allclose(fan[7], kin.integrate_exact(poses[0], v[7], omega[7], DT))
     # A single pose with scalar velocities stays (3,).
-    assert integrate_exact(poses[0], 0.1, 0.1, DT).shape == (3,)
+    assert kin.integrate_exact(poses[0], 0.1, 0.1, DT).shape == (3,)
 
 
 @pytest.mark.parametrize("dt", [0.0, -0.1, float("nan"), float("inf")])
 def test_nonpositive_or_nonfinite_dt_raises(dt):
     with pytest.raises(InvalidParameterError, match="dt"):
-        integrate_exact([0.0, 1.0, 0.0], 0.1, 0.1, dt)
-    robots = UnicycleBatch([0.0], [1.0], [0.0])
+        kin.integrate_exact([0.0, 1.0, 0.0], 0.1, 0.1, dt)
+    robots = kin.UnicycleBatch([0.0], [1.0], [0.0])
     with pytest.raises(InvalidParameterError, match="dt"):
         robots.step(np.array([0.1]), np.array([0.1]), dt)
 
@@ -391,19 +383,19 @@ def test_nonpositive_or_nonfinite_dt_raises(dt):
 @pytest.mark.parametrize("bad", [[1.0, 2.0], np.zeros((4, 2)), np.zeros((2, 4)), 5.0])
 def test_bad_pose_shapes_raise(bad):
     with pytest.raises(InvalidParameterError, match="shape"):
-        integrate_exact(bad, 0.1, 0.1, DT)
+        kin.integrate_exact(bad, 0.1, 0.1, DT)
     with pytest.raises(InvalidParameterError, match="shape"):
-        cartesian_to_polar(bad)
+        kin.cartesian_to_polar(bad)
     with pytest.raises(InvalidParameterError, match="shape"):
-        polar_to_cartesian(bad)
+        kin.polar_to_cartesian(bad)
     with pytest.raises(InvalidParameterError, match="shape"):
-        cartesian_rates(bad, 0.1, 0.1)
+        kin.cartesian_rates(bad, 0.1, 0.1)
     with pytest.raises(InvalidParameterError, match="shape"):
-        polar_rates(bad, 0.1, 0.1)
+        kin.polar_rates(bad, 0.1, 0.1)
 
 
 def test_mismatched_velocity_length_raises():
     with pytest.raises(ValueError):
-        integrate_exact(np.zeros((4, 3)), np.ones(3), 0.0, DT)
+        kin.integrate_exact(np.zeros((4, 3)), np.ones(3), 0.0, DT)
     with pytest.raises(InvalidParameterError, match="one length"):
-        UnicycleBatch([0.0, 1.0], [0.0], [0.0, 0.0])
+        kin.UnicycleBatch([0.0, 1.0], [0.0], [0.0, 0.0])
