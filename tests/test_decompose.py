@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from _helpers import rot
 
 from epihome.errors import DegenerateInputError, InvalidParameterError
 from epihome.estimation import (
@@ -14,12 +15,6 @@ from epihome.estimation import (
     rotation_y,
     skew,
 )
-
-
-def rot(axis, angle):
-    k = np.asarray(axis, float) / np.linalg.norm(axis)
-    K = skew(k)
-    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
 
 
 def scene(rng, n, R, t):

@@ -4,62 +4,28 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from _helpers import (
+    assert_median_errors_below,
+    assert_refuses_degenerate_points,
+    line_matches,
+    make_scene,
+    pose_error,
+    rot,
+)
 
 from epihome.errors import DegenerateInputError, InvalidParameterError, TooFewPointsError
 from epihome.estimation import (
     as_homogeneous,
-    decompose_essential,
     essential_8point,
     essential_8point_batch,
     essential_from_pose,
     hartley_normalization,
     hartley_normalization_batch,
     project_to_essential,
-    relative_pose_error,
     sampson_distance,
 )
 
 F_PX = 640.0  # focal length (px) used to convert pixel noise
-
-
-def rot(axis: np.ndarray, angle: float) -> np.ndarray:
-    """Rodrigues rotation."""
-    k = np.asarray(axis, float) / np.linalg.norm(axis)
-    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
-
-
-def make_scene(rng, n, R, t, noise_px=0.0, outliers=0.0):
-    """``n`` correspondences of random points in front of both cameras (``X2 = R X1 + t``).
-
-    Points are drawn in a 640 x 480 image of camera 1 (focal 640 px) at depths 3..10 and kept
-    if they are in front of camera 2 and inside its image. Noise is Gaussian in pixels;
-    outliers replace ``x2`` by a uniform point of the image.
-    """
-    rows = []
-    while sum(len(r) for r in rows) < n:
-        m = 4 * n
-        u = rng.uniform(-320, 320, m)
-        v = rng.uniform(-240, 240, m)
-        z = rng.uniform(3.0, 10.0, m)
-        X1 = np.column_stack((u / F_PX * z, v / F_PX * z, z))
-        X2 = X1 @ np.asarray(R).T + t
-        ok = X2[:, 2] > 0.5
-        p2 = X2[:, :2] / X2[:, 2:]
-        ok &= (np.abs(p2[:, 0]) < 0.5) & (np.abs(p2[:, 1]) < 0.375)
-        rows.append(np.column_stack((X1[:, :2] / X1[:, 2:], p2))[ok])
-    P = np.concatenate(rows)[:n]
-    x1, x2 = P[:, :2].copy(), P[:, 2:].copy()
-    if noise_px > 0:
-        x1 += rng.normal(0, noise_px / F_PX, x1.shape)
-        x2 += rng.normal(0, noise_px / F_PX, x2.shape)
-    inl = np.ones(n, bool)
-    k = int(round(outliers * n))
-    if k:
-        bad = rng.choice(n, k, replace=False)
-        inl[bad] = False
-        x2[bad] = np.column_stack((rng.uniform(-0.5, 0.5, k), rng.uniform(-0.375, 0.375, k)))
-    return x1, x2, inl
 
 
 def general_pose(rng):
@@ -117,11 +83,8 @@ def test_8point_noise_tolerance(noise_px, rot_tol, trans_tol):
     for _ in range(10):
         R, t = general_pose(rng)
         x1, x2, _ = make_scene(rng, 200, R, t, noise_px)
-        E = essential_8point(x1, x2)
-        Re, te, _ = decompose_essential(E, x1, x2)
-        errs.append(relative_pose_error(Re, te, R, t))
-    med = np.median(np.array(errs), axis=0)
-    assert med[0] < rot_tol and med[1] < trans_tol, med
+        errs.append(pose_error(essential_8point(x1, x2), x1, x2, R, t))
+    assert_median_errors_below(errs, rot_tol, trans_tol)
 
 
 def test_8point_batch_matches_single():
@@ -151,18 +114,9 @@ def test_8point_degenerate_inputs():
     x1, x2, _ = make_scene(rng, 20, R, t)
     with pytest.raises(TooFewPointsError, match=r"at least 8.*got 7"):
         essential_8point(x1[:7], x2[:7])
-    with pytest.raises(DegenerateInputError, match="identical"):
-        essential_8point(np.tile(x1[:1], (20, 1)), x2)
-    bad = x1.copy()
-    bad[3, 1] = np.nan
-    with pytest.raises(DegenerateInputError, match="row 3"):
-        essential_8point(bad, x2)
-    # 3-D points on a line: collinear in both images, E not unique
-    s = np.linspace(0, 1, 20)
-    X1 = np.column_stack((-1 + 2 * s, 0.3 * s, 4 + 3 * s))
-    X2 = X1 @ R.T + t
+    assert_refuses_degenerate_points(essential_8point, x1, x2, row=3)
     with pytest.raises(DegenerateInputError, match="more than one essential"):
-        essential_8point(X1[:, :2] / X1[:, 2:], X2[:, :2] / X2[:, 2:])
+        essential_8point(*line_matches(R, t, 20))
     with pytest.raises(InvalidParameterError):
         essential_8point(x1, x2[:10])
     with pytest.raises(InvalidParameterError):

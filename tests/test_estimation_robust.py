@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+from _helpers import assert_refuses_degenerate_points, corrupt, line_matches
 
 from epihome.errors import (
     DegenerateInputError,
@@ -53,15 +54,7 @@ def make_scene(rng, n, R, t, noise_px=0.0, outliers=0.0, K_true=K_TRUE, K_used=K
         rows.append(np.column_stack((uv[:, :2], p2))[ok])
     P = np.concatenate(rows)[:n]
     u1, u2 = P[:, :2].copy(), P[:, 2:].copy()
-    if noise_px > 0:
-        u1 += rng.normal(0, noise_px, u1.shape)
-        u2 += rng.normal(0, noise_px, u2.shape)
-    inl = np.ones(n, bool)
-    k = int(round(outliers * n))
-    if k:
-        bad = rng.choice(n, k, replace=False)
-        inl[bad] = False
-        u2[bad] = np.column_stack((rng.uniform(-320, 320, k), rng.uniform(-240, 240, k)))
+    inl = corrupt(rng, u1, u2, noise_px, outliers, f_px=1.0)  # in pixels
     Kui = np.linalg.inv(K_used)
     h1 = np.column_stack((u1, np.ones(n))) @ Kui.T
     h2 = np.column_stack((u2, np.ones(n))) @ Kui.T
@@ -167,19 +160,12 @@ def test_degenerate_inputs_raise():
         assert est.min_points == m
         with pytest.raises(TooFewPointsError, match=rf"at least {m}.*got {m - 1}"):
             est(x1[: m - 1], x2[: m - 1])
-        with pytest.raises(DegenerateInputError, match="identical"):
-            est(np.tile(x1[:1], (40, 1)), x2)
-        bad = x2.copy()
-        bad[7, 0] = np.nan
-        with pytest.raises(DegenerateInputError, match="row 7"):
-            est(x1, bad)
+        assert_refuses_degenerate_points(est, x1, x2, row=7)
     # 3-D points on a line: collinear images, E not unique
-    s = np.linspace(0, 1, 40)
-    X1 = np.column_stack((-1 + 2 * s, 0.2 + 0.3 * s, 4 + 3 * s))
-    X2 = X1 @ R.T + t
+    l1, l2 = line_matches(R, t, 40, y0=0.2)
     for name in ("upright", "8point"):
         with pytest.raises(DegenerateInputError, match="rank deficient"):
-            estimator(name)(X1[:, :2] / X1[:, 2:], X2[:, :2] / X2[:, 2:])
+            estimator(name)(l1, l2)
     with pytest.raises(TooFewPointsError):
         OpenCVEstimator()(x1[:4], x2[:4])
 

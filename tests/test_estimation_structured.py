@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from _helpers import assert_median_errors_below, line_matches, make_scene, pose_error
 
 from epihome.errors import DegenerateInputError, TooFewPointsError
 from epihome.estimation import (
     as_homogeneous,
-    decompose_essential,
     essential_from_pose,
     fit_upright_linear,
     planar_essential,
@@ -17,7 +17,6 @@ from epihome.estimation import (
     project_upright,
     refine_planar,
     refine_upright,
-    relative_pose_error,
     rotation_y,
     solve_planar_2pt,
     solve_upright_3pt,
@@ -25,31 +24,6 @@ from epihome.estimation import (
     upright_structure_residual,
 )
 from epihome.estimation.upright import quartic_real_roots, quartic_real_roots_eig
-
-F_PX = 640.0
-
-
-def make_scene(rng, n, R, t, noise_px=0.0, z_range=(3.0, 10.0), bounded=True):
-    """``n`` correspondences of random points in front of both cameras (``X2 = R X1 + t``)."""
-    rows = []
-    while sum(len(r) for r in rows) < n:
-        m = 4 * n
-        u = rng.uniform(-320, 320, m)
-        v = rng.uniform(-240, 240, m)
-        z = rng.uniform(*z_range, m)
-        X1 = np.column_stack((u / F_PX * z, v / F_PX * z, z))
-        X2 = X1 @ np.asarray(R).T + t
-        ok = X2[:, 2] > 0.5
-        p2 = X2[:, :2] / X2[:, 2:]
-        if bounded:
-            ok &= (np.abs(p2[:, 0]) < 0.5) & (np.abs(p2[:, 1]) < 0.375)
-        rows.append(np.column_stack((X1[:, :2] / X1[:, 2:], p2))[ok])
-    P = np.concatenate(rows)[:n]
-    x1, x2 = P[:, :2].copy(), P[:, 2:].copy()
-    if noise_px > 0:
-        x1 += rng.normal(0, noise_px / F_PX, x1.shape)
-        x2 += rng.normal(0, noise_px / F_PX, x2.shape)
-    return x1, x2
 
 
 def upright_pose(rng, planar=False):
@@ -98,7 +72,7 @@ def test_upright_3pt_noise_free_batched():
     X1, X2, Et = [], [], []
     for _ in range(S):
         theta, R, t = upright_pose(rng)
-        a, b = make_scene(rng, 3, R, t)
+        a, b, _ = make_scene(rng, 3, R, t)
         X1.append(as_homogeneous(a))
         X2.append(as_homogeneous(b))
         Et.append(upright_essential(theta, t))
@@ -124,7 +98,7 @@ def test_upright_3pt_single_sample_and_theta_pi():
     rng = np.random.default_rng(2)
     R = rotation_y(np.pi)
     t = np.array([0.3, 0.6, 10.0])
-    x1, x2 = make_scene(rng, 3, R, t, z_range=(3.0, 7.0), bounded=False)
+    x1, x2, _ = make_scene(rng, 3, R, t, z_range=(3.0, 7.0), bounded=False)
     E, sample = solve_upright_3pt(x1, x2)
     assert np.all(sample == 0)
     assert min(err_up_to_sign(e, essential_from_pose(R, t)) for e in E) < 1e-9
@@ -136,7 +110,7 @@ def test_planar_2pt_noise_free_batched_and_theta_pi():
     X1, X2, Et = [], [], []
     for _ in range(S):
         theta, R, t = upright_pose(rng, planar=True)
-        a, b = make_scene(rng, 2, R, t)
+        a, b, _ = make_scene(rng, 2, R, t)
         X1.append(as_homogeneous(a))
         X2.append(as_homogeneous(b))
         Et.append(planar_essential(theta, t[0], t[2]))
@@ -154,7 +128,7 @@ def test_planar_2pt_noise_free_batched_and_theta_pi():
     # theta = pi
     R = rotation_y(np.pi)
     t = np.array([0.4, 0.0, 10.0])
-    x1, x2 = make_scene(rng, 2, R, t, z_range=(3.0, 7.0), bounded=False)
+    x1, x2, _ = make_scene(rng, 2, R, t, z_range=(3.0, 7.0), bounded=False)
     E, _ = solve_planar_2pt(x1, x2)
     assert min(err_up_to_sign(e, essential_from_pose(R, t)) for e in E) < 1e-9
 
@@ -164,12 +138,12 @@ def test_refinements_exact_noise_free(planar):
     rng = np.random.default_rng(4)
     for _ in range(5):
         theta, R, t = upright_pose(rng, planar)
-        x1, x2 = make_scene(rng, 40, R, t)
+        x1, x2, _ = make_scene(rng, 40, R, t)
         E = (refine_planar if planar else refine_upright)(x1, x2)
         assert err_up_to_sign(E, essential_from_pose(R, t)) < 1e-8
         assert is_essential(E)
     # minimal sizes of the least squares: 5 (upright), 3 (planar)
-    x1, x2 = make_scene(rng, 5, R, t)
+    x1, x2, _ = make_scene(rng, 5, R, t)
     E = (refine_planar if planar else refine_upright)(x1, x2)
     assert err_up_to_sign(E, essential_from_pose(R, t)) < 1e-8
 
@@ -182,13 +156,11 @@ def test_refinements_noise_tolerance(planar, noise_px, rot_tol, trans_tol):
     errs = []
     for _ in range(10):
         theta, R, t = upright_pose(rng, planar)
-        x1, x2 = make_scene(rng, 100, R, t, noise_px)
+        x1, x2, _ = make_scene(rng, 100, R, t, noise_px)
         E = (refine_planar if planar else refine_upright)(x1, x2)
         assert is_essential(E)
-        Re, te, _ = decompose_essential(E, x1, x2)
-        errs.append(relative_pose_error(Re, te, R, t))
-    med = np.median(np.array(errs), axis=0)
-    assert med[0] < rot_tol and med[1] < trans_tol, med
+        errs.append(pose_error(E, x1, x2, R, t))
+    assert_median_errors_below(errs, rot_tol, trans_tol)
 
 
 def test_project_upright_is_the_exact_nearest_point():
@@ -264,7 +236,7 @@ def test_project_planar():
 def test_structured_degenerate_inputs():
     rng = np.random.default_rng(8)
     theta, R, t = upright_pose(rng)
-    x1, x2 = make_scene(rng, 20, R, t)
+    x1, x2, _ = make_scene(rng, 20, R, t)
     with pytest.raises(TooFewPointsError, match=r"at least 5.*got 4"):
         refine_upright(x1[:4], x2[:4])
     with pytest.raises(TooFewPointsError, match=r"at least 3.*got 2"):
@@ -276,12 +248,9 @@ def test_structured_degenerate_inputs():
     with pytest.raises(DegenerateInputError, match="non-finite"):
         refine_planar(x1, bad)
     # 3-D points on a line
-    s = np.linspace(0, 1, 20)
-    X1 = np.column_stack((-1 + 2 * s, 0.3 + 0.1 * s, 4 + 3 * s))
-    X2 = X1 @ R.T + t
+    l1, l2 = line_matches(R, t, 20, y0=0.3, dy=0.1)
     with pytest.raises(DegenerateInputError, match="more than one essential"):
-        refine_upright(X1[:, :2] / X1[:, 2:], X2[:, :2] / X2[:, 2:])
+        refine_upright(l1, l2)
     # the 6-parameter fit alone reports the rank deficiency too
     with pytest.raises(DegenerateInputError):
-        h1, h2 = as_homogeneous(X1[:, :2] / X1[:, 2:]), as_homogeneous(X2[:, :2] / X2[:, 2:])
-        fit_upright_linear(h1, h2)
+        fit_upright_linear(as_homogeneous(l1), as_homogeneous(l2))

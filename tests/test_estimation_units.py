@@ -214,13 +214,19 @@ def test_msac_best_is_the_lowest_truncated_cost():
 MOTION = {"upright": "upright", "planar": "planar", "8point": "general", "5point": "general"}
 
 
-@pytest.mark.parametrize("name", sorted(STRATEGIES))
-def test_strategy_hypotheses_of_an_exact_sample_contain_the_true_model(name):
-    rng = np.random.default_rng(11)
-    h1, h2, R, t = _scene(rng, 40, MOTION[name], noise_px=0.0, outliers=0.0)
+def _prepared(name, rng, n, noise_px, outliers):
+    """A scene of solver ``name``'s motion, the solver's strategy and its prepared call data:
+    ``(strategy, d, R, t)``."""
+    h1, h2, R, t = _scene(rng, n, MOTION[name], noise_px, outliers)
     strategy = STRATEGIES[name]()
     d = prepare_data(h1, h2)
     strategy.prepare(d)
+    return strategy, d, R, t
+
+
+@pytest.mark.parametrize("name", sorted(STRATEGIES))
+def test_strategy_hypotheses_of_an_exact_sample_contain_the_true_model(name):
+    strategy, d, R, t = _prepared(name, np.random.default_rng(11), 40, 0.0, 0.0)
     idx = np.array([np.arange(strategy.m), np.arange(strategy.m) + strategy.m])
     E9 = strategy.hypotheses(d, idx)
     Et = essential_from_pose(R, t).reshape(9)
@@ -237,10 +243,7 @@ def test_strategy_hypotheses_of_an_exact_sample_contain_the_true_model(name):
 @pytest.mark.parametrize("seed", range(4))
 def test_iterated_refits_never_raise_the_msac_cost(name, seed):
     rng = np.random.default_rng(100 + seed)
-    h1, h2, R, t = _scene(rng, 120, MOTION[name], noise_px=1.0, outliers=0.3)
-    strategy = STRATEGIES[name]()
-    d = prepare_data(h1, h2)
-    strategy.prepare(d)
+    strategy, d, _, _ = _prepared(name, rng, 120, 1.0, 0.3)
     # starts: the minimal hypotheses of noisy samples of true matches
     k = np.stack([rng.choice(np.arange(36, 120), strategy.m, replace=False) for _ in range(3)])
     E9 = strategy.hypotheses(d, k)
@@ -260,11 +263,7 @@ def test_iterated_refits_never_raise_the_msac_cost(name, seed):
 
 
 def test_iterated_refits_improve_a_perturbed_start():
-    rng = np.random.default_rng(5)
-    h1, h2, R, t = _scene(rng, 150, "upright", noise_px=0.5, outliers=0.2)
-    strategy = STRATEGIES["upright"]()
-    d = prepare_data(h1, h2)
-    strategy.prepare(d)
+    strategy, d, R, t = _prepared("upright", np.random.default_rng(5), 150, 0.5, 0.2)
     E0 = essential_from_pose(rotation_y(0.002) @ R, t + np.array([0.004, 0.0, -0.003]))
     start = score_model(E0, d, TAU**2)
     _, d2n, _, cost = iterated_refits(strategy, d, start, TAU, 4, 2.0)
@@ -274,10 +273,7 @@ def test_iterated_refits_improve_a_perturbed_start():
 
 @pytest.mark.parametrize("name", sorted(STRATEGIES))
 def test_polish_returns_the_pose_of_its_essential_matrix(name):
-    rng = np.random.default_rng(21)
-    h1, h2, R, t = _scene(rng, 100, MOTION[name], noise_px=0.5, outliers=0.2)
-    strategy = STRATEGIES[name]()
-    d = prepare_data(h1, h2)
+    strategy, d, R, t = _prepared(name, np.random.default_rng(21), 100, 0.5, 0.2)
     start = score_model(essential_from_pose(R, t), d, TAU**2)
     (E, d2n, _, cost), pose = polish(strategy, d, start, TAU)
     assert pose is not None

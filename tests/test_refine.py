@@ -6,6 +6,7 @@ import functools
 
 import numpy as np
 import pytest
+from _helpers import corrupt, rot
 
 from epihome.errors import InvalidParameterError
 from epihome.estimation import (
@@ -44,13 +45,6 @@ CAUCHY = 1.0 / F_PX  # Cauchy scale ~ the noise level (a larger one lets outlier
 MSAC = 3.0 / F_PX  # truncation at ~3 sigma
 
 
-def rot(axis, angle: float) -> np.ndarray:
-    """Rodrigues rotation about ``axis`` by ``angle`` (rad)."""
-    k = np.asarray(axis, float) / np.linalg.norm(axis)
-    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
-
-
 def make_pair(rng, n, R, t, noise_px=0.0, outliers=0.0):
     """``n`` correspondences of points in front of both cameras (``X2 = R X1 + t``).
 
@@ -71,16 +65,7 @@ def make_pair(rng, n, R, t, noise_px=0.0, outliers=0.0):
         have += int(ok.sum())
     P = np.concatenate(rows)[:n]
     x1, x2 = P[:, :2].copy(), P[:, 2:].copy()
-    if noise_px > 0:
-        x1 += rng.normal(0, noise_px / F_PX, x1.shape)
-        x2 += rng.normal(0, noise_px / F_PX, x2.shape)
-    inl = np.ones(n, bool)
-    k = int(round(outliers * n))
-    if k:
-        bad = rng.choice(n, k, replace=False)
-        inl[bad] = False
-        x2[bad] = np.column_stack((rng.uniform(-320, 320, k), rng.uniform(-240, 240, k))) / F_PX
-    return x1, x2, inl
+    return x1, x2, corrupt(rng, x1, x2, noise_px, outliers, F_PX)
 
 
 def general_pose(rng):
