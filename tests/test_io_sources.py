@@ -453,13 +453,14 @@ def test_rate_and_times_are_refused_for_bags(recording: tuple[str, Path]) -> Non
 
 
 def test_missing_path_unknown_kind_and_bare_folders(tmp_path: Path) -> None:
-    with pytest.raises(InvalidParameterError, match="nowhere.bag does not exist: pass"):
-        open_source(tmp_path / "nowhere.bag")
     (tmp_path / "notes.txt").write_text("hello")
-    with pytest.raises(InvalidParameterError, match="unknown kind of recording '.txt'"):
-        open_source(tmp_path / "notes.txt")
-    with pytest.raises(InvalidParameterError, match="has no images .*not a ROS 2 bag"):
-        open_source(tmp_path)
+    for name, error in (
+        ("nowhere.bag", "nowhere.bag does not exist: pass"),
+        ("notes.txt", "unknown kind of recording '.txt'"),
+        ("", "has no images .*not a ROS 2 bag"),  # the folder itself
+    ):
+        with pytest.raises(InvalidParameterError, match=error):
+            open_source(tmp_path / name)
     (tmp_path / "x.mcap").write_bytes(b"")
     with pytest.raises(
         InvalidParameterError, match="without metadata.yaml: run `ros2 bag reindex`"

@@ -279,6 +279,13 @@ def test_polar_view(planar_run):
 # refusals: each names the line
 
 
+def _refused(path, text, fmt, *, match):
+    """``load_truth`` of a file ``path`` holding ``text`` refuses it with ``match``."""
+    path.write_text(text)
+    with pytest.raises(InvalidParameterError, match=match):
+        load_truth(path, fmt)
+
+
 def kitti_lines(n=4):
     R, p = planar_to_camera(np.column_stack([np.arange(n), np.zeros(n), 0.1 * np.arange(n)]))
     rows = np.concatenate([R, p[:, :, None]], axis=2).reshape(-1, 12)
@@ -288,26 +295,33 @@ def kitti_lines(n=4):
 def test_refuses_bad_column_count(tmp_path):
     lines = kitti_lines()
     lines[2] = " ".join(lines[2].split()[:11])
-    (tmp_path / "k.txt").write_text("\n".join(lines) + "\n")
-    with pytest.raises(InvalidParameterError, match=r"line 3 has 11 columns.*12 numbers"):
-        load_truth(tmp_path / "k.txt", "kitti")
+    _refused(
+        tmp_path / "k.txt",
+        "\n".join(lines) + "\n",
+        "kitti",
+        match=r"line 3 has 11 columns.*12 numbers",
+    )
     # every row short: still named (first line)
-    (tmp_path / "k2.txt").write_text("\n".join(" ".join(x.split()[:11]) for x in lines))
-    with pytest.raises(InvalidParameterError, match="line 1 has 11 columns"):
-        load_truth(tmp_path / "k2.txt", "kitti")
+    _refused(
+        tmp_path / "k2.txt",
+        "\n".join(" ".join(x.split()[:11]) for x in lines),
+        "kitti",
+        match="line 1 has 11 columns",
+    )
 
 
 def test_refuses_bad_tum_column_count_counting_comments(tmp_path):
     text = "# comment\n\n0 0 0 0 0 0 0 1\n1 0 0 1 0 0 0 1\n2 0 0 2 0 0 1\n"
-    (tmp_path / "t.txt").write_text(text)
-    with pytest.raises(InvalidParameterError, match="line 5 has 7 columns"):
-        load_truth(tmp_path / "t.txt", "tum")
+    _refused(tmp_path / "t.txt", text, "tum", match="line 5 has 7 columns")
 
 
 def test_refuses_non_number(tmp_path):
-    (tmp_path / "t.txt").write_text("0 0 0 0 0 0 0 1\n1 0 0 1 0 abc 0 1\n")
-    with pytest.raises(InvalidParameterError, match="line 2: 'abc' is not a number"):
-        load_truth(tmp_path / "t.txt", "tum")
+    _refused(
+        tmp_path / "t.txt",
+        "0 0 0 0 0 0 0 1\n1 0 0 1 0 abc 0 1\n",
+        "tum",
+        match="line 2: 'abc' is not a number",
+    )
 
 
 @pytest.mark.parametrize("bad", ["nan", "inf"])
@@ -316,9 +330,7 @@ def test_refuses_non_finite(tmp_path, bad):
     fields = lines[1].split()
     fields[7] = bad
     lines[1] = " ".join(fields)
-    (tmp_path / "k.txt").write_text("\n".join(lines))
-    with pytest.raises(InvalidParameterError, match="line 2: non-finite"):
-        load_truth(tmp_path / "k.txt", "kitti")
+    _refused(tmp_path / "k.txt", "\n".join(lines), "kitti", match="line 2: non-finite")
 
 
 def test_refuses_non_orthonormal_rotation(tmp_path):
@@ -326,9 +338,9 @@ def test_refuses_non_orthonormal_rotation(tmp_path):
     fields = [float(f) for f in lines[3].split()]
     fields[0] *= 1.01  # R00 scaled by 1 %
     lines[3] = " ".join(f"{v:.17g}" for v in fields)
-    (tmp_path / "k.txt").write_text("\n".join(lines))
-    with pytest.raises(InvalidParameterError, match="line 4: rotation is not orthonormal"):
-        load_truth(tmp_path / "k.txt", "kitti")
+    _refused(
+        tmp_path / "k.txt", "\n".join(lines), "kitti", match="line 4: rotation is not orthonormal"
+    )
     # within tolerance (print precision of real KITTI files): accepted and re-orthonormalised
     fields[0] = fields[0] / 1.01 * (1 + 0.2 * ORTHONORMAL_TOL)
     lines[3] = " ".join(f"{v:.17g}" for v in fields)
@@ -342,16 +354,12 @@ def test_refuses_reflection(tmp_path):
     fields = [float(f) for f in lines[1].split()]
     fields[5] = -fields[5]  # R11 = -1: det = -1, still orthogonal
     lines[1] = " ".join(f"{v:.17g}" for v in fields)
-    (tmp_path / "k.txt").write_text("\n".join(lines))
-    with pytest.raises(InvalidParameterError, match="line 2: .*det = -1"):
-        load_truth(tmp_path / "k.txt", "kitti")
+    _refused(tmp_path / "k.txt", "\n".join(lines), "kitti", match="line 2: .*det = -1")
 
 
 def test_refuses_zero_quaternion(tmp_path):
     text = "# t tx ty tz qx qy qz qw\n0 0 0 0 0 0 0 1\n1 0 0 1 0 0 0 0\n2 0 0 2 0 0 0 1\n"
-    (tmp_path / "t.txt").write_text(text)
-    with pytest.raises(InvalidParameterError, match="line 3: quaternion .* norm 0"):
-        load_truth(tmp_path / "t.txt", "tum")
+    _refused(tmp_path / "t.txt", text, "tum", match="line 3: quaternion .* norm 0")
 
 
 @pytest.mark.parametrize(
@@ -363,27 +371,34 @@ def test_refuses_zero_quaternion(tmp_path):
     ],
 )
 def test_refuses_fewer_than_two_rows(tmp_path, fmt, text, pattern):
-    (tmp_path / "f.txt").write_text(text)
-    with pytest.raises(InvalidParameterError, match=pattern):
-        load_truth(tmp_path / "f.txt", fmt)
+    _refused(tmp_path / "f.txt", text, fmt, match=pattern)
 
 
 def test_refuses_non_increasing_stamps(tmp_path):
-    (tmp_path / "t.txt").write_text("0 0 0 0 0 0 0 1\n1 0 0 1 0 0 0 1\n1 0 0 2 0 0 0 1\n")
-    with pytest.raises(InvalidParameterError, match="line 3: timestamp 1.0 s does not increase"):
-        load_truth(tmp_path / "t.txt", "tum")
+    _refused(
+        tmp_path / "t.txt",
+        "0 0 0 0 0 0 0 1\n1 0 0 1 0 0 0 1\n1 0 0 2 0 0 0 1\n",
+        "tum",
+        match="line 3: timestamp 1.0 s does not increase",
+    )
     (tmp_path / "times.txt").write_text("0.0\n0.1\n0.05\n")
     with pytest.raises(InvalidParameterError, match="line 3"):
         load_times(tmp_path / "times.txt")
 
 
 def test_refuses_bad_csv_header_and_format(tmp_path):
-    (tmp_path / "c.csv").write_text("t,x,z,phi\n0,1,2,0\n1,1,2,0\n")
-    with pytest.raises(InvalidParameterError, match="line 1: CSV header.*t_s,x_m,z_m,phi_rad"):
-        load_truth(tmp_path / "c.csv", "csv")
-    (tmp_path / "d.csv").write_text("t_s,x_m,z_m,phi_rad\n0,1,2,0\n1,1,2\n")
-    with pytest.raises(InvalidParameterError, match="line 3 has 3 columns"):
-        load_truth(tmp_path / "d.csv", "csv")
+    _refused(
+        tmp_path / "c.csv",
+        "t,x,z,phi\n0,1,2,0\n1,1,2,0\n",
+        "csv",
+        match="line 1: CSV header.*t_s,x_m,z_m,phi_rad",
+    )
+    _refused(
+        tmp_path / "d.csv",
+        "t_s,x_m,z_m,phi_rad\n0,1,2,0\n1,1,2\n",
+        "csv",
+        match="line 3 has 3 columns",
+    )
     with pytest.raises(InvalidParameterError, match="unknown truth format"):
         load_truth(tmp_path / "d.csv", "euroc")
     with pytest.raises(InvalidParameterError, match="only for KITTI"):
