@@ -173,6 +173,15 @@ def check_fields(obj: Any) -> None:
             object.__setattr__(obj, f.name, check(getattr(obj, f.name), f.name))
 
 
+def float_array(value: Any, must: str) -> np.ndarray:
+    """``np.asarray(value, dtype=float)``, or :class:`~epihome.errors.InvalidParameterError`
+    ``"{must}, got {value!r}"`` when ``value`` is not numbers (a string, a ragged list)."""
+    try:
+        return np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise InvalidParameterError(f"{must}, got {value!r}") from None
+
+
 __all__ = [
     "Check",
     "check_fields",
@@ -180,6 +189,7 @@ __all__ = [
     "choice",
     "field_check",
     "flag",
+    "float_array",
     "integer",
     "number",
 ]

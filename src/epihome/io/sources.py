@@ -42,6 +42,7 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from epihome.checks import float_array
 from epihome.errors import InvalidParameterError
 from epihome.perception.camera import PinholeCamera
 from epihome.ros.images import compressed_to_array, image_to_array
@@ -674,12 +675,8 @@ def _parse_times(times: Any, n: int | None, what: str, items: str) -> FloatArray
         t = np.array(values, dtype=float)
         name = f"times file {src}"
     else:
-        try:
-            t = np.array(times, dtype=float)
-        except (TypeError, ValueError):
-            raise InvalidParameterError(
-                f"times must be numbers (s) or a file path, got {times!r}"
-            ) from None
+        # a copy: the caller may change its array after the source is made
+        t = float_array(times, "times must be numbers (s) or a file path").copy()
         name = "times"
         if t.ndim != 1:
             raise InvalidParameterError(f"times must be 1-D (one stamp per frame), got {t.shape}")

@@ -44,6 +44,7 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from epihome.checks import float_array
 from epihome.errors import InvalidParameterError
 from epihome.perception.lens import Distortion, canonical_model
 
@@ -262,12 +263,7 @@ class PinholeCamera:
         no real camera has (:meth:`check_plausible`: the loaders of YAML and OpenCV files and
         the ROS node all come through here).
         """
-        try:
-            k = np.asarray(K, dtype=float)
-        except (TypeError, ValueError):
-            raise InvalidParameterError(
-                f"camera_info K must be 9 numbers (row-major 3 x 3), got {K!r}"
-            ) from None
+        k = float_array(K, "camera_info K must be 9 numbers (row-major 3 x 3)")
         if k.size != 9 or k.ndim not in (1, 2) or (k.ndim == 2 and k.shape != (3, 3)):
             raise InvalidParameterError(
                 f"camera_info K must be 9 numbers (row-major 3 x 3), got shape {k.shape}: "
@@ -696,12 +692,7 @@ def _camera_info_distortion(model: Any, coefficients: ArrayLike) -> Distortion:
             f"distortion_model must be a string (plumb_bob, rational_polynomial, equidistant), "
             f"got {model!r}"
         )
-    try:
-        d = np.asarray(coefficients, dtype=float).reshape(-1)
-    except (TypeError, ValueError):
-        raise InvalidParameterError(
-            f"camera_info D must be a sequence of numbers, got {coefficients!r}"
-        ) from None
+    d = float_array(coefficients, "camera_info D must be a sequence of numbers").reshape(-1)
     if model.strip() == "":
         if np.all(d == 0.0):  # also empty; NaN fails here and below
             return Distortion("none")
@@ -728,13 +719,8 @@ def _yaml_matrix(node: Any, key: str, shape: tuple[int, int] | None, source: str
             f"{source}: {key} must be a mapping with rows, cols and data (as written by ROS "
             f"camera_calibration), got {node!r}"
         )
-    try:
-        data = np.asarray(node["data"] if node["data"] is not None else [], dtype=float)
-    except (TypeError, ValueError):
-        raise InvalidParameterError(
-            f"{source}: {key}.data must be a list of numbers, got {node['data']!r}"
-        ) from None
-    data = data.reshape(-1)
+    data = node["data"] if node["data"] is not None else []
+    data = float_array(data, f"{source}: {key}.data must be a list of numbers").reshape(-1)
     rows, cols = node.get("rows"), node.get("cols")
     if rows is not None and cols is not None:
         if not (isinstance(rows, int) and isinstance(cols, int)) or rows * cols != data.size:

@@ -80,6 +80,7 @@ import numpy as np
 from numpy.polynomial import polynomial as npoly
 from numpy.typing import ArrayLike, NDArray
 
+from epihome.checks import float_array
 from epihome.errors import InvalidParameterError
 
 FloatArray = NDArray[np.float64]
@@ -126,12 +127,7 @@ def canonical_model(model: str) -> str:
 
 
 def _coefficient_vector(coefficients: ArrayLike, what: str = "distortion coefficients") -> tuple:
-    try:
-        c = np.asarray(coefficients, dtype=float)
-    except (TypeError, ValueError):
-        raise InvalidParameterError(
-            f"{what} must be a sequence of numbers, got {coefficients!r}"
-        ) from None
+    c = float_array(coefficients, f"{what} must be a sequence of numbers")
     if c.ndim == 2 and 1 in c.shape:
         c = c.reshape(-1)
     if c.ndim > 1:
