@@ -339,6 +339,14 @@ def gain_options(defaults: bool = True) -> Callable[[_F], _F]:
     return decorate
 
 
+def seed_option(name: str, default: int | None, help: str) -> Callable[[_F], _F]:
+    """A random seed ``name`` (an integer >= 0); a ``default`` other than None is shown in
+    ``--help``."""
+    return click.option(
+        name, type=BoundedInt(min=0), default=default, show_default=default is not None, help=help
+    )
+
+
 def out_dir_option() -> Callable[[_F], _F]:
     """``--out``: the folder a command writes its run to (:func:`default_out_dir` if not
     given)."""

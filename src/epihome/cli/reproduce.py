@@ -23,6 +23,7 @@ from epihome.cli.app import (
     default_out_dir,
     fail,
     out_dir_option,
+    seed_option,
 )
 from epihome.errors import InvalidParameterError
 
@@ -41,20 +42,12 @@ from epihome.errors import InvalidParameterError
     help="Comma-separated experiment groups: law, degeneracy, observer, full, calib_focal, "
     "calib_x0, calib_y0, robot, noise, noise_ours [all].",
 )
-@click.option(
+@seed_option(
     "--seed",
-    type=BoundedInt(min=0),
-    default=1,
-    show_default=True,
-    help="Noise (and RANSAC) seed of the noise rows; epihome's scheme runs seed, seed+1, seed+2.",
+    1,
+    "Noise (and RANSAC) seed of the noise rows; epihome's scheme runs seed, seed+1, seed+2.",
 )
-@click.option(
-    "--scene-seed",
-    type=BoundedInt(min=0),
-    default=0,
-    show_default=True,
-    help="Seed of the point cloud of every row.",
-)
+@seed_option("--scene-seed", 0, "Seed of the point cloud of every row.")
 @click.option(
     "--workers",
     type=BoundedInt(min=1, max=MAX_WORKERS, budget="MAX_WORKERS"),

@@ -39,6 +39,7 @@ from epihome.cli.app import (
     out_dir_option,
     param_option,
     parse_triple,
+    seed_option,
     warn_if_not_certified,
 )
 from epihome.control.law import Gains, PolarLaw, Saturation
@@ -143,19 +144,8 @@ _MODE = {"truth": "--truth", "points": "--vision points", "images": "--vision im
     show_default=True,
     help="--vision points: points in the scene.",
 )
-@click.option(
-    "--seed",
-    type=BoundedInt(min=0),
-    default=0,
-    show_default=True,
-    help="Noise and RANSAC seed (and the scene's, unless --scene-seed).",
-)
-@click.option(
-    "--scene-seed",
-    type=BoundedInt(min=0),
-    default=None,
-    help="--vision points: seed of the point cloud [--seed].",
-)
+@seed_option("--seed", 0, "Noise and RANSAC seed (and the scene's, unless --scene-seed).")
+@seed_option("--scene-seed", None, "--vision points: seed of the point cloud [--seed].")
 @click.option(
     "--observer",
     type=click.Choice(["lsq", "paper", "none"]),
