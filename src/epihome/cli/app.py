@@ -339,6 +339,26 @@ def gain_options(defaults: bool = True) -> Callable[[_F], _F]:
     return decorate
 
 
+def camera_options(resolution_help: str | None, lens_help: str) -> Callable[[_F], _F]:
+    """``--resolution`` and ``--lens-mm`` of the rendered camera (640x480 px, 3 mm on the 6 x 6
+    mm sensor: the reference camera, shown in ``--help``), with each command's help text."""
+
+    def decorate(f: _F) -> _F:
+        # applied last to first, as stacked decorators are, so --help lists them in order
+        f = click.option(
+            "--lens-mm", type=LensMm(), default=3.0, show_default=True, help=lens_help
+        )(f)
+        return click.option(
+            "--resolution",
+            type=Resolution(),
+            default="640x480",
+            show_default=True,
+            help=resolution_help,
+        )(f)
+
+    return decorate
+
+
 def seed_option(name: str, default: int | None, help: str) -> Callable[[_F], _F]:
     """A random seed ``name`` (an integer >= 0); a ``default`` other than None is shown in
     ``--help``."""
@@ -462,6 +482,12 @@ def check_out_file(path: Path, option: str = "--out", example: str = "target.png
         )
     _check_writable_dir(base, option, path)
     return path
+
+
+def check_record_file(path: Path | None) -> Path | None:
+    """``--record``: None when not given, else an MCAP file that can be written
+    (:func:`check_out_file`)."""
+    return None if path is None else check_out_file(path, "--record", "run.mcap")
 
 
 def parse_triple(text: str, option: str, names: str = "X,Z,PHI_DEG") -> tuple[float, ...]:

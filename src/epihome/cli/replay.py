@@ -20,7 +20,7 @@ from epihome.cli.app import (
     FiniteFloat,
     app,
     check_out_dir,
-    check_out_file,
+    check_record_file,
     default_out_dir,
     fail,
     gain_options,
@@ -117,7 +117,7 @@ def replay_cmd(
         fail("--velocities-from odometry needs --odom-topic TOPIC (nav_msgs/Odometry)")
     mode = velocities_from or ("odometry" if odom_topic is not None else "none")
     out_dir = check_out_dir(out) if out is not None else default_out_dir()
-    record_path = check_out_file(record, "--record", "run.mcap") if record is not None else None
+    record_path = check_record_file(record)
     rgb = read_rgb(target)
     try:
         flat = read_params(params) if params is not None else {}

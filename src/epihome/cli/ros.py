@@ -21,11 +21,10 @@ import click
 
 from epihome.cli.app import (
     FiniteFloat,
-    LensMm,
-    Resolution,
     app,
+    camera_options,
     check_out_dir,
-    check_out_file,
+    check_record_file,
     fail,
     gain_options,
     given,
@@ -64,11 +63,11 @@ def _signals(stop: threading.Event) -> None:
 
 def _open_recorder(path: Path | None, camera: Any = None) -> Any:
     """``--record``: an MCAP recorder (its folder made), or None."""
+    path = check_record_file(path)
     if path is None:
         return None
     from epihome.io.mcap_log import McapRecorder
 
-    check_out_file(path, "--record", "run.mcap")
     path.parent.mkdir(parents=True, exist_ok=True)
     try:
         return McapRecorder(path, camera=camera)
@@ -197,9 +196,7 @@ def node(
 @click.option("--start", required=True, help="Start pose X,Z,PHI_DEG (m, m, deg).")
 @click.option("--rate", type=FiniteFloat(min=0, min_open=True, max=200), default=12.0,
               show_default=True, help="Frame rate (Hz).")  # fmt: skip
-@click.option("--resolution", type=Resolution(), default="640x480", show_default=True)
-@click.option("--lens-mm", type=LensMm(), default=3.0, show_default=True,
-              help="Focal length on the 6 x 6 mm sensor (mm), as capture-target's.")  # fmt: skip
+@camera_options(None, "Focal length on the 6 x 6 mm sensor (mm), as capture-target's.")
 @click.option("--distortion", default=None, metavar="K1,K2,P1,P2,K3",
               help="plumb_bob distortion of the lens (stated in camera_info).")  # fmt: skip
 @_domain_id_option()

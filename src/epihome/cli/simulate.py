@@ -26,11 +26,10 @@ from epihome.cli.app import (
     BoundedInt,
     FieldFloat,
     FiniteFloat,
-    LensMm,
-    Resolution,
     app,
+    camera_options,
     check_out_dir,
-    check_out_file,
+    check_record_file,
     check_steps,
     default_out_dir,
     fail,
@@ -91,20 +90,10 @@ _MODE = {"truth": "--truth", "points": "--vision points", "images": "--vision im
     help="Perception: synthetic point cloud through the pinhole camera, or rendered images of "
     "the MuJoCo room (SIFT matching, LK tracking, replenishment).",
 )
-@click.option(
-    "--resolution",
-    type=Resolution(),
-    default="640x480",
-    show_default=True,
-    help="Image size WIDTHxHEIGHT for --vision images (640x480 or 800x600 as on the P3-DX).",
-)
-@click.option(
-    "--lens-mm",
-    type=LensMm(),
-    default=3.0,
-    show_default=True,
-    help="--vision images: focal length of the rendered camera (mm, on the reference 6 x 6 mm "
-    "sensor; 3 mm = 90 deg field of view).",
+@camera_options(
+    "Image size WIDTHxHEIGHT for --vision images (640x480 or 800x600 as on the P3-DX).",
+    "--vision images: focal length of the rendered camera (mm, on the reference 6 x 6 mm sensor; "
+    "3 mm = 90 deg field of view).",
 )
 @click.option(
     "--video", is_flag=True, help="--vision images: write camera.mp4 instead of frames/ thumbnails."
@@ -311,7 +300,7 @@ def simulate(
         check_steps(duration, dt)
     robot_limits = None if truth else _limits(limits, published)
     out_dir = check_out_dir(out or default_out_dir())
-    record_path = check_out_file(record, "--record", "run.mcap") if record is not None else None
+    record_path = check_record_file(record)
     warn_if_not_certified(law.gains, observer)
 
     start_pose = np.array([x, z, math.radians(phi_deg)])

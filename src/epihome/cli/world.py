@@ -7,7 +7,7 @@ from pathlib import Path
 
 import click
 
-from epihome.cli.app import LensMm, Resolution, app, check_out_file, fail, parse_triple
+from epihome.cli.app import app, camera_options, check_out_file, fail, parse_triple
 from epihome.errors import EpihomeError
 
 
@@ -16,16 +16,7 @@ from epihome.errors import EpihomeError
 @click.option(
     "--out", required=True, type=click.Path(path_type=Path), help="Image file (.png, .jpg)."
 )
-@click.option(
-    "--resolution", type=Resolution(), default="640x480", show_default=True, help="Image size (px)."
-)
-@click.option(
-    "--lens-mm",
-    type=LensMm(),
-    default=3.0,
-    show_default=True,
-    help="Focal length (mm, reference 6 x 6 mm sensor).",
-)
+@camera_options("Image size (px).", "Focal length (mm, reference 6 x 6 mm sensor).")
 def capture_target(pose: str, out: Path, resolution: str, lens_mm: float) -> None:
     """Render the robot camera's image of the MuJoCo room at POSE and save it."""
     import cv2
