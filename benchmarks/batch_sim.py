@@ -11,20 +11,18 @@ best of ``--repeats`` runs. A robot-step is one control period of one robot; the
 
 from __future__ import annotations
 
-import os
+import _one_thread  # noqa: F401 (one BLAS thread: before NumPy loads)
 
-# One thread, set before NumPy is imported (by us or by epihome).
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ[_var] = "1"
+# isort: split
 
-import argparse  # noqa: E402
-import json  # noqa: E402
-import math  # noqa: E402
-import time  # noqa: E402
+import argparse
+import json
+import math
+import time
 
-import numpy as np  # noqa: E402
+import numpy as np
 
-from epihome.sim.truth import SimConfig, simulate_batch  # noqa: E402
+from epihome.sim.truth import SimConfig, simulate_batch
 
 FLOOR = 20e6  # robot-steps/s
 

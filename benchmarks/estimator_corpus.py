@@ -38,24 +38,25 @@ operation whose order changed), a larger one or any other difference as a failur
 
 from __future__ import annotations
 
-import os
+import _one_thread  # noqa: F401 (one BLAS thread: before NumPy loads)
 
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS"):
-    os.environ[_var] = "1"
+# isort: split
 
-import argparse  # noqa: E402
-import dataclasses  # noqa: E402
-import json  # noqa: E402
-import math  # noqa: E402
-import sys  # noqa: E402
-import zlib  # noqa: E402
-from collections.abc import Callable, Iterator  # noqa: E402
-from pathlib import Path  # noqa: E402
-from typing import Any  # noqa: E402
+import argparse
+import dataclasses
+import functools
+import json
+import math
+import sys
+import zlib
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
 
-import numpy as np  # noqa: E402
+import numpy as np
+from _scenes import F_PX, matches
 
-from epihome.estimation import (  # noqa: E402
+from epihome.estimation import (
     RobustEstimator,
     check_parallax,
     check_plane,
@@ -75,12 +76,10 @@ from epihome.estimation import (  # noqa: E402
     solve_planar_2pt,
     solve_upright_3pt,
 )
-from epihome.estimation.base import as_correspondences  # noqa: E402
-from epihome.estimation.refine import refine_checked, robust_cost, sampson_residuals  # noqa: E402
-from epihome.estimation.upright import quartic_real_roots, quartic_real_roots_eig  # noqa: E402
+from epihome.estimation.base import as_correspondences
+from epihome.estimation.refine import refine_checked, robust_cost, sampson_residuals
+from epihome.estimation.upright import quartic_real_roots, quartic_real_roots_eig
 
-F_PX = 640.0
-W_PX, H_PX = 640.0, 480.0
 THRESHOLD_PX = 1.0
 MOTIONS = ("general", "upright", "planar")
 NOISES = (0.0, 0.5, 2.0)
@@ -110,39 +109,8 @@ def _pose(rng: np.random.Generator, motion: str) -> tuple[np.ndarray, np.ndarray
     return R, t / np.linalg.norm(t)
 
 
-def scene(
-    rng: np.random.Generator,
-    R: np.ndarray,
-    t: np.ndarray,
-    n: int,
-    noise_px: float,
-    outliers: float,
-    focal_used: float = F_PX,
-    plane: bool = False,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Normalized matches of points at depths 3-10 (or on one plane) inside both images."""
-    rows = []
-    while sum(len(r) for r in rows) < n:
-        m = 4 * n + 8
-        u = rng.uniform(-W_PX / 2, W_PX / 2, m)
-        v = rng.uniform(-H_PX / 2, H_PX / 2, m)
-        z = rng.uniform(3.0, 10.0, m) if not plane else 6.0 / (1.0 + 0.3 * u / F_PX)
-        X1 = np.column_stack((u / F_PX * z, v / F_PX * z, z))
-        X2 = X1 @ R.T + t
-        ok = X2[:, 2] > 0.5
-        p2 = F_PX * X2[:, :2] / X2[:, 2:]
-        ok &= (np.abs(p2[:, 0]) < W_PX / 2) & (np.abs(p2[:, 1]) < H_PX / 2)
-        rows.append(np.column_stack((u, v, p2))[ok])
-    P = np.concatenate(rows)[:n]
-    u1 = P[:, :2] + rng.normal(0.0, noise_px, (n, 2))
-    u2 = P[:, 2:] + rng.normal(0.0, noise_px, (n, 2))
-    k = int(round(outliers * n))
-    if k:
-        bad = rng.choice(n, k, replace=False)
-        u2[bad] = np.column_stack(
-            (rng.uniform(-W_PX / 2, W_PX / 2, k), rng.uniform(-H_PX / 2, H_PX / 2, k))
-        )
-    return u1 / focal_used, u2 / focal_used
+#: The corpus's matches (:func:`_scenes.matches`): recorded with 8 spare points a round.
+scene = functools.partial(matches, spare=8)
 
 
 def problem(name: str, motion: str, n: int, noise: float, outl: float, **kw: Any) -> tuple:

@@ -30,22 +30,23 @@ errors (deg; an exception counts as 180), failure rate (an error above 5 deg or 
 
 from __future__ import annotations
 
+import _one_thread  # noqa: F401 (one BLAS thread: before NumPy loads)
+
+# isort: split
+
+import argparse
+import json
 import os
+import platform
+import sys
+import time
+from collections.abc import Callable
 
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS"):
-    os.environ[_var] = "1"
+import cv2
+import numpy as np
+from _scenes import F_PX, H_PX, W_PX, matches
 
-import argparse  # noqa: E402
-import json  # noqa: E402
-import platform  # noqa: E402
-import sys  # noqa: E402
-import time  # noqa: E402
-from collections.abc import Callable  # noqa: E402
-
-import cv2  # noqa: E402
-import numpy as np  # noqa: E402
-
-from epihome.estimation import (  # noqa: E402
+from epihome.estimation import (
     RobustEstimator,
     decompose_essential,
     relative_pose_error,
@@ -54,8 +55,6 @@ from epihome.estimation import (  # noqa: E402
 
 cv2.setNumThreads(1)
 
-F_PX = 640.0
-W_PX, H_PX = 640.0, 480.0
 THRESHOLD_PX = 1.0
 FAIL_DEG = 5.0
 SIZES = (30, 100, 300)
@@ -85,28 +84,8 @@ def make_trial(
              rng.uniform(-1, 1)]
         )  # fmt: skip
     t /= np.linalg.norm(t)
-    rows = []
-    while sum(len(r) for r in rows) < n:
-        m = 4 * n
-        u = rng.uniform(-W_PX / 2, W_PX / 2, m)
-        v = rng.uniform(-H_PX / 2, H_PX / 2, m)
-        z = rng.uniform(3.0, 10.0, m)
-        X1 = np.column_stack((u / F_PX * z, v / F_PX * z, z))
-        X2 = X1 @ R.T + t
-        ok = X2[:, 2] > 0.5
-        p2 = F_PX * X2[:, :2] / X2[:, 2:]
-        ok &= (np.abs(p2[:, 0]) < W_PX / 2) & (np.abs(p2[:, 1]) < H_PX / 2)
-        rows.append(np.column_stack((u, v, p2))[ok])
-    P = np.concatenate(rows)[:n]
-    u1 = P[:, :2] + rng.normal(0.0, noise_px, (n, 2))
-    u2 = P[:, 2:] + rng.normal(0.0, noise_px, (n, 2))
-    k = int(round(outliers * n))
-    if k:
-        bad = rng.choice(n, k, replace=False)
-        u2[bad] = np.column_stack(
-            (rng.uniform(-W_PX / 2, W_PX / 2, k), rng.uniform(-H_PX / 2, H_PX / 2, k))
-        )
-    return u1 / F_PX, u2 / F_PX, R, t
+    x1, x2 = matches(rng, R, t, n, noise_px, outliers)
+    return x1, x2, R, t
 
 
 class Ours:

@@ -17,24 +17,22 @@ time a step waited for it is reported apart (the simulation delivers frames fast
 
 from __future__ import annotations
 
-import os
+import _one_thread  # noqa: F401 (one BLAS thread: before NumPy loads)
 
-# One thread, set before NumPy and OpenCV are imported (by us or by epihome).
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ[_var] = "1"
+# isort: split
 
-import argparse  # noqa: E402
-import json  # noqa: E402
-import math  # noqa: E402
+import argparse
+import json
+import math
 
-import cv2  # noqa: E402
-import numpy as np  # noqa: E402
+import cv2
+import numpy as np
 
-from epihome.pipeline.homing import HomingConfig  # noqa: E402
-from epihome.pipeline.image_homing import ImageConfig  # noqa: E402
-from epihome.sim.image_loop import simulate_images  # noqa: E402
-from epihome.sim.truth import SimConfig  # noqa: E402
-from epihome.world import RoomWorld  # noqa: E402
+from epihome.pipeline.homing import HomingConfig
+from epihome.pipeline.image_homing import ImageConfig
+from epihome.sim.image_loop import simulate_images
+from epihome.sim.truth import SimConfig
+from epihome.world import RoomWorld
 
 FLOOR_MS = 10.0  # median per frame
 

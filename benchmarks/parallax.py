@@ -10,18 +10,17 @@ calls after a warm-up, NumPy on one thread. Floor: 10 ms a call.
 
 from __future__ import annotations
 
-import os
+import _one_thread  # noqa: F401 (one BLAS thread: before NumPy loads)
 
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ[_var] = "1"
+# isort: split
 
-import argparse  # noqa: E402
-import time  # noqa: E402
+import argparse
+import time
 
-import numpy as np  # noqa: E402
-from scipy.spatial.transform import Rotation  # noqa: E402
+import numpy as np
+from scipy.spatial.transform import Rotation
 
-from epihome.estimation import check_parallax, make_estimator  # noqa: E402
+from epihome.estimation import check_parallax, make_estimator
 
 F_PX, N, NOISE_PX, OUTLIERS = 640.0, 500, 0.5, 0.3
 FLOOR_MS = 10.0
