@@ -249,7 +249,35 @@ def machine() -> dict[str, str]:
     return info
 
 
-def floors(records: list[dict[str, object]]) -> list[tuple[str, bool, str]]:
+Floor = tuple[str, bool, str]  # (the relation, whether it holds, the numbers)
+
+
+def _errors_at_most(name: str, a: dict, b: dict) -> Floor:
+    """Both median errors of ``a`` at most ``b``'s."""
+    return (
+        name,
+        a["rot_err_deg"] <= b["rot_err_deg"] and a["trans_err_deg"] <= b["trans_err_deg"],
+        f"rot {a['rot_err_deg']:.3f} vs {b['rot_err_deg']:.3f}, "
+        f"trans {a['trans_err_deg']:.3f} vs {b['trans_err_deg']:.3f} deg",
+    )
+
+
+def _time_at_most(name: str, a: dict, b: dict, factor: float, ratio_digits: int) -> Floor:
+    """The median time of ``a`` at most ``factor`` times ``b``'s."""
+    return (
+        name,
+        a["median_ms"] <= factor * b["median_ms"],
+        f"{a['median_ms']:.3f} vs {b['median_ms']:.3f} ms "
+        f"(ratio {a['median_ms'] / b['median_ms']:.{ratio_digits}f})",
+    )
+
+
+def _failures_at_most(name: str, a: dict, b: dict) -> Floor:
+    """The failure rate of ``a`` at most ``b``'s."""
+    return name, a["fail_rate"] <= b["fail_rate"], f"{a['fail_rate']:.2f} vs {b['fail_rate']:.2f}"
+
+
+def floors(records: list[dict[str, object]]) -> list[Floor]:
     """The required relations between ``upright`` and OpenCV (see benchmarks/README.md)."""
     idx = {
         (r["method"], r["n"], r["noise_px"], r["outliers"]): r
@@ -266,74 +294,30 @@ def floors(records: list[dict[str, object]]) -> list[tuple[str, bool, str]]:
     for ref in ("poselib", "opencv_magsac"):
         other = gen.get((ref, 100, 0.5, 0.2))
         if five and other:
-            out.append(
-                (
-                    f"general, N=100, 0.5 px, 20 %: 5point median errors <= {ref}'s",
-                    five["rot_err_deg"] <= other["rot_err_deg"]
-                    and five["trans_err_deg"] <= other["trans_err_deg"],
-                    f"rot {five['rot_err_deg']:.3f} vs {other['rot_err_deg']:.3f}, "
-                    f"trans {five['trans_err_deg']:.3f} vs {other['trans_err_deg']:.3f} deg",
-                )
-            )
+            name = f"general, N=100, 0.5 px, 20 %: 5point median errors <= {ref}'s"
+            out.append(_errors_at_most(name, five, other))
     pl = gen.get(("poselib", 100, 0.5, 0.2))
     if five and pl:
-        out.append(
-            (
-                "general, N=100, 0.5 px, 20 %: 5point time <= 2x poselib's",
-                five["median_ms"] <= 2.0 * pl["median_ms"],
-                f"{five['median_ms']:.3f} vs {pl['median_ms']:.3f} ms "
-                f"(ratio {five['median_ms'] / pl['median_ms']:.2f})",
-            )
-        )
+        name = "general, N=100, 0.5 px, 20 %: 5point time <= 2x poselib's"
+        out.append(_time_at_most(name, five, pl, 2.0, 2))
     hard = gen.get(("5point", 30, 1.0, 0.4))
     for ref in ("poselib", "opencv_magsac"):
         other = gen.get((ref, 30, 1.0, 0.4))
         if hard and other:
-            out.append(
-                (
-                    f"general, N=30, 1 px, 40 %: 5point failure rate <= {ref}'s",
-                    hard["fail_rate"] <= other["fail_rate"],
-                    f"{hard['fail_rate']:.2f} vs {other['fail_rate']:.2f}",
-                )
-            )
+            name = f"general, N=30, 1 px, 40 %: 5point failure rate <= {ref}'s"
+            out.append(_failures_at_most(name, hard, other))
     a = [idx.get((m, 100, 0.5, 0.2)) for m in ("upright", "opencv_magsac", "opencv_ransac")]
     if all(a):
         up, mg, rs = a
-        out.append(
-            (
-                "N=100, 0.5 px, 20 %: upright time <= 1/2 MAGSAC",
-                up["median_ms"] <= 0.5 * mg["median_ms"],
-                f"{up['median_ms']:.3f} vs {mg['median_ms']:.3f} ms "
-                f"(ratio {up['median_ms'] / mg['median_ms']:.3f})",
-            )
-        )
-        out.append(
-            (
-                "N=100, 0.5 px, 20 %: upright time <= 1/10 RANSAC",
-                up["median_ms"] <= 0.1 * rs["median_ms"],
-                f"{up['median_ms']:.3f} vs {rs['median_ms']:.3f} ms "
-                f"(ratio {up['median_ms'] / rs['median_ms']:.3f})",
-            )
-        )
-        out.append(
-            (
-                "N=100, 0.5 px, 20 %: upright median errors <= MAGSAC's",
-                up["rot_err_deg"] <= mg["rot_err_deg"]
-                and up["trans_err_deg"] <= mg["trans_err_deg"],
-                f"rot {up['rot_err_deg']:.3f} vs {mg['rot_err_deg']:.3f}, "
-                f"trans {up['trans_err_deg']:.3f} vs {mg['trans_err_deg']:.3f} deg",
-            )
-        )
+        out += [
+            _time_at_most("N=100, 0.5 px, 20 %: upright time <= 1/2 MAGSAC", up, mg, 0.5, 3),
+            _time_at_most("N=100, 0.5 px, 20 %: upright time <= 1/10 RANSAC", up, rs, 0.1, 3),
+            _errors_at_most("N=100, 0.5 px, 20 %: upright median errors <= MAGSAC's", up, mg),
+        ]
     b = [idx.get((m, 30, 1.0, 0.4)) for m in ("upright", "opencv_magsac")]
     if all(b):
         up, mg = b
-        out.append(
-            (
-                "N=30, 1 px, 40 %: upright failure rate <= MAGSAC's",
-                up["fail_rate"] <= mg["fail_rate"],
-                f"{up['fail_rate']:.2f} vs {mg['fail_rate']:.2f}",
-            )
-        )
+        out.append(_failures_at_most("N=30, 1 px, 40 %: upright failure rate <= MAGSAC's", up, mg))
     return out
 
 
