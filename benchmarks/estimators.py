@@ -290,7 +290,9 @@ def floors(records: list[dict[str, object]]) -> list[Floor]:
         if r.get("motion") == "general"
     }
     out = []
+    # the five-point estimator at the easy and at the hard general setting
     five = gen.get(("5point", 100, 0.5, 0.2))
+    hard = gen.get(("5point", 30, 1.0, 0.4))
     for ref in ("poselib", "opencv_magsac"):
         other = gen.get((ref, 100, 0.5, 0.2))
         if five and other:
@@ -300,7 +302,6 @@ def floors(records: list[dict[str, object]]) -> list[Floor]:
     if five and pl:
         name = "general, N=100, 0.5 px, 20 %: 5point time <= 2x poselib's"
         out.append(_time_at_most(name, five, pl, 2.0, 2))
-    hard = gen.get(("5point", 30, 1.0, 0.4))
     for ref in ("poselib", "opencv_magsac"):
         other = gen.get((ref, 30, 1.0, 0.4))
         if hard and other:
