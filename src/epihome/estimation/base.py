@@ -345,6 +345,32 @@ def lsq_null_vector(A: FloatArray) -> tuple[FloatArray, FloatArray]:
     return Vt[-1], s
 
 
+def weighted_null_vector(
+    A: FloatArray, weights: FloatArray | None, needed_rank: int, solver: str, check: bool = True
+) -> FloatArray:
+    """:func:`lsq_null_vector` of the design matrix ``A`` (one row per correspondence) with its
+    rows scaled by ``weights``; with ``check``, :func:`check_rank` first."""
+    if weights is not None:
+        A = A * weights[:, None]
+    v, s = lsq_null_vector(A)
+    if check:
+        check_rank(s, needed_rank, solver, A.shape[0])
+    return v
+
+
+def homogeneous_samples(x1: ArrayLike, x2: ArrayLike) -> tuple[FloatArray, FloatArray]:
+    """``(S, m, 3)`` homogeneous points of ``S`` minimal samples given as ``(S, m, 3)`` or
+    ``(S, m, 2)``, or one sample ``(m, 3)`` / ``(m, 2)``. No validation (RANSAC hot path)."""
+    a1 = np.asarray(x1, dtype=float)
+    a2 = np.asarray(x2, dtype=float)
+    if a1.ndim == 2:
+        a1, a2 = a1[None], a2[None]
+    if a1.shape[-1] == 2:
+        a1 = np.concatenate((a1, np.ones((*a1.shape[:-1], 1))), axis=-1)
+        a2 = np.concatenate((a2, np.ones((*a2.shape[:-1], 1))), axis=-1)
+    return a1, a2
+
+
 def check_rank(s: FloatArray, needed_rank: int, solver: str, n: int) -> None:
     """Raise :class:`DegenerateInputError` when singular values ``s`` have rank < needed_rank.
 

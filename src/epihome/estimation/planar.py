@@ -45,12 +45,12 @@ from epihome.errors import DegenerateInputError
 from epihome.estimation.base import (
     FloatArray,
     as_correspondences,
-    check_rank,
-    lsq_null_vector,
+    homogeneous_samples,
     normalize_essential,
     sampson_weights,
+    weighted_null_vector,
 )
-from epihome.estimation.upright import _ROW_BASIS, _check_weights, _roots_to_cs
+from epihome.estimation.upright import _ROW_BASIS, _check_weights, _roots_to_cs, _sampson_refits
 
 MIN_POINTS = 2  # minimal solver
 MIN_POINTS_LSQ = 3  # structured least squares (4 unknowns up to scale)
@@ -121,24 +121,12 @@ def solve_planar_rows(rows: FloatArray) -> tuple[FloatArray, np.ndarray]:
 
 
 def solve_planar_2pt(x1: ArrayLike, x2: ArrayLike) -> tuple[FloatArray, np.ndarray]:
-    """All real planar essential matrices through each of ``S`` 2-point samples.
-
-    Args:
-        x1, x2: ``(S, 2, 3)`` homogeneous points (third coordinate 1), or one sample
-            ``(2, 3)`` / ``(2, 2)``.
-
-    Returns:
-        ``(E, sample)``: ``E`` ``(H, 3, 3)`` unit-norm solutions (up to 2 per sample, the real
-        roots of the quadratic of the module docstring), ``sample`` ``(H,)`` the index of the
-        sample each came from. No validation (RANSAC hot path).
+    """All real planar essential matrices through each of ``S`` 2-point samples, as
+    :func:`~epihome.estimation.upright.solve_upright_3pt` does for 3-point ones: ``x1``, ``x2``
+    ``(S, 2, 3)`` (or one sample ``(2, 3)`` / ``(2, 2)``); up to 2 solutions per sample, the
+    real roots of the quadratic of the module docstring. No validation (RANSAC hot path).
     """
-    a1 = np.asarray(x1, dtype=float)
-    a2 = np.asarray(x2, dtype=float)
-    if a1.ndim == 2:
-        a1, a2 = a1[None], a2[None]
-    if a1.shape[-1] == 2:
-        a1 = np.concatenate((a1, np.ones((*a1.shape[:-1], 1))), axis=-1)
-        a2 = np.concatenate((a2, np.ones((*a2.shape[:-1], 1))), axis=-1)
+    a1, a2 = homogeneous_samples(x1, x2)
     S = a1.shape[0]
     with np.errstate(all="ignore"):
         rows = planar_rows(a1.reshape(-1, 3), a2.reshape(-1, 3)).reshape(S, 2, 3, 2)
@@ -213,12 +201,7 @@ def fit_planar_linear(
         DegenerateInputError: rank of the design matrix below 3 (``check=True``).
     """
     A = planar_design_matrix(x1, x2)
-    if weights is not None:
-        A = A * weights[:, None]
-    v, sv = lsq_null_vector(A)
-    if check:
-        check_rank(sv, 3, "planar least squares", x1.shape[0])
-    b, d, e, f = v
+    b, d, e, f = weighted_null_vector(A, weights, 3, "planar least squares", check)
     return normalize_essential(np.array([[0.0, b, 0.0], [d, 0.0, e], [0.0, f, 0.0]]))
 
 
@@ -245,10 +228,7 @@ def refine_planar(
     """
     h1, h2 = as_correspondences(x1, x2, MIN_POINTS_LSQ, "planar least squares")
     w = _check_weights(weights, h1.shape[0], MIN_POINTS_LSQ, "planar least squares")
-    E = project_planar(fit_planar_linear(h1, h2, w))
-    for _ in range(sampson_iterations):
-        ws = sampson_weights(E, h1, h2) * (1.0 if w is None else w)
-        E = project_planar(fit_planar_linear(h1, h2, ws, check=False))
+    E = _sampson_refits(fit_planar_linear, project_planar, h1, h2, w, sampson_iterations)
     if polish_iterations > 0:
         E = _polish_planar(E, h1, h2, w, polish_iterations)
     return E

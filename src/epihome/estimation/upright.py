@@ -43,6 +43,7 @@ horizontal block disagrees with it by ``theta - atan2(-a, c) -> 90 deg``;
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -52,10 +53,10 @@ from epihome.errors import InvalidParameterError, TooFewPointsError
 from epihome.estimation.base import (
     FloatArray,
     as_correspondences,
-    check_rank,
-    lsq_null_vector,
+    homogeneous_samples,
     normalize_essential,
     sampson_weights,
+    weighted_null_vector,
 )
 
 MIN_POINTS = 3  # minimal solver
@@ -451,13 +452,7 @@ def solve_upright_3pt(x1: ArrayLike, x2: ArrayLike) -> tuple[FloatArray, np.ndar
         sample each came from. No validation (RANSAC hot path): degenerate samples give no or
         meaningless solutions.
     """
-    a1 = np.asarray(x1, dtype=float)
-    a2 = np.asarray(x2, dtype=float)
-    if a1.ndim == 2:
-        a1, a2 = a1[None], a2[None]
-    if a1.shape[-1] == 2:
-        a1 = np.concatenate((a1, np.ones((*a1.shape[:-1], 1))), axis=-1)
-        a2 = np.concatenate((a2, np.ones((*a2.shape[:-1], 1))), axis=-1)
+    a1, a2 = homogeneous_samples(x1, x2)
     S = a1.shape[0]
     p1 = a1.reshape(-1, 3)
     p2 = a2.reshape(-1, 3)
@@ -503,11 +498,7 @@ def fit_upright_linear(
         DegenerateInputError: rank of the design matrix below 5 (``check=True``).
     """
     A = upright_design_matrix(x1, x2)
-    if weights is not None:
-        A = A * weights[:, None]
-    v, s = lsq_null_vector(A)
-    if check:
-        check_rank(s, 5, "upright least squares", x1.shape[0])
+    v = weighted_null_vector(A, weights, 5, "upright least squares", check)
     return normalize_essential(upright_params_to_matrix(v))
 
 
@@ -654,10 +645,26 @@ def refine_upright(
     """
     h1, h2 = as_correspondences(x1, x2, MIN_POINTS_LSQ, "upright least squares")
     w = _check_weights(weights, h1.shape[0], MIN_POINTS_LSQ, "upright least squares")
-    E = project_upright(fit_upright_linear(h1, h2, w))[0]
-    for _ in range(sampson_iterations):
+    return _sampson_refits(
+        fit_upright_linear, lambda F: project_upright(F)[0], h1, h2, w, sampson_iterations
+    )
+
+
+def _sampson_refits(
+    fit: Callable[..., FloatArray],
+    project: Callable[[FloatArray], FloatArray],
+    h1: FloatArray,
+    h2: FloatArray,
+    w: FloatArray | None,
+    iterations: int,
+) -> FloatArray:
+    """``project(fit(h1, h2, w))``, then ``iterations`` refits with the rows weighted by
+    ``w_i / |grad_i|`` of the current estimate (iteratively reweighted least squares of the
+    Sampson error); only the first fit checks the rank."""
+    E = project(fit(h1, h2, w))
+    for _ in range(iterations):
         ws = sampson_weights(E, h1, h2) * (1.0 if w is None else w)
-        E = project_upright(fit_upright_linear(h1, h2, ws, check=False))[0]
+        E = project(fit(h1, h2, ws, check=False))
     return E
 
 
