@@ -281,15 +281,34 @@ def _read_table(
     hint: str,
 ) -> tuple[FloatArray, int]:
     """Numbers of ``lines[start:]`` as (rows, ncols), parsed by NumPy; diagnose on failure."""
+
+    def diagnose() -> None:
+        """Raise naming the first line whose column count or numbers are wrong (error path)."""
+        for number, body in _data_lines(lines, start):
+            fields = body.split(delimiter) if delimiter else body.split()
+            if len(fields) != ncols:
+                raise InvalidParameterError(
+                    f"{path}: line {number} has {len(fields)} columns; a {what} row needs "
+                    f"{hint}. Fix or delete that line"
+                )
+            for f in fields:
+                try:
+                    float(f)
+                except ValueError:
+                    raise InvalidParameterError(
+                        f"{path}: line {number}: {f.strip()!r} is not a number; a {what} row "
+                        f"needs {hint}"
+                    ) from None
+
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # "input contained no data": refused below
             data = np.loadtxt(lines[start:], comments="#", delimiter=delimiter, ndmin=2)
     except ValueError as exc:
-        _diagnose(path, lines, start, ncols, delimiter, what, hint)
+        diagnose()
         raise InvalidParameterError(f"{path}: cannot read {what} rows ({exc}); {hint}") from exc
     if data.shape[0] and data.shape[1] != ncols:
-        _diagnose(path, lines, start, ncols, delimiter, what, hint)
+        diagnose()
     if data.shape[0] < 2:
         where = "" if not data.shape[0] else f" (line {_line_of_row(lines, start, 0)})"
         raise InvalidParameterError(
@@ -303,33 +322,6 @@ def _read_table(
             "fix or delete that line"
         )
     return data.astype(float, copy=False), start
-
-
-def _diagnose(
-    path: Path,
-    lines: list[str],
-    start: int,
-    ncols: int,
-    delimiter: str | None,
-    what: str,
-    hint: str,
-) -> None:
-    """Raise naming the first line whose column count or numbers are wrong (error path)."""
-    for number, body in _data_lines(lines, start):
-        fields = body.split(delimiter) if delimiter else body.split()
-        if len(fields) != ncols:
-            raise InvalidParameterError(
-                f"{path}: line {number} has {len(fields)} columns; a {what} row needs {hint}. "
-                "Fix or delete that line"
-            )
-        for f in fields:
-            try:
-                float(f)
-            except ValueError:
-                raise InvalidParameterError(
-                    f"{path}: line {number}: {f.strip()!r} is not a number; a {what} row needs "
-                    f"{hint}"
-                ) from None
 
 
 def _csv_header(path: Path, lines: list[str]) -> int:
