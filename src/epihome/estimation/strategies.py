@@ -57,9 +57,22 @@ _dgesv = lapack.dgesv  # general linear solve
 SOLVERS = ("upright", "planar", "8point", "5point")
 
 
-class UprightStrategy:
+class _Strategy:
+    """What the strategies share unless they say otherwise: LO is the weighted refits (the
+    manifold LM, with ``final_refinement``, comes at the end), all points decide rank
+    deficiency, and the minimal solver needs no per-call tables."""
+
+    lo_refines = False
+    lazy_rank = False
+
+    def prepare(self, d: CallData) -> None:
+        d.rows = None
+        d.design = None
+
+
+class UprightStrategy(_Strategy):
     name = "upright"
-    lo_refines = False  # LO: the structured weighted refits (the manifold LM at the end)
+    lazy_rank = True  # rank deficiency detected from the LO normal matrix (no upfront test)
     m = 3
     lsq_min = 5
     rank = 5
@@ -70,8 +83,6 @@ class UprightStrategy:
 
     def hypotheses(self, d: CallData, idx: np.ndarray) -> FloatArray:
         return solve_upright_cm(d.rows, d.nodes, idx.T, polish=False)[0]
-
-    lazy_rank = True  # rank deficiency detected from the LO normal matrix (no upfront test)
 
     def fit(self, d: CallData, mask: np.ndarray, w: FloatArray) -> FloatArray | None:
         A = d.a9[mask] * w[:, None]
@@ -87,10 +98,8 @@ class UprightStrategy:
         return project_upright_fast((_UPRIGHT_BASIS @ V[:, 0]).tolist())
 
 
-class PlanarStrategy:
+class PlanarStrategy(_Strategy):
     name = "planar"
-    lo_refines = False
-    lazy_rank = False
     m = 2
     lsq_min = 3
     rank = 3
@@ -115,17 +124,11 @@ class PlanarStrategy:
             return None
 
 
-class EightPointStrategy:
+class EightPointStrategy(_Strategy):
     name = "8point"
-    lo_refines = False
-    lazy_rank = False
     m = 8
     lsq_min = 8
     rank = 8
-
-    def prepare(self, d: CallData) -> None:
-        d.rows = None
-        d.design = None
 
     def hypotheses(self, d: CallData, idx: np.ndarray) -> FloatArray:
         return essential_8point_batch(d.h1[idx], d.h2[idx]).reshape(-1, 9).T
