@@ -29,6 +29,7 @@ distance ``sqrt(2)``. A matrix ``F`` fitted to normalized points ``T2 x2, T1 x1`
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
 
@@ -343,6 +344,26 @@ def lsq_null_vector(A: FloatArray) -> tuple[FloatArray, FloatArray]:
         A = np.vstack((A, np.zeros((c - r, c))))
     _, s, Vt = np.linalg.svd(A, full_matrices=False)
     return Vt[-1], s
+
+
+def sampson_refits(
+    fit: Callable[..., FloatArray],
+    project: Callable[[FloatArray], FloatArray],
+    h1: FloatArray,
+    h2: FloatArray,
+    w: FloatArray | None,
+    iterations: int,
+) -> FloatArray:
+    """A structured least-squares ``E``: ``project(fit(h1, h2, w))`` (``fit(h1, h2, weights,
+    check=True)`` a weighted linear fit of the model, ``project`` onto its essential
+    matrices), then ``iterations`` refits with the rows weighted by ``w_i / |grad_i|`` of the
+    current estimate (iteratively reweighted least squares of the Sampson error); only the
+    first fit checks the rank."""
+    E = project(fit(h1, h2, w))
+    for _ in range(iterations):
+        ws = sampson_weights(E, h1, h2) * (1.0 if w is None else w)
+        E = project(fit(h1, h2, ws, check=False))
+    return E
 
 
 def weighted_null_vector(

@@ -47,10 +47,11 @@ from epihome.estimation.base import (
     as_correspondences,
     homogeneous_samples,
     normalize_essential,
+    sampson_refits,
     sampson_weights,
     weighted_null_vector,
 )
-from epihome.estimation.upright import _ROW_BASIS, _check_weights, _roots_to_cs, _sampson_refits
+from epihome.estimation.upright import _ROW_BASIS, _check_weights, _roots_to_cs
 
 MIN_POINTS = 2  # minimal solver
 MIN_POINTS_LSQ = 3  # structured least squares (4 unknowns up to scale)
@@ -228,7 +229,7 @@ def refine_planar(
     """
     h1, h2 = as_correspondences(x1, x2, MIN_POINTS_LSQ, "planar least squares")
     w = _check_weights(weights, h1.shape[0], MIN_POINTS_LSQ, "planar least squares")
-    E = _sampson_refits(fit_planar_linear, project_planar, h1, h2, w, sampson_iterations)
+    E = sampson_refits(fit_planar_linear, project_planar, h1, h2, w, sampson_iterations)
     if polish_iterations > 0:
         E = _polish_planar(E, h1, h2, w, polish_iterations)
     return E

@@ -43,7 +43,6 @@ horizontal block disagrees with it by ``theta - atan2(-a, c) -> 90 deg``;
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -55,7 +54,7 @@ from epihome.estimation.base import (
     as_correspondences,
     homogeneous_samples,
     normalize_essential,
-    sampson_weights,
+    sampson_refits,
     weighted_null_vector,
 )
 
@@ -645,27 +644,9 @@ def refine_upright(
     """
     h1, h2 = as_correspondences(x1, x2, MIN_POINTS_LSQ, "upright least squares")
     w = _check_weights(weights, h1.shape[0], MIN_POINTS_LSQ, "upright least squares")
-    return _sampson_refits(
+    return sampson_refits(
         fit_upright_linear, lambda F: project_upright(F)[0], h1, h2, w, sampson_iterations
     )
-
-
-def _sampson_refits(
-    fit: Callable[..., FloatArray],
-    project: Callable[[FloatArray], FloatArray],
-    h1: FloatArray,
-    h2: FloatArray,
-    w: FloatArray | None,
-    iterations: int,
-) -> FloatArray:
-    """``project(fit(h1, h2, w))``, then ``iterations`` refits with the rows weighted by
-    ``w_i / |grad_i|`` of the current estimate (iteratively reweighted least squares of the
-    Sampson error); only the first fit checks the rank."""
-    E = project(fit(h1, h2, w))
-    for _ in range(iterations):
-        ws = sampson_weights(E, h1, h2) * (1.0 if w is None else w)
-        E = project(fit(h1, h2, ws, check=False))
-    return E
 
 
 def _check_weights(weights: ArrayLike | None, n: int, need: int, solver: str) -> FloatArray | None:
