@@ -84,10 +84,8 @@ def world_camera(
 def parse_resolution(resolution: str | tuple[int, int]) -> tuple[int, int]:
     """``"640x480"`` or ``(640, 480)`` -> ``(640, 480)``; positive integers only."""
     try:
-        if isinstance(resolution, str):
-            w, h = (int(s) for s in resolution.lower().split("x"))
-        else:
-            w, h = (int(s) for s in resolution)
+        parts = resolution.lower().split("x") if isinstance(resolution, str) else resolution
+        w, h = map(int, parts)
     except (TypeError, ValueError):
         raise InvalidParameterError(
             f"resolution must be WIDTHxHEIGHT in px (e.g. 640x480), got {resolution!r}"
