@@ -86,6 +86,7 @@ from foxglove.messages import (
 )
 from numpy.typing import ArrayLike, NDArray
 
+from epihome.closing import Closing
 from epihome.errors import EpihomeError, InvalidParameterError
 from epihome.robot.kinematics import polar_to_cartesian
 
@@ -241,7 +242,7 @@ def _planar(pose: ArrayLike | None, name: str) -> NDArray | None:
     return p if np.all(np.isfinite(p)) else None
 
 
-class McapRecorder:
+class McapRecorder(Closing):
     """Records a run into an MCAP file for Foxglove (channels in the module docstring).
 
     ``path``: a ``.mcap`` file in an existing folder (an existing file is replaced unless
@@ -334,12 +335,6 @@ class McapRecorder:
         finally:
             for ch in self._channels():
                 ch.close()
-
-    def __enter__(self) -> McapRecorder:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
     def _channels(self) -> list[Any]:
         return [

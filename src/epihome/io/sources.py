@@ -35,14 +35,15 @@ from abc import ABC, abstractmethod
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from types import SimpleNamespace, TracebackType
-from typing import TYPE_CHECKING, Any, Self
+from types import SimpleNamespace
+from typing import TYPE_CHECKING, Any
 
 import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from epihome.checks import float_array
+from epihome.closing import Closing
 from epihome.errors import InvalidParameterError
 from epihome.perception.camera import PinholeCamera
 from epihome.ros.images import compressed_to_array, image_to_array
@@ -100,7 +101,7 @@ class Odometry:
         return int(self.t_s.size)
 
 
-class Source(ABC):
+class Source(Closing, ABC):
     """Frames of a recording, in time order, read lazily by iteration.
 
     Attributes:
@@ -160,17 +161,6 @@ class Source(ABC):
     def _check_open(self) -> None:
         if self.closed:
             raise InvalidParameterError(f"{self.label} {self.path} is closed: open it again")
-
-    def __enter__(self) -> Self:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
 
 
 # ------------------------------------------------------------------------------------ bags

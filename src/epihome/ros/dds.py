@@ -25,6 +25,7 @@ from collections import deque
 from collections.abc import Callable, Iterable
 from typing import Any
 
+from epihome.closing import Closing
 from epihome.errors import InvalidParameterError
 
 #: ROS 2 domain ids that map to valid RTPS ports with the default port mapping.
@@ -128,7 +129,7 @@ def _delete_now(participant: Any, owned: list[Any]) -> None:
     participant._delete(participant._ref)
 
 
-class RosPeer:
+class RosPeer(Closing):
     """One DDS participant speaking ROS 2: typed writers and readers by ROS topic name.
 
     ``subscribe`` calls ``callback(sample)`` on Cyclone's listener thread for every sample:
@@ -215,12 +216,6 @@ class RosPeer:
         dp, self._dp = self._dp, None
         owned, self._entities = [*self._entities, dp], []
         _delete_now(dp, owned)
-
-    def __enter__(self) -> RosPeer:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
 
 __all__ = [

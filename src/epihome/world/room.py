@@ -37,6 +37,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from epihome.closing import Closing
 from epihome.errors import InvalidParameterError, RenderingUnavailableError
 from epihome.perception.camera import PinholeCamera
 from epihome.world.gl import ensure_gl_backend
@@ -246,7 +247,7 @@ def room_mjcf(room: RoomConfig, camera: PinholeCamera) -> tuple[str, dict[str, b
     return xml, b.assets
 
 
-class RoomWorld:
+class RoomWorld(Closing):
     """The rendered room: ``render(pose)`` -> the robot camera's RGB image.
 
     ``camera``: the true camera (:func:`world_camera`; centred principal point, no skew).
@@ -332,12 +333,6 @@ class RoomWorld:
         if r is not None:
             r.close()
             self._renderer = None
-
-    def __enter__(self) -> RoomWorld:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
 
 __all__ = [
