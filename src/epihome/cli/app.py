@@ -11,6 +11,7 @@ type that refuses what the command cannot use (:class:`FiniteFloat`, :class:`Bou
 
 from __future__ import annotations
 
+import dataclasses
 import datetime as _dt
 import math
 import os
@@ -337,6 +338,15 @@ def gain_options(defaults: bool = True) -> Callable[[_F], _F]:
         return f
 
     return decorate
+
+
+def field_option(flag: str, cls: type, name: str, help: str) -> Callable[[_F], _F]:
+    """``flag``: the number field ``name`` of the config class ``cls`` (:class:`FieldFloat`),
+    defaulting to the field's own default (shown in ``--help``), so the two cannot drift."""
+    default = next(f.default for f in dataclasses.fields(cls) if f.name == name)
+    return click.option(
+        flag, type=FieldFloat(cls, name), default=default, show_default=True, help=help
+    )
 
 
 def camera_options(resolution_help: str | None, lens_help: str) -> Callable[[_F], _F]:

@@ -13,7 +13,7 @@ import contextlib
 import math
 from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any
+from typing import Any, get_args
 
 import click
 import numpy as np
@@ -33,6 +33,7 @@ from epihome.cli.app import (
     check_steps,
     default_out_dir,
     fail,
+    field_option,
     gain_options,
     given,
     out_dir_option,
@@ -45,11 +46,11 @@ from epihome.control.law import Gains, PolarLaw, Saturation
 from epihome.control.limits import RobotLimits
 from epihome.errors import EpihomeError, InvalidParameterError
 from epihome.experiments.report import write_run
-from epihome.perception.camera import PinholeCamera
+from epihome.perception.camera import FieldOfView, PinholeCamera
 from epihome.perception.scene import reference_scene
 from epihome.pipeline.homing import HomingConfig
 from epihome.sim.recording import StepSink
-from epihome.sim.truth import DEFAULT_DT, SimConfig, check_starts, simulate_truth
+from epihome.sim.truth import SimConfig, check_starts, simulate_truth
 from epihome.sim.vision import VisionConfig, simulate_vision
 
 SUMMARY_KEYS = (
@@ -84,7 +85,7 @@ _MODE = {"truth": "--truth", "points": "--vision points", "images": "--vision im
 @click.option("--truth", is_flag=True, help="Feed the law the true state (no vision).")
 @click.option(
     "--vision",
-    type=click.Choice(["points", "images"]),
+    type=click.Choice(_VISION),
     default="points",
     show_default=True,
     help="Perception: synthetic point cloud through the pinhole camera, or rendered images of "
@@ -106,7 +107,7 @@ _MODE = {"truth": "--truth", "points": "--vision points", "images": "--vision im
 )
 @click.option(
     "--fov",
-    type=click.Choice(["unbounded", "image"]),
+    type=click.Choice(get_args(FieldOfView)),
     default="unbounded",
     show_default=True,
     help="--vision points: visibility, in front of the camera, or also in the image.",
@@ -143,12 +144,11 @@ _MODE = {"truth": "--truth", "points": "--vision points", "images": "--vision im
     "(the published observer; diverges under image noise), none (the law runs on rho/rho0). "
     "[default: lsq; paper with --published]",
 )
-@click.option(
+@field_option(
     "--l-rho",
-    type=FieldFloat(HomingConfig, "L_rho"),
-    default=0.5,
-    show_default=True,
-    help="Gain of the paper's observer (1/s; with --observer paper or --published).",
+    HomingConfig,
+    "L_rho",
+    "Gain of the paper's observer (1/s; with --observer paper or --published).",
 )
 @click.option(
     "--published",
@@ -201,26 +201,14 @@ _MODE = {"truth": "--truth", "points": "--vision points", "images": "--vision im
     show_default=True,
     help="Equivalent target: the section-3 rule, or forced.",
 )
-@click.option(
-    "--duration",
-    type=FieldFloat(SimConfig, "duration"),
-    default=600.0,
-    show_default=True,
-    help="Time limit (s).",
-)
+@field_option("--duration", SimConfig, "duration", "Time limit (s).")
 @click.option(
     "--horizon",
     is_flag=True,
     help="Run the whole --duration under control instead of stopping at the tolerance; "
     "converged then means inside it from the last entry to the end (the settle time).",
 )
-@click.option(
-    "--dt",
-    type=FieldFloat(SimConfig, "dt"),
-    default=DEFAULT_DT,
-    show_default=True,
-    help="Control period (s).",
-)
+@field_option("--dt", SimConfig, "dt", "Control period (s).")
 @gain_options()
 @click.option(
     "--saturation",
@@ -237,20 +225,8 @@ _MODE = {"truth": "--truth", "points": "--vision points", "images": "--vision im
     "(0.75 m/s, 100 deg/s, 0.3 m/s^2, 100 deg/s^2), 'none' (the unbounded law) or V,W,A,ALPHA "
     "(m/s, deg/s, m/s^2, deg/s^2) [p3dx; none with --published].",
 )
-@click.option(
-    "--position-tol",
-    type=FieldFloat(SimConfig, "position_tol_m"),
-    default=1e-3,
-    show_default=True,
-    help="Convergence: position error (m).",
-)
-@click.option(
-    "--heading-tol",
-    type=FieldFloat(SimConfig, "heading_tol_deg"),
-    default=0.1,
-    show_default=True,
-    help="Convergence: heading error (deg).",
-)
+@field_option("--position-tol", SimConfig, "position_tol_m", "Convergence: position error (m).")
+@field_option("--heading-tol", SimConfig, "heading_tol_deg", "Convergence: heading error (deg).")
 @out_dir_option()
 @click.option(
     "--record",
