@@ -30,22 +30,23 @@ errors (deg; an exception counts as 180), failure rate (an error above 5 deg or 
 
 from __future__ import annotations
 
+import _one_thread  # noqa: F401 (one BLAS thread: before NumPy loads)
+
+# isort: split
+
+import argparse
+import json
 import os
+import platform
+import sys
+import time
+from collections.abc import Callable
 
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS"):
-    os.environ[_var] = "1"
+import cv2
+import numpy as np
+from _scenes import F_PX, H_PX, W_PX, matches
 
-import argparse  # noqa: E402
-import json  # noqa: E402
-import platform  # noqa: E402
-import sys  # noqa: E402
-import time  # noqa: E402
-from collections.abc import Callable  # noqa: E402
-
-import cv2  # noqa: E402
-import numpy as np  # noqa: E402
-
-from epihome.estimation import (  # noqa: E402
+from epihome.estimation import (
     RobustEstimator,
     decompose_essential,
     relative_pose_error,
@@ -54,8 +55,6 @@ from epihome.estimation import (  # noqa: E402
 
 cv2.setNumThreads(1)
 
-F_PX = 640.0
-W_PX, H_PX = 640.0, 480.0
 THRESHOLD_PX = 1.0
 FAIL_DEG = 5.0
 SIZES = (30, 100, 300)
@@ -85,28 +84,8 @@ def make_trial(
              rng.uniform(-1, 1)]
         )  # fmt: skip
     t /= np.linalg.norm(t)
-    rows = []
-    while sum(len(r) for r in rows) < n:
-        m = 4 * n
-        u = rng.uniform(-W_PX / 2, W_PX / 2, m)
-        v = rng.uniform(-H_PX / 2, H_PX / 2, m)
-        z = rng.uniform(3.0, 10.0, m)
-        X1 = np.column_stack((u / F_PX * z, v / F_PX * z, z))
-        X2 = X1 @ R.T + t
-        ok = X2[:, 2] > 0.5
-        p2 = F_PX * X2[:, :2] / X2[:, 2:]
-        ok &= (np.abs(p2[:, 0]) < W_PX / 2) & (np.abs(p2[:, 1]) < H_PX / 2)
-        rows.append(np.column_stack((u, v, p2))[ok])
-    P = np.concatenate(rows)[:n]
-    u1 = P[:, :2] + rng.normal(0.0, noise_px, (n, 2))
-    u2 = P[:, 2:] + rng.normal(0.0, noise_px, (n, 2))
-    k = int(round(outliers * n))
-    if k:
-        bad = rng.choice(n, k, replace=False)
-        u2[bad] = np.column_stack(
-            (rng.uniform(-W_PX / 2, W_PX / 2, k), rng.uniform(-H_PX / 2, H_PX / 2, k))
-        )
-    return u1 / F_PX, u2 / F_PX, R, t
+    x1, x2 = matches(rng, R, t, n, noise_px, outliers)
+    return x1, x2, R, t
 
 
 class Ours:
@@ -270,7 +249,35 @@ def machine() -> dict[str, str]:
     return info
 
 
-def floors(records: list[dict[str, object]]) -> list[tuple[str, bool, str]]:
+Floor = tuple[str, bool, str]  # (the relation, whether it holds, the numbers)
+
+
+def _errors_at_most(name: str, a: dict, b: dict) -> Floor:
+    """Both median errors of ``a`` at most ``b``'s."""
+    return (
+        name,
+        a["rot_err_deg"] <= b["rot_err_deg"] and a["trans_err_deg"] <= b["trans_err_deg"],
+        f"rot {a['rot_err_deg']:.3f} vs {b['rot_err_deg']:.3f}, "
+        f"trans {a['trans_err_deg']:.3f} vs {b['trans_err_deg']:.3f} deg",
+    )
+
+
+def _time_at_most(name: str, a: dict, b: dict, factor: float, ratio_digits: int) -> Floor:
+    """The median time of ``a`` at most ``factor`` times ``b``'s."""
+    return (
+        name,
+        a["median_ms"] <= factor * b["median_ms"],
+        f"{a['median_ms']:.3f} vs {b['median_ms']:.3f} ms "
+        f"(ratio {a['median_ms'] / b['median_ms']:.{ratio_digits}f})",
+    )
+
+
+def _failures_at_most(name: str, a: dict, b: dict) -> Floor:
+    """The failure rate of ``a`` at most ``b``'s."""
+    return name, a["fail_rate"] <= b["fail_rate"], f"{a['fail_rate']:.2f} vs {b['fail_rate']:.2f}"
+
+
+def floors(records: list[dict[str, object]]) -> list[Floor]:
     """The required relations between ``upright`` and OpenCV (see benchmarks/README.md)."""
     idx = {
         (r["method"], r["n"], r["noise_px"], r["outliers"]): r
@@ -283,78 +290,35 @@ def floors(records: list[dict[str, object]]) -> list[tuple[str, bool, str]]:
         if r.get("motion") == "general"
     }
     out = []
+    # the five-point estimator at the easy and at the hard general setting
     five = gen.get(("5point", 100, 0.5, 0.2))
+    hard = gen.get(("5point", 30, 1.0, 0.4))
     for ref in ("poselib", "opencv_magsac"):
         other = gen.get((ref, 100, 0.5, 0.2))
         if five and other:
-            out.append(
-                (
-                    f"general, N=100, 0.5 px, 20 %: 5point median errors <= {ref}'s",
-                    five["rot_err_deg"] <= other["rot_err_deg"]
-                    and five["trans_err_deg"] <= other["trans_err_deg"],
-                    f"rot {five['rot_err_deg']:.3f} vs {other['rot_err_deg']:.3f}, "
-                    f"trans {five['trans_err_deg']:.3f} vs {other['trans_err_deg']:.3f} deg",
-                )
-            )
+            name = f"general, N=100, 0.5 px, 20 %: 5point median errors <= {ref}'s"
+            out.append(_errors_at_most(name, five, other))
     pl = gen.get(("poselib", 100, 0.5, 0.2))
     if five and pl:
-        out.append(
-            (
-                "general, N=100, 0.5 px, 20 %: 5point time <= 2x poselib's",
-                five["median_ms"] <= 2.0 * pl["median_ms"],
-                f"{five['median_ms']:.3f} vs {pl['median_ms']:.3f} ms "
-                f"(ratio {five['median_ms'] / pl['median_ms']:.2f})",
-            )
-        )
-    hard = gen.get(("5point", 30, 1.0, 0.4))
+        name = "general, N=100, 0.5 px, 20 %: 5point time <= 2x poselib's"
+        out.append(_time_at_most(name, five, pl, 2.0, 2))
     for ref in ("poselib", "opencv_magsac"):
         other = gen.get((ref, 30, 1.0, 0.4))
         if hard and other:
-            out.append(
-                (
-                    f"general, N=30, 1 px, 40 %: 5point failure rate <= {ref}'s",
-                    hard["fail_rate"] <= other["fail_rate"],
-                    f"{hard['fail_rate']:.2f} vs {other['fail_rate']:.2f}",
-                )
-            )
+            name = f"general, N=30, 1 px, 40 %: 5point failure rate <= {ref}'s"
+            out.append(_failures_at_most(name, hard, other))
     a = [idx.get((m, 100, 0.5, 0.2)) for m in ("upright", "opencv_magsac", "opencv_ransac")]
     if all(a):
         up, mg, rs = a
-        out.append(
-            (
-                "N=100, 0.5 px, 20 %: upright time <= 1/2 MAGSAC",
-                up["median_ms"] <= 0.5 * mg["median_ms"],
-                f"{up['median_ms']:.3f} vs {mg['median_ms']:.3f} ms "
-                f"(ratio {up['median_ms'] / mg['median_ms']:.3f})",
-            )
-        )
-        out.append(
-            (
-                "N=100, 0.5 px, 20 %: upright time <= 1/10 RANSAC",
-                up["median_ms"] <= 0.1 * rs["median_ms"],
-                f"{up['median_ms']:.3f} vs {rs['median_ms']:.3f} ms "
-                f"(ratio {up['median_ms'] / rs['median_ms']:.3f})",
-            )
-        )
-        out.append(
-            (
-                "N=100, 0.5 px, 20 %: upright median errors <= MAGSAC's",
-                up["rot_err_deg"] <= mg["rot_err_deg"]
-                and up["trans_err_deg"] <= mg["trans_err_deg"],
-                f"rot {up['rot_err_deg']:.3f} vs {mg['rot_err_deg']:.3f}, "
-                f"trans {up['trans_err_deg']:.3f} vs {mg['trans_err_deg']:.3f} deg",
-            )
-        )
+        out += [
+            _time_at_most("N=100, 0.5 px, 20 %: upright time <= 1/2 MAGSAC", up, mg, 0.5, 3),
+            _time_at_most("N=100, 0.5 px, 20 %: upright time <= 1/10 RANSAC", up, rs, 0.1, 3),
+            _errors_at_most("N=100, 0.5 px, 20 %: upright median errors <= MAGSAC's", up, mg),
+        ]
     b = [idx.get((m, 30, 1.0, 0.4)) for m in ("upright", "opencv_magsac")]
     if all(b):
         up, mg = b
-        out.append(
-            (
-                "N=30, 1 px, 40 %: upright failure rate <= MAGSAC's",
-                up["fail_rate"] <= mg["fail_rate"],
-                f"{up['fail_rate']:.2f} vs {mg['fail_rate']:.2f}",
-            )
-        )
+        out.append(_failures_at_most("N=30, 1 px, 40 %: upright failure rate <= MAGSAC's", up, mg))
     return out
 
 

@@ -29,6 +29,7 @@ distance ``sqrt(2)``. A matrix ``F`` fitted to normalized points ``T2 x2, T1 x1`
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
 
@@ -343,6 +344,52 @@ def lsq_null_vector(A: FloatArray) -> tuple[FloatArray, FloatArray]:
         A = np.vstack((A, np.zeros((c - r, c))))
     _, s, Vt = np.linalg.svd(A, full_matrices=False)
     return Vt[-1], s
+
+
+def sampson_refits(
+    fit: Callable[..., FloatArray],
+    project: Callable[[FloatArray], FloatArray],
+    h1: FloatArray,
+    h2: FloatArray,
+    w: FloatArray | None,
+    iterations: int,
+) -> FloatArray:
+    """A structured least-squares ``E``: ``project(fit(h1, h2, w))`` (``fit(h1, h2, weights,
+    check=True)`` a weighted linear fit of the model, ``project`` onto its essential
+    matrices), then ``iterations`` refits with the rows weighted by ``w_i / |grad_i|`` of the
+    current estimate (iteratively reweighted least squares of the Sampson error); only the
+    first fit checks the rank."""
+    E = project(fit(h1, h2, w))
+    for _ in range(iterations):
+        ws = sampson_weights(E, h1, h2) * (1.0 if w is None else w)
+        E = project(fit(h1, h2, ws, check=False))
+    return E
+
+
+def weighted_null_vector(
+    A: FloatArray, weights: FloatArray | None, needed_rank: int, solver: str, check: bool = True
+) -> FloatArray:
+    """:func:`lsq_null_vector` of the design matrix ``A`` (one row per correspondence) with its
+    rows scaled by ``weights``; with ``check``, :func:`check_rank` first."""
+    if weights is not None:
+        A = A * weights[:, None]
+    v, s = lsq_null_vector(A)
+    if check:
+        check_rank(s, needed_rank, solver, A.shape[0])
+    return v
+
+
+def homogeneous_samples(x1: ArrayLike, x2: ArrayLike) -> tuple[FloatArray, FloatArray]:
+    """``(S, m, 3)`` homogeneous points of ``S`` minimal samples given as ``(S, m, 3)`` or
+    ``(S, m, 2)``, or one sample ``(m, 3)`` / ``(m, 2)``. No validation (RANSAC hot path)."""
+    a1 = np.asarray(x1, dtype=float)
+    a2 = np.asarray(x2, dtype=float)
+    if a1.ndim == 2:
+        a1, a2 = a1[None], a2[None]
+    if a1.shape[-1] == 2:
+        a1 = np.concatenate((a1, np.ones((*a1.shape[:-1], 1))), axis=-1)
+        a2 = np.concatenate((a2, np.ones((*a2.shape[:-1], 1))), axis=-1)
+    return a1, a2
 
 
 def check_rank(s: FloatArray, needed_rank: int, solver: str, n: int) -> None:

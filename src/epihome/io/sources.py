@@ -35,13 +35,15 @@ from abc import ABC, abstractmethod
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from types import SimpleNamespace, TracebackType
-from typing import TYPE_CHECKING, Any, Self
+from types import SimpleNamespace
+from typing import TYPE_CHECKING, Any
 
 import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from epihome.checks import float_array
+from epihome.closing import Closing
 from epihome.errors import InvalidParameterError
 from epihome.perception.camera import PinholeCamera
 from epihome.ros.images import compressed_to_array, image_to_array
@@ -99,7 +101,7 @@ class Odometry:
         return int(self.t_s.size)
 
 
-class Source(ABC):
+class Source(Closing, ABC):
     """Frames of a recording, in time order, read lazily by iteration.
 
     Attributes:
@@ -159,17 +161,6 @@ class Source(ABC):
     def _check_open(self) -> None:
         if self.closed:
             raise InvalidParameterError(f"{self.label} {self.path} is closed: open it again")
-
-    def __enter__(self) -> Self:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
 
 
 # ------------------------------------------------------------------------------------ bags
@@ -674,12 +665,8 @@ def _parse_times(times: Any, n: int | None, what: str, items: str) -> FloatArray
         t = np.array(values, dtype=float)
         name = f"times file {src}"
     else:
-        try:
-            t = np.array(times, dtype=float)
-        except (TypeError, ValueError):
-            raise InvalidParameterError(
-                f"times must be numbers (s) or a file path, got {times!r}"
-            ) from None
+        # a copy: the caller may change its array after the source is made
+        t = float_array(times, "times must be numbers (s) or a file path").copy()
         name = "times"
         if t.ndim != 1:
             raise InvalidParameterError(f"times must be 1-D (one stamp per frame), got {t.shape}")

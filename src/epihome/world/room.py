@@ -37,6 +37,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from epihome.closing import Closing
 from epihome.errors import InvalidParameterError, RenderingUnavailableError
 from epihome.perception.camera import PinholeCamera
 from epihome.world.gl import ensure_gl_backend
@@ -84,10 +85,8 @@ def world_camera(
 def parse_resolution(resolution: str | tuple[int, int]) -> tuple[int, int]:
     """``"640x480"`` or ``(640, 480)`` -> ``(640, 480)``; positive integers only."""
     try:
-        if isinstance(resolution, str):
-            w, h = (int(s) for s in resolution.lower().split("x"))
-        else:
-            w, h = (int(s) for s in resolution)
+        parts = resolution.lower().split("x") if isinstance(resolution, str) else resolution
+        w, h = map(int, parts)
     except (TypeError, ValueError):
         raise InvalidParameterError(
             f"resolution must be WIDTHxHEIGHT in px (e.g. 640x480), got {resolution!r}"
@@ -248,7 +247,7 @@ def room_mjcf(room: RoomConfig, camera: PinholeCamera) -> tuple[str, dict[str, b
     return xml, b.assets
 
 
-class RoomWorld:
+class RoomWorld(Closing):
     """The rendered room: ``render(pose)`` -> the robot camera's RGB image.
 
     ``camera``: the true camera (:func:`world_camera`; centred principal point, no skew).
@@ -334,12 +333,6 @@ class RoomWorld:
         if r is not None:
             r.close()
             self._renderer = None
-
-    def __enter__(self) -> RoomWorld:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
 
 __all__ = [
