@@ -73,6 +73,7 @@ from typing import Any
 
 from numpy.typing import ArrayLike, NDArray
 
+from epihome.closing import Closing
 from epihome.control.law import PolarLaw
 from epihome.control.limits import CommandLimiter
 from epihome.control.terminal import ARRIVED, TerminalPhase
@@ -153,7 +154,7 @@ def build_stages(cfg: HomingConfig) -> tuple[TargetGeometry, StateEstimator, Mod
     return geometry, estimate, modes, supervisor
 
 
-class VisualHomingController:
+class VisualHomingController(Closing):
     """Drives the robot to the pose of the target image (see the module docstring).
 
     Implements :class:`~epihome.pipeline.controller.Controller` on :class:`~epihome.pipeline.
@@ -343,12 +344,6 @@ class VisualHomingController:
     def close(self) -> None:
         """Stop for good: every later :meth:`step` is zero with status ``"closed"``."""
         self.supervisor.close()
-
-    def __enter__(self) -> VisualHomingController:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
 
 def _fields(s: Any, sigmas: bool = True) -> dict[str, float]:

@@ -38,6 +38,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from epihome.closing import Closing
 from epihome.errors import InvalidParameterError, NoConsensusError, TooFewPointsError
 from epihome.perception.camera import PinholeCamera
 from epihome.perception.features import Features, detect_features, match_features_with
@@ -62,7 +63,7 @@ from epihome.pipeline.inputs import as_gray
 from epihome.pipeline.replenish import Found, Replenisher, Tracks, spread_subset
 
 
-class ImageHomingController:
+class ImageHomingController(Closing):
     """Drives the robot to the pose of a target image from camera images.
 
     ``camera``: the controller's camera model in OpenCV pixel coordinates (origin at the
@@ -139,12 +140,6 @@ class ImageHomingController:
     def filter(self) -> Any:
         """The state filter of the correspondence controller (None when off)."""
         return self.core.filter
-
-    def __enter__(self) -> ImageHomingController:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
     # ------------------------------------------------------------------ helpers
     def _detect(self, gray: NDArray[np.uint8], mask: NDArray | None = None) -> Features:
