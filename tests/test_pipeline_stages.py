@@ -186,8 +186,10 @@ def test_points_controller_is_a_controller_with_a_history():
         assert ctl.step(Points(view(START), IDS), k / 12).ok
     assert ctl.step((view(START), IDS), 2 / 12).status == BAD_INPUT  # time went back
     assert ctl.step(None, 5 / 12).status == BAD_INPUT  # not Points: a stop, not a raise
+    old = ctl.step(view(START), IDS, 6 / 12)  # the old step(x_c, ids, t) call
+    assert old.status == BAD_INPUT and "step((x_c, ids), t)" in old.message
     a = ctl.history.arrays()
-    assert a["t"].tolist() == pytest.approx([1 / 12, 2 / 12, 3 / 12, 2 / 12, 5 / 12])
+    assert a["t"][:5].tolist() == pytest.approx([1 / 12, 2 / 12, 3 / 12, 2 / 12, 5 / 12])
     assert a["status"].tolist()[:3] == ["ok"] * 3
     rho, alpha, _ = cartesian_to_polar(START[None], ctl.alpha_star)[0]
     assert math.remainder(a["alpha"][0] - alpha, 2 * math.pi) == pytest.approx(0.0, abs=1e-3)

@@ -71,6 +71,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
+import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from epihome.closing import Closing
@@ -205,7 +206,11 @@ class VisualHomingController(Closing):
         """One control period: ``Points(x_c, ids)`` at ``t`` (s) -> command; never raises.
         ``motion``: the measured mean ``(v m/s, omega rad/s)`` since the last frame when the
         commands sent did not move the robot (replay: odometry, or ``(0, 0)``)."""
-        cmd = self.admit(t, gap_s)
+        if isinstance(observation, np.ndarray):  # the old step(x_c, ids, t) call
+            cmd = self.supervisor.stop(BAD_INPUT, "step takes the observation Points(x_c, ids) "
+                                       "and the time: call step((x_c, ids), t)")  # fmt: skip
+        else:
+            cmd = self.admit(t, gap_s)
         if cmd is None:
             try:
                 x_c, ids = observation
