@@ -129,24 +129,13 @@ def _image_run(start_deg: tuple[float, float, float], scheme: str, fault: Any = 
 
 
 def _replay_run(sequence: str, segment: str) -> list[Step]:
-    import cv2
+    from real_sequences import load_segment  # this folder's script: the same segment loading
 
     from epihome.experiments.replay import ReplayConfig, replay, truth_motion
-    from epihome.io.sources import open_source
-    from epihome.io.truth import load_times, load_truth
-    from epihome.perception.camera import PinholeCamera
 
-    folder = REAL / sequence
-    fx, fy, cx, cy, w, h = (float(s) for s in (folder / "camera.txt").read_text().split()[:6])
-    camera = PinholeCamera.from_intrinsics(fx, fy, cx, cy, w, h, origin_px=(0.0, 0.0))
-    first, goal = (int(s) for s in segment.rsplit("_", 1)[1].split("-"))
-    times = load_times(folder / "times.txt")
-    traj = load_truth(folder / "poses.txt", "kitti", times=times)
-    target = cv2.cvtColor(cv2.imread(str(folder / "images" / f"{goal:06d}.png")), cv2.COLOR_BGR2RGB)
+    seg = load_segment(REAL / sequence, segment)
     steps: list[Step] = []
-    with open_source(folder / "images", times=times) as src:
-        frames = [f for k, f in enumerate(src) if first <= k <= goal]
-    replay(frames, target, camera, ReplayConfig(), motion_of=truth_motion(traj),
+    replay(seg.frames, seg.target, seg.camera, ReplayConfig(), motion_of=truth_motion(seg.truth),
            on_frame=lambda k, f, c, i: steps.append(_cmd_step(f.t_s, c)))  # fmt: skip
     return steps
 

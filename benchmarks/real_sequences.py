@@ -30,13 +30,14 @@ import math
 import sys
 import time
 from pathlib import Path
+from typing import NamedTuple
 
 import cv2
 import numpy as np
 
 from epihome.experiments.replay import ReplayConfig, evaluate, replay, truth_motion
 from epihome.io.sources import open_source
-from epihome.io.truth import load_times, load_truth
+from epihome.io.truth import CameraTrajectory, load_times, load_truth
 from epihome.perception.camera import PinholeCamera
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -69,8 +70,17 @@ def baseline(csv_path: Path) -> dict[str, float]:
     return {"psi_med": pm, "psi_p90": p9, "phi_med": hm, "phi_p90": h9, "frames": len(rows)}
 
 
-def run_segment(folder: Path, segment: str, motion: str = "none") -> dict[str, object]:
-    """Replay one segment (frames ``first..goal`` of ``folder``) and score it."""
+class Segment(NamedTuple):
+    camera: PinholeCamera
+    frames: list  # the source's frames first..goal (t_s, image, name)
+    target: np.ndarray  # the goal frame, RGB
+    target_name: str
+    truth: CameraTrajectory
+
+
+def load_segment(folder: Path, segment: str) -> Segment:
+    """Frames ``first..goal`` of ``folder`` (a segment named ``<what>_<first>-<goal>``), its
+    camera, goal image and truth."""
     fx, fy, cx, cy, w, h = (float(s) for s in (folder / "camera.txt").read_text().split()[:6])
     camera = PinholeCamera.from_intrinsics(fx, fy, cx, cy, w, h, origin_px=(0.0, 0.0))
     first, goal = (int(s) for s in segment.rsplit("_", 1)[1].split("-"))
@@ -80,11 +90,17 @@ def run_segment(folder: Path, segment: str, motion: str = "none") -> dict[str, o
     target = cv2.cvtColor(cv2.imread(str(target_path)), cv2.COLOR_BGR2RGB)
     with open_source(folder / "images", times=times) as src:
         frames = [f for k, f in enumerate(src) if first <= k <= goal]
-    motion_of = truth_motion(traj) if motion == "truth" else None
+    return Segment(camera, frames, target, target_path.name, traj)
+
+
+def run_segment(folder: Path, segment: str, motion: str = "none") -> dict[str, object]:
+    """Replay one segment (frames ``first..goal`` of ``folder``) and score it."""
+    seg = load_segment(folder, segment)
+    motion_of = truth_motion(seg.truth) if motion == "truth" else None
     tic = time.perf_counter()
-    res = replay(frames, target, camera, ReplayConfig(), motion_of=motion_of)
+    res = replay(seg.frames, seg.target, seg.camera, ReplayConfig(), motion_of=motion_of)
     wall = time.perf_counter() - tic
-    evaluate(res, traj, target_name=target_path.name)
+    evaluate(res, seg.truth, target_name=seg.target_name)
     rows = res.rows[:-1]  # the goal frame is not scored
     status = np.array([r["status"] for r in rows])
     has = np.isin(status, STATE)

@@ -197,6 +197,11 @@ def test_points_controller_is_a_controller_with_a_history():
     assert len(axes) == 3 and axes[-1].get_xlabel() == "t (s)"
 
 
+def test_an_empty_history_has_empty_columns():
+    a = History().arrays()
+    assert set(a) >= {"t", "v", "omega", "status"} and all(len(c) == 0 for c in a.values())
+
+
 def test_history_is_bounded():
     h = History(maxlen=3)
     ctl = VisualHomingController()

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass, fields
+from dataclasses import astuple, dataclass, fields
 from typing import Any, NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
@@ -94,9 +94,10 @@ class History:
     def arrays(self) -> dict[str, NDArray]:
         """``{field: array}`` over the recorded steps."""
         names = [f.name for f in fields(StepRecord)]
-        cols = zip(*(tuple(getattr(r, n) for n in names) for r in self._records), strict=True)
-        out = {n: np.asarray(c) for n, c in zip(names, cols, strict=True)}
-        return out if out else {n: np.empty(0) for n in names}
+        if not self._records:
+            return {n: np.empty(0) for n in names}
+        cols = zip(*(astuple(r) for r in self._records), strict=True)
+        return {n: np.asarray(c) for n, c in zip(names, cols, strict=True)}
 
     def plot(self, axes: Any = None) -> Any:
         """``v``, ``omega`` and ``rho_hat``, ``alpha``, ``phi`` against ``t``, stops shaded;

@@ -145,9 +145,10 @@ class StateEstimator:
             rho_hat = self.observer.reset(state)
         rho_bar, alpha, phi, psi = state.rho_bar, state.alpha, state.phi, state.psi
         y_scale = rho_hat / rho_bar if rho_bar > 0 and rho_hat > 0 else self.scale
-        out = Estimate(rho_bar, alpha, phi, psi, rho_hat)
         f = None
-        if self.filter is not None:
+        if self.filter is None:
+            out = Estimate(rho_bar, alpha, phi, psi, rho_hat)
+        else:
             # the observer's scale turns the filtered rho/Y into metres
             w = 1.0 / y_scale
             if restart:
@@ -158,8 +159,8 @@ class StateEstimator:
                     self.filter.predict(*sent, t - c.t_pred, w)
                 f = self.filter.update(rho_bar, phi, psi, w)
                 why = self.jump_refused(f)
-                if why is not None:
-                    return out, f, why
+                if why is not None:  # the unfiltered reading, for the stop's record
+                    return Estimate(rho_bar, alpha, phi, psi, rho_hat), f, why
             out = Estimate(f.rho_bar, f.alpha, f.phi, f.psi, f.rho_bar * y_scale,
                            f.sigma_pos_m, f.sigma_phi)  # fmt: skip
             self.last_filtered = f

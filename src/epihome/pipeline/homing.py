@@ -137,17 +137,21 @@ def build_stages(cfg: HomingConfig) -> tuple[TargetGeometry, StateEstimator, Mod
         okw = {"L_rho": cfg.L_rho, "robust": cfg.robust_scale} if observer == "paper" else {}
         observer = make_observer(observer, **okw)
     floor = cfg.position_floor_m
-    filt = StateFilter(min_sigma_m=floor or 0.0, camera_offset_m=cfg.camera_offset_m)
-    r_min = cfg.terminal_radius_m if cfg.terminal_radius_m is not None else floor
-    g = cfg.gains
-    terminal = TerminalPhase.for_gains(
-        g.k_rho, g.k_phi, g.k_alpha, **({} if r_min is None else {"min_radius_m": r_min})
-    )
+    filt = None
+    if cfg.state_filter:
+        filt = StateFilter(min_sigma_m=floor or 0.0, camera_offset_m=cfg.camera_offset_m)
+    terminal = None
+    if cfg.terminal_phase:
+        r_min = cfg.terminal_radius_m if cfg.terminal_radius_m is not None else floor
+        g = cfg.gains
+        terminal = TerminalPhase.for_gains(
+            g.k_rho, g.k_phi, g.k_alpha, **({} if r_min is None else {"min_radius_m": r_min})
+        )
     retention = cfg.min_inlier_retention
     geometry = TargetGeometry(cfg, ct_estimator)
-    estimate = StateEstimator(cfg, estimator, observer, filt if cfg.state_filter else None)
-    modes = Modes(PolarLaw(cfg.gains, cfg.saturation), terminal if cfg.terminal_phase else None,
-                  geometry, cfg.match_px, cfg.focal_px)  # fmt: skip
+    estimate = StateEstimator(cfg, estimator, observer, filt)
+    modes = Modes(PolarLaw(cfg.gains, cfg.saturation), terminal, geometry, cfg.match_px,
+                  cfg.focal_px)  # fmt: skip
     supervisor = Supervisor(
         cfg.max_gap_s, CommandLimiter(cfg.limits) if cfg.limits is not None else None,
         InlierConsistency(retention) if retention is not None else None,
@@ -166,7 +170,6 @@ class VisualHomingController(Closing):
     def __init__(self, config: HomingConfig | None = None) -> None:
         self.config = config or HomingConfig()
         self.geometry, self.estimate, self.modes, self.supervisor = build_stages(self.config)
-        self.ct_estimator = self.geometry.ct_estimator
         self.init: Initialization | None = None
         self.history, self.last_frame = History(), None
 
@@ -336,6 +339,7 @@ class VisualHomingController(Closing):
             raise InvalidParameterError("call initialize() first")
         return self.geometry.virtual_ids
 
+    ct_estimator = _of("geometry", "ct_estimator", "The E_ct estimator (start, refinement).")
     target_ids = _of("geometry", "target_ids", "Sorted ids with a known target-view position.")
     at_goal = _of("geometry", "at_goal", "The first view was the target view: align in place.")
     alpha_star = _of("geometry", "alpha_star", "The equivalent target's bearing (rad).")
