@@ -67,6 +67,7 @@ from epihome.errors import InvalidParameterError, NoConsensusError
 from epihome.estimation.base import EssentialEstimate, FloatArray, as_correspondences
 from epihome.estimation.baselines import LinearEstimator, OpenCVEstimator
 from epihome.estimation.local_opt import Pose, iterated_refits, polish
+from epihome.estimation.plausibility import near_planar
 from epihome.estimation.sampling import (
     SIGNIFICANCE,
     chance_extra,
@@ -187,6 +188,8 @@ class RobustEstimator:
         seed: int | np.random.Generator | None = None,
         final_refinement: bool | None = None,
         support_factor: float | None = None,
+        max_tilt_deg: float | None = None,
+        max_elevation_deg: float | None = None,
     ) -> None:
         if solver not in STRATEGIES:
             raise InvalidParameterError(
@@ -245,6 +248,26 @@ class RobustEstimator:
                 f"support_factor must be a finite number >= 1, got {support_factor!r}"
             )
         self.support_factor = float(k)
+        # a ground robot's prior (estimation.plausibility): hypotheses of general motion far
+        # out of the plane are not scored
+        self.prior = None
+        if max_tilt_deg is not None or max_elevation_deg is not None:
+            if solver not in GENERAL:
+                raise InvalidParameterError(
+                    f"max_tilt_deg / max_elevation_deg filter general hypotheses; the {solver} "
+                    "solver's are planar already: leave them None"
+                )
+            prior = (max_tilt_deg if max_tilt_deg is not None else 90.0,
+                     max_elevation_deg if max_elevation_deg is not None else 90.0)  # fmt: skip
+            for name, value in zip(("max_tilt_deg", "max_elevation_deg"), prior, strict=True):
+                if isinstance(value, bool) or not (
+                    isinstance(value, (int, float)) and 0.0 < value <= 90.0
+                ):
+                    raise InvalidParameterError(
+                        f"{name} must be in (0, 90] deg, got {value!r} (e.g. 5: a few degrees "
+                        "of road grade and suspension)"
+                    )
+            self.prior = (float(prior[0]), float(prior[1]))
         self._rng = np.random.default_rng(seed)
         self._ws = Workspace()
         self._tested = 0  # hypotheses scored by the last call (consensus significance)
@@ -401,6 +424,8 @@ class RobustEstimator:
                 continue
             E9 = strategy.hypotheses(d, idx)
             tested += E9.shape[1]
+            if self.prior is not None:
+                E9 = E9[:, near_planar(E9, *self.prior)]
             if E9.shape[1] == 0:
                 continue
             if sub is not None and E9.shape[1] > 2 * _PREEMPT_KEEP:

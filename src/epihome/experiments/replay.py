@@ -8,8 +8,8 @@ from :mod:`epihome.io.truth`, the controller
 (:class:`~epihome.io.mcap_log.McapRecorder`).
 
 Open loop, the robot moved by itself: each frame's ``motion`` is the mean measured velocity
-since the previous frame; without any, the controller predicts no motion and its distance is
-only known up to the unknown scale (``rho / Y``; the summary says so). Where the controller
+since the previous frame; without any, the motion is ``"unknown"`` (the state filter checks
+nothing against it) and the distance is only known up to the unknown scale (``rho / Y``; the summary says so). Where the controller
 stops (too few tracks, no consensus, ...) the replay records it and goes on, as the robot would
 (stopped; re-acquiring if replenishment can). Frames before the first successful
 initialization are recorded as ``not initialized`` (initialization is retried on each frame).
@@ -42,6 +42,7 @@ from epihome.io.truth import (
 from epihome.perception.camera import PinholeCamera
 from epihome.pipeline.homing import NOT_INITIALIZED, Command, HomingConfig
 from epihome.pipeline.image_homing import ImageConfig, ImageHomingController
+from epihome.pipeline.inputs import UNKNOWN_MOTION
 from epihome.sim.metrics import settled_from
 
 #: ``frames.csv`` columns (the issue's, then the truth's where there is one).
@@ -146,8 +147,10 @@ def replay(
                 cmd = Command(0.0, 0.0, NOT_INITIALIZED, init_error)
                 info = None
             else:
-                mv = (0.0, 0.0)
-                if t_prev is not None and t > initialized_at:
+                mv: tuple[float, float] | str = (0.0, 0.0)
+                if motion is None and motion_of is None:
+                    mv = UNKNOWN_MOTION  # open loop, nothing measured: predict nothing
+                elif t_prev is not None and t > initialized_at:
                     if motion is not None:
                         v, w = motion.means(np.array([t_prev, t]))
                         mv = (float(v[0]), float(w[0]))
@@ -204,8 +207,8 @@ def replay(
         "initialization_error": init_error if initialized_at is None else "",
         "motion_source": source,
         "scale": (
-            "unknown: no measured motion, so the filter predicts none and the distance is "
-            "rho / Y (rho_bar); rho_hat_m is not metric"
+            "unknown: no measured motion, so the filter checks nothing against the motion and "
+            "the distance is rho / Y (rho_bar); rho_hat_m is not metric"
             if source == "none"
             else f"estimated by the observer from the {source} motion"
         ),

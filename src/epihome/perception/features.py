@@ -184,6 +184,32 @@ def _nearest_two(
     return fwd, d1, d2, bwd, e1, e2
 
 
+def _nearest_two_forward(
+    q: NDArray[np.float32], t: NDArray[np.float32]
+) -> tuple[NDArray[np.intp], NDArray, NDArray]:
+    """:func:`_nearest_two`'s forward half only, ``(fwd, d1, d2)``: the row reductions of
+    the distance matrix, without its column passes (the slow ones on a C-ordered block)."""
+    nq, nt = len(q), len(t)
+    qq = np.einsum("ij,ij->i", q, q)
+    tt = np.einsum("ij,ij->i", t, t)
+    fwd = np.empty(nq, dtype=np.intp)
+    d1, d2 = np.empty(nq, dtype=np.float32), np.full(nq, np.inf, dtype=np.float32)
+    step = max(1, _BLOCK_ENTRIES // max(nt, 1))
+    for r0 in range(0, nq, step):
+        D = q[r0 : r0 + step] @ t.T
+        D *= -2.0
+        D += tt[None, :]  # |q|^2 is constant along a row: added to the two minima only
+        rows = np.arange(len(D))
+        j = D.argmin(axis=1)
+        m1 = D[rows, j]
+        if nt > 1:
+            D[rows, j] = np.inf
+            d2[r0 : r0 + step] = np.maximum(D.min(axis=1) + qq[r0 : r0 + step], 0.0)
+        fwd[r0 : r0 + step] = j
+        d1[r0 : r0 + step] = np.maximum(m1 + qq[r0 : r0 + step], 0.0)
+    return fwd, d1, d2
+
+
 @dataclass(frozen=True, eq=False)
 class Features:
     """Keypoints of one image: ``uv`` ``(N, 2)`` OpenCV pixels and their descriptors ``(N, D)``
@@ -299,6 +325,12 @@ def match_features_with(
         fwd, ratio_fwd = _knn_ratio(matcher, f1.descriptors, f2.descriptors, r)
         bwd, ratio_bwd = _knn_ratio(matcher, f2.descriptors, f1.descriptors, r)
         fwd = np.where(fwd >= 0, fwd, 0)
+    elif matching == "one-way":  # no backward neighbours: a quarter of the time
+        q = np.ascontiguousarray(f1.descriptors, dtype=np.float32)
+        t = np.ascontiguousarray(f2.descriptors, dtype=np.float32)
+        fwd, d1, d2 = _nearest_two_forward(q, t)
+        i1 = np.flatnonzero(d1 < r * r * d2)
+        return i1, fwd[i1], "one-way"
     else:
         q = np.ascontiguousarray(f1.descriptors, dtype=np.float32)
         t = np.ascontiguousarray(f2.descriptors, dtype=np.float32)
@@ -316,6 +348,14 @@ def match_features_with(
         if len(i1) >= min_matches:
             break
     return i1, fwd[i1], used
+
+
+def unique_matches(i1: NDArray[np.intp], i2: NDArray[np.intp]) -> tuple[NDArray, NDArray]:
+    """One-way matches without their ambiguous ones: a feature of image 2 claimed by several
+    of image 1 drops all its claims."""
+    ids, counts = np.unique(i2, return_counts=True)
+    once = np.isin(i2, ids[counts == 1])
+    return i1[once], i2[once]
 
 
 def detect_and_match(

@@ -23,6 +23,7 @@ UNCONFIRMED = "arrival not confirmed"
 NO_BASELINE = "no baseline"
 INCONSISTENT = "tracks inconsistent"
 JUMPED = "estimate jumped"
+UNCONFIRMED_STATE = "estimate unconfirmed"  # the target view contradicts the virtual target
 
 #: The statuses that carry a state read from the frame (or coasted on the filter).
 STATE_OK = (OK, ARRIVED)
@@ -53,6 +54,11 @@ class Command:
     scale_m: float = math.nan  # Y, the scale of rho_bar (m), as the observer estimates it
     sigma_scale_m: float = math.nan  # its 1-sigma (m); NaN where the observer has none
     view_offset_px: float = math.nan  # median offset from the target view (arrival check)
+    # this frame's reading, before the filter: 1-sigmas (rad) of the target view's bearing
+    # and heading from its inliers (NaN: not measured), and which view gave the angles
+    sigma_psi_meas: float = math.nan
+    sigma_phi_meas: float = math.nan
+    state_from: str = ""  # "target view", "virtual target" or "" (no reading)
 
     @property
     def ok(self) -> bool:

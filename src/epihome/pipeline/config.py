@@ -102,6 +102,23 @@ class HomingConfig:
         0.1, number("fraction of the distance", positive=True, optional=True, example="0.1")
     )
     state_jump_floor_m: float = checked(0.02, number("m", lo=0.0, example="0.02"))
+    # Bearing and heading from the target view (ours; pipeline.target_reading): each frame,
+    # a robust five-point E_ct of the tracks' target matches, restricted to near-planar
+    # motion (max_tilt_deg, max_elevation_deg; estimation.plausibility), gives psi and phi
+    # when at least target_min_inliers support it, the points have target_min_parallax_px of
+    # parallax after derotation and its 1-sigmas are within target_max_sigma_deg; the
+    # virtual target's E_cv gives rho_bar, and the angles where the target view cannot
+    # (near the goal). Off: every state from E_cv, as published
+    target_reading: bool = checked(True, flag())
+    target_min_inliers: int = checked(15, integer(lo=6))
+    target_min_parallax_px: float = checked(1.0, number("px", lo=0.0))
+    target_max_sigma_deg: float = checked(0.5, number("deg", positive=True))
+    max_tilt_deg: float = checked(10.0, number("deg", lo=0.0, lo_open=True, hi=90.0))
+    max_elevation_deg: float = checked(5.0, number("deg", lo=0.0, lo_open=True, hi=90.0))
+    # a usable target view tests the virtual target: their bearings and headings must agree
+    # within this (or 3 sigma); a state from the virtual target alone is sent only while the
+    # last test passed
+    confirm_deg: float = checked(5.0, number("deg", positive=True))
 
     @classmethod
     def published(cls, **kw: Any) -> HomingConfig:
@@ -113,8 +130,9 @@ class HomingConfig:
         kw.setdefault("robust_scale", False)
         kw.setdefault("min_inlier_retention", None)
         return cls(
-            state_filter=False, terminal_phase=False, coast_s=0.0, prior_hypothesis=False, **kw
-        )
+            state_filter=False, terminal_phase=False, coast_s=0.0, prior_hypothesis=False,
+            target_reading=False, **kw,
+        )  # fmt: skip
 
     @classmethod
     def ours(cls, **kw: Any) -> HomingConfig:

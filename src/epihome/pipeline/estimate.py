@@ -27,6 +27,7 @@ from epihome.errors import DegenerateInputError, NoConsensusError, StateEstimati
 from epihome.estimation.base import EssentialEstimate
 from epihome.observer.scale import ScaleObserver
 from epihome.pipeline.config import HomingConfig
+from epihome.pipeline.inputs import motion_known
 from epihome.state.essential import essential_cv
 from epihome.state.filter import FilteredState, StateFilter
 from epihome.state.reading import CvState, state_from_E_cv
@@ -137,7 +138,9 @@ class StateEstimator:
             gap = t - c.t_pred
             v_prev = (c.v_dt + sent[0] * gap) / dt
             w_prev = (c.w_dt + sent[1] * gap) / dt
-        if restart:  # after a refused timestamp: nothing is integrated across the gap
+        if restart or not motion_known((v_prev, w_prev)):
+            # after a refused timestamp, or an unknown motion: nothing is integrated across
+            # the gap (the scale is kept)
             rho_hat = self.observer.break_segment(state)
         elif dt > 0:
             rho_hat = self.observer.update(state, v_prev, w_prev, dt)
@@ -219,7 +222,7 @@ class StateEstimator:
         y_scale = self.scale
         if dt > 0:
             self.filter.predict(*sent, dt, 1.0 / y_scale)
-            c.v_dt += sent[0] * dt
+            c.v_dt += sent[0] * dt  # NaN once unknown: the observer integrates nothing
             c.w_dt += sent[1] * dt
             c.t_pred = t
         f = self.filter.output(1.0 / y_scale, accepted=False)

@@ -28,6 +28,7 @@ from epihome.errors import DegenerateInputError, NoConsensusError, StateEstimati
 from epihome.estimation import decompose_essential
 from epihome.estimation.base import sampson_distance
 from epihome.estimation.decompose import triangulate_depths
+from epihome.estimation.uncertainty import level_points, level_rotation, planar_angles
 from epihome.pipeline.config import HomingConfig
 from epihome.robot.kinematics import wrap_angle
 from epihome.state.essential import essential_ct
@@ -59,6 +60,8 @@ class Initialization:
     y_ratio: float  # Y / rho0 used for the virtual view
     # the first view already matched the target view: no virtual target was built
     at_goal: TargetViewMatch | None = None
+    inlier_ids: NDArray | None = None  # sorted ids of the matches E_ct0 kept
+    L: NDArray | None = None  # the rotation that levelled the first view (a general E_ct0)
 
 
 @dataclass(frozen=True)
@@ -96,6 +99,20 @@ class TargetRefinement:
     lateral_bound_m: float = math.nan
     phi_bound: float = math.nan
     n_virtual: int = 0
+
+
+def planar_projection(
+    E: NDArray, x_c: NDArray, x_t: NDArray, inliers: NDArray
+) -> tuple[NDArray, NDArray, NDArray]:
+    """A general ``E_ct0`` as planar motion: its pose by cheirality, the current view levelled
+    (:func:`~epihome.estimation.uncertainty.level_rotation`: road grade, suspension) and the
+    planar ``E_ct`` of the levelled pose's ``(psi, phi)``. Returns ``(E_ct, levelled x_c, L)``
+    (the transfer of docs/method.md section 7 assumes planar motion; reading a general ``E``'s
+    entries as if it were planar mixes its out-of-plane terms into the state)."""
+    R, t, _ = decompose_essential(E, x_c[inliers], x_t[inliers])
+    L = level_rotation(R)
+    psi, phi = planar_angles(R @ L.T, t)
+    return essential_ct(1.0, float(wrap_angle(phi - psi)), phi), level_points(x_c, L), L
 
 
 def scene_height_ratio(E_ct0: NDArray, x_c: NDArray, x_t: NDArray) -> float:
@@ -143,11 +160,22 @@ class TargetGeometry:
             )
         est = self.ct_estimator(x_c, x_t)
         inl = est.inliers
+        need = self.config.target_min_inliers if self.config.target_reading else 0
+        if est.n_inliers < need:  # a chance consensus builds a wrong target for the run
+            raise NoConsensusError(
+                f"E_ct0 has {est.n_inliers} inliers of {len(ids)} matches, fewer than "
+                f"target_min_inliers = {need}: not enough evidence to build the virtual target "
+                "on (initialize again on a later, closer view)"
+            )
+        E_ct0, xc0, L = est.E, x_c, None
+        if est.method not in ("planar", "upright"):  # a general model (5point, a fallback)
+            E_ct0, xc0, L = planar_projection(est.E, x_c, x_t, inl)
+            inl = inl & np.isfinite(xc0).all(axis=1)
         y_ratio = self.config.y_ratio
         if y_ratio == "auto":
-            y_ratio = scene_height_ratio(est.E, x_c[inl], x_t[inl])
+            y_ratio = scene_height_ratio(E_ct0, xc0[inl], x_t[inl])
         vt = build_virtual_target(
-            est.E, x_c[inl], x_t[inl], min_angle_deg=self.config.min_angle_deg,
+            E_ct0, xc0[inl], x_t[inl], min_angle_deg=self.config.min_angle_deg,
             y_ratio=y_ratio,
         )  # fmt: skip
         assert vt.initial is not None
@@ -159,14 +187,20 @@ class TargetGeometry:
         # E_cv0 is known exactly (rho_bar = 1 / y_ratio by construction): the first state.
         state0 = state_from_E_cv(vt.E_cv0, sign_hint=1.0, alpha_star=alpha_star)
         return Initialization(
-            vt, est.E, len(ids), est.n_inliers, alpha_star, state0, float(y_ratio)
-        )
+            vt, E_ct0, len(ids), est.n_inliers, alpha_star, state0, float(y_ratio),
+            inlier_ids=np.sort(ids[est.inliers]), L=L,
+        )  # fmt: skip
 
     # ------------------------------------------------------------------ lookups
     def matched(self, x_c: NDArray, ids: NDArray) -> tuple[NDArray, NDArray, NDArray]:
         """``(x_c, x_v, ids)`` of the given points that have a virtual partner."""
         found, pos = lookup(self.virtual_ids, ids)
         return x_c[found], self.virtual_points[pos[found]], ids[found]
+
+    def target_pairs(self, x_c: NDArray, ids: NDArray) -> tuple[NDArray, NDArray, NDArray]:
+        """``(x_c, x_t, ids)`` of the given points whose target-view position is known."""
+        found, pos = lookup(self.target_ids, ids)
+        return x_c[found], self.target_points[pos[found]], ids[found]
 
     def view_match(self, x_c: NDArray, ids: NDArray) -> TargetViewMatch | None:
         """The current points against their target-view positions (None if none is known)."""
@@ -267,6 +301,11 @@ class TargetGeometry:
         order = np.argsort(new_ids)
         self.virtual_ids, self.virtual_points = new_ids[order], pts[order]
         return TargetRefinement(True, "", n_virtual=len(idx), **report)
+
+    def add_target_points(self, ids: NDArray, x_t: NDArray) -> None:
+        """Target-view positions ``x_t`` of features ``ids`` found later (ids already known
+        are ignored): their current positions can then be read against the target view."""
+        self._add_target(np.asarray(ids), np.asarray(x_t, dtype=float))
 
     def _add_target(self, ids: NDArray, x_t: NDArray) -> None:
         new = ~np.isin(ids, self.target_ids)

@@ -69,6 +69,8 @@ Safety of the command (always on, published scheme included, except the speed li
 from __future__ import annotations
 
 import math
+from dataclasses import replace
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -79,7 +81,7 @@ from epihome.control.law import PolarLaw
 from epihome.control.limits import CommandLimiter
 from epihome.control.terminal import ARRIVED, TerminalPhase
 from epihome.errors import InvalidParameterError, TooFewPointsError
-from epihome.estimation import make_estimator
+from epihome.estimation import EssentialEstimate, make_estimator
 from epihome.estimation.consistency import InlierConsistency
 from epihome.observer.scale import make_observer
 from epihome.pipeline.command import (
@@ -93,6 +95,7 @@ from epihome.pipeline.command import (
     OK,
     TOO_FEW,
     UNCONFIRMED,
+    UNCONFIRMED_STATE,
     Command,
 )
 from epihome.pipeline.config import E_CT_SOLVER, HomingConfig
@@ -110,7 +113,11 @@ from epihome.pipeline.geometry import (
 from epihome.pipeline.inputs import as_matches, as_motion, as_observation
 from epihome.pipeline.modes import ARRIVE_CHECK_HEADING_RAD, BEARING_LOST_RAD, NEAR_RHO_BAR, Modes
 from epihome.pipeline.supervisor import FIRST_FRAME_GAP_S, Supervisor
+from epihome.estimation.uncertainty import level_points
+from epihome.pipeline.target_reading import TargetReader, TargetReading
+from epihome.robot.kinematics import alpha_wrap_low, wrap_angle
 from epihome.state.filter import StateFilter
+from epihome.state.reading import CvState
 
 
 def _of(stage: str, name: str, doc: str, settable: bool = False) -> Any:
@@ -131,7 +138,11 @@ def build_stages(cfg: HomingConfig) -> tuple[TargetGeometry, StateEstimator, Mod
     if cfg.solver != "opencv":
         kw["seed"] = cfg.seed
     estimator = make_estimator(cfg.solver, **kw)
-    ct_estimator = make_estimator(E_CT_SOLVER[cfg.solver], **kw)
+    if cfg.target_reading:  # E_ct0 and each frame's target view: near-planar five-point
+        ct_estimator = make_estimator("5point", max_tilt_deg=cfg.max_tilt_deg,
+                                      max_elevation_deg=cfg.max_elevation_deg, **kw)  # fmt: skip
+    else:
+        ct_estimator = make_estimator(E_CT_SOLVER[cfg.solver], **kw)
     observer = cfg.observer
     if isinstance(observer, str):
         okw = {"L_rho": cfg.L_rho, "robust": cfg.robust_scale} if observer == "paper" else {}
@@ -170,6 +181,16 @@ class VisualHomingController(Closing):
     def __init__(self, config: HomingConfig | None = None) -> None:
         self.config = config or HomingConfig()
         self.geometry, self.estimate, self.modes, self.supervisor = build_stages(self.config)
+        #: bearing and heading from the target view (None when ``target_reading`` is off)
+        #: whether the virtual target agreed with the last usable target-view reading (None:
+        #: not tested yet; see _unconfirmed)
+        self.virtual_confirmed: bool | None = None
+        self.virtual_disagreement = ""
+        self._target_state: CvState | None = None
+        self.target_reader = (
+            TargetReader(self.config, self.geometry.ct_estimator)
+            if self.config.target_reading else None
+        )  # fmt: skip
         self.init: Initialization | None = None
         self.history, self.last_frame = History(), None
 
@@ -194,6 +215,15 @@ class VisualHomingController(Closing):
         self.modes.reset()
         self.history.clear()
         init = self.geometry.initialize(x_c, x_t, ids)
+        self.virtual_confirmed = True
+        if self.target_reader is not None:
+            self.target_reader.reset()
+            if init.L is not None:
+                self.target_reader.L = init.L
+            if init.at_goal is None:  # the first view's own reading vouches for it, or not
+                kept = np.isin(ids, init.inlier_ids)  # E_ct0's own consensus
+                first = self.target_reader.read(*self.geometry.target_pairs(x_c[kept], ids[kept]))
+                self.virtual_confirmed = True if first.usable else None
         if init.at_goal is not None:
             self.modes.start_at_goal()
         else:
@@ -250,13 +280,17 @@ class VisualHomingController(Closing):
                 return sup.stop(d.status, d.message, t=t, **d.fields)
             return sup.send(d.v, d.omega, t, d.message, status=d.status, **d.fields,
                             **est.scale_fields())  # fmt: skip
-        xc, xv, used = self.geometry.matched(x_c, ids)  # current/virtual pairs
+        reading = self._read_target(x_c, ids)  # bearing and heading from the target view
+        x_lvl = x_c if reading is None else level_points(x_c, self.target_reader.L)
+        xc, xv, used = self.geometry.matched(x_lvl, ids)  # current/virtual pairs
         n = len(xc)
         if n < self.estimator.min_points:
             return sup.stop(TOO_FEW, f"{n} current/virtual correspondences, the solver needs "
                             f"{self.estimator.min_points}", t=t, n_correspondences=n)  # fmt: skip
         restart, sup.restart = sup.restart, False
         E, state, failure = est.measure(xc, xv, t, sup.sent, restart)  # E_cv -> its reading
+        if (E is None or state is None) and reading is not None and reading.usable:
+            E, state = self._target_only(n)  # the target view alone: angles, no distance
         if E is None or state is None:
             sup.restart = restart  # still to do on the next measurement
             if restart or not est.can_coast(t):
@@ -271,8 +305,15 @@ class VisualHomingController(Closing):
         if why is not None:
             sup.restart = restart
             return sup.stop(INCONSISTENT, why, t=t, n_correspondences=n, n_inliers=E.n_inliers)
+        why = self._unconfirmed(state, reading)
+        if why is not None:
+            sup.restart = restart
+            return sup.stop(UNCONFIRMED_STATE, why, t=t, n_correspondences=n,
+                            n_inliers=E.n_inliers)  # fmt: skip
+        state, from_target = self._with_target_view(state, reading)
         s, f, why = est.update(state, t, sup.sent, restart)  # observer (rho_hat), filter
-        seen = {"n_correspondences": n, "n_inliers": E.n_inliers, "E_cv": state.E}
+        seen = {"n_correspondences": n, "n_inliers": E.n_inliers, "E_cv": state.E,
+                **from_target}  # fmt: skip
         if why is not None:
             sup.latched = why  # until the next initialize()
             return sup.stop(JUMPED, why, t=t, rho_bar=float(state.rho_bar),
@@ -290,8 +331,69 @@ class VisualHomingController(Closing):
                                 mode=mode, view_offset_px=offset)  # fmt: skip
         est.commit(state, t)
         return sup.send(v, omega, t, message, status=status, **_fields(s), **seen,
-                        mode=mode, inlier_ids=used[E.inliers], view_offset_px=offset,
+                        mode=mode, inlier_ids=_kept(used[E.inliers], reading), view_offset_px=offset,
                         **est.scale_fields())  # fmt: skip
+
+    def _read_target(self, x_c: NDArray, ids: NDArray) -> TargetReading | None:
+        """This frame's target-view reading (None when ``target_reading`` is off)."""
+        if self.target_reader is None:
+            return None
+        return self.target_reader.read(*self.geometry.target_pairs(x_c, ids))
+
+    def _unconfirmed(self, state: CvState, rd: TargetReading | None) -> str | None:
+        """Why this frame's state cannot be trusted (None: it can). Each usable target-view
+        reading tests the virtual target: its E_cv reading must agree within
+        ``confirm_deg`` (or 3 sigma) in bearing and heading. A state from the virtual target
+        alone (the target view unusable) is trusted only while the last test passed: a wrong
+        first view (a chance consensus) builds a wrong virtual target, and the first frames
+        with a usable target view show it."""
+        if rd is None:
+            return None
+        if rd.usable and self.estimate.prev is not None and state is not self._target_state:
+            tol = max(math.radians(self.config.confirm_deg), 3.0 * max(rd.sigma_psi, rd.sigma_phi))
+            d_psi = abs(float(wrap_angle(float(state.psi) - rd.psi)))
+            d_phi = abs(float(wrap_angle(float(state.phi) - rd.phi)))
+            self.virtual_confirmed = d_psi <= tol and d_phi <= tol
+            if not self.virtual_confirmed:
+                self.virtual_disagreement = (
+                    f"the virtual target's reading is {math.degrees(d_psi):.1f} deg (bearing) and "
+                    f"{math.degrees(d_phi):.1f} deg (heading) from the target view's"
+                )
+        if rd.usable or self.virtual_confirmed:
+            return None
+        if self.virtual_confirmed is None:
+            return (
+                "the target view cannot vouch for the virtual target yet "
+                f"({rd.why}): no state is sent until it can"
+            )
+        return f"{self.virtual_disagreement} (last usable target view); the target view now: {rd.why}"
+
+    def _target_only(self, n: int) -> tuple[EssentialEstimate | None, CvState | None]:
+        """No E_cv this frame but a usable target view: a state to put its angles in, with
+        the distance of the filter's latest state (not measured this frame), and the target
+        view's support as the estimate's (None, None before any state)."""
+        est, rd = self.estimate, self.target_reader.last if self.target_reader else None
+        prev = est.last_filtered if est.last_filtered is not None else est.prev
+        if prev is None or est.prev is None or rd is None:
+            return None, None
+        state = replace(est.prev, rho_bar=float(prev.rho_bar))
+        self._target_state = state  # not an E_cv reading: nothing to test the target with
+        fake = SimpleNamespace(n_inliers=rd.n_inliers, inliers=np.zeros(n, dtype=bool))
+        return fake, state  # type: ignore[return-value]
+
+    def _with_target_view(
+        self, state: CvState, rd: TargetReading | None
+    ) -> tuple[CvState, dict[str, Any]]:
+        """The E_cv reading with the target view's bearing and heading when it is usable
+        (:mod:`~epihome.pipeline.target_reading`), and the reading's Command fields."""
+        if rd is None:
+            return state, {}
+        fields = {"sigma_psi_meas": rd.sigma_psi, "sigma_phi_meas": rd.sigma_phi}
+        if not rd.usable:
+            return state, {**fields, "state_from": "virtual target"}
+        alpha = float(wrap_angle(rd.phi - rd.psi, alpha_wrap_low(self.estimate.alpha_star)))
+        state = replace(state, psi=rd.psi, phi=rd.phi, alpha=alpha)
+        return state, {**fields, "state_from": "target view"}
 
     # ------------------------------------------------------------------ the stages' services
     def admit(self, t: float, gap_s: float | None = None) -> Command | None:
@@ -353,6 +455,13 @@ class VisualHomingController(Closing):
     def close(self) -> None:
         """Stop for good: every later :meth:`step` is zero with status ``"closed"``."""
         self.supervisor.close()
+
+
+def _kept(cv_ids: NDArray, reading: TargetReading | None) -> NDArray:
+    """Ids of the correspondences this frame's estimates kept: E_cv's and the target view's."""
+    if reading is None or not len(reading.inlier_ids):
+        return cv_ids
+    return np.union1d(cv_ids, reading.inlier_ids)
 
 
 def _fields(s: Any, sigmas: bool = True) -> dict[str, float]:

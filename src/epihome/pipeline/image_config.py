@@ -52,6 +52,13 @@ class ImageConfig:
     points never transferred, fell to 19-23 tracks and 1 of 12 ended on a wrong E_cv.
     ``replenish_latency_frames``: frames between starting a replenishment's detection in the
     background and using its features (0: in the step itself; see the module docstring).
+    ``redetect_every_s`` (ours; None = off; with ``HomingConfig.target_reading``): tracking
+    by detection. When the last frame's target-view reading was not usable, or fewer than
+    ``redetect_below`` tracks remain, the frame is matched to the target image directly (at
+    most every ``redetect_every_s``) before it is estimated: a track moves to its target
+    feature's fresh match within ``redetect_max_px`` and the other matches become tracks.
+    Measured on KITTI (1.2 m a frame): without it the tracks fall from 29 to 16 in 2 s and the
+    reading's 1-sigma from 0.06 to 0.7 deg, while 40-200 target matches are there to find.
     ``refine_target`` (ours, off by default): rebuild the virtual target from closer views
     (see :meth:`VisualHomingController.refine_target`), tried every ``refine_every_s`` once the
     estimated distance is below ``refine_ratio`` times the distance it was last built at. Off
@@ -71,7 +78,7 @@ class ImageConfig:
     features: str = checked("sift", choice(("sift", "orb")))
     max_features: int = checked(3000, _COUNT)
     ratio: float = checked(0.8, number(lo=0.0, lo_open=True, hi=1.0, example="0.8"))
-    matching: str = checked("two-way", choice((*MATCHINGS, "auto")))
+    matching: str = checked("one-way", choice((*MATCHINGS, "auto")))
     max_tracks: int = checked(300, _COUNT)
     min_tracks: int = checked(12, _COUNT)
     grid: tuple[int, int] = (8, 6)
@@ -85,6 +92,9 @@ class ImageConfig:
     replenish_latency_frames: int = checked(
         2, integer("frames", lo=0, example="0 (in the step) or 2")
     )
+    redetect_every_s: float | None = checked(0.3, number("s", lo=0.0, optional=True))
+    redetect_below: int = checked(60, _COUNT)
+    redetect_max_px: float = checked(8.0, number("px", positive=True))
     refine_target: bool = checked(False, flag())
     reanchor_every_s: float | None = checked(2.0, number("s", positive=True, optional=True))
     reanchor_max_px: float = checked(2.0, number("px", positive=True))

@@ -41,7 +41,12 @@ from numpy.typing import ArrayLike, NDArray
 from epihome.closing import Closing
 from epihome.errors import InvalidParameterError, NoConsensusError, TooFewPointsError
 from epihome.perception.camera import PinholeCamera
-from epihome.perception.features import Features, detect_features, match_features_with
+from epihome.perception.features import (
+    Features,
+    detect_features,
+    match_features_with,
+    unique_matches,
+)
 from epihome.perception.tracking import LKTracker
 from epihome.pipeline.controller import History
 from epihome.pipeline.homing import (
@@ -114,6 +119,8 @@ class ImageHomingController(Closing):
         self.tracks = Tracks()
         self.replenisher = Replenisher(camera, self.image_config, self.homing_config, self._detect)
         self._last_replenish_t = -math.inf
+        self._last_redetect_t = -math.inf
+        self.n_redetections = 0  # frames matched to the target directly (redetect_every_s)
         self._last_ok: Command | None = None
 
     @property
@@ -165,9 +172,7 @@ class ImageHomingController(Closing):
         f_c = self._detect(g_c)
         i_c, i_t, used = match_features_with(f_c, f_t, c.ratio, matching=c.matching)
         if used == "one-way":  # a target feature claimed twice is ambiguous: drop all its claims
-            ids, counts = np.unique(i_t, return_counts=True)
-            once = np.isin(i_t, ids[counts == 1])
-            i_c, i_t = i_c[once], i_t[once]
+            i_c, i_t = unique_matches(i_c, i_t)
         self.matching_used = used
         need = self.core.ct_estimator.min_points
         if len(i_c) < max(need, 8):
@@ -188,7 +193,10 @@ class ImageHomingController(Closing):
             ) from exc
         # the tracks: matches with a virtual point (at the goal: with a target position)
         core = self.core
-        has_virtual = np.isin(i_t, core.target_ids if core.at_goal else core.virtual_ids)
+        useful = core.target_ids if core.at_goal else core.virtual_ids
+        if core.target_reader is not None and core_init.inlier_ids is not None:
+            useful = np.union1d(useful, core_init.inlier_ids)  # the target view reads them
+        has_virtual = np.isin(i_t, useful)
         uv, ids = f_c.uv[i_c][has_virtual], i_t[has_virtual]
         keep = spread_subset(uv, c.max_tracks, (int(cam.width), int(cam.height)), c.grid)
         self.replenisher.target = f_t
@@ -201,6 +209,8 @@ class ImageHomingController(Closing):
         self.n_refinements = 0
         self.n_reanchored_total = 0
         self._last_reanchor_t = float(t)
+        self._last_redetect_t = float(t)
+        self.n_redetections = 0
         self._refine_rho = None
         self._last_refine_t = float(t)
         self.last_refinement = None
@@ -280,6 +290,16 @@ class ImageHomingController(Closing):
                 found = rep.detect_and_match(gray, tracks.uv)
             n_added, n_reacq = self._add_found(found, self._last_ok)
             found = None
+        if self._redetect_due(t):  # tracking by detection, on this frame
+            self._last_redetect_t = t
+            uv_f, ids_f = rep.match_target(gray)
+            assert rep.target is not None
+            self.core.geometry.add_target_points(ids_f, self.camera.normalize(rep.target.uv[ids_f]))
+            moved, added = rep.merge(tracks, uv_f, ids_f)
+            self.n_redetections += 1
+            self.n_reanchored_total += moved
+            self.n_added_total += added
+            n_added += added
         t_pre = time.perf_counter()
         if len(tracks) < c.min_tracks:
             return self._stop(
@@ -339,6 +359,17 @@ class ImageHomingController(Closing):
             total_ms=1e3 * (t_end - tic), virtual_uv=self._virtual_uv(),
         )  # fmt: skip
         return cmd
+
+    def _redetect_due(self, t: float) -> bool:
+        """Whether this frame is matched to the target directly (``redetect_every_s``): the
+        last target-view reading was not usable, or few tracks remain."""
+        c, reader = self.image_config, self.core.target_reader
+        if c.redetect_every_s is None or reader is None or self.core.at_goal:
+            return False
+        if t - self._last_redetect_t < c.redetect_every_s:
+            return False
+        last = reader.last
+        return len(self.tracks) < c.redetect_below or (last is not None and not last.usable)
 
     def _maybe_refine(self, cmd: Command, t: float, inlier: NDArray) -> NDArray:
         """Rebuild the virtual target from this view once the robot is ``refine_ratio`` closer

@@ -81,19 +81,33 @@ def as_matches(x_c: ArrayLike, x_t: ArrayLike, ids: ArrayLike) -> tuple[NDArray,
     return xc, xt, as_ids(ids, len(xc))
 
 
-def as_motion(motion: tuple[float, float]) -> tuple[float, float]:
+#: ``motion="unknown"``: the robot moved, by how much is not known (a replay without
+#: odometry). Internally the pair ``(nan, nan)``: the filter predicts no motion with a wide
+#: uncertainty and checks nothing against it, the observer keeps its scale.
+UNKNOWN_MOTION = "unknown"
+
+
+def as_motion(motion: tuple[float, float] | str) -> tuple[float, float]:
+    """``(v m/s, omega rad/s)``, or ``(nan, nan)`` for ``"unknown"``."""
+    if isinstance(motion, str) and motion == UNKNOWN_MOTION:
+        return math.nan, math.nan
     try:
         v, omega = (float(m) for m in motion)
     except (TypeError, ValueError):
         raise InvalidParameterError(
-            f"motion must be (v m/s, omega rad/s), got {motion!r}"
+            f"motion must be (v m/s, omega rad/s) or 'unknown', got {motion!r}"
         ) from None
     if not (math.isfinite(v) and math.isfinite(omega)):
         raise InvalidParameterError(
-            f"motion ({v!r}, {omega!r}) is not finite: the odometry is broken; pass (0, 0) to "
-            "predict no motion"
+            f"motion ({v!r}, {omega!r}) is not finite: the odometry is broken; pass "
+            "'unknown' when the motion is not measured"
         )
     return v, omega
+
+
+def motion_known(sent: tuple[float, float]) -> bool:
+    """False for the pair :func:`as_motion` gives ``"unknown"``."""
+    return math.isfinite(sent[0]) and math.isfinite(sent[1])
 
 
 def as_gray(image: ArrayLike, camera: PinholeCamera) -> NDArray[np.uint8]:

@@ -34,7 +34,12 @@ from numpy.typing import NDArray
 
 from epihome.estimation.base import sampson_distance
 from epihome.perception.camera import PinholeCamera
-from epihome.perception.features import Features, match_features
+from epihome.perception.features import (
+    Features,
+    match_features,
+    match_features_with,
+    unique_matches,
+)
 from epihome.perception.tracking import LKTracker
 from epihome.pipeline.command import Command
 from epihome.pipeline.config import HomingConfig
@@ -141,6 +146,34 @@ class Replenisher:
         f_c = self.detect(gray, cv2.bitwise_not(cv2.dilate(taken, disc)))
         i_c, i_t = match_features(f_c, self.target, c.ratio, mutual=True)
         return f_c.uv[i_c], i_t
+
+    def match_target(self, gray: NDArray[np.uint8]) -> Found:
+        """Tracking by detection: features of the whole of ``gray`` matched to the target's
+        one way (ratio test; a target feature claimed twice drops all its claims), as the
+        initialization matches: ``(uv, target ids)``."""
+        assert self.target is not None
+        f_c = self.detect(gray, None)
+        i_c, i_t, _ = match_features_with(f_c, self.target, self.config.ratio, matching="one-way")
+        i_c, i_t = unique_matches(i_c, i_t)
+        return f_c.uv[i_c], i_t
+
+    def merge(self, tracks: Tracks, uv: NDArray, i_t: NDArray) -> tuple[int, int]:
+        """A detection's target matches into the tracks: a tracked target feature moves to its
+        fresh match when within ``redetect_max_px`` (no drift; farther, the track or the match
+        is wrong and the estimate decides), the others become tracks while there is room (the
+        estimates of the next frames drop the wrong ones). Returns (moved, added)."""
+        c = self.config
+        tracked = np.isin(i_t, tracks.ids)
+        n_moved = tracks.reanchor(uv[tracked], i_t[tracked], c.redetect_max_px) if tracked.any() else 0
+        free = ~tracked
+        room = c.max_tracks - len(tracks)
+        if room <= 0 or not free.any():
+            return n_moved, 0
+        cam = self.camera
+        uv, i_t = uv[free], i_t[free]
+        keep = spread_subset(uv, room, (int(cam.width), int(cam.height)), c.grid)
+        tracks.append(uv[keep], i_t[keep])
+        return n_moved, len(keep)
 
     def start(self, gray: NDArray[np.uint8], live_uv: NDArray) -> None:
         if self.executor is None:

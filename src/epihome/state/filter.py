@@ -82,6 +82,10 @@ class StateFilter:
     r_floor: float = 1e-14
     min_sigma_m: float = 0.0  # floor of one frame's position noise, metres (0: none)
     camera_offset_m: float = 0.0  # camera ahead of the rotation axis, metres (module doc)
+    # prediction with the motion unknown (a replay without odometry): 1-sigma change of the
+    # position per second relative to the distance, and of the heading (rad/s)
+    unknown_rel_per_s: float = 1.0
+    unknown_turn_rad_s: float = 1.0
     s: np.ndarray = field(default_factory=lambda: np.zeros(3), init=False)
     P: np.ndarray = field(default_factory=lambda: np.eye(3), init=False)
     R: np.ndarray = field(default_factory=lambda: np.eye(3), init=False)
@@ -132,7 +136,16 @@ class StateFilter:
         self.rejects = 0
 
     def predict(self, v: float, omega: float, dt: float, w: float) -> None:
-        """Propagate over ``dt`` s with the command ``(v, omega)`` and scale ``w = 1/Y``."""
+        """Propagate over ``dt`` s with the command ``(v, omega)`` and scale ``w = 1/Y``;
+        ``v`` or ``omega`` NaN: the motion is unknown (no step; the position may have moved
+        by ``unknown_rel_per_s`` of the distance per second, the heading by
+        ``unknown_turn_rad_s``, each 1-sigma)."""
+        if not (math.isfinite(v) and math.isfinite(omega)):
+            q = self.unknown_rel_per_s * dt * max(math.hypot(self.s[0], self.s[1]), 0.05)
+            a = self.unknown_turn_rad_s * dt
+            self.P = self.P + np.diag([q * q, q * q, a * a])
+            self._pred_step = np.full(3, np.nan)  # no step to learn R from
+            return
         h = 0.5 * omega * dt
         sinc = 1.0 if abs(h) < 1e-9 else math.sin(h) / h
         chord = v * dt * sinc
@@ -191,7 +204,8 @@ class StateFilter:
         accepted, y = self._gate(z, self.s, self.P)
         jump: tuple[float, float] | None = None
         if accepted:
-            if self._z_prev is not None:  # two consecutive accepted frames: update R
+            if self._z_prev is not None and np.all(np.isfinite(self._pred_step)):
+                # two consecutive accepted frames, the motion between them known: update R
                 r = z - self._z_prev - self._pred_step
                 r[2] = wrap_angle(r[2])
                 a = 2.0 / (self.noise_window + 1)

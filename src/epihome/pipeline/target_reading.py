@@ -1,0 +1,123 @@
+"""Stage 2a, the target-view reading: bearing and heading from the target image itself.
+
+The method reads the whole state from ``E_cv``, the essential matrix to the virtual target.
+The virtual points are transferred once from the first view (docs/method.md section 7), so
+every error of that first ``E_ct0`` and of the transferred points stays in them for the
+run: on real imagery (KITTI, 20-30 m from the goal, 1-2.5 deg of out-of-plane rotation) it
+measured 0.6 deg of heading error with exact matches, where a plain two-view estimate
+against the goal image had 0.1 deg. While the current view has a baseline to the target,
+the target view itself measures ``psi`` and ``phi`` better: this stage estimates ``E_ct``
+from the tracks' target matches each frame and reads them, with their uncertainty:
+
+- robust five-point ``E_ct`` restricted to near-planar motion
+  (:mod:`epihome.estimation.plausibility`: ``max_tilt_deg``, ``max_elevation_deg``);
+- the pose by cheirality, read as ``(psi, phi)`` with their first-order covariance from the
+  inliers (:func:`epihome.estimation.uncertainty.planar_reading`);
+- usable only with ``target_min_inliers`` inliers, ``target_min_parallax_px`` of median
+  parallax after derotation (without a baseline ``E_ct`` has no bearing: near the goal the
+  virtual target takes over, which is what it is for), and both 1-sigmas within
+  ``target_max_sigma_deg``; :attr:`TargetReading.why` says which test failed.
+
+The virtual target's ``E_cv`` still gives ``rho_bar`` (the distance in units of ``Y``, which
+the observer scales) and the whole state once the target view has no baseline.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from epihome.errors import EpihomeError
+from epihome.estimation import decompose_essential, make_estimator
+from epihome.estimation.uncertainty import PlanarReading, level_rotation, planar_reading
+from epihome.pipeline.config import HomingConfig
+from epihome.state.target_view import compare_with_target
+
+
+@dataclass(frozen=True)
+class TargetReading:
+    """One frame's reading of the target view (rad; NaN where not measured).
+
+    ``usable``: the law may use ``psi`` and ``phi``; else ``why`` says which test failed.
+    ``inlier_ids``: ids of the matches the estimate kept.
+    """
+
+    usable: bool
+    why: str
+    n_pairs: int
+    n_inliers: int = 0
+    parallax_px: float = math.nan
+    psi: float = math.nan
+    phi: float = math.nan
+    sigma_psi: float = math.nan
+    sigma_phi: float = math.nan
+    elevation: float = math.nan
+    tilt: float = math.nan
+    L: NDArray = field(default_factory=lambda: np.eye(3))  # levels the current view
+    inlier_ids: NDArray = field(default_factory=lambda: np.empty(0, dtype=np.int64))
+
+
+class TargetReader:
+    """The target-view reading of :class:`HomingConfig` (see the module docstring)."""
+
+    def __init__(self, config: HomingConfig, estimator: Any | None = None) -> None:
+        self.config = config
+        #: the robust E_ct estimator (default: near-planar five-point at threshold_px)
+        self.estimator = estimator or make_estimator(
+            "5point", threshold=config.threshold_px / config.focal_px, seed=config.seed,
+            max_tilt_deg=config.max_tilt_deg, max_elevation_deg=config.max_elevation_deg,
+        )  # fmt: skip
+        self.L = np.eye(3)  # the last usable reading's levelling rotation
+        self.last: TargetReading | None = None
+
+    def reset(self) -> None:
+        """A new run: no reading yet, the view level."""
+        self.last = None
+        self.L = np.eye(3)
+
+    def read(self, x_c: NDArray, x_t: NDArray, ids: NDArray) -> TargetReading:
+        """The reading of the current points ``x_c`` against their target-view positions
+        ``x_t`` (normalized, row ``i`` of each the same feature ``ids[i]``). Never raises."""
+        self.last = out = self._read(x_c, x_t, ids)
+        return out
+
+    def _read(self, x_c: NDArray, x_t: NDArray, ids: NDArray) -> TargetReading:
+        c = self.config
+        n = len(x_c)
+        if n < c.target_min_inliers:
+            return TargetReading(False, f"{n} target matches < {c.target_min_inliers}", n)
+        parallax = compare_with_target(x_c, x_t).offset * c.focal_px
+        if not parallax >= c.target_min_parallax_px:
+            return TargetReading(
+                False, f"parallax {parallax:.1f} px < {c.target_min_parallax_px:g} px: no "
+                "baseline to the target", n, parallax_px=parallax,
+            )  # fmt: skip
+        try:
+            est = self.estimator(x_c, x_t)
+            inl = est.inliers
+            R, t, _ = decompose_essential(est.E, x_c[inl], x_t[inl])
+        except EpihomeError as exc:
+            return TargetReading(False, f"{type(exc).__name__}: {exc}", n, parallax_px=parallax)
+        rd: PlanarReading = planar_reading(R, t, x_c[inl], x_t[inl])
+        fields = {
+            "n_pairs": n, "n_inliers": est.n_inliers, "parallax_px": parallax, "psi": rd.psi,
+            "phi": rd.phi, "sigma_psi": rd.sigma_psi, "sigma_phi": rd.sigma_phi,
+            "elevation": rd.elevation, "tilt": rd.tilt, "inlier_ids": ids[inl],
+            "L": level_rotation(R),
+        }  # fmt: skip
+        if est.n_inliers < c.target_min_inliers:
+            why = f"{est.n_inliers} inliers < {c.target_min_inliers}"
+            return TargetReading(False, why, **fields)
+        worst = math.degrees(max(rd.sigma_psi, rd.sigma_phi))
+        if not worst <= c.target_max_sigma_deg:
+            why = f"1-sigma {worst:.2g} deg > {c.target_max_sigma_deg:g} deg"
+            return TargetReading(False, why, **fields)
+        self.L = fields["L"]
+        return TargetReading(True, "", **fields)
+
+
+__all__ = ["TargetReader", "TargetReading"]
