@@ -108,8 +108,13 @@ class HomingConfig:
     # when at least target_min_inliers support it, the points have target_min_parallax_px of
     # parallax after derotation and its 1-sigmas are within target_max_sigma_deg; the
     # virtual target's E_cv gives rho_bar, and the angles where the target view cannot
-    # (near the goal). Off: every state from E_cv, as published
-    target_reading: bool = checked(True, flag())
+    # (near the goal). Off: every state from E_cv, as published. None (default): on in the
+    # image controller (real imagery: tracking drift, few matches, out-of-plane motion), off
+    # with given correspondences (there it measured no gain: 2.6-3.1 mm against 2.6-2.7 mm
+    # from the published starts at 0.5 px, at 6.3 ms a step against 1.9)
+    target_reading: bool | None = checked(
+        None, flag(optional=True, none_means="on in the image controller, off with correspondences")
+    )
     target_min_inliers: int = checked(15, integer(lo=6))
     target_min_parallax_px: float = checked(1.0, number("px", lo=0.0))
     target_max_sigma_deg: float = checked(0.5, number("deg", positive=True))
@@ -118,7 +123,7 @@ class HomingConfig:
     # a usable target view tests the virtual target: their bearings and headings must agree
     # within this (or 3 sigma); a state from the virtual target alone is sent only while the
     # last test passed
-    confirm_deg: float = checked(5.0, number("deg", positive=True))
+    confirm_deg: float = checked(20.0, number("deg", positive=True))
 
     @classmethod
     def published(cls, **kw: Any) -> HomingConfig:

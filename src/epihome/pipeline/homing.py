@@ -343,17 +343,26 @@ class VisualHomingController(Closing):
     def _unconfirmed(self, state: CvState, rd: TargetReading | None) -> str | None:
         """Why this frame's state cannot be trusted (None: it can). Each usable target-view
         reading tests the virtual target: its E_cv reading must agree within
-        ``confirm_deg`` (or 3 sigma) in bearing and heading. A state from the virtual target
+        ``confirm_deg`` (or 3 sigma) in heading, and in bearing within ``confirm_deg`` or
+        ``asin(NEAR_RHO_BAR / rho_bar)``, whichever is larger (not within ``2 NEAR_RHO_BAR``
+        of the goal, where E_cv's bearing is noise). A state from the virtual target
         alone (the target view unusable) is trusted only while the last test passed: a wrong
         first view (a chance consensus) builds a wrong virtual target, and the first frames
         with a usable target view show it."""
         if rd is None:
             return None
         if rd.usable and self.estimate.prev is not None and state is not self._target_state:
-            tol = max(math.radians(self.config.confirm_deg), 3.0 * max(rd.sigma_psi, rd.sigma_phi))
+            tol = math.radians(self.config.confirm_deg)
+            tol_phi = max(tol, 3.0 * rd.sigma_phi)
+            # E_cv's position error is a fraction of Y, not of the distance (the transferred
+            # points' error is fixed, docs/method.md section 11): its bearing may be off by
+            # NEAR_RHO_BAR / rho_bar, and is not tested at all inside 2 NEAR_RHO_BAR
+            rho_bar = float(state.rho_bar)
+            lateral = math.asin(NEAR_RHO_BAR / rho_bar) if rho_bar > 2 * NEAR_RHO_BAR else math.pi
+            tol_psi = max(tol, 3.0 * rd.sigma_psi, lateral)
             d_psi = abs(float(wrap_angle(float(state.psi) - rd.psi)))
             d_phi = abs(float(wrap_angle(float(state.phi) - rd.phi)))
-            self.virtual_confirmed = d_psi <= tol and d_phi <= tol
+            self.virtual_confirmed = d_psi <= tol_psi and d_phi <= tol_phi
             if not self.virtual_confirmed:
                 self.virtual_disagreement = (
                     f"the virtual target's reading is {math.degrees(d_psi):.1f} deg (bearing) and "

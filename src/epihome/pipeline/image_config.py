@@ -116,8 +116,8 @@ class ImageConfig:
 
     @classmethod
     def published(cls, **kw: object) -> ImageConfig:
-        """The published pipeline: no replenishment, no re-anchoring."""
-        kw = {"reanchor_every_s": None, **kw}
+        """The published pipeline: no replenishment, no re-anchoring, no redetection."""
+        kw = {"reanchor_every_s": None, "redetect_every_s": None, **kw}
         return cls(replenish=False, **kw)  # type: ignore[arg-type]
 
 

@@ -98,7 +98,8 @@ class ImageHomingController(Closing):
             reanchored = self.image_config.reanchor_every_s is not None
             floor = REANCHORED_POSITION_FLOOR_M if reanchored else IMAGE_POSITION_FLOOR_M
             homing = replace(homing, position_floor_m=floor)
-        self.homing_config = replace(homing, focal_px=float(camera.fx))
+        reading = True if homing.target_reading is None else homing.target_reading  # images: on
+        self.homing_config = replace(homing, focal_px=float(camera.fx), target_reading=reading)
         self.core = VisualHomingController(self.homing_config)
         self.history = History()
         self.tracker = LKTracker(self.image_config.tracker)
