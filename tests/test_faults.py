@@ -115,10 +115,13 @@ def test_a_wrong_focal_length_in_the_image_loop_stops_before_it_spins():
     """Issue #23: the controller's focal length 1.5 x the rendered camera's. The tracks keep
     95 % inliers (no "tracks inconsistent"); near the goal the state drifted from the motion,
     the filter re-initialized on it (rho 35 % lower, alpha -176 -> 83 deg) and omega reached
-    1.195 rad/s (bound 0.287). The jump is now refused."""
+    1.195 rad/s (bound 0.287). The jump is now refused; with the target-view reading (#26:
+    bearing and heading from the target image while it has a baseline) the run arrives
+    instead, 1.4 cm from the goal (0.05 deg), turning at most 0.13 rad/s."""
     r = run_case(BY_NAME["focal 4.5 mm, images (true 3)"], STARTS[1], FAST, duration_s=150.0)
     _check(r)
-    assert r.outcome == "stopped" and r.reason.startswith("estimate jumped"), r
+    stopped = r.outcome == "stopped" and r.reason.startswith("estimate jumped")
+    assert stopped or (r.outcome == "arrived" and r.final_error_m < 0.03), r
     assert r.peak_omega < 0.5 * r.omega_bound, r
 
 

@@ -132,7 +132,9 @@ def test_the_image_loop_refines_its_virtual_target_on_the_way(world):
             controller=ctl,
         )  # fmt: skip
         assert run.n_refinements >= 1 and run.summary()["target_refinements"] >= 1
-        assert np.isin(ctl.tracks.ids, ctl.core.virtual_ids).all()
+        # every track has a target position (the target view reads the ones without a virtual
+        # point; E_cv the others)
+        assert np.isin(ctl.tracks.ids, ctl.core.target_ids).all()
     tr = run.trajectory
     assert tr.stop_reason in ("arrived", "converged"), tr.stop_reason
     assert math.hypot(*tr.pose[-1, :2]) < 0.05 and abs(math.degrees(tr.pose[-1, 2])) < 2.0
@@ -185,9 +187,10 @@ def test_reanchoring_keeps_the_tracks_on_their_target_features(world):
     homing = HomingConfig(gains=FAST)
     medians = {}
     for every in (None, 2.0):
-        with ImageHomingController(
-            world.camera, homing, ImageConfig(reanchor_every_s=every)
-        ) as ctl:
+        # LK alone: no re-anchoring, and no tracking by detection (it re-anchors too)
+        redetect = None if every is None else ImageConfig().redetect_every_s
+        image = ImageConfig(reanchor_every_s=every, redetect_every_s=redetect)
+        with ImageHomingController(world.camera, homing, image) as ctl:
             run = simulate_images(
                 np.array([3.0, -8.0, math.radians(40.0)]), world,
                 sim=SimConfig(duration=30), controller=ctl,

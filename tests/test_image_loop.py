@@ -69,7 +69,11 @@ def test_replenishment_keeps_an_occluded_run_alive():
         published = simulate_images(
             start, w, homing, ImageConfig.published(), SimConfig(duration=60)
         )
-    assert published.trajectory.stop_reason.startswith("too few correspondences")
+    # without replenishment the run cannot go on: too few tracks, or (the target view reads
+    # the few left) a state the target view no longer vouches for
+    assert published.trajectory.stop_reason.startswith(
+        ("too few correspondences", "estimate unconfirmed")
+    ), published.trajectory.stop_reason
     assert published.n_added == published.n_reacquired == 0
     with SweptWorld() as w:
         ours = simulate_images(start, w, homing, ImageConfig(), SimConfig(duration=120))

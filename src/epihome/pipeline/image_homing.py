@@ -122,6 +122,7 @@ class ImageHomingController(Closing):
         self._last_replenish_t = -math.inf
         self._last_redetect_t = -math.inf
         self.n_redetections = 0  # frames matched to the target directly (redetect_every_s)
+        self.n_redetect_moved_total = 0  # tracks those moved to their fresh matches
         self._last_ok: Command | None = None
 
     @property
@@ -211,7 +212,7 @@ class ImageHomingController(Closing):
         self.n_reanchored_total = 0
         self._last_reanchor_t = float(t)
         self._last_redetect_t = float(t)
-        self.n_redetections = 0
+        self.n_redetections = self.n_redetect_moved_total = 0
         self._refine_rho = None
         self._last_refine_t = float(t)
         self.last_refinement = None
@@ -298,7 +299,7 @@ class ImageHomingController(Closing):
             self.core.geometry.add_target_points(ids_f, self.camera.normalize(rep.target.uv[ids_f]))
             moved, added = rep.merge(tracks, uv_f, ids_f)
             self.n_redetections += 1
-            self.n_reanchored_total += moved
+            self.n_redetect_moved_total += moved
             self.n_added_total += added
             n_added += added
         t_pre = time.perf_counter()

@@ -83,10 +83,10 @@ class Tracks:
     def keep(self, mask: NDArray) -> None:
         self.uv, self.ids, self.misses = self.uv[mask], self.ids[mask], self.misses[mask]
 
-    def append(self, uv: NDArray, ids: NDArray) -> None:
+    def append(self, uv: NDArray, ids: NDArray, misses: int = 0) -> None:
         self.uv = np.concatenate([self.uv, uv])
         self.ids = np.concatenate([self.ids, ids])
-        self.misses = np.concatenate([self.misses, np.zeros(len(ids), dtype=np.int64)])
+        self.misses = np.concatenate([self.misses, np.full(len(ids), misses, dtype=np.int64)])
 
     def reanchor(self, uv: NDArray, ids: NDArray, max_px: float) -> int:
         """Move the tracks of target features ``ids`` to their fresh matches ``uv`` where these
@@ -160,8 +160,9 @@ class Replenisher:
     def merge(self, tracks: Tracks, uv: NDArray, i_t: NDArray) -> tuple[int, int]:
         """A detection's target matches into the tracks: a tracked target feature moves to its
         fresh match when within ``redetect_max_px`` (no drift; farther, the track or the match
-        is wrong and the estimate decides), the others become tracks while there is room (the
-        estimates of the next frames drop the wrong ones). Returns (moved, added)."""
+        is wrong and the estimate decides), the others become tracks while there is room, on
+        probation: a new track the frame's estimates reject once is dropped (a wrong match
+        does not linger for ``outlier_frames``). Returns (moved, added)."""
         c = self.config
         tracked = np.isin(i_t, tracks.ids)
         n_moved = tracks.reanchor(uv[tracked], i_t[tracked], c.redetect_max_px) if tracked.any() else 0
@@ -172,7 +173,7 @@ class Replenisher:
         cam = self.camera
         uv, i_t = uv[free], i_t[free]
         keep = spread_subset(uv, room, (int(cam.width), int(cam.height)), c.grid)
-        tracks.append(uv[keep], i_t[keep])
+        tracks.append(uv[keep], i_t[keep], misses=c.outlier_frames - 1)
         return n_moved, len(keep)
 
     def start(self, gray: NDArray[np.uint8], live_uv: NDArray) -> None:

@@ -58,6 +58,7 @@ class TargetReading:
     elevation: float = math.nan
     tilt: float = math.nan
     L: NDArray = field(default_factory=lambda: np.eye(3))  # levels the current view
+    E: NDArray | None = None  # the E_ct estimate (x_t^T E x_c = 0)
     inlier_ids: NDArray = field(default_factory=lambda: np.empty(0, dtype=np.int64))
 
 
@@ -107,7 +108,7 @@ class TargetReader:
             "n_pairs": n, "n_inliers": est.n_inliers, "parallax_px": parallax, "psi": rd.psi,
             "phi": rd.phi, "sigma_psi": rd.sigma_psi, "sigma_phi": rd.sigma_phi,
             "elevation": rd.elevation, "tilt": rd.tilt, "inlier_ids": ids[inl],
-            "L": level_rotation(R),
+            "L": level_rotation(R), "E": est.E,
         }  # fmt: skip
         if est.n_inliers < c.target_min_inliers:
             why = f"{est.n_inliers} inliers < {c.target_min_inliers}"
