@@ -29,12 +29,21 @@ holds as written. Real calibrations come from ROS ``camera_info`` (:meth:`Pinhol
 from_camera_info`, :func:`load_camera_info_yaml`) or OpenCV files
 (:func:`load_opencv_calibration`); they use the corner pixel origin ``(0, 0)``.
 
+Mounting (optional, :class:`Mount`): a camera pitched or rolled on the robot. The method's
+frames are those of a *level* camera (``y`` the normal of the plane of motion); a camera with a
+mount of rotation ``R`` (level-from-camera: its columns are the camera axes in level
+coordinates) sees a level-frame point ``X_L`` at camera coordinates ``X = R^T X_L``, and
+:meth:`PinholeCamera.normalize` returns the level ray ``R K^-1 (u, v, 1)^T`` rescaled to a third
+coordinate of 1 (the derotated point), so every stage after the camera works in the level
+frame unchanged. Without a mount (the default) every formula above holds as written, to the bit.
+
 Random functions take an ``np.random.Generator`` or an integer seed; there is no hidden global
 state.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -44,7 +53,7 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from epihome.checks import float_array
+from epihome.checks import check_fields, checked, float_array, number
 from epihome.errors import InvalidParameterError
 from epihome.perception.lens import Distortion, canonical_model
 
@@ -98,6 +107,83 @@ def camera_rotation(phi: ArrayLike) -> FloatArray:
     )
 
 
+#: A mount angle (deg): finite and strictly inside (-90, 90); at 90 the level forward axis is
+#: in the image plane and no level ray is defined.
+MOUNT_ANGLE_CHECK = number("deg", lo=-90.0, hi=90.0, lo_open=True, hi_open=True, example="6")
+
+
+@dataclass(frozen=True)
+class Mount:
+    r"""How the camera sits on the robot, relative to a level camera (deg).
+
+    ``pitch_deg`` > 0: pitched **down** (the optical axis towards the floor); ``roll_deg`` > 0:
+    rolled about the optical axis so that the image's right side goes **down** (the scene turns
+    anticlockwise in the image). Both as ROS REP 103 sees ``base_link -> camera`` (pitch about
+    ``base_link`` y = left, nose down positive; roll about the forward axis, left side up
+    positive), beyond the fixed axis swap to the optical frame (x right, y down, z forward).
+
+    ``R`` (level-from-camera, columns = the camera axes in the level frame, whose ``y`` is the
+    plane's normal pointing down and ``z`` the robot's forward axis)::
+
+        R = R_x(-pitch) R_z(roll),
+        R_x(-p) = [[1, 0, 0], [0, cos p, sin p], [0, -sin p, cos p]],
+        R_z(r)  = [[cos r, -sin r, 0], [sin r, cos r, 0], [0, 0, 1]]
+
+    so the optical axis is ``(0, sin p, cos p)`` (down and forward) and, in ROS terms,
+    ``R = S^T R_rpy(roll, pitch, 0) S`` with ``S`` the axis swap ``base_link -> optical``.
+    A level-frame point ``X_L`` (m) has camera coordinates ``X = R^T X_L``; a level point on
+    the horizon straight ahead images at ``v = cy - fy tan(pitch)`` (above the centre) when the
+    roll is 0, and a floor point ``h`` below the camera at distance ``d`` ahead at
+    ``v = cy + fy tan(atan(h / d) - pitch)``. Yaw of the camera on the robot is not modelled.
+    """
+
+    pitch_deg: float = checked(0.0, MOUNT_ANGLE_CHECK)
+    roll_deg: float = checked(0.0, MOUNT_ANGLE_CHECK)
+
+    def __post_init__(self) -> None:
+        check_fields(self)
+
+    @property
+    def R(self) -> FloatArray:
+        """Level-from-camera rotation ``R_x(-pitch) R_z(roll)`` (3, 3)."""
+        return mount_rotation(self.pitch_deg, self.roll_deg)
+
+    @property
+    def is_level(self) -> bool:
+        """Both angles exactly 0 (the camera behaves as one without a mount)."""
+        return self.pitch_deg == 0.0 and self.roll_deg == 0.0
+
+    @classmethod
+    def of(cls, value: Mount | None) -> Mount | None:
+        """``value`` if a :class:`Mount` or None, else a clear error."""
+        if value is None or isinstance(value, Mount):
+            return value
+        raise InvalidParameterError(
+            f"mount must be an epihome.perception.camera.Mount or None, got {value!r}; build it "
+            "with Mount(pitch_deg=6.0, roll_deg=0.0)"
+        )
+
+
+def mount_rotation(pitch_deg: ArrayLike, roll_deg: ArrayLike = 0.0) -> FloatArray:
+    """``R_x(-pitch) R_z(roll)`` of :class:`Mount` (level-from-camera), shape ``(..., 3, 3)``
+    for a batch of angles (deg); no checks (the unit of :class:`Mount` and of the simulator's
+    pitch oscillation)."""
+    p = np.radians(np.asarray(pitch_deg, dtype=float))
+    r = np.radians(np.asarray(roll_deg, dtype=float))
+    p, r = np.broadcast_arrays(p, r)
+    cp, sp, cr, sr = np.cos(p), np.sin(p), np.cos(r), np.sin(r)
+    zero = np.zeros_like(p)
+    # R_x(-p) @ R_z(r), multiplied out
+    return np.stack(
+        [
+            np.stack([cr, -sr, zero], axis=-1),
+            np.stack([cp * sr, cp * cr, sp], axis=-1),
+            np.stack([-sp * sr, -sp * cr, cp], axis=-1),
+        ],
+        axis=-2,
+    )
+
+
 def _positive_finite(value: float, name: str, unit: str) -> float:
     return _finite(value, name, unit, positive=True)
 
@@ -137,6 +223,10 @@ class PinholeCamera:
         distortion: lens distortion (:class:`~epihome.perception.lens.Distortion`) applied in
             normalized coordinates between the pinhole ray and ``K``; ``None`` (default): an
             ideal pinhole, bit-identical to a camera without this attribute.
+        mount: pitch and roll of the camera on the robot (:class:`Mount`). With one,
+            :meth:`normalize` returns rays in the robot's level frame, :meth:`project` and
+            :meth:`denormalize` take level-frame points (module docstring); ``None`` (default)
+            and a level mount: as without this attribute, to the bit.
     """
 
     K: FloatArray
@@ -145,6 +235,7 @@ class PinholeCamera:
     focal_mm: float | None = None
     origin_px: tuple[float, float] | None = field(default=None)
     distortion: Distortion | None = None
+    mount: Mount | None = None
 
     def __post_init__(self) -> None:
         K = np.array(self.K, dtype=float)
@@ -182,6 +273,7 @@ class PinholeCamera:
                 "distortion must be an epihome.perception.lens.Distortion or None, got "
                 f"{self.distortion!r}; build it with Distortion('plumb_bob', (k1, k2, p1, p2, k3))"
             )
+        Mount.of(self.mount)
 
     # ----------------------------------------------------------------------------- constructors
     @classmethod
@@ -198,6 +290,7 @@ class PinholeCamera:
         height: float,
         origin_px: tuple[float, float] | None = None,
         distortion: Distortion | None = None,
+        mount: Mount | None = None,
     ) -> PinholeCamera:
         """Camera from the focal length ``f`` (mm) and pixel densities ``mx, my`` (px/mm).
 
@@ -210,7 +303,9 @@ class PinholeCamera:
         cx = _finite(x0, "x0", "px")
         cy = _finite(y0, "y0", "px")
         K = np.array([[f * mx, s, cx], [0.0, f * my, cy], [0.0, 0.0, 1.0]])
-        return cls(K, width, height, focal_mm=f, origin_px=origin_px, distortion=distortion)
+        return cls(
+            K, width, height, focal_mm=f, origin_px=origin_px, distortion=distortion, mount=mount
+        )
 
     @classmethod
     def from_intrinsics(
@@ -225,6 +320,7 @@ class PinholeCamera:
         *,
         origin_px: tuple[float, float] | None = None,
         distortion: Distortion | None = None,
+        mount: Mount | None = None,
     ) -> PinholeCamera:
         """Camera from ``fx, fy`` (px), principal point ``cx, cy`` (px) and skew (px)."""
         fx = _positive_finite(fx, "fx", "px")
@@ -236,7 +332,7 @@ class PinholeCamera:
                 [0.0, 0.0, 1.0],
             ]
         )
-        return cls(K, width, height, origin_px=origin_px, distortion=distortion)
+        return cls(K, width, height, origin_px=origin_px, distortion=distortion, mount=mount)
 
     @classmethod
     def from_camera_info(
@@ -249,6 +345,7 @@ class PinholeCamera:
         *,
         origin_px: tuple[float, float] = (0.0, 0.0),
         check: bool = True,
+        mount: Mount | None = None,
     ) -> PinholeCamera:
         """Camera from the fields of a ROS ``sensor_msgs/CameraInfo``.
 
@@ -261,7 +358,8 @@ class PinholeCamera:
         camera images raw (unrectified) pixels. An uncalibrated ``camera_info`` (``K`` all
         zero, ``fx = 0`` or ``fy = 0``) is refused, and so (``check``, default on) is a model
         no real camera has (:meth:`check_plausible`: the loaders of YAML and OpenCV files and
-        the ROS node all come through here).
+        the ROS node all come through here). ``camera_info`` carries no mounting: give the
+        rotation of the ``base_link -> camera optical frame`` transform as ``mount``.
         """
         k = float_array(K, "camera_info K must be 9 numbers (row-major 3 x 3)")
         if k.size != 9 or k.ndim not in (1, 2) or (k.ndim == 2 and k.shape != (3, 3)):
@@ -296,6 +394,7 @@ class PinholeCamera:
             height,
             origin_px=origin_px,
             distortion=_camera_info_distortion(distortion_model, D),
+            mount=mount,
         )
         return camera.check_plausible() if check else camera
 
@@ -336,7 +435,7 @@ class PinholeCamera:
         ``focal_mm`` replaces the focal length at the same pixel densities (``fx -> fx f'/f``,
         ``fy -> fy f'/f``; needs a camera with a known ``focal_mm``); ``x0``, ``y0`` (px) replace
         the principal point (absolute values, e.g. ``x0 = 10`` while the truth is 0). Skew, image
-        size, image origin and lens distortion are kept (same sensor).
+        size, image origin, lens distortion and mount are kept (same sensor, same robot).
         """
         K = np.array(self.K)
         f_new = self.focal_mm
@@ -360,7 +459,12 @@ class PinholeCamera:
             focal_mm=f_new,
             origin_px=self.origin_px,
             distortion=self.distortion,
+            mount=self.mount,
         )
+
+    def with_mount(self, mount: Mount | None) -> PinholeCamera:
+        """This camera with another mount (None: level); everything else is kept."""
+        return dataclasses.replace(self, mount=Mount.of(mount))
 
     # ----------------------------------------------------------------------------- properties
     @property
@@ -421,6 +525,12 @@ class PinholeCamera:
         return (u0, u0 + self.width, v0, v0 + self.height)
 
     @property
+    def _mount_R(self) -> FloatArray | None:
+        """The mount's rotation if it changes anything (None for no / a level mount)."""
+        m = self.mount
+        return None if m is None or m.is_level else m.R
+
+    @property
     def _lens(self) -> Distortion | None:
         """The distortion if it changes anything (None for no / identity distortion)."""
         d = self.distortion
@@ -430,6 +540,8 @@ class PinholeCamera:
         f = "" if self.focal_mm is None else f", focal_mm={self.focal_mm:g}"
         if self.distortion is not None:
             f += f", distortion={self.distortion.model}{list(self.distortion.coefficients)}"
+        if self.mount is not None:
+            f += f", mount=(pitch {self.mount.pitch_deg:g} deg, roll {self.mount.roll_deg:g} deg)"
         return (
             f"PinholeCamera(fx={self.fx:g}, fy={self.fy:g}, cx={self.cx:g}, cy={self.cy:g}, "
             f"skew={self.skew:g}, size={self.width:g}x{self.height:g}{f})"
@@ -479,8 +591,8 @@ class PinholeCamera:
                 f"skew = {self.skew:g} px is more than {MAX_SKEW_RATIO:g} fx = "
                 f"{MAX_SKEW_RATIO * self.fx:g} px"
             )
-        if not fails and self._lens is not None:
-            fails += self._distortion_failures()
+        if not fails and self._lens is not None:  # of the sensor itself, not the level rays
+            fails += dataclasses.replace(self, mount=None)._distortion_failures()
         if fails:
             raise InvalidParameterError(
                 f"implausible camera model {self!r}: " + "; ".join(fails)
@@ -545,6 +657,10 @@ class PinholeCamera:
         ``(u, v, 1) ~ K (distort(X_x/X_z, X_y/X_z), 1)``, and ``uv`` is NaN outside the model's
         valid domain (:meth:`~epihome.perception.lens.Distortion.in_domain`, where the
         polynomial folds back and would image the point at a wrong place).
+
+        With a :class:`Mount` of rotation ``R``, ``R_wc(phi)`` places the *level* frame (the
+        robot's) and the camera sees ``X = R^T R_wc(phi)^T (P - C)``; ``depth`` is the
+        camera's own ``X_z``.
         """
         P = _as_points(points_world, 3, "points_world")
         C = np.asarray(position, dtype=float)
@@ -554,6 +670,9 @@ class PinholeCamera:
             )
         phi_f = _finite(phi, "phi", "rad")
         X = (P - C) @ camera_rotation(phi_f)  # row i = (R^T (P_i - C))^T
+        R = self._mount_R
+        if R is not None:
+            X = X @ R  # row i = (R_mount^T X_level_i)^T
         depth = X[:, 2]
         with np.errstate(divide="ignore", invalid="ignore"):
             xy = X[:, :2] / np.where(depth == 0.0, np.nan, depth)[:, None]
@@ -579,6 +698,12 @@ class PinholeCamera:
         ideal pinhole ray of the pixel; rows are NaN for pixels the model cannot invert
         (:meth:`~epihome.perception.lens.Distortion.undistort`: no convergence or outside
         the valid domain): filter them with ``np.isfinite(p).all(axis=1)``.
+
+        With a :class:`Mount` of rotation ``R`` the ray is derotated into the level frame,
+        ``x_L = R (x, y, 1)^T / (R (x, y, 1)^T)_z``; a pixel whose level ray does not point
+        forward (``(R (x, y, 1)^T)_z <= MIN_DEPTH_M``: it looks behind the robot, only possible
+        for ``|pitch| + half field of view >= 90 deg``) has no such point and its row is NaN,
+        like a pixel the lens model cannot invert.
         """
         q = _as_points(uv, 2, "uv")
         homog = np.column_stack([q, np.ones(len(q))])
@@ -587,14 +712,25 @@ class PinholeCamera:
         if lens is not None:
             out[:, :2] = lens.undistort(out[:, :2])
         out[:, 2] = 1.0
+        R = self._mount_R
+        if R is not None:
+            ray = out @ R.T
+            z = ray[:, 2:3]
+            with np.errstate(invalid="ignore"):
+                out = ray / np.where(z > MIN_DEPTH_M, z, np.nan)
+            out[:, 2] = np.where(np.isfinite(out[:, 0]), 1.0, np.nan)
         return out
 
-    def denormalize(self, points: ArrayLike) -> FloatArray:
+    def denormalize(self, points: ArrayLike, *, lens: bool = True) -> FloatArray:
         """Pixels ``uv`` (N, 2) of normalized points: ``(u, v, 1) ~ K p``.
 
         ``points`` is (N, 3) homogeneous (divided by its third coordinate) or (N, 2) ``(x, y)``.
         With a distortion: ``(u, v, 1) ~ K (distort(x, y), 1)``, NaN outside the model's valid
-        domain (as :meth:`project`).
+        domain (as :meth:`project`); ``lens=False`` leaves the distortion out (an ideal pinhole
+        with this ``K`` and mount). With a :class:`Mount` the points are level-frame (as
+        :meth:`normalize` returns them) and are rotated into the camera first, ``X = R^T (x, y,
+        1)^T``; ``uv`` is NaN where ``X_z <= MIN_DEPTH_M`` (behind the camera), so
+        ``denormalize(normalize(uv)) = uv``.
         """
         p = np.asarray(points, dtype=float)
         if p.ndim == 2 and p.shape[1] == 3:
@@ -602,9 +738,15 @@ class PinholeCamera:
                 xy = p[:, :2] / p[:, 2:3]
         else:
             xy = _as_points(p, 2, "points")
-        lens = self._lens
-        if lens is not None:
-            xy = lens.distort(xy, strict=True)
+        R = self._mount_R
+        if R is not None:
+            X = np.column_stack([xy, np.ones(len(xy))]) @ R  # rows (R^T x_L)^T
+            z = X[:, 2:3]
+            with np.errstate(invalid="ignore"):
+                xy = X[:, :2] / np.where(z > MIN_DEPTH_M, z, np.nan)
+        distortion = self._lens if lens else None
+        if distortion is not None:
+            xy = distortion.distort(xy, strict=True)
         return xy @ self.K[:2, :2].T + self.K[:2, 2]
 
     def in_image(self, uv: ArrayLike) -> BoolArray:

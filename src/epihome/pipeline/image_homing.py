@@ -368,13 +368,11 @@ class ImageHomingController(Closing):
         return inlier[keep]
 
     def _virtual_uv(self) -> NDArray:
-        """Pixels of the live tracks' virtual points through the camera's K (pinhole: the
-        virtual view is a perfect camera)."""
+        """Pixels of the live tracks' virtual points through the camera's K and mount (pinhole:
+        the virtual view is a perfect camera; its points are level-frame, as the tracks')."""
         _, x_v, _ = self.core.matched(self.tracks.uv, self.tracks.ids)
-        K = self.camera.K
         with np.errstate(divide="ignore", invalid="ignore"):
-            xy = x_v[:, :2] / x_v[:, 2:3]
-        return xy @ K[:2, :2].T + K[:2, 2]
+            return self.camera.denormalize(x_v, lens=False)
 
     # ------------------------------------------------------------------ replenishment
     def _start(self, gray: NDArray[np.uint8], live_uv: NDArray) -> None:
