@@ -139,7 +139,12 @@ def _run(
     patience: Patience | None = None,
     on_step: StepSink | None = None,
 ) -> ImageRun:
+    set_time = getattr(world, "set_time", None)  # the pitch oscillation's clock
+    if set_time is not None:
+        set_time(None)  # the target image: taken at rest
     target = world.render(TARGET_POSE)
+    if set_time is not None:
+        set_time(0.0)
     first = world.render(start)
     init = ctl.initialize(target, first, 0.0)
     alpha_star = init.alpha_star
@@ -171,6 +176,8 @@ def _run(
                 robot.step(np.array([v]), np.array([w]), sim.dt)
                 continue
             tic = time.perf_counter()
+            if set_time is not None:
+                set_time(t)
             rgb = world.render(pose)
             r_ms = 1e3 * (time.perf_counter() - tic)
         stamp = t

@@ -17,6 +17,12 @@ point at the image centre, which in OpenCV pixel coordinates (origin at the cent
 top-left pixel) is ``((W - 1) / 2, (H - 1) / 2)``. :func:`world_camera` builds that model; the
 tests check that rendered points land where it projects them.
 
+Mount. The camera may be pitched and rolled on the robot (the ``mount`` of the
+:class:`PinholeCamera`, :class:`~epihome.perception.camera.Mount`: pitch > 0 down, roll > 0
+right side down), a rotation about its optical centre, which stays on the robot's axis at
+``h_cam``. A :class:`PitchOscillation` adds ``A sin(2 pi f t)`` to the pitch (suspension
+motion) at the time set by :meth:`RoomWorld.set_time`; the controller is never told of it.
+
 Default lens: 3 mm on the reference 6 x 6 mm sensor (``fx = 320, fy = 240`` px at 640 x 480, a
 90 x 90 deg field of view). The reference 6 mm lens (53 deg) sees too little of the target's
 view from the published starts behind the target: from ``(-4, -6, -50 deg)`` its view shares
@@ -39,7 +45,8 @@ from numpy.typing import ArrayLike, NDArray
 
 from epihome.closing import Closing
 from epihome.errors import InvalidParameterError, RenderingUnavailableError
-from epihome.perception.camera import PinholeCamera
+from epihome.checks import check_fields, checked, number
+from epihome.perception.camera import Mount, PinholeCamera, mount_rotation
 from epihome.world.gl import ensure_gl_backend
 from epihome.world.textures import FLOOR_PHOTOS, WALL_PHOTOS, mosaic, png_bytes
 
@@ -67,19 +74,51 @@ FURNITURE: tuple[tuple[tuple[float, float], tuple[float, float, float]], ...] = 
 )  # fmt: skip
 
 
+#: The method's level frame (x right, y down, z forward) in the robot body's MuJoCo axes
+#: (X right, Y forward, Z up): ``(x, y, z) -> (x, z, -y)``.
+_LEVEL_TO_BODY = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
+
+
 def world_camera(
-    resolution: tuple[int, int] = DEFAULT_RESOLUTION, focal_mm: float = DEFAULT_FOCAL_MM
+    resolution: tuple[int, int] = DEFAULT_RESOLUTION,
+    focal_mm: float = DEFAULT_FOCAL_MM,
+    mount: Mount | None = None,
 ) -> PinholeCamera:
     """The rendered camera as a :class:`PinholeCamera` in OpenCV pixel coordinates.
 
     ``fx = focal_mm W / 6``, ``fy = focal_mm H / 6`` (the reference 6 x 6 mm sensor), principal
-    point ``((W - 1) / 2, (H - 1) / 2)``, ``origin_px = (0, 0)``.
+    point ``((W - 1) / 2, (H - 1) / 2)``, ``origin_px = (0, 0)``; ``mount``: its pitch and roll
+    on the robot (None: level).
     """
     W, H = parse_resolution(resolution)
     return PinholeCamera.from_focal_mm(
         focal_mm, W / SENSOR_MM[0], H / SENSOR_MM[1], 0.0, (W - 1) / 2.0, (H - 1) / 2.0,
-        width=W, height=H, origin_px=(0.0, 0.0),
+        width=W, height=H, origin_px=(0.0, 0.0), mount=mount,
     )  # fmt: skip
+
+
+@dataclass(frozen=True)
+class PitchOscillation:
+    """Suspension motion of the camera: ``A sin(2 pi f t)`` added to the mount's pitch (deg),
+    ``A = amplitude_deg``, ``f = frequency_hz``, ``t`` the world's time (s)."""
+
+    amplitude_deg: float = checked(1.5, number("deg", lo=0.0, hi=30.0, example="1.5"))
+    frequency_hz: float = checked(1.0, number("Hz", lo=0.0, hi=50.0, example="1"))
+
+    def __post_init__(self) -> None:
+        check_fields(self)
+
+    def pitch_offset_deg(self, t_s: float | None) -> float:
+        """The added pitch (deg) at ``t_s`` (s); None: at rest (0)."""
+        if t_s is None:
+            return 0.0
+        return self.amplitude_deg * math.sin(2.0 * math.pi * self.frequency_hz * float(t_s))
+
+
+def _mujoco_cam_axes(pitch_deg: float, roll_deg: float) -> NDArray:
+    """MuJoCo camera axes (x right, y up, z backwards; columns) in the robot body's frame."""
+    R = _LEVEL_TO_BODY @ mount_rotation(pitch_deg, roll_deg)  # optical axes in the body
+    return R * np.array([1.0, -1.0, -1.0])
 
 
 def parse_resolution(resolution: str | tuple[int, int]) -> tuple[int, int]:
@@ -215,6 +254,9 @@ def room_mjcf(room: RoomConfig, camera: PinholeCamera) -> tuple[str, dict[str, b
     sw, sh = W / fx, H / fy
     lo, wi, he = P3DX_SIZE_M
     r_w = P3DX_WHEEL_RADIUS_M
+    m = camera.mount or Mount()
+    axes = _mujoco_cam_axes(m.pitch_deg, m.roll_deg)
+    xyaxes = "1 0 0 0 0 1" if m.is_level else _fmt(axes[:, :2].T)
     g = _ROBOT_GROUP
     robot = (
         f'<body name="robot" mocap="true" pos="0 0 0">'
@@ -227,7 +269,7 @@ def room_mjcf(room: RoomConfig, camera: PinholeCamera) -> tuple[str, dict[str, b
         f'<geom type="cylinder" group="{g}" size="0.02 {(room.camera_height_m - he) / 2}" '
         f'pos="0 0 {(room.camera_height_m + he) / 2}" rgba="0.2 0.2 0.2 1" contype="0" '
         f'conaffinity="0"/>'
-        f'<camera name="robot_camera" pos="0 0 {room.camera_height_m}" xyaxes="1 0 0 0 0 1" '
+        f'<camera name="robot_camera" pos="0 0 {room.camera_height_m}" xyaxes="{xyaxes}" '
         f'resolution="{W} {H}" sensorsize="{sw:.9g} {sh:.9g}" focal="1 1"/>'
         f"</body>"
     )
@@ -250,13 +292,27 @@ def room_mjcf(room: RoomConfig, camera: PinholeCamera) -> tuple[str, dict[str, b
 class RoomWorld(Closing):
     """The rendered room: ``render(pose)`` -> the robot camera's RGB image.
 
-    ``camera``: the true camera (:func:`world_camera`; centred principal point, no skew).
+    ``camera``: the true camera (:func:`world_camera`; centred principal point, no skew; its
+    ``mount`` pitches and rolls the rendered camera). ``oscillation``: a pitch oscillation
+    (:class:`PitchOscillation`) at the time of :meth:`set_time`, unknown to ``camera``.
     Use as a context manager, or call :meth:`close`, to free the OpenGL context.
     """
 
-    def __init__(self, camera: PinholeCamera | None = None, room: RoomConfig | None = None):
+    def __init__(
+        self,
+        camera: PinholeCamera | None = None,
+        room: RoomConfig | None = None,
+        oscillation: PitchOscillation | None = None,
+    ):
         self.camera = camera or world_camera()
         self.room = room or RoomConfig()
+        if oscillation is not None and not isinstance(oscillation, PitchOscillation):
+            raise InvalidParameterError(
+                f"oscillation must be a PitchOscillation or None, got {oscillation!r}; e.g. "
+                "PitchOscillation(amplitude_deg=1.5, frequency_hz=1.0)"
+            )
+        self.oscillation = oscillation
+        self.time_s: float | None = None
         cam = self.camera
         W, H = int(cam.width), int(cam.height)
         if (W, H) != (cam.width, cam.height) or abs(cam.skew) > 0:
@@ -287,6 +343,18 @@ class RoomWorld(Closing):
         self._option = mujoco.MjvOption()
         self._option.geomgroup[_ROBOT_GROUP] = 0
         self._cam_id = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_CAMERA, "robot_camera")
+        self._cam_quat0 = np.array(self.model.cam_quat[self._cam_id])
+
+    def set_time(self, t_s: float | None) -> None:
+        """The time (s) of the next renderings, for the pitch oscillation; None: at rest (the
+        mount's own pitch, e.g. for the target image)."""
+        self.time_s = None if t_s is None else float(t_s)
+
+    def camera_pitch_deg(self) -> float:
+        """The rendered camera's pitch now (deg): the mount's plus the oscillation's."""
+        m = self.camera.mount or Mount()
+        osc = self.oscillation
+        return m.pitch_deg + (osc.pitch_offset_deg(self.time_s) if osc is not None else 0.0)
 
     # ------------------------------------------------------------------ rendering
     def set_pose(self, pose: ArrayLike) -> None:
@@ -302,6 +370,12 @@ class RoomWorld(Closing):
             )
         self.data.mocap_pos[0] = (x, z, 0.0)
         self.data.mocap_quat[0] = (math.cos(phi / 2), 0.0, 0.0, math.sin(phi / 2))
+        if self.oscillation is not None:
+            m = self.camera.mount or Mount()
+            quat = np.empty(4)
+            axes = _mujoco_cam_axes(self.camera_pitch_deg(), m.roll_deg)
+            self._mj.mju_mat2Quat(quat, axes.reshape(-1))
+            self.model.cam_quat[self._cam_id] = quat
         self._mj.mj_kinematics(self.model, self.data)
         self._mj.mj_camlight(self.model, self.data)
 
@@ -340,6 +414,7 @@ __all__ = [
     "DEFAULT_RESOLUTION",
     "FURNITURE",
     "P3DX_SIZE_M",
+    "PitchOscillation",
     "RoomConfig",
     "RoomWorld",
     "parse_resolution",
