@@ -43,9 +43,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from epihome.checks import check_fields, checked, number
 from epihome.closing import Closing
 from epihome.errors import InvalidParameterError, RenderingUnavailableError
-from epihome.checks import check_fields, checked, number
 from epihome.perception.camera import Mount, PinholeCamera, mount_rotation
 from epihome.world.gl import ensure_gl_backend
 from epihome.world.textures import FLOOR_PHOTOS, WALL_PHOTOS, mosaic, png_bytes
