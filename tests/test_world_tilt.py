@@ -135,3 +135,31 @@ def test_the_loop_with_the_tilt_given_tracks_the_true_state(pitched5):
     assert ok.all() and len(rows) >= 48
     assert err.max() < 1.5, err.max()
     assert math.hypot(*run.trajectory.pose[-1, :2]) < math.hypot(3.0, -8.0) - 0.5  # it moved
+
+
+def test_pose_cli_with_the_mount_reports_the_robots_rotation(pitched5, tmp_path):
+    """Two rendered views of the camera pitched 5 deg down, 12 deg of robot rotation apart:
+    with --camera-pitch-deg 5 the rotation is about the plane's normal (the level y axis),
+    without it about an axis tilted by the pitch (measured 5 deg)."""
+    import json
+
+    import cv2
+    from click.testing import CliRunner
+
+    from epihome.cli import app
+
+    cam = pitched5.camera
+    paths = []
+    for k, p in enumerate((pose(-1.0, -3.0, -20.0), pose(-0.5, -2.2, -8.0))):
+        paths.append(str(tmp_path / f"{k}.png"))
+        cv2.imwrite(paths[-1], cv2.cvtColor(pitched5.render(p), cv2.COLOR_RGB2BGR))
+    intr = ["--fx", str(cam.fx), "--fy", str(cam.fy), "--cx", str(cam.cx), "--cy", str(cam.cy)]
+    tilt = {}
+    for flags in ([], ["--camera-pitch-deg", "5"]):
+        res = CliRunner().invoke(app, ["pose", *paths, *intr, *flags, "--json"])
+        assert res.exit_code == 0, res.output
+        out = json.loads(res.stdout)
+        axis = np.asarray(out["rotation_axis"])
+        assert out["rotation_deg"] == pytest.approx(12.0, abs=0.5)
+        tilt[bool(flags)] = math.degrees(math.acos(min(1.0, abs(axis[1]))))
+    assert tilt[True] < 1.0 and tilt[False] > 3.0, tilt

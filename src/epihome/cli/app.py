@@ -369,6 +369,40 @@ def camera_options(resolution_help: str | None, lens_help: str) -> Callable[[_F]
     return decorate
 
 
+def mount_options(what: str = "") -> Callable[[_F], _F]:
+    """``--camera-pitch-deg`` and ``--camera-roll-deg``: the camera's mount on the robot
+    (:class:`~epihome.perception.camera.Mount`, checked as its fields; 0 = level, shown in
+    ``--help``); ``what`` is prepended to the help (e.g. ``"--vision images: "``)."""
+    from epihome.perception.camera import Mount
+
+    helps = (
+        ("pitch_deg", "Camera pitch on the robot (deg; > 0 = down, towards the floor)."),
+        ("roll_deg", "Camera roll about its optical axis (deg; > 0 = image right side down)."),
+    )
+
+    def decorate(f: _F) -> _F:
+        for name, text in reversed(helps):
+            f = click.option(
+                f"--camera-{name.replace('_', '-')}",
+                f"camera_{name}",
+                type=FieldFloat(Mount, name, example="6"),
+                default=0.0,
+                show_default=True,
+                help=what + text,
+            )(f)
+        return f
+
+    return decorate
+
+
+def mount_of(pitch_deg: float, roll_deg: float) -> Any:
+    """The :class:`~epihome.perception.camera.Mount` of the two options, None when level (so
+    that a level camera stays the camera without a mount)."""
+    from epihome.perception.camera import Mount
+
+    return None if pitch_deg == 0.0 and roll_deg == 0.0 else Mount(pitch_deg, roll_deg)
+
+
 def seed_option(name: str, default: int | None, help: str) -> Callable[[_F], _F]:
     """A random seed ``name`` (an integer >= 0); a ``default`` other than None is shown in
     ``--help``."""

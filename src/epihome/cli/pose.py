@@ -10,7 +10,7 @@ import click
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from epihome.cli.app import FiniteFloat, app, fail
+from epihome.cli.app import FiniteFloat, app, fail, mount_of, mount_options
 from epihome.errors import EpihomeError
 from epihome.estimation import (
     check_parallax,
@@ -219,6 +219,7 @@ def _vec(v: np.ndarray | None, undefined: str = "undefined (no rotation)") -> st
               help="Principal point u (px, from the left).")  # fmt: skip
 @click.option("--cy", type=FiniteFloat(example="239.5"), required=True,
               help="Principal point v (px, from the top).")  # fmt: skip
+@mount_options()
 @click.option(
     "--features",
     type=click.Choice(METHODS),
@@ -259,6 +260,8 @@ def pose(
     fy: float,
     cx: float,
     cy: float,
+    camera_pitch_deg: float,
+    camera_roll_deg: float,
     features: str,
     ratio: float,
     matching: str,
@@ -270,7 +273,10 @@ def pose(
 
     Pixel coordinates are OpenCV's: origin at the centre of the top-left pixel, u right, v
     down, so (cx, cy) is the principal point measured from the top-left corner (as in an
-    OpenCV calibration). Camera axes: x right, y down, z along the optical axis.
+    OpenCV calibration). Camera axes: x right, y down, z along the optical axis; with
+    --camera-pitch-deg / --camera-roll-deg (the camera's mount on a robot) the rays are
+    derotated first, and R, t are in the robot's level frame instead (x right, y down along
+    the plane's normal, z the robot's forward axis).
 
     The pose is (R, t) with X2 = R X1 + t, X1 and X2 the coordinates of a scene point in
     camera 1 and camera 2. t is a unit vector (the scale is unobservable): the direction of
@@ -320,7 +326,14 @@ def pose(
         )
     try:
         camera = PinholeCamera.from_intrinsics(
-            fx, fy, cx, cy, img1.shape[1], img1.shape[0], origin_px=(0.0, 0.0)
+            fx,
+            fy,
+            cx,
+            cy,
+            img1.shape[1],
+            img1.shape[0],
+            origin_px=(0.0, 0.0),
+            mount=mount_of(camera_pitch_deg, camera_roll_deg),
         ).check_plausible()
     except EpihomeError as exc:
         fail(f"invalid intrinsics: {_one_line(exc)}")

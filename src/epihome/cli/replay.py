@@ -24,6 +24,8 @@ from epihome.cli.app import (
     default_out_dir,
     fail,
     gain_options,
+    mount_of,
+    mount_options,
     out_dir_option,
     read_rgb,
     refuse_given,
@@ -43,6 +45,7 @@ from epihome.pipeline.homing import HomingConfig
 @click.option("--cy", type=FiniteFloat(), help="Principal point y (px).")
 @click.option("--camera-info", type=click.Path(path_type=Path),
               help="camera_info YAML (camera_calibration's).")  # fmt: skip
+@mount_options()
 @click.option("--image-topic", help="Image topic in a bag or MCAP [the only image topic].")
 @click.option("--camera-info-topic", help="camera_info topic in a bag [the only one].")
 @click.option("--odom-topic", help="nav_msgs/Odometry topic: the robot's measured motion.")
@@ -76,7 +79,8 @@ from epihome.pipeline.homing import HomingConfig
 @click.pass_context
 def replay_cmd(
     ctx: click.Context, source: Path, target: Path, fx: float | None, fy: float | None,
-    cx: float | None, cy: float | None, camera_info: Path | None, image_topic: str | None,
+    cx: float | None, cy: float | None, camera_info: Path | None, camera_pitch_deg: float,
+    camera_roll_deg: float, image_topic: str | None,
     camera_info_topic: str | None, odom_topic: str | None, rate_hz: float | None,
     times: Path | None, truth: Path | None, truth_format: str | None, truth_times: Path | None,
     target_frame: int | None, velocities_from: str | None, max_gap_s: float | None,
@@ -86,6 +90,9 @@ def replay_cmd(
 ) -> None:  # fmt: skip
     """Run the image controller open loop over recorded images (a ROS 2 or ROS 1 bag, an MCAP
     file, a video or a folder of images); with --truth, compare its estimates with the truth.
+
+    With --camera-pitch-deg / --camera-roll-deg (the rotation of the robot's base_link ->
+    camera optical frame transform) the rays are derotated to the robot's level frame.
 
     Writes frames.csv, summary.json and replay.png to --out."""
     from epihome.experiments.replay import (
@@ -148,7 +155,9 @@ def replay_cmd(
                 f"--truth {str(truth)!r} has {len(traj)} poses for {n_frames} frames and no "
                 "timestamps: give one pose per frame, or --truth-times"
             )
-        camera = _camera(src, intrinsics, camera_info)
+        camera = _camera(src, intrinsics, camera_info).with_mount(
+            mount_of(camera_pitch_deg, camera_roll_deg)
+        )
         motion = motion_of = None
         if mode == "odometry":
             odo = src.odometry

@@ -28,6 +28,8 @@ from epihome.cli.app import (
     fail,
     gain_options,
     given,
+    mount_of,
+    mount_options,
     parse_triple,
     read_rgb,
     warn_if_not_certified,
@@ -92,6 +94,7 @@ def _closing(recorder: Any) -> Iterator[None]:
     type=click.Path(path_type=Path),
     help="camera_info YAML (camera_calibration's); overrides the camera_info topic.",
 )
+@mount_options("[the --params file's camera_pitch_deg / camera_roll_deg, else 0] ")
 @click.option(
     "--params",
     type=click.Path(path_type=Path),
@@ -116,7 +119,8 @@ def _closing(recorder: Any) -> Iterator[None]:
               help="Also log every frame to an MCAP file for Foxglove.")  # fmt: skip
 @click.pass_context
 def node(
-    ctx: click.Context, target: Path | None, camera_info: Path | None, params: Path | None,
+    ctx: click.Context, target: Path | None, camera_info: Path | None,
+    camera_pitch_deg: float, camera_roll_deg: float, params: Path | None,
     k_rho: float | None, k_phi: float | None, k_alpha: float | None, limits: str | None,
     domain_id: int | None, duration: float | None, stamped: bool, compressed: bool,
     remap: tuple[str, ...], capture_target: bool, debug_image: bool, loopback: bool,
@@ -154,6 +158,10 @@ def node(
                 if v
             }
         )
+        for name, value in (("camera_pitch_deg", camera_pitch_deg),
+                            ("camera_roll_deg", camera_roll_deg)):  # fmt: skip
+            if given(ctx, name):
+                node_kw[name] = value
         config = NodeConfig(homing=homing, image=image, **node_kw)  # fmt: skip
     except EpihomeError as exc:
         fail(str(exc))
@@ -199,6 +207,7 @@ def node(
 @camera_options(None, "Focal length on the 6 x 6 mm sensor (mm), as capture-target's.")
 @click.option("--distortion", default=None, metavar="K1,K2,P1,P2,K3",
               help="plumb_bob distortion of the lens (stated in camera_info).")  # fmt: skip
+@mount_options("The rendered camera: ")
 @_domain_id_option()
 @click.option("--duration", type=FiniteFloat(min=0, min_open=True), default=120.0,
               show_default=True, help="Run time (s).")  # fmt: skip
@@ -210,10 +219,15 @@ def node(
               "file for Foxglove.")  # fmt: skip
 def sim_robot(
     start: str, rate: float, resolution: tuple[int, int], lens_mm: float,
-    distortion: str | None, domain_id: int | None, duration: float, out: Path | None,
-    loopback: bool, record: Path | None,
+    distortion: str | None, camera_pitch_deg: float, camera_roll_deg: float,
+    domain_id: int | None, duration: float, out: Path | None, loopback: bool,
+    record: Path | None,
 ) -> None:  # fmt: skip
-    """The rendered room as a ROS 2 robot: camera out, cmd_vel in, in real time."""
+    """The rendered room as a ROS 2 robot: camera out, cmd_vel in, in real time.
+
+    A pitched or rolled camera (--camera-pitch-deg, --camera-roll-deg) is not in camera_info
+    (as on a real robot): give the node the same angles (its camera_pitch_deg and
+    camera_roll_deg parameters)."""
     from dataclasses import replace
 
     from epihome.perception.lens import Distortion
@@ -224,7 +238,7 @@ def sim_robot(
     x, z, phi_deg = parse_triple(start, "--start")
     out_dir = check_out_dir(out) if out is not None else None
     try:
-        cam = world_camera(resolution, lens_mm)
+        cam = world_camera(resolution, lens_mm, mount_of(camera_pitch_deg, camera_roll_deg))
         published = cam
         if distortion is not None:
             coeffs = [float(c) for c in distortion.split(",")]

@@ -36,6 +36,8 @@ from epihome.cli.app import (
     field_option,
     gain_options,
     given,
+    mount_of,
+    mount_options,
     out_dir_option,
     param_option,
     parse_triple,
@@ -69,7 +71,8 @@ APPLIES_TO: dict[str, tuple[str, ...]] = {
     "vision": _VISION, "observer": _VISION, "l_rho": _VISION, "published": _VISION,
     "y_ratio": _VISION, "threshold_px": _VISION, "solver": _VISION, "ctrl_focal_mm": _VISION,
     "ctrl_x0": _VISION, "ctrl_y0": _VISION, "seed": _VISION, "limits": _VISION,
-    "record": _VISION,
+    "record": _VISION, "camera_pitch_deg": _VISION, "camera_roll_deg": _VISION,
+    "ctrl_no_mount": _VISION, "pitch_oscillation": ("images",),
     "fov": ("points",), "noise_px": ("points",), "outliers": ("points",),
     "n_points": ("points",), "scene_seed": ("points",), "horizon": ("points",),
     "resolution": ("images",), "lens_mm": ("images",), "video": ("images",),
@@ -194,6 +197,20 @@ _MODE = {"truth": "--truth", "points": "--vision points", "images": "--vision im
     default=None,
     help="Controller's y0 error (px, offset from the truth).",
 )
+@mount_options("Vision modes: ")
+@click.option(
+    "--pitch-oscillation",
+    default=None,
+    metavar="AMP_DEG,FREQ_HZ",
+    help="--vision images: add AMP sin(2 pi FREQ t) to the rendered camera's pitch (suspension "
+    "motion; the controller is not told), e.g. 1.5,1.",
+)
+@click.option(
+    "--ctrl-no-mount",
+    is_flag=True,
+    help="Vision modes: the controller's camera model is level (not told of --camera-pitch-deg "
+    "/ --camera-roll-deg): a what-if.",
+)
 @click.option(
     "--alpha-star",
     type=click.Choice(["auto", "0", "pi"]),
@@ -241,7 +258,9 @@ def simulate(
     n_points: int, seed: int, scene_seed: int | None, observer: str | None, l_rho: float,
     published: bool,
     y_ratio: str | None, threshold_px: float | None, solver: str,
-    ctrl_focal_mm: float | None, ctrl_x0: float | None, ctrl_y0: float | None, alpha_star: str,
+    ctrl_focal_mm: float | None, ctrl_x0: float | None, ctrl_y0: float | None,
+    camera_pitch_deg: float, camera_roll_deg: float, pitch_oscillation: str | None,
+    ctrl_no_mount: bool, alpha_star: str,
     duration: float, horizon: bool, dt: float, k_rho: float, k_phi: float, k_alpha: float,
     saturation: str,
     limits: str | None, position_tol: float, heading_tol: float, out: Path | None,
@@ -258,6 +277,8 @@ def simulate(
             "--observer paper (or --published), or drop --l-rho"
         )
     extra = {} if y_ratio is None else {"y_ratio": _y_ratio(y_ratio)}
+    mount = mount_of(camera_pitch_deg, camera_roll_deg)
+    oscillation = _oscillation(pitch_oscillation)
     try:
         law = PolarLaw(
             Gains(k_rho, k_phi, k_alpha),
@@ -295,18 +316,23 @@ def simulate(
         context = {
             "published": published, "observer": observer, "solver": solver, "seed": seed,
             "limits": UNBOUNDED if robot_limits is None else robot_limits.describe(), **gains,
+            "camera_pitch_deg": camera_pitch_deg, "camera_roll_deg": camera_roll_deg,
+            "mount_given": not ctrl_no_mount,
         }  # fmt: skip
         if vision == "images":
             summary = _run_images(
                 start_pose, out_dir, where, scheme, common, context, resolution, lens_mm,
                 video, no_replenish or published, threshold_px, config,
-                (ctrl_focal_mm, ctrl_x0, ctrl_y0), record_path,
+                (ctrl_focal_mm, ctrl_x0, ctrl_y0), record_path, mount, oscillation,
+                ctrl_no_mount,
             )  # fmt: skip
         else:
             try:
-                cam = PinholeCamera.reference()
+                cam = PinholeCamera.reference().with_mount(mount)
                 # wrong on purpose, but a model some camera could have (--ctrl-focal-mm 1e-300)
                 ctrl = cam.with_errors(focal_mm=ctrl_focal_mm, x0=ctrl_x0, y0=ctrl_y0)
+                if ctrl_no_mount:
+                    ctrl = ctrl.with_mount(None)
                 ctrl.check_plausible()
                 threshold_px = threshold_px or max(1.0, 3.0 * noise_px)
                 homing = scheme(focal_px=cam.fx, threshold_px=threshold_px, **common)
@@ -382,27 +408,32 @@ def _run_images(
     common: dict, context: dict, resolution: str, lens_mm: float, video: bool,
     no_replenish: bool, threshold_px: float | None, config: SimConfig,
     ctrl_errors: tuple[float | None, float | None, float | None], record: Path | None = None,
+    mount: Any = None, oscillation: tuple[float, float] | None = None,
+    ctrl_no_mount: bool = False,
 ) -> dict:  # fmt: skip
     """``--vision images``: the rendered room, the image controller, frames or video."""
     from epihome.pipeline.image_homing import ImageConfig, ImageHomingController
     from epihome.plotting.camera_view import FrameWriter
     from epihome.sim.image_loop import simulate_images
-    from epihome.world.room import RoomWorld, world_camera
+    from epihome.world.room import PitchOscillation, RoomWorld, world_camera
 
     focal_err, x0_err, y0_err = ctrl_errors
     writer = None
     try:
-        cam = world_camera(resolution, lens_mm)
+        cam = world_camera(resolution, lens_mm, mount)
         ctrl = cam.with_errors(
             focal_mm=focal_err,
             x0=None if x0_err is None else cam.cx + x0_err,
             y0=None if y0_err is None else cam.cy + y0_err,
         ).check_plausible()
+        if ctrl_no_mount:
+            ctrl = ctrl.with_mount(None)
+        osc = None if oscillation is None else PitchOscillation(*oscillation)
         homing = scheme(threshold_px=threshold_px or 1.0, **common)
         image = ImageConfig.published() if no_replenish else ImageConfig()
         writer = FrameWriter(out_dir, video=video, fps=1.0 / config.dt)
         with (
-            RoomWorld(cam) as world,
+            RoomWorld(cam, oscillation=osc) as world,
             ImageHomingController(ctrl, homing, image) as controller,
             _recorder(record, ctrl) as on_step,
         ):
@@ -424,9 +455,29 @@ def _run_images(
         "position_floor_m": controller.homing_config.position_floor_m,
         "y_ratio": controller.core.init.y_ratio if controller.core.init else None,
         "ctrl_focal_mm": ctrl.focal_mm, "ctrl_cx_px": ctrl.cx, "ctrl_cy_px": ctrl.cy,
-        "camera_output": str(writer.path.name), **run.summary(),
+        "camera_output": str(writer.path.name), "pitch_oscillation": oscillation,
+        **run.summary(),
     })  # fmt: skip
     return write_run(run.trajectory, out_dir, f"image-based loop {where}", **context)
+
+
+def _oscillation(text: str | None) -> tuple[float, float] | None:
+    """``--pitch-oscillation AMP_DEG,FREQ_HZ`` (checked as :class:`PitchOscillation`'s)."""
+    if text is None:
+        return None
+    from epihome.checks import field_check
+    from epihome.world.room import PitchOscillation
+
+    parts = text.split(",")
+    if len(parts) != 2:
+        fail(f"--pitch-oscillation {text!r}: expected AMP_DEG,FREQ_HZ, e.g. 1.5,1")
+    try:
+        return tuple(
+            field_check(PitchOscillation, name)(part, name, text=True)
+            for name, part in zip(("amplitude_deg", "frequency_hz"), parts, strict=True)
+        )  # type: ignore[return-value]
+    except InvalidParameterError as exc:
+        fail(f"--pitch-oscillation {text!r}: {exc}")
 
 
 def _y_ratio(text: str) -> float | str:

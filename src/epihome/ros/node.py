@@ -69,7 +69,7 @@ from numpy.typing import NDArray
 from epihome.checks import check_fields, checked, flag, number
 from epihome.errors import EpihomeError, InvalidParameterError
 from epihome.io.mcap_log import GuardedRecorder
-from epihome.perception.camera import PinholeCamera
+from epihome.perception.camera import MOUNT_ANGLE_CHECK, Mount, PinholeCamera
 from epihome.pipeline.homing import ARRIVED, BAD_INPUT, OK, Command, HomingConfig
 from epihome.pipeline.image_homing import ImageConfig, ImageHomingController
 from epihome.robot.kinematics import polar_to_cartesian
@@ -125,12 +125,23 @@ class NodeConfig:
     capture_target: bool = checked(False, flag())
     debug_image: bool = checked(False, flag())
     watchdog_s: float = checked(0.5, number("s", positive=True, example="0.5"))
+    # the camera's mount on the robot (deg): the rotation of base_link -> camera optical frame
+    # beyond the axis swap (camera_info has none); pitch > 0 down, roll > 0 right side down
+    camera_pitch_deg: float = checked(0.0, MOUNT_ANGLE_CHECK)
+    camera_roll_deg: float = checked(0.0, MOUNT_ANGLE_CHECK)
     frame_id: str = "epihome_target"
     base_frame_id: str = "base_link"
     topics: NodeTopics = field(default_factory=NodeTopics)
 
     def __post_init__(self) -> None:
         check_fields(self)
+
+    @property
+    def mount(self) -> Mount | None:
+        """The camera's :class:`~epihome.perception.camera.Mount` (None when level)."""
+        if self.camera_pitch_deg == 0.0 and self.camera_roll_deg == 0.0:
+            return None
+        return Mount(self.camera_pitch_deg, self.camera_roll_deg)
 
 
 @dataclass
@@ -202,6 +213,14 @@ class HomingNode:
             )
         self.stats = NodeStats()
         self._target = None if target is None else np.asarray(target)
+        if camera is not None and cfg.mount is not None:
+            if camera.mount is not None and camera.mount != cfg.mount:
+                raise InvalidParameterError(
+                    f"the camera model given has mount {camera.mount} but the node's parameters "
+                    f"say camera_pitch_deg = {cfg.camera_pitch_deg:g}, camera_roll_deg = "
+                    f"{cfg.camera_roll_deg:g}: give the mount once (the parameters)"
+                )
+            camera = camera.with_mount(cfg.mount)
         self._camera = camera
         self._camera_from_topic = camera is None
         self._ctl: ImageHomingController | None = None
@@ -336,7 +355,7 @@ class HomingNode:
             self._zero(CAMERA_CHANGED, self._camera_fault, LEVEL_ERROR)
             return
         try:
-            cam = PinholeCamera.from_camera_info(*fields)
+            cam = PinholeCamera.from_camera_info(*fields, mount=self.config.mount)
         except EpihomeError as exc:
             self._camera_refused = f"camera_info refused: {exc}"
             self._publish_status(NO_CAMERA, self._camera_refused, LEVEL_ERROR)

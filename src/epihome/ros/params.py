@@ -15,6 +15,8 @@ or ``/**`` at the top, then ``ros__parameters``; nested mappings are dotted name
         capture_target: false
         debug_image: false
         watchdog_s: 0.5
+        camera_pitch_deg: 6.0  # camera mount (deg): base_link -> optical frame rotation
+        camera_roll_deg: 0.0   # beyond the axis swap; pitch > 0 down, roll > 0 right down
         homing:                # HomingConfig fields (numbers, strings, booleans)
           threshold_px: 1.0
           solver: upright
@@ -38,7 +40,10 @@ from epihome.observer.scale import OBSERVERS
 from epihome.pipeline.homing import HomingConfig
 from epihome.pipeline.image_homing import ImageConfig
 
-NODE_KEYS = ("stamped", "compressed", "capture_target", "debug_image", "watchdog_s")
+NODE_KEYS = (
+    "stamped", "compressed", "capture_target", "debug_image", "watchdog_s", "camera_pitch_deg",
+    "camera_roll_deg",
+)  # fmt: skip
 GAIN_KEYS = ("k_rho", "k_phi", "k_alpha")
 _SCALAR = (bool, int, float, str)
 
