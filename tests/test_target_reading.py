@@ -94,7 +94,7 @@ def test_target_reader_says_why_it_cannot_read() -> None:
     assert not rd.usable and "1-sigma" in rd.why
 
 
-def test_controller_reads_the_angles_from_the_target_view_and_refuses_a_contradicted_target() -> None:
+def test_controller_reads_the_target_view_and_refuses_a_contradicted_target() -> None:
     """The points controller's state has the target view's angles; once the target view
     contradicts the virtual target (here: virtual points moved off), a frame where only
     the virtual target can be read is refused, with the reason."""

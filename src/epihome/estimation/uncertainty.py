@@ -133,9 +133,6 @@ def planar_reading(R: ArrayLike, t: ArrayLike, x1: ArrayLike, x2: ArrayLike) -> 
     )  # fmt: skip
 
 
-
-
-
 def level_rotation(R: ArrayLike) -> FloatArray:
     """The rotation ``L`` that levels the current camera of the pose ``X_t = R X_c + t``: the
     smallest rotation taking the target's plane normal seen from the current camera,
@@ -160,4 +157,6 @@ def level_points(x: ArrayLike, L: ArrayLike) -> FloatArray:
         out = r / r[:, 2:3]
     out[r[:, 2] <= 0] = np.nan
     return out
+
+
 __all__ = ["PlanarReading", "level_points", "level_rotation", "planar_angles", "planar_reading"]

@@ -9,10 +9,11 @@ from :mod:`epihome.io.truth`, the controller
 
 Open loop, the robot moved by itself: each frame's ``motion`` is the mean measured velocity
 since the previous frame; without any, the motion is ``"unknown"`` (the state filter checks
-nothing against it) and the distance is only known up to the unknown scale (``rho / Y``; the summary says so). Where the controller
-stops (too few tracks, no consensus, ...) the replay records it and goes on, as the robot would
-(stopped; re-acquiring if replenishment can). Frames before the first successful
-initialization are recorded as ``not initialized`` (initialization is retried on each frame).
+nothing against it) and the distance is only known up to the unknown scale (``rho / Y``; the
+summary says so). Where the controller stops (too few tracks, no consensus, ...) the replay
+records it and goes on, as the robot would (stopped; re-acquiring if replenishment can).
+Frames before the first successful initialization are recorded as ``not initialized``
+(initialization is retried on each frame).
 """
 
 from __future__ import annotations

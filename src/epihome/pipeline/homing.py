@@ -83,6 +83,7 @@ from epihome.control.terminal import ARRIVED, TerminalPhase
 from epihome.errors import InvalidParameterError, TooFewPointsError
 from epihome.estimation import EssentialEstimate, make_estimator
 from epihome.estimation.consistency import InlierConsistency
+from epihome.estimation.uncertainty import level_points
 from epihome.observer.scale import make_observer
 from epihome.pipeline.command import (
     BAD_INPUT,
@@ -113,7 +114,6 @@ from epihome.pipeline.geometry import (
 from epihome.pipeline.inputs import as_matches, as_motion, as_observation
 from epihome.pipeline.modes import ARRIVE_CHECK_HEADING_RAD, BEARING_LOST_RAD, NEAR_RHO_BAR, Modes
 from epihome.pipeline.supervisor import FIRST_FRAME_GAP_S, Supervisor
-from epihome.estimation.uncertainty import level_points
 from epihome.pipeline.target_reading import TargetReader, TargetReading
 from epihome.robot.kinematics import alpha_wrap_low, wrap_angle
 from epihome.state.filter import StateFilter
@@ -330,8 +330,9 @@ class VisualHomingController(Closing):
                 return sup.stop(status, message, t=t, **_fields(s, sigmas=False), **seen,
                                 mode=mode, view_offset_px=offset)  # fmt: skip
         est.commit(state, t)
+        kept = _kept(used[E.inliers], reading)
         return sup.send(v, omega, t, message, status=status, **_fields(s), **seen,
-                        mode=mode, inlier_ids=_kept(used[E.inliers], reading), view_offset_px=offset,
+                        mode=mode, inlier_ids=kept, view_offset_px=offset,
                         **est.scale_fields())  # fmt: skip
 
     def _read_target(self, x_c: NDArray, ids: NDArray) -> TargetReading | None:
@@ -375,7 +376,9 @@ class VisualHomingController(Closing):
                 "the target view cannot vouch for the virtual target yet "
                 f"({rd.why}): no state is sent until it can"
             )
-        return f"{self.virtual_disagreement} (last usable target view); the target view now: {rd.why}"
+        return (
+            f"{self.virtual_disagreement} (last usable target view); the target view now: {rd.why}"
+        )
 
     def _target_only(self, n: int) -> tuple[EssentialEstimate | None, CvState | None]:
         """No E_cv this frame but a usable target view: a state to put its angles in, with

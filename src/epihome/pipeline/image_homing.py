@@ -151,10 +151,16 @@ class ImageHomingController(Closing):
         return self.core.filter
 
     # ------------------------------------------------------------------ helpers
+    @property
+    def _rays_may_fail(self) -> bool:
+        """A pixel may have no ray: beyond a lens model's valid radius, or (a tilted mount)
+        behind the level camera."""
+        return self.camera.distortion is not None or getattr(self.camera, "mount", None) is not None
+
     def _detect(self, gray: NDArray[np.uint8], mask: NDArray | None = None) -> Features:
         c = self.image_config
         f = detect_features(gray, c.features, c.max_features, mask)
-        if self.camera.distortion is None or not len(f):
+        if not self._rays_may_fail or not len(f):
             return f
         # a pixel the lens model cannot invert (beyond its valid radius) has no ray
         return f.subset(np.flatnonzero(np.isfinite(self.camera.normalize(f.uv)).all(axis=1)))
@@ -309,7 +315,7 @@ class ImageHomingController(Closing):
                 f"min_tracks = {self.image_config.min_tracks}", tic,
             )  # fmt: skip
         x_c = self.camera.normalize(tracks.uv)
-        if self.camera.distortion is not None:  # tracked beyond the lens model's valid radius
+        if self._rays_may_fail:  # beyond the lens model's valid radius, or behind a level camera
             ok = np.isfinite(x_c).all(axis=1)
             if not ok.all():
                 tracks.keep(ok)

@@ -165,7 +165,9 @@ class Replenisher:
         does not linger for ``outlier_frames``). Returns (moved, added)."""
         c = self.config
         tracked = np.isin(i_t, tracks.ids)
-        n_moved = tracks.reanchor(uv[tracked], i_t[tracked], c.redetect_max_px) if tracked.any() else 0
+        n_moved = (
+            tracks.reanchor(uv[tracked], i_t[tracked], c.redetect_max_px) if tracked.any() else 0
+        )
         free = ~tracked
         room = c.max_tracks - len(tracks)
         if room <= 0 or not free.any():
