@@ -14,7 +14,10 @@ no tracking and no filtering.
 
 Columns: psi and phi error median and p90 (deg) over the frames with a state; frames with a
 state (status "ok" or "arrived"); "ok" frames whose psi or phi error exceeds 10 deg (a wrong
-state reported as good); replay speed as a multiple of real time. ``--motion truth`` feeds the
+state reported as good); frames coasted on the filter's prediction (status "ok", counted in
+the column before too) and refused as "estimate unconfirmed" (the target view contradicted
+the virtual target); replay speed as a multiple of real time (wall time of the whole replay,
+the target image's features included). ``--motion truth`` feeds the
 truth's velocities to the observer and the filter (the default, like the CLI's, is none).
 ``--write-readme`` replaces this benchmark's table in benchmarks/README.md. When the data
 folder is absent the script says so and exits 0 (the recordings are not part of the project:
@@ -39,6 +42,7 @@ from epihome.experiments.replay import ReplayConfig, evaluate, replay, truth_mot
 from epihome.io.sources import open_source
 from epihome.io.truth import CameraTrajectory, load_times, load_truth
 from epihome.perception.camera import PinholeCamera
+from epihome.pipeline.command import UNCONFIRMED_STATE
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT.parent / "shared" / "data" / "real"
@@ -112,11 +116,13 @@ def run_segment(folder: Path, segment: str, motion: str = "none") -> dict[str, o
     )
     (pm, p9), (hm, h9) = _stats(psi_e[has]), _stats(phi_e[has])
     wrong_ok = int(np.count_nonzero((status == "ok") & ((psi_e > WRONG_DEG) | (phi_e > WRONG_DEG))))
+    coasted = int(sum(r["coasting"] for r in rows))
+    refused = int(np.count_nonzero(status == UNCONFIRMED_STATE))
     duration = float(res.t_s[-1] - res.t_s[0]) if len(res.t_s) > 1 else math.nan
     return {
         "segment": f"{folder.name.split('_')[0]} {segment}", "frames": len(rows),
         "with_state": int(np.count_nonzero(has)), "psi_med": pm, "psi_p90": p9, "phi_med": hm,
-        "phi_p90": h9, "wrong_ok": wrong_ok, "x_real_time": duration / wall if wall > 0 else 0.0,
+        "phi_p90": h9, "wrong_ok": wrong_ok, "coasted": coasted, "refused": refused, "x_real_time": duration / wall if wall > 0 else 0.0,
         "baseline": baseline(folder / f"{segment}_baseline.csv"),
     }  # fmt: skip
 
@@ -132,14 +138,15 @@ def table(results: list[dict]) -> str:
 
     lines = [
         "| segment | psi med / p90 | phi med / p90 | frames with a state | ok frames > 10 deg "
-        "| x real time | baseline psi med / p90 | baseline phi med / p90 |",
-        "|---|---|---|---|---|---|---|---|",
+        "| coasted / refused | x real time | baseline psi med / p90 | baseline phi med / p90 |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for r in results:
         b = r["baseline"]
         lines.append(
             f"| {r['segment']} | {f(r['psi_med'])} / {f(r['psi_p90'])} | {f(r['phi_med'])} / "
             f"{f(r['phi_p90'])} | {r['with_state']} / {r['frames']} | {r['wrong_ok']} | "
+            f"{r['coasted']} / {r['refused']} | "
             f"{r['x_real_time']:.1f} | {f(b['psi_med'])} / {f(b['psi_p90'])} | "
             f"{f(b['phi_med'])} / {f(b['phi_p90'])} |"
         )

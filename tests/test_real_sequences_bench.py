@@ -39,3 +39,21 @@ def test_a_straight_segment_is_scored_next_to_its_baseline():
     assert b["frames"] == 19 and b["psi_med"] == pytest.approx(0.15, abs=0.02)
     assert r["psi_med"] >= 0.0 and r["x_real_time"] > 0.0
     assert "| kitti06 straight_031-050 |" in bench.table([r])
+    # issue #26: the target view's reading holds on real imagery (measured 0.20-0.29 deg of
+    # bearing and 0.02 deg of heading, median; the baseline 0.15 and 0.01), and no wrong state
+    # is reported as good; the bounds leave room for other OpenCV builds
+    assert r["with_state"] >= 0.9 * r["frames"] and r["wrong_ok"] == 0
+    assert r["psi_med"] < 0.6 and r["phi_med"] < 0.3 and r["psi_p90"] < 2.0
+
+
+@pytest.mark.skipif(
+    not (bench.DATA / "kitti01_000000-000050").is_dir(),
+    reason="the development recordings (../shared) are absent",
+)
+def test_a_hard_segment_reports_no_wrong_state_as_good():
+    """in_turn_hard (KITTI 01, inside the curve, little texture): the first views agree on a
+    wrong pose by chance (the baseline is 55-154 deg off on its first 5 frames). Those states
+    are refused (not initialized, or unconfirmed), never "ok"."""
+    r = bench.run_segment(bench.DATA / "kitti01_000000-000050", "in_turn_hard_016-035")
+    assert r["wrong_ok"] == 0, r
+    assert r["with_state"] >= 10

@@ -18,7 +18,7 @@ from epihome.perception.features import Features, _nearest_two, match_features_w
 from epihome.perception.scene import reference_scene
 from epihome.pipeline.command import UNCONFIRMED_STATE
 from epihome.pipeline.config import HomingConfig
-from epihome.pipeline.homing import VisualHomingController
+from epihome.pipeline.homing import CONFIRM_FRAMES, VisualHomingController
 from epihome.pipeline.inputs import as_motion, motion_known
 from epihome.pipeline.target_reading import TargetReader
 from epihome.robot.kinematics import cartesian_to_polar
@@ -109,11 +109,13 @@ def test_controller_reads_the_target_view_and_refuses_a_contradicted_target() ->
     assert cmd.psi == pytest.approx(psi, abs=1e-3) and cmd.phi == pytest.approx(phi, abs=1e-3)
     # a wrong virtual target (a bad first view): its camera turned by 20 deg
     ctl.geometry.virtual_points = level_points(ctl.geometry.virtual_points, _rot(1, 0.35))
-    ctl.step((view(pose), IDS), 0.2)
+    for k in range(CONFIRM_FRAMES):  # one disagreeing frame is not yet a contradiction
+        assert ctl.virtual_confirmed is True
+        ctl.step((view(pose), IDS), 0.2 + 0.1 * k)
     assert ctl.virtual_confirmed is False
     assert ctl.target_reader is not None
     ctl.target_reader.config = replace(cfg, target_min_inliers=10_000)  # no usable reading
-    cmd = ctl.step((view(pose), IDS), 0.3)
+    cmd = ctl.step((view(pose), IDS), 0.6)
     assert cmd.status == UNCONFIRMED_STATE and cmd.v == cmd.omega == 0.0
     assert "from the target view's" in cmd.message
 

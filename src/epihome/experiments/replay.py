@@ -49,7 +49,8 @@ from epihome.sim.metrics import settled_from
 #: ``frames.csv`` columns (the issue's, then the truth's where there is one).
 FRAME_COLUMNS = (
     "t_s", "status", "rho_hat_m", "rho_bar", "psi_deg", "alpha_deg", "phi_deg", "v_m_s",
-    "omega_rad_s", "n_tracks", "n_inliers", "frame_ms", "message",
+    "omega_rad_s", "n_tracks", "n_inliers", "frame_ms", "state_from", "sigma_psi_deg",
+    "sigma_phi_deg", "coasting", "message",
 )  # fmt: skip
 TRUTH_COLUMNS = ("rho_true_m", "psi_true_deg", "alpha_true_deg", "phi_true_deg")
 #: the scale counts as converged once it stays within this fraction of its final value
@@ -353,6 +354,11 @@ def _row(t: float, cmd: Command, info: Any) -> dict[str, Any]:
         "n_tracks": info.n_tracked if info is not None else 0,
         "n_inliers": cmd.n_inliers,
         "frame_ms": info.total_ms if info is not None else math.nan,
+        # which view gave the angles, and this frame's 1-sigmas from its inliers (target view)
+        "state_from": cmd.state_from,
+        "sigma_psi_deg": deg(cmd.sigma_psi_meas),
+        "sigma_phi_deg": deg(cmd.sigma_phi_meas),
+        "coasting": int(cmd.coasting),
         "message": cmd.message,
     }
 

@@ -121,9 +121,9 @@ class HomingConfig:
     max_tilt_deg: float = checked(10.0, number("deg", lo=0.0, lo_open=True, hi=90.0))
     max_elevation_deg: float = checked(5.0, number("deg", lo=0.0, lo_open=True, hi=90.0))
     # a usable target view tests the virtual target: their bearings and headings must agree
-    # within this (or 3 sigma); a state from the virtual target alone is sent only while the
-    # last test passed
-    confirm_deg: float = checked(20.0, number("deg", positive=True))
+    # within this (or 10 sigma); a state from the virtual target alone is sent only while the
+    # virtual target is not contradicted (VisualHomingController._unconfirmed)
+    confirm_deg: float = checked(10.0, number("deg", positive=True))
 
     @classmethod
     def published(cls, **kw: Any) -> HomingConfig:

@@ -186,6 +186,7 @@ class VisualHomingController(Closing):
         #: not tested yet; see _unconfirmed)
         self.virtual_confirmed: bool | None = None
         self.virtual_disagreement = ""
+        self._disagreements = 0
         self._target_state: CvState | None = None
         self.target_reader = (
             TargetReader(self.config, self.geometry.ct_estimator)
@@ -215,7 +216,7 @@ class VisualHomingController(Closing):
         self.modes.reset()
         self.history.clear()
         init = self.geometry.initialize(x_c, x_t, ids)
-        self.virtual_confirmed = True
+        self.virtual_confirmed, self._disagreements = True, 0
         if self.target_reader is not None:
             self.target_reader.reset()
             if init.L is not None:
@@ -305,7 +306,7 @@ class VisualHomingController(Closing):
         if why is not None:
             sup.restart = restart
             return sup.stop(INCONSISTENT, why, t=t, n_correspondences=n, n_inliers=E.n_inliers)
-        why = self._unconfirmed(state, reading)
+        why = self._unconfirmed(state, reading, E.n_inliers)
         if why is not None:
             sup.restart = restart
             return sup.stop(UNCONFIRMED_STATE, why, t=t, n_correspondences=n,
@@ -341,12 +342,16 @@ class VisualHomingController(Closing):
             return None
         return self.target_reader.read(*self.geometry.target_pairs(x_c, ids))
 
-    def _unconfirmed(self, state: CvState, rd: TargetReading | None) -> str | None:
+    def _unconfirmed(
+        self, state: CvState, rd: TargetReading | None, n_inliers: int
+    ) -> str | None:
         """Why this frame's state cannot be trusted (None: it can). Each usable target-view
         reading tests the virtual target: its E_cv reading must agree within
-        ``confirm_deg`` (or 3 sigma) in heading, and in bearing within ``confirm_deg`` or
+        ``confirm_deg`` (or 10 sigma) in heading, and in bearing within that or
         ``asin(NEAR_RHO_BAR / rho_bar)``, whichever is larger (not within ``2 NEAR_RHO_BAR``
-        of the goal, where E_cv's bearing is noise). A state from the virtual target
+        of the goal, where E_cv's bearing is noise). One agreeing reading confirms the virtual
+        target, ``CONFIRM_FRAMES`` disagreeing in a row contradict it. A state from the
+        virtual target alone also needs ``target_min_inliers`` inliers. A state from the virtual target
         alone (the target view unusable) is trusted only while the last test passed: a wrong
         first view (a chance consensus) builds a wrong virtual target, and the first frames
         with a usable target view show it."""
@@ -354,22 +359,37 @@ class VisualHomingController(Closing):
             return None
         if rd.usable and self.estimate.prev is not None and state is not self._target_state:
             tol = math.radians(self.config.confirm_deg)
-            tol_phi = max(tol, 3.0 * rd.sigma_phi)
+            # the sigmas are first order: on KITTI the errors were 3-25 x them
+            tol_phi = max(tol, 10.0 * rd.sigma_phi)
             # E_cv's position error is a fraction of Y, not of the distance (the transferred
             # points' error is fixed, docs/method.md section 11): its bearing may be off by
             # NEAR_RHO_BAR / rho_bar, and is not tested at all inside 2 NEAR_RHO_BAR
             rho_bar = float(state.rho_bar)
             lateral = math.asin(NEAR_RHO_BAR / rho_bar) if rho_bar > 2 * NEAR_RHO_BAR else math.pi
-            tol_psi = max(tol, 3.0 * rd.sigma_psi, lateral)
+            tol_psi = max(tol, 10.0 * rd.sigma_psi, lateral)
             d_psi = abs(float(wrap_angle(float(state.psi) - rd.psi)))
             d_phi = abs(float(wrap_angle(float(state.phi) - rd.phi)))
-            self.virtual_confirmed = d_psi <= tol_psi and d_phi <= tol_phi
-            if not self.virtual_confirmed:
+            agree = d_psi <= tol_psi and d_phi <= tol_phi
+            # one agreeing reading confirms; CONFIRM_FRAMES disagreeing in a row contradict
+            self._disagreements = 0 if agree else self._disagreements + 1
+            if agree:
+                self.virtual_confirmed = True
+            elif self._disagreements >= CONFIRM_FRAMES:
+                self.virtual_confirmed = False
+            if not agree:
                 self.virtual_disagreement = (
                     f"the virtual target's reading is {math.degrees(d_psi):.1f} deg (bearing) and "
                     f"{math.degrees(d_phi):.1f} deg (heading) from the target view's"
                 )
-        if rd.usable or self.virtual_confirmed:
+        if rd.usable:
+            return None
+        need = self.config.target_min_inliers
+        if self.virtual_confirmed and n_inliers < need:  # as little support as a chance one
+            return (
+                f"the virtual target alone, on {n_inliers} inliers (fewer than "
+                f"target_min_inliers = {need}); the target view: {rd.why}"
+            )
+        if self.virtual_confirmed:
             return None
         if self.virtual_confirmed is None:
             return (
@@ -467,6 +487,11 @@ class VisualHomingController(Closing):
     def close(self) -> None:
         """Stop for good: every later :meth:`step` is zero with status ``"closed"``."""
         self.supervisor.close()
+
+
+#: Usable target-view readings in a row that must disagree with the virtual target before
+#: its states are refused (one disagreeing frame is more often the target view's own error)
+CONFIRM_FRAMES = 3
 
 
 def _kept(cv_ids: NDArray, reading: TargetReading | None) -> NDArray:
