@@ -122,7 +122,8 @@ def run_segment(folder: Path, segment: str, motion: str = "none") -> dict[str, o
     return {
         "segment": f"{folder.name.split('_')[0]} {segment}", "frames": len(rows),
         "with_state": int(np.count_nonzero(has)), "psi_med": pm, "psi_p90": p9, "phi_med": hm,
-        "phi_p90": h9, "wrong_ok": wrong_ok, "coasted": coasted, "refused": refused, "x_real_time": duration / wall if wall > 0 else 0.0,
+        "phi_p90": h9, "wrong_ok": wrong_ok, "coasted": coasted,
+        "refused": refused, "x_real_time": duration / wall if wall > 0 else 0.0,
         "baseline": baseline(folder / f"{segment}_baseline.csv"),
     }  # fmt: skip
 

@@ -342,17 +342,15 @@ class VisualHomingController(Closing):
             return None
         return self.target_reader.read(*self.geometry.target_pairs(x_c, ids))
 
-    def _unconfirmed(
-        self, state: CvState, rd: TargetReading | None, n_inliers: int
-    ) -> str | None:
+    def _unconfirmed(self, state: CvState, rd: TargetReading | None, n_inliers: int) -> str | None:
         """Why this frame's state cannot be trusted (None: it can). Each usable target-view
         reading tests the virtual target: its E_cv reading must agree within
         ``confirm_deg`` (or 10 sigma) in heading, and in bearing within that or
         ``asin(NEAR_RHO_BAR / rho_bar)``, whichever is larger (not within ``2 NEAR_RHO_BAR``
         of the goal, where E_cv's bearing is noise). One agreeing reading confirms the virtual
         target, ``CONFIRM_FRAMES`` disagreeing in a row contradict it. A state from the
-        virtual target alone also needs ``target_min_inliers`` inliers. A state from the virtual target
-        alone (the target view unusable) is trusted only while the last test passed: a wrong
+        virtual target alone (the target view unusable) needs ``target_min_inliers`` inliers,
+        and is trusted only while the virtual target is not contradicted: a wrong
         first view (a chance consensus) builds a wrong virtual target, and the first frames
         with a usable target view show it."""
         if rd is None:
