@@ -299,7 +299,8 @@ class ImageHomingController(Closing):
             n_added, n_reacq = self._add_found(found, self._last_ok)
             found = None
         if self._redetect_due(t):  # tracking by detection, on this frame
-            self._last_redetect_t = t
+            # it re-anchors and replenishes the tracks too: those wait their next period
+            self._last_redetect_t = self._last_replenish_t = self._last_reanchor_t = t
             uv_f, ids_f = rep.match_target(gray)
             assert rep.target is not None
             self.core.geometry.add_target_points(ids_f, self.camera.normalize(rep.target.uv[ids_f]))
@@ -369,15 +370,14 @@ class ImageHomingController(Closing):
         return cmd
 
     def _redetect_due(self, t: float) -> bool:
-        """Whether this frame is matched to the target directly (``redetect_every_s``): the
-        last target-view reading was not usable, or few tracks remain."""
-        c, reader = self.image_config, self.core.target_reader
-        if c.redetect_every_s is None or reader is None or self.core.at_goal:
+        """Whether this frame is matched to the target directly (``redetect_every_s``): fewer
+        than ``redetect_below`` tracks remain."""
+        c = self.image_config
+        if c.redetect_every_s is None or self.core.target_reader is None or self.core.at_goal:
             return False
-        if t - self._last_redetect_t < c.redetect_every_s:
-            return False
-        last = reader.last
-        return len(self.tracks) < c.redetect_below or (last is not None and not last.usable)
+        return (
+            t - self._last_redetect_t >= c.redetect_every_s and len(self.tracks) < c.redetect_below
+        )
 
     def _maybe_refine(self, cmd: Command, t: float, inlier: NDArray) -> NDArray:
         """Rebuild the virtual target from this view once the robot is ``refine_ratio`` closer

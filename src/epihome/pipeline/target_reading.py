@@ -37,6 +37,10 @@ from epihome.estimation.uncertainty import PlanarReading, level_rotation, planar
 from epihome.pipeline.config import HomingConfig
 from epihome.state.target_view import compare_with_target
 
+#: Smallest out-of-plane rotation (rad) that levels the current view before E_cv (0.3 deg:
+#: KITTI's are 0.8-2.5 deg, a level camera's estimate a few hundredths)
+LEVEL_MIN_TILT_RAD = math.radians(0.3)
+
 
 @dataclass(frozen=True)
 class TargetReading:
@@ -117,7 +121,9 @@ class TargetReader:
         if not worst <= c.target_max_sigma_deg:
             why = f"1-sigma {worst:.2g} deg > {c.target_max_sigma_deg:g} deg"
             return TargetReading(False, why, **fields)
-        self.L = fields["L"]
+        # level the current view only by a tilt above the reading's noise: a level camera's
+        # estimated tilt (0.05 deg in the rendered room) would only add it to E_cv's rays
+        self.L = fields["L"] if rd.tilt >= LEVEL_MIN_TILT_RAD else np.eye(3)
         return TargetReading(True, "", **fields)
 
 
