@@ -95,8 +95,9 @@ def pitched5():
 
 def test_the_first_state_needs_the_tilt(pitched5):
     """Pitched 5 deg down, from (-4, -6, -50 deg): with the mount the first state is within a
-    degree of the truth (measured 0.1 deg), without it tens of degrees off (measured 30 deg in
-    phi, 73 in psi) or no state at all."""
+    degree of the truth (measured 0.5 deg). Without it, the planar solver's first state was
+    tens of degrees off (30 deg in phi, 73 in psi); the image controller's near-planar
+    five-point E_ct0, levelled by its own rotation (#26), is within a degree too (0.6 deg)."""
     w = pitched5
     target, first = w.render((0.0, 0.0, 0.0)), w.render(pose(-4.0, -6.0, -50.0))
     psi_true = math.degrees(math.atan2(4.0, -6.0))
@@ -112,7 +113,7 @@ def test_the_first_state_needs_the_tilt(pitched5):
             max(abs(wrap_deg(math.degrees(s.phi) + 50.0)),
                 abs(wrap_deg(math.degrees(s.psi) - psi_true)))
         )  # fmt: skip
-    assert errors[0] < 1.0 and errors[1] > 5.0, errors
+    assert errors[0] < 1.0 and errors[1] < 2.0, errors
 
 
 def test_the_loop_with_the_tilt_given_tracks_the_true_state(pitched5):
