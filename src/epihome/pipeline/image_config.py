@@ -53,11 +53,12 @@ class ImageConfig:
     ``replenish_latency_frames``: frames between starting a replenishment's detection in the
     background and using its features (0: in the step itself; see the module docstring).
     ``redetect_every_s`` (ours; None = off; with ``HomingConfig.target_reading``): tracking
-    by detection. When fewer than ``redetect_below`` tracks remain, the frame is matched to
-    the target image directly (at most every ``redetect_every_s``) before it is estimated: a
-    track moves to its target feature's fresh match within ``reanchor_max_px`` and the other
-    matches become tracks, on probation. A redetection counts as a replenishment and a
-    re-anchoring (their periods restart).
+    by detection. When fewer than ``redetect_below`` tracks remain, or the last target-view
+    reading was not usable (for another reason than no parallax), the frame is matched to the
+    target image directly (at most every ``redetect_every_s``) before it is estimated: a track
+    moves to its target feature's fresh match within ``redetect_max_px`` and the other matches
+    become tracks, on probation (one rejection drops them). On KITTI 2 px (re-anchoring's
+    bound) left drifted tracks in place and 3 wrong states in the six segments; 8 px none.
     Measured on KITTI (1.2 m a frame): without it the tracks fall from 29 to 16 in 2 s and the
     reading's 1-sigma from 0.06 to 0.7 deg, while 40-200 target matches are there to find.
     ``refine_target`` (ours, off by default): rebuild the virtual target from closer views
@@ -95,6 +96,7 @@ class ImageConfig:
     )
     redetect_every_s: float | None = checked(0.3, number("s", lo=0.0, optional=True))
     redetect_below: int = checked(60, _COUNT)
+    redetect_max_px: float = checked(8.0, number("px", positive=True))
     refine_target: bool = checked(False, flag())
     reanchor_every_s: float | None = checked(2.0, number("s", positive=True, optional=True))
     reanchor_max_px: float = checked(2.0, number("px", positive=True))

@@ -299,8 +299,7 @@ class ImageHomingController(Closing):
             n_added, n_reacq = self._add_found(found, self._last_ok)
             found = None
         if self._redetect_due(t):  # tracking by detection, on this frame
-            # it re-anchors and replenishes the tracks too: those wait their next period
-            self._last_redetect_t = self._last_replenish_t = self._last_reanchor_t = t
+            self._last_redetect_t = t
             uv_f, ids_f = rep.match_target(gray)
             assert rep.target is not None
             self.core.geometry.add_target_points(ids_f, self.camera.normalize(rep.target.uv[ids_f]))
@@ -371,13 +370,17 @@ class ImageHomingController(Closing):
 
     def _redetect_due(self, t: float) -> bool:
         """Whether this frame is matched to the target directly (``redetect_every_s``): fewer
-        than ``redetect_below`` tracks remain."""
-        c = self.image_config
-        if c.redetect_every_s is None or self.core.target_reader is None or self.core.at_goal:
+        than ``redetect_below`` tracks remain, or the last target-view reading was not usable
+        though it had a baseline (near the goal fresh matches give it none)."""
+        c, reader = self.image_config, self.core.target_reader
+        if c.redetect_every_s is None or reader is None or self.core.at_goal:
             return False
-        return (
-            t - self._last_redetect_t >= c.redetect_every_s and len(self.tracks) < c.redetect_below
-        )
+        if t - self._last_redetect_t < c.redetect_every_s:
+            return False
+        if len(self.tracks) < c.redetect_below:
+            return True
+        last, floor = reader.last, self.homing_config.target_min_parallax_px
+        return last is not None and not last.usable and not last.parallax_px < floor
 
     def _maybe_refine(self, cmd: Command, t: float, inlier: NDArray) -> NDArray:
         """Rebuild the virtual target from this view once the robot is ``refine_ratio`` closer

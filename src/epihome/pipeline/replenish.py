@@ -159,16 +159,15 @@ class Replenisher:
 
     def merge(self, tracks: Tracks, uv: NDArray, i_t: NDArray) -> tuple[int, int]:
         """A detection's target matches into the tracks: a tracked target feature moves to its
-        fresh match when within ``reanchor_max_px`` (no drift; farther, the track or the match
-        is wrong: a good track is not moved to a wrong match of repeated texture, and a
-        drifted one is dropped by the estimates and found again as a new track), the others
+        fresh match when within ``redetect_max_px`` (no drift; farther, the track or the match
+        is wrong, and the estimates decide), the others
         become tracks while there is room, on probation: a new track the frame's estimates
         reject once is dropped (a wrong match does not linger for ``outlier_frames``).
         Returns (moved, added)."""
         c = self.config
         tracked = np.isin(i_t, tracks.ids)
         n_moved = (
-            tracks.reanchor(uv[tracked], i_t[tracked], c.reanchor_max_px) if tracked.any() else 0
+            tracks.reanchor(uv[tracked], i_t[tracked], c.redetect_max_px) if tracked.any() else 0
         )
         free = ~tracked
         room = c.max_tracks - len(tracks)
