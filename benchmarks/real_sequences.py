@@ -14,10 +14,11 @@ no tracking and no filtering.
 
 Columns: psi and phi error median and p90 (deg) over the frames with a state; frames with a
 state (status "ok" or "arrived"); "ok" frames whose psi or phi error exceeds 10 deg (a wrong
-state reported as good); frames coasted on the filter's prediction (status "ok", counted in
-the column before too) and refused as "estimate unconfirmed" (the target view contradicted
-the virtual target); replay speed as a multiple of real time (wall time of the whole replay,
-the target image's features included). ``--motion truth`` feeds the
+state reported as good; not counting the coasted ones); frames coasted on the filter's
+prediction (status "ok" with ``Command.coasting``: no measurement, or one its gate refused;
+at most ``max_rejects`` in a row) and refused as "estimate unconfirmed" (the target view
+contradicted the virtual target); replay speed as a multiple of real time (wall time of the
+whole replay, the target image's features included). ``--motion truth`` feeds the
 truth's velocities to the observer and the filter (the default, like the CLI's, is none).
 ``--write-readme`` replaces this benchmark's table in benchmarks/README.md. When the data
 folder is absent the script says so and exits 0 (the recordings are not part of the project:
@@ -115,8 +116,10 @@ def run_segment(folder: Path, segment: str, motion: str = "none") -> dict[str, o
         np.array([r["phi_deg"] for r in rows]), np.array([r["phi_true_deg"] for r in rows])
     )
     (pm, p9), (hm, h9) = _stats(psi_e[has]), _stats(phi_e[has])
-    wrong_ok = int(np.count_nonzero((status == "ok") & ((psi_e > WRONG_DEG) | (phi_e > WRONG_DEG))))
-    coasted = int(sum(r["coasting"] for r in rows))
+    coasting = np.array([bool(r["coasting"]) for r in rows], dtype=bool)
+    wrong = (psi_e > WRONG_DEG) | (phi_e > WRONG_DEG)
+    wrong_ok = int(np.count_nonzero((status == "ok") & ~coasting & wrong))
+    coasted = int(np.count_nonzero(coasting))
     refused = int(np.count_nonzero(status == UNCONFIRMED_STATE))
     duration = float(res.t_s[-1] - res.t_s[0]) if len(res.t_s) > 1 else math.nan
     return {

@@ -332,8 +332,15 @@ class VisualHomingController(Closing):
                                 mode=mode, view_offset_px=offset)  # fmt: skip
         est.commit(state, t)
         kept = _kept(used[E.inliers], reading)
+        refused = f is not None and not f.accepted  # the law ran on the filter's prediction
+        if refused and not message:
+            message = (
+                "coasting on the filter's prediction: its gate refused this frame's state "
+                f"({self.filter.rejects} in a row; at {self.filter.max_rejects} it restarts on "
+                "the measurement)"
+            )
         return sup.send(v, omega, t, message, status=status, **_fields(s), **seen,
-                        mode=mode, inlier_ids=kept, view_offset_px=offset,
+                        mode=mode, inlier_ids=kept, view_offset_px=offset, coasting=refused,
                         **est.scale_fields())  # fmt: skip
 
     def _read_target(self, x_c: NDArray, ids: NDArray) -> TargetReading | None:
