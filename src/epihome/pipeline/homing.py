@@ -302,7 +302,10 @@ class VisualHomingController(Closing):
                             f"{type(failure).__name__}: {failure}", status=OK, mode=mode,
                             coasting=True, n_correspondences=n, **_fields(s),
                             **est.scale_fields())  # fmt: skip
-        why = sup.inconsistent(E.n_inliers, n)  # nothing of this frame reaches the estimators
+        # nothing of this frame reaches the estimators; a target-view-only frame has no E_cv
+        # inlier fraction to pool
+        target_only = state is self._target_state
+        why = None if target_only else sup.inconsistent(E.n_inliers, n)
         if why is not None:
             sup.restart = restart
             return sup.stop(INCONSISTENT, why, t=t, n_correspondences=n, n_inliers=E.n_inliers)
@@ -363,6 +366,7 @@ class VisualHomingController(Closing):
         if rd is None:
             return None
         if rd.usable and self.estimate.prev is not None and state is not self._target_state:
+            # (a target-view-only state has no E_cv reading to test)
             tol = math.radians(self.config.confirm_deg)
             # the sigmas are first order: on KITTI the errors were 3-25 x them
             tol_phi = max(tol, 10.0 * rd.sigma_phi)
