@@ -114,7 +114,7 @@ from epihome.pipeline.geometry import (
 from epihome.pipeline.inputs import as_matches, as_motion, as_observation
 from epihome.pipeline.modes import ARRIVE_CHECK_HEADING_RAD, BEARING_LOST_RAD, NEAR_RHO_BAR, Modes
 from epihome.pipeline.supervisor import FIRST_FRAME_GAP_S, Supervisor
-from epihome.pipeline.target_reading import TargetReader, TargetReading
+from epihome.pipeline.target_reading import TargetReader, TargetReading, near_planar_estimator
 from epihome.robot.kinematics import alpha_wrap_low, wrap_angle
 from epihome.state.filter import StateFilter
 from epihome.state.reading import CvState
@@ -139,8 +139,7 @@ def build_stages(cfg: HomingConfig) -> tuple[TargetGeometry, StateEstimator, Mod
         kw["seed"] = cfg.seed
     estimator = make_estimator(cfg.solver, **kw)
     if cfg.target_reading:  # E_ct0 and each frame's target view: near-planar five-point
-        ct_estimator = make_estimator("5point", max_tilt_deg=cfg.max_tilt_deg,
-                                      max_elevation_deg=cfg.max_elevation_deg, **kw)  # fmt: skip
+        ct_estimator = near_planar_estimator(cfg)
     else:
         ct_estimator = make_estimator(E_CT_SOLVER[cfg.solver], **kw)
     observer = cfg.observer

@@ -58,7 +58,8 @@ class ImageConfig:
     target image directly (at most every ``redetect_every_s``) before it is estimated: a track
     moves to its target feature's fresh match within ``redetect_max_px`` and the other matches
     become tracks, on probation (one rejection drops them). On KITTI 2 px (re-anchoring's
-    bound) left drifted tracks in place and 3 wrong states in the six segments; 8 px none.
+    bound) left drifted tracks in place and 1 wrong "ok" state (turn_exit) in the six
+    segments; 8 px none.
     Measured on KITTI (1.2 m a frame): without it the tracks fall from 29 to 16 in 2 s and the
     reading's 1-sigma from 0.06 to 0.7 deg, while 40-200 target matches are there to find.
     ``refine_target`` (ours, off by default): rebuild the virtual target from closer views

@@ -155,7 +155,7 @@ class ImageHomingController(Closing):
     def _rays_may_fail(self) -> bool:
         """A pixel may have no ray: beyond a lens model's valid radius, or (a tilted mount)
         behind the level camera."""
-        return self.camera.distortion is not None or getattr(self.camera, "mount", None) is not None
+        return self.camera.distortion is not None or self.camera.mount is not None
 
     def _detect(self, gray: NDArray[np.uint8], mask: NDArray | None = None) -> Features:
         c = self.image_config

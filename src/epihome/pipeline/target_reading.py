@@ -62,8 +62,17 @@ class TargetReading:
     elevation: float = math.nan
     tilt: float = math.nan
     L: NDArray = field(default_factory=lambda: np.eye(3))  # levels the current view
-    E: NDArray | None = None  # the E_ct estimate (x_t^T E x_c = 0)
     inlier_ids: NDArray = field(default_factory=lambda: np.empty(0, dtype=np.int64))
+
+
+def near_planar_estimator(config: HomingConfig) -> Any:
+    """The five-point ``E_ct`` estimator of the target view (and of ``E_ct0`` with it):
+    ``threshold_px``, ``seed``, and the near-planar prior ``max_tilt_deg`` /
+    ``max_elevation_deg``."""
+    return make_estimator(
+        "5point", threshold=config.threshold_px / config.focal_px, seed=config.seed,
+        max_tilt_deg=config.max_tilt_deg, max_elevation_deg=config.max_elevation_deg,
+    )  # fmt: skip
 
 
 class TargetReader:
@@ -71,11 +80,8 @@ class TargetReader:
 
     def __init__(self, config: HomingConfig, estimator: Any | None = None) -> None:
         self.config = config
-        #: the robust E_ct estimator (default: near-planar five-point at threshold_px)
-        self.estimator = estimator or make_estimator(
-            "5point", threshold=config.threshold_px / config.focal_px, seed=config.seed,
-            max_tilt_deg=config.max_tilt_deg, max_elevation_deg=config.max_elevation_deg,
-        )  # fmt: skip
+        #: the robust E_ct estimator (default: :func:`near_planar_estimator`)
+        self.estimator = estimator or near_planar_estimator(config)
         self.L = np.eye(3)  # the last usable reading's levelling rotation
         self.last: TargetReading | None = None
 
@@ -112,7 +118,7 @@ class TargetReader:
             "n_pairs": n, "n_inliers": est.n_inliers, "parallax_px": parallax, "psi": rd.psi,
             "phi": rd.phi, "sigma_psi": rd.sigma_psi, "sigma_phi": rd.sigma_phi,
             "elevation": rd.elevation, "tilt": rd.tilt, "inlier_ids": ids[inl],
-            "L": level_rotation(R), "E": est.E,
+            "L": level_rotation(R),
         }  # fmt: skip
         if est.n_inliers < c.target_min_inliers:
             why = f"{est.n_inliers} inliers < {c.target_min_inliers}"
@@ -127,4 +133,4 @@ class TargetReader:
         return TargetReading(True, "", **fields)
 
 
-__all__ = ["TargetReader", "TargetReading"]
+__all__ = ["TargetReader", "TargetReading", "near_planar_estimator"]
