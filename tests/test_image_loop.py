@@ -247,3 +247,34 @@ def test_initialization_matching_is_a_choice_and_is_reported(world):
     assert n["one-way"] >= 0.9 * n["mutual"]
     with pytest.raises(InvalidParameterError, match="matching must be one of"):
         ImageConfig(matching="greedy")
+
+
+def test_a_redetection_replenishes_and_the_target_is_detected_once(world, monkeypatch):
+    """Tracking by detection on a frame with few tracks: the frame's matches become tracks,
+    those its estimates keep get virtual points by transfer (no separate replenishment
+    detection is started for the period), and a retried initialization does not detect the
+    same target image again."""
+    import epihome.pipeline.image_homing as ih
+
+    calls = []
+    detect = ih.detect_features
+    monkeypatch.setattr(ih, "detect_features", lambda *a, **k: calls.append(1) or detect(*a, **k))
+    ctl = ImageHomingController(world.camera, HomingConfig(gains=Gains(0.12, 0.4, 0.8)))
+    target, first = world.render(pose(0, 0, 0)), world.render(pose(-1, -3, -20))
+    ctl.initialize(target, first)
+    ctl.initialize(target, first)  # a retry: only the current image is detected again
+    assert len(calls) == 3
+    geo = ctl.core.geometry  # keep 50 virtual points and 20 of their tracks
+    geo.virtual_ids, geo.virtual_points = geo.virtual_ids[:50], geo.virtual_points[:50]
+    ctl.tracks.keep(np.isin(ctl.tracks.ids, geo.virtual_ids))
+    ctl.tracks.keep(np.arange(len(ctl.tracks)) < 20)  # fewer than redetect_below
+    n_virtual = len(ctl.core.virtual_ids)
+    cmd = ctl.step(world.render(pose(-1, -3, -20)), 0.4)
+    assert cmd.ok, cmd.message
+    assert ctl.n_redetections == 1 and len(calls) == 4
+    assert len(ctl.tracks) > 20 and ctl.n_redetect_transferred_total > 0
+    assert len(ctl.core.virtual_ids) > n_virtual
+    assert ctl.replenisher.pending is None and ctl._last_replenish_t == 0.4
+    with ImageHomingController(world.camera) as other:  # another controller: its own target
+        other.initialize(target, first)
+        assert len(calls) == 6

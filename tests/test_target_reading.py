@@ -11,6 +11,7 @@ import pytest
 
 from epihome.errors import InvalidParameterError
 from epihome.estimation import make_estimator, skew
+from epihome.estimation.model_selection import choose_motion_model
 from epihome.estimation.plausibility import near_planar
 from epihome.estimation.uncertainty import level_points
 from epihome.perception.camera import PinholeCamera
@@ -103,7 +104,7 @@ def test_controller_reads_the_target_view_and_refuses_a_contradicted_target() ->
     ctl.initialize(view(START), view(np.zeros(3)), IDS)
     assert ctl.virtual_confirmed is True
     pose = START + np.array([0.02, 0.05, 0.001])
-    cmd = ctl.step((view(pose), IDS), 0.1)
+    cmd = ctl.step((view(pose), IDS), 0.1, motion="unknown")  # a jump the filter may take
     assert cmd.ok and cmd.state_from == "target view"
     psi, phi = _truth(pose)
     assert cmd.psi == pytest.approx(psi, abs=1e-3) and cmd.phi == pytest.approx(phi, abs=1e-3)
@@ -167,3 +168,57 @@ def test_one_way_matching_equals_the_forward_half_of_the_two_way_search() -> Non
     want = np.flatnonzero(a < 0.64 * b)
     assert used == "one-way" and np.array_equal(i1, want) and np.array_equal(i2, fwd[want])
     assert 180 <= len(i1) <= 200
+
+
+# ------------------------------------------------------------------ planar or general E_ct0
+def test_motion_model_rule_and_its_checks() -> None:
+    assert choose_motion_model(54, 56).planar and choose_motion_model(33, 29).planar
+    assert not choose_motion_model(19, 29).planar and choose_motion_model(19, 29).model == "general"
+    with pytest.raises(InvalidParameterError, match="min_support"):
+        choose_motion_model(1, 1, 0.0)
+    with pytest.raises(InvalidParameterError, match=">= 0"):
+        choose_motion_model(-1, 1)
+
+
+def test_the_first_view_builds_on_the_planar_model_unless_the_camera_tilts() -> None:
+    """A level first view: the planar solver's E_ct0 (no levelling); the same view pitched
+    by 2 deg: the planar consensus collapses, the general one is levelled."""
+    cfg = HomingConfig(focal_px=CAM.fx, target_reading=True)
+    level = VisualHomingController(cfg).initialize(view(START, 0.5, 1), view(np.zeros(3)), IDS)
+    assert level.ct_model == "planar" and level.L is None
+    tilted_view = level_points(view(START, 0.5, 1), _rot(0, math.radians(2.0)))
+    tilted = VisualHomingController(cfg).initialize(tilted_view, view(np.zeros(3)), IDS)
+    assert tilted.ct_model == "general" and tilted.L is not None
+    assert math.degrees(math.acos(min(1.0, tilted.L[1, 1]))) == pytest.approx(2.0, abs=0.3)
+    off = VisualHomingController(HomingConfig(focal_px=CAM.fx, target_reading=False))
+    assert off.initialize(view(START), view(np.zeros(3)), IDS).ct_model is None
+
+
+def test_a_tilt_levels_the_view_only_once_two_readings_show_it() -> None:
+    reader = TargetReader(HomingConfig(focal_px=CAM.fx))
+    tilt = _rot(0, math.radians(1.5))
+    goal = view(np.zeros(3), 0.3, 2)
+    first = reader.read(level_points(view(START, 0.3, 1), tilt), goal, IDS)
+    assert first.usable and first.tilt_chi2 > 100.0
+    assert np.array_equal(reader.L, np.eye(3))  # one reading: a noise tilt would pass it
+    reader.read(level_points(view(START, 0.3, 3), tilt), goal, IDS)
+    assert math.degrees(math.acos(min(1.0, reader.L[1, 1]))) == pytest.approx(1.5, abs=0.2)
+    reader.read(view(START, 0.3, 4), goal, IDS)  # level again: not levelled
+    assert np.array_equal(reader.L, np.eye(3))
+
+
+def test_near_the_goal_the_virtual_target_gives_the_state() -> None:
+    """Inside target_view_min_rho_bar (units of Y) the angles come from the virtual target
+    though the target view is still usable, until the robot is back beyond 1.5 x."""
+    cfg = HomingConfig(focal_px=CAM.fx, target_reading=True, state_filter=False)
+    ctl = VisualHomingController(cfg)
+    init = ctl.initialize(view(START), view(np.zeros(3)), IDS)
+    Y = init.y_ratio * math.hypot(*START[:2])  # m
+    sources = []
+    for k, r in enumerate((0.5, 0.15, 0.25, 0.35)):  # rho_bar
+        p = np.array([-0.3, -1.0, 0.05]) * r * Y / math.hypot(0.3, 1.0)
+        cmd = ctl.step((view(p), IDS), 0.1 * (k + 1))
+        assert cmd.ok, cmd.message
+        assert ctl.target_reader is not None and ctl.target_reader.last.usable
+        sources.append(cmd.state_from)
+    assert sources == ["target view", "virtual target", "virtual target", "target view"]

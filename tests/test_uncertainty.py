@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from epihome.estimation import decompose_essential, make_estimator
 from epihome.estimation.uncertainty import planar_angles, planar_reading
 
 
@@ -103,3 +104,21 @@ def test_a_shorter_baseline_is_less_certain_in_bearing() -> None:
         sig.append(planar_reading(R, t_unit, x1, x2))
     assert sig[1].sigma_psi > 5 * sig[0].sigma_psi
     assert sig[1].sigma_phi < 3 * sig[0].sigma_phi
+
+
+def test_tilt_chi2_tells_a_level_pose_from_a_tilted_one() -> None:
+    """Over many noisy sets, a level pose's tilt chi2 stays near its 2 degrees of freedom
+    (first order); a 1.5 deg pitch is hundreds of times its noise."""
+    est = make_estimator("5point", threshold=2 / 600, seed=0)
+
+    def chi2(pitch: float, seed: int) -> float:
+        R, t = _pose(1.0, -5.0, -0.2, pitch=pitch)
+        x1, x2 = _scene(R, t, 80, 1 / 600, seed)
+        fit = est(x1, x2)  # the reading is taken at an estimate, as in the pipeline
+        R_e, t_e, _ = decompose_essential(fit.E, x1[fit.inliers], x2[fit.inliers])
+        return planar_reading(R_e, t_e, x1[fit.inliers], x2[fit.inliers]).tilt_chi2
+
+    level = [chi2(0.0, seed) for seed in range(30)]
+    tilted = [chi2(math.radians(1.5), seed) for seed in range(30)]
+    assert 0.5 < np.median(level) < 6.0  # chi-square(2): 1.39; measured 3.1 (first order)
+    assert np.min(tilted) > 100.0

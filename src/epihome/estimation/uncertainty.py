@@ -48,7 +48,9 @@ class PlanarReading:
     ``sigma_psi``, ``sigma_phi``: 1-sigma; ``cov``: the 2 x 2 covariance of ``(psi, phi)``;
     ``noise``: ``s``, the residuals' RMS (normalized image units); ``n``: inliers used;
     ``elevation`` (rad): angle of the translation out of the plane of motion; ``tilt`` (rad):
-    the rotation's angle not about the plane normal (both 0 for planar motion).
+    the rotation's angle not about the plane normal (both 0 for planar motion);
+    ``tilt_chi2``: the tilt's squared Mahalanobis distance from 0 (chi-square with 2 degrees
+    of freedom for a level pose; NaN without a covariance).
     """
 
     psi: float
@@ -60,6 +62,7 @@ class PlanarReading:
     n: int
     elevation: float
     tilt: float
+    tilt_chi2: float = math.nan
 
 
 def planar_angles(R: ArrayLike, t: ArrayLike) -> tuple[float, float]:
@@ -114,11 +117,13 @@ def planar_reading(R: ArrayLike, t: ArrayLike, x1: ArrayLike, x2: ArrayLike) -> 
 
     steps = _STEP * np.eye(5)
     J = np.empty((n, 5))
-    G = np.empty((2, 5))
+    G = np.empty((4, 5))  # d (psi, phi, n_x, n_z) / d delta
     for k in range(5):  # 5 coordinates, each residual evaluation vectorized over the points
         J[:, k] = (residuals(steps[k]) - residuals(-steps[k])) / (2 * _STEP)
-        (pp, fp), (pm, fm) = planar_angles(*pose(steps[k])), planar_angles(*pose(-steps[k]))
-        G[:, k] = (math.remainder(pp - pm, math.tau), math.remainder(fp - fm, math.tau))
+        (Rp, tp), (Rm, tm) = pose(steps[k]), pose(-steps[k])
+        (pp, fp), (pm, fm) = planar_angles(Rp, tp), planar_angles(Rm, tm)
+        G[:2, k] = (math.remainder(pp - pm, math.tau), math.remainder(fp - fm, math.tau))
+        G[2:, k] = (Rp[1, 0] - Rm[1, 0], Rp[1, 2] - Rm[1, 2])
     G /= 2 * _STEP
     r = residuals(np.zeros(5))
     s2 = float(r @ r) / (n - 5)
@@ -126,10 +131,18 @@ def planar_reading(R: ArrayLike, t: ArrayLike, x1: ArrayLike, x2: ArrayLike) -> 
     if not np.all(np.isfinite(JtJ)) or np.linalg.cond(JtJ) > 1e14:
         return PlanarReading(psi, phi, math.inf, math.inf, np.full((2, 2), math.inf),
                              math.sqrt(s2), n, elevation, tilt)  # fmt: skip
-    cov = G @ (s2 * np.linalg.inv(JtJ)) @ G.T
+    cov4 = G @ (s2 * np.linalg.inv(JtJ)) @ G.T
+    cov = cov4[:2, :2]
+    # the tilt's significance: the plane normal's off-axis components (n_x, n_z) ~ the tilt
+    # vector (rad), against their covariance (Mahalanobis; chi-square with 2 dof)
+    n_xz = np.array([R0[1, 0], R0[1, 2]])
+    try:
+        tilt_chi2 = float(n_xz @ np.linalg.solve(cov4[2:, 2:], n_xz))
+    except np.linalg.LinAlgError:
+        tilt_chi2 = math.nan
     return PlanarReading(
         psi, phi, math.sqrt(max(cov[0, 0], 0.0)), math.sqrt(max(cov[1, 1], 0.0)), cov,
-        math.sqrt(s2), n, elevation, tilt,
+        math.sqrt(s2), n, elevation, tilt, tilt_chi2,
     )  # fmt: skip
 
 

@@ -124,6 +124,13 @@ class HomingConfig:
     # within this (or 10 sigma); a state from the virtual target alone is sent only while the
     # virtual target is not contradicted (VisualHomingController._unconfirmed)
     confirm_deg: float = checked(10.0, number("deg", positive=True))
+    # inside this rho_bar (distance in units of Y) the target view's baseline is too short
+    # for its bearing and heading: the virtual target gives the whole state, as the method
+    # intends, until rho_bar is back beyond 1.5 x this (hysteresis: no source switching on
+    # noise). Measured in the rendered room (13 runs, 4x gains): with the target view down to
+    # its 0.5 deg sigma bound, the two worst runs alternated sources for the last 2.5 cm and
+    # ended 13.5 and 9.6 mm from the goal
+    target_view_min_rho_bar: float = checked(0.2, number("Y", lo=0.0))
 
     @classmethod
     def published(cls, **kw: Any) -> HomingConfig:

@@ -24,10 +24,16 @@ import numpy as np
 from numpy.typing import NDArray
 
 from epihome.control.law import choose_alpha_star
-from epihome.errors import DegenerateInputError, NoConsensusError, StateEstimationError
+from epihome.errors import (
+    DegenerateInputError,
+    EpihomeError,
+    NoConsensusError,
+    StateEstimationError,
+)
 from epihome.estimation import decompose_essential
 from epihome.estimation.base import sampson_distance
 from epihome.estimation.decompose import triangulate_depths
+from epihome.estimation.model_selection import choose_motion_model
 from epihome.estimation.uncertainty import level_points, level_rotation, planar_angles
 from epihome.pipeline.config import HomingConfig
 from epihome.robot.kinematics import wrap_angle
@@ -62,6 +68,9 @@ class Initialization:
     at_goal: TargetViewMatch | None = None
     inlier_ids: NDArray | None = None  # sorted ids of the matches E_ct0 kept
     L: NDArray | None = None  # the rotation that levelled the first view (a general E_ct0)
+    # the motion model E_ct0 was estimated with: "planar", "general" (None: the estimator's
+    # only one), chosen on the support of each (estimation.model_selection)
+    ct_model: str | None = None
 
 
 @dataclass(frozen=True)
@@ -130,11 +139,18 @@ class TargetGeometry:
     """The target view and the virtual target (see the module docstring).
 
     ``ct_estimator``: the robust ``E_ct`` estimator (initialization and refinement).
+    ``planar_estimator``: a planar-motion ``E_ct`` estimator tried beside a general
+    ``ct_estimator`` at initialization; the first view's matches choose between them
+    (:func:`~epihome.estimation.model_selection.choose_motion_model`). None: only
+    ``ct_estimator``.
     """
 
-    def __init__(self, config: HomingConfig, ct_estimator: Any) -> None:
+    def __init__(
+        self, config: HomingConfig, ct_estimator: Any, planar_estimator: Any | None = None
+    ) -> None:
         self.config = config
         self.ct_estimator = ct_estimator
+        self.planar_estimator = planar_estimator
         self.reset()
 
     def reset(self) -> None:
@@ -158,7 +174,7 @@ class TargetGeometry:
             return Initialization(
                 None, None, len(ids), len(ids), 0.0, None, math.nan, at_goal=match
             )
-        est = self.ct_estimator(x_c, x_t)
+        est, ct_model = self._estimate_ct0(x_c, x_t)
         inl = est.inliers
         need = self.config.target_min_inliers if self.config.target_reading else 0
         if est.n_inliers < need:  # a chance consensus builds a wrong target for the run
@@ -188,8 +204,27 @@ class TargetGeometry:
         state0 = state_from_E_cv(vt.E_cv0, sign_hint=1.0, alpha_star=alpha_star)
         return Initialization(
             vt, E_ct0, len(ids), est.n_inliers, alpha_star, state0, float(y_ratio),
-            inlier_ids=np.sort(ids[est.inliers]), L=L,
+            inlier_ids=np.sort(ids[est.inliers]), L=L, ct_model=ct_model,
         )  # fmt: skip
+
+    def _estimate_ct0(self, x_c: NDArray, x_t: NDArray) -> tuple[Any, str | None]:
+        """``E_ct0`` by ``ct_estimator``, or by ``planar_estimator`` where the planar model
+        explains nearly as many matches (a level camera on a floor: its estimate is the
+        better one; a tilted road: it misfits). Returns the estimate and the model chosen."""
+        if self.planar_estimator is None:
+            return self.ct_estimator(x_c, x_t), None
+        try:
+            general = self.ct_estimator(x_c, x_t)
+        except EpihomeError:
+            return self.planar_estimator(x_c, x_t), "planar"
+        try:
+            planar = self.planar_estimator(x_c, x_t)
+        except EpihomeError:
+            return general, "general"
+        if planar.method not in ("planar", "upright"):  # it fell back to a general solver
+            return general, "general"
+        choice = choose_motion_model(planar.n_inliers, general.n_inliers)
+        return (planar, "planar") if choice.planar else (general, "general")
 
     # ------------------------------------------------------------------ lookups
     def matched(self, x_c: NDArray, ids: NDArray) -> tuple[NDArray, NDArray, NDArray]:

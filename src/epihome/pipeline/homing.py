@@ -138,8 +138,11 @@ def build_stages(cfg: HomingConfig) -> tuple[TargetGeometry, StateEstimator, Mod
     if cfg.solver != "opencv":
         kw["seed"] = cfg.seed
     estimator = make_estimator(cfg.solver, **kw)
+    planar = None
     if cfg.target_reading:  # E_ct0 and each frame's target view: near-planar five-point
         ct_estimator = near_planar_estimator(cfg)
+        if E_CT_SOLVER[cfg.solver] == "planar":  # E_ct0: planar where the first view says so
+            planar = make_estimator("planar", **kw)
     else:
         ct_estimator = make_estimator(E_CT_SOLVER[cfg.solver], **kw)
     observer = cfg.observer
@@ -158,7 +161,7 @@ def build_stages(cfg: HomingConfig) -> tuple[TargetGeometry, StateEstimator, Mod
             g.k_rho, g.k_phi, g.k_alpha, **({} if r_min is None else {"min_radius_m": r_min})
         )
     retention = cfg.min_inlier_retention
-    geometry = TargetGeometry(cfg, ct_estimator)
+    geometry = TargetGeometry(cfg, ct_estimator, planar)
     estimate = StateEstimator(cfg, estimator, observer, filt)
     modes = Modes(PolarLaw(cfg.gains, cfg.saturation), terminal, geometry, cfg.match_px,
                   cfg.focal_px)  # fmt: skip
@@ -187,6 +190,8 @@ class VisualHomingController(Closing):
         self.virtual_disagreement = ""
         self._disagreements = 0
         self._target_state: CvState | None = None
+        #: inside target_view_min_rho_bar: the virtual target gives the whole state
+        self.near_goal = False
         self.target_reader = (
             TargetReader(self.config, self.geometry.ct_estimator)
             if self.config.target_reading else None
@@ -216,6 +221,7 @@ class VisualHomingController(Closing):
         self.history.clear()
         init = self.geometry.initialize(x_c, x_t, ids)
         self.virtual_confirmed, self._disagreements = True, 0
+        self.near_goal = False
         if self.target_reader is not None:
             self.target_reader.reset()
             if init.L is not None:
@@ -308,6 +314,9 @@ class VisualHomingController(Closing):
         if why is not None:
             sup.restart = restart
             return sup.stop(INCONSISTENT, why, t=t, n_correspondences=n, n_inliers=E.n_inliers)
+        if not target_only:  # the filter's distance: one frame's E_cv may be far off
+            f_prev = est.last_filtered
+            self._update_near_goal(float((f_prev or state).rho_bar))
         why = self._unconfirmed(state, reading, E.n_inliers)
         if why is not None:
             sup.restart = restart
@@ -358,7 +367,8 @@ class VisualHomingController(Closing):
         ``asin(NEAR_RHO_BAR / rho_bar)``, whichever is larger (not within ``2 NEAR_RHO_BAR``
         of the goal, where E_cv's bearing is noise). One agreeing reading confirms the virtual
         target, ``CONFIRM_FRAMES`` disagreeing in a row contradict it. A state from the
-        virtual target alone (the target view unusable) needs ``target_min_inliers`` inliers,
+        virtual target alone (the target view unusable, or not used inside
+        ``target_view_min_rho_bar``) needs ``target_min_inliers`` inliers,
         and is trusted only while the virtual target is not contradicted: a wrong
         first view (a chance consensus) builds a wrong virtual target, and the first frames
         with a usable target view show it."""
@@ -389,13 +399,14 @@ class VisualHomingController(Closing):
                     f"the virtual target's reading is {math.degrees(d_psi):.1f} deg (bearing) and "
                     f"{math.degrees(d_phi):.1f} deg (heading) from the target view's"
                 )
-        if rd.usable:
-            return None
+        if rd.usable and (not self.near_goal or state is self._target_state):
+            return None  # the target view gives the angles
         need = self.config.target_min_inliers
         if self.virtual_confirmed and n_inliers < need:  # as little support as a chance one
+            view = rd.why if not rd.usable else "not used inside target_view_min_rho_bar"
             return (
                 f"the virtual target alone, on {n_inliers} inliers (fewer than "
-                f"target_min_inliers = {need}); the target view: {rd.why}"
+                f"target_min_inliers = {need}); the target view: {view}"
             )
         if self.virtual_confirmed:
             return None
@@ -421,15 +432,26 @@ class VisualHomingController(Closing):
         fake = SimpleNamespace(n_inliers=rd.n_inliers, inliers=np.zeros(n, dtype=bool))
         return fake, state  # type: ignore[return-value]
 
+    def _update_near_goal(self, rho_bar: float) -> None:
+        """Enter the hand-over zone inside ``target_view_min_rho_bar``, leave it beyond 1.5x."""
+        edge = self.config.target_view_min_rho_bar
+        if not math.isfinite(rho_bar):
+            return
+        if rho_bar < edge:
+            self.near_goal = True
+        elif rho_bar > 1.5 * edge:
+            self.near_goal = False
+
     def _with_target_view(
         self, state: CvState, rd: TargetReading | None
     ) -> tuple[CvState, dict[str, Any]]:
         """The E_cv reading with the target view's bearing and heading when it is usable
-        (:mod:`~epihome.pipeline.target_reading`), and the reading's Command fields."""
+        (:mod:`~epihome.pipeline.target_reading`) and the robot is not inside
+        ``target_view_min_rho_bar`` of the goal, and the reading's Command fields."""
         if rd is None:
             return state, {}
         fields = {"sigma_psi_meas": rd.sigma_psi, "sigma_phi_meas": rd.sigma_phi}
-        if not rd.usable:
+        if not rd.usable or (self.near_goal and state is not self._target_state):
             return state, {**fields, "state_from": "virtual target"}
         alpha = float(wrap_angle(rd.phi - rd.psi, alpha_wrap_low(self.estimate.alpha_star)))
         state = replace(state, psi=rd.psi, phi=rd.phi, alpha=alpha)

@@ -59,7 +59,11 @@ class ImageConfig:
     moves to its target feature's fresh match within ``redetect_max_px`` and the other matches
     become tracks, on probation (one rejection drops them). On KITTI 2 px (re-anchoring's
     bound) left drifted tracks in place and 1 wrong "ok" state (turn_exit) in the six
-    segments; 8 px none.
+    segments; 8 px none. A redetection is also that frame's re-anchoring and replenishment:
+    its new tracks that the frame's estimates keep get virtual points by transfer
+    (``may_transfer``), and no separate detection is started for ``reanchor_every_s`` and
+    ``replenish_every_s``. Not inside ``HomingConfig.target_view_min_rho_bar`` unless the
+    tracks are few (the reading is not used there).
     Measured on KITTI (1.2 m a frame): without it the tracks fall from 29 to 16 in 2 s and the
     reading's 1-sigma from 0.06 to 0.7 deg, while 40-200 target matches are there to find.
     ``refine_target`` (ours, off by default): rebuild the virtual target from closer views

@@ -30,6 +30,7 @@ failure returns zero velocity and a status; the per-frame details are in :attr:`
 
 from __future__ import annotations
 
+import hashlib
 import math
 import time
 from dataclasses import replace
@@ -123,7 +124,9 @@ class ImageHomingController(Closing):
         self._last_redetect_t = -math.inf
         self.n_redetections = 0  # frames matched to the target directly (redetect_every_s)
         self.n_redetect_moved_total = 0  # tracks those moved to their fresh matches
+        self.n_redetect_transferred_total = 0  # their new tracks given virtual points
         self._last_ok: Command | None = None
+        self._target_cache: tuple[bytes, Features] | None = None
 
     @property
     def target_features(self) -> Features | None:
@@ -165,6 +168,16 @@ class ImageHomingController(Closing):
         # a pixel the lens model cannot invert (beyond its valid radius) has no ray
         return f.subset(np.flatnonzero(np.isfinite(self.camera.normalize(f.uv)).all(axis=1)))
 
+    def _target_features(self, g_t: NDArray[np.uint8]) -> Features:
+        """The target image's features, detected once per target image (an initialization
+        retried on later frames, as replay does, reuses them)."""
+        key = hashlib.blake2b(g_t.tobytes(), digest_size=16).digest() + bytes(
+            str(g_t.shape), "ascii"
+        )
+        if self._target_cache is None or self._target_cache[0] != key:
+            self._target_cache = (key, self._detect(g_t))
+        return self._target_cache[1]
+
     # ------------------------------------------------------------------ initialization
     def initialize(
         self, target_image: ArrayLike, current_image: ArrayLike, t: float = 0.0
@@ -176,7 +189,7 @@ class ImageHomingController(Closing):
         g_t = as_gray(target_image, self.camera)
         g_c = as_gray(current_image, self.camera)
         c = self.image_config
-        f_t = self._detect(g_t)
+        f_t = self._target_features(g_t)
         f_c = self._detect(g_c)
         i_c, i_t, used = match_features_with(f_c, f_t, c.ratio, matching=c.matching)
         if used == "one-way":  # a target feature claimed twice is ambiguous: drop all its claims
@@ -219,6 +232,7 @@ class ImageHomingController(Closing):
         self._last_reanchor_t = float(t)
         self._last_redetect_t = float(t)
         self.n_redetections = self.n_redetect_moved_total = 0
+        self.n_redetect_transferred_total = 0
         self._refine_rho = None
         self._last_refine_t = float(t)
         self.last_refinement = None
@@ -298,8 +312,13 @@ class ImageHomingController(Closing):
                 found = rep.detect_and_match(gray, tracks.uv)
             n_added, n_reacq = self._add_found(found, self._last_ok)
             found = None
-        if self._redetect_due(t):  # tracking by detection, on this frame
-            self._last_redetect_t = t
+        redetected = self._redetect_due(t)
+        if redetected:  # tracking by detection, on this frame
+            # it re-anchors the tracks and finds new ones over the whole image: no separate
+            # re-anchoring or replenishment detection is due for their periods
+            self._last_redetect_t = self._last_reanchor_t = t
+            if c.replenish:
+                self._last_replenish_t = t
             uv_f, ids_f = rep.match_target(gray)
             assert rep.target is not None
             self.core.geometry.add_target_points(ids_f, self.camera.normalize(rep.target.uv[ids_f]))
@@ -357,6 +376,9 @@ class ImageHomingController(Closing):
             added = self._add_found(found, cmd)
             n_added, n_reacq = n_added + added[0], n_reacq + added[1]
             inlier = np.concatenate([inlier, np.ones(sum(added), dtype=bool)])
+        if redetected and measured and c.replenish:  # the new tracks' virtual points
+            n_transferred = rep.transfer_tracks(tracks, cmd, self.core)
+            self.n_redetect_transferred_total += n_transferred
         if measured and c.refine_target:
             inlier = self._maybe_refine(cmd, t, inlier)
         t_end = time.perf_counter()
@@ -371,7 +393,8 @@ class ImageHomingController(Closing):
     def _redetect_due(self, t: float) -> bool:
         """Whether this frame is matched to the target directly (``redetect_every_s``): fewer
         than ``redetect_below`` tracks remain, or the last target-view reading was not usable
-        though it had a baseline (near the goal fresh matches give it none)."""
+        though it had a baseline and the robot is not inside ``target_view_min_rho_bar`` (the
+        virtual target's zone, where the reading is not used)."""
         c, reader = self.image_config, self.core.target_reader
         if c.redetect_every_s is None or reader is None or self.core.at_goal:
             return False
@@ -379,6 +402,8 @@ class ImageHomingController(Closing):
             return False
         if len(self.tracks) < c.redetect_below:
             return True
+        if self.core.near_goal:  # the virtual target's zone: the reading is not used there
+            return False
         last, floor = reader.last, self.homing_config.target_min_parallax_px
         return last is not None and not last.usable and not last.parallax_px < floor
 

@@ -179,6 +179,28 @@ class Replenisher:
         tracks.append(uv[keep], i_t[keep], misses=c.outlier_frames - 1)
         return n_moved, len(keep)
 
+    def transfer_tracks(
+        self, tracks: Tracks, cmd: Command, core: VisualHomingController
+    ) -> int:  # fmt: skip
+        """Virtual points for the tracks that have none (a redetection's new tracks) and
+        that this frame's estimates kept, by transfer with the estimate ``cmd`` (as
+        :meth:`check` transfers a replenishment's features); returns how many got one."""
+        assert self.target is not None
+        if cmd.inlier_ids is None or not self.config.may_transfer(
+            cmd.n_correspondences, cmd.n_inliers
+        ):
+            return 0
+        cand = ~np.isin(tracks.ids, core.virtual_ids) & np.isin(tracks.ids, cmd.inlier_ids)
+        if not cand.any():
+            return 0
+        x_c = self.camera.normalize(tracks.uv[cand])
+        ids = tracks.ids[cand]
+        ok = np.isfinite(x_c).all(axis=1)  # a lens model's valid radius
+        if not ok.any():
+            return 0
+        x_t = self.camera.normalize(self.target.uv[ids[ok]])
+        return core.add_points(x_c[ok], x_t, ids[ok]).n_added
+
     def start(self, gray: NDArray[np.uint8], live_uv: NDArray) -> None:
         if self.executor is None:
             self.executor = ThreadPoolExecutor(1, thread_name_prefix="epihome-replenish")

@@ -40,6 +40,13 @@ from epihome.state.target_view import compare_with_target
 #: Smallest out-of-plane rotation (rad) that levels the current view before E_cv (0.3 deg:
 #: KITTI's are 0.8-2.5 deg, a level camera's estimate a few hundredths)
 LEVEL_MIN_TILT_RAD = math.radians(0.3)
+#: ... and smallest squared Mahalanobis distance of the tilt from 0 (the reading's first-order
+#: covariance, 2 degrees of freedom). The sigmas are overconfident (3-25 x on KITTI), hence
+#: 100 (10 sigma): a level camera in the rendered room read 0.03 deg median, 0.68 deg at the
+#: 99th percentile with chi2 4.8 median and 58 at the 99th; KITTI's tilts of 0.5-2.5 deg read
+#: chi2 400-8000 (one level rendered run levelled by a 0.3-0.7 deg noise tilt ended 12.4 mm
+#: from the goal against 0.4 mm without)
+LEVEL_MIN_CHI2 = 100.0
 
 
 @dataclass(frozen=True)
@@ -61,6 +68,7 @@ class TargetReading:
     sigma_phi: float = math.nan
     elevation: float = math.nan
     tilt: float = math.nan
+    tilt_chi2: float = math.nan
     L: NDArray = field(default_factory=lambda: np.eye(3))  # levels the current view
     inlier_ids: NDArray = field(default_factory=lambda: np.empty(0, dtype=np.int64))
 
@@ -84,11 +92,13 @@ class TargetReader:
         self.estimator = estimator or near_planar_estimator(config)
         self.L = np.eye(3)  # the last usable reading's levelling rotation
         self.last: TargetReading | None = None
+        self._normal: NDArray | None = None  # plane normal of the last significant tilt
 
     def reset(self) -> None:
         """A new run: no reading yet, the view level."""
         self.last = None
         self.L = np.eye(3)
+        self._normal = None
 
     def read(self, x_c: NDArray, x_t: NDArray, ids: NDArray) -> TargetReading:
         """The reading of the current points ``x_c`` against their target-view positions
@@ -117,7 +127,8 @@ class TargetReader:
         fields = {
             "n_pairs": n, "n_inliers": est.n_inliers, "parallax_px": parallax, "psi": rd.psi,
             "phi": rd.phi, "sigma_psi": rd.sigma_psi, "sigma_phi": rd.sigma_phi,
-            "elevation": rd.elevation, "tilt": rd.tilt, "inlier_ids": ids[inl],
+            "elevation": rd.elevation, "tilt": rd.tilt, "tilt_chi2": rd.tilt_chi2,
+            "inlier_ids": ids[inl],
             "L": level_rotation(R),
         }  # fmt: skip
         if est.n_inliers < c.target_min_inliers:
@@ -127,10 +138,24 @@ class TargetReader:
         if not worst <= c.target_max_sigma_deg:
             why = f"1-sigma {worst:.2g} deg > {c.target_max_sigma_deg:g} deg"
             return TargetReading(False, why, **fields)
-        # level the current view only by a tilt above the reading's noise: a level camera's
-        # estimated tilt (0.05 deg in the rendered room) would only add it to E_cv's rays
-        self.L = fields["L"] if rd.tilt >= LEVEL_MIN_TILT_RAD else np.eye(3)
+        self.L = self._levelling(R, rd)
         return TargetReading(True, "", **fields)
+
+    def _levelling(self, R: NDArray, rd: PlanarReading) -> NDArray:
+        """The current view's levelling rotation from a usable reading: only a tilt well
+        above the reading's noise (``LEVEL_MIN_TILT_RAD``, ``LEVEL_MIN_CHI2``) that the
+        previous usable reading also showed (plane normals within the tilt of each other). A
+        level camera's noise tilt would only add itself to E_cv's rays, for as long as the
+        readings that follow are not usable (near the goal: the whole terminal phase); a
+        real one (a mount, a road's grade) persists from frame to frame."""
+        normal = np.asarray(R, dtype=float)[1]  # the target's plane normal, current frame
+        if not (rd.tilt >= LEVEL_MIN_TILT_RAD and rd.tilt_chi2 >= LEVEL_MIN_CHI2):
+            self._normal = None
+            return np.eye(3)
+        prev, self._normal = self._normal, normal
+        if prev is None or math.acos(min(1.0, float(prev @ normal))) > rd.tilt:
+            return np.eye(3)
+        return level_rotation(R)
 
 
 __all__ = ["TargetReader", "TargetReading", "near_planar_estimator"]
