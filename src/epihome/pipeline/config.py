@@ -127,9 +127,9 @@ class HomingConfig:
     # inside this rho_bar (distance in units of Y) the target view's baseline is too short
     # for its bearing and heading: the virtual target gives the whole state, as the method
     # intends, until rho_bar is back beyond 1.5 x this (hysteresis: no source switching on
-    # noise). Measured in the rendered room (13 runs, 4x gains): with the target view down to
-    # its 0.5 deg sigma bound, the two worst runs alternated sources for the last 2.5 cm and
-    # ended 13.5 and 9.6 mm from the goal
+    # noise). In the rendered room (4x gains) the state had switched between the two sources
+    # on the last 2.5 cm (the target view's 1-sigma hovering at its 0.5 deg bound) and its
+    # unusable readings triggered 43 redetections there; with the hand-over, 10-13 in a run
     target_view_min_rho_bar: float = checked(0.2, number("Y", lo=0.0))
 
     @classmethod

@@ -50,6 +50,8 @@ from epihome.state.virtual_target import VirtualTarget, build_virtual_target, tr
 #: (30 / 65 mm median at 0.5 / 1 px against 9.5-11 / 22-26 mm at 0.15-0.2), hence the upper
 #: clip at 0.2; below 0.1 the far scene gave cheirality failures at 1 px.
 AUTO_Y_FACTOR = 0.25
+#: ``EssentialEstimate.method`` of an estimate that is planar motion by construction
+_PLANAR_METHODS = ("planar", "upright")
 AUTO_Y_RANGE = (0.05, 0.2)
 
 
@@ -184,7 +186,7 @@ class TargetGeometry:
                 "on (initialize again on a later, closer view)"
             )
         E_ct0, xc0, L = est.E, x_c, None
-        if est.method not in ("planar", "upright"):  # a general model (5point, a fallback)
+        if est.method not in _PLANAR_METHODS:  # a general model (5point, a fallback)
             E_ct0, xc0, L = planar_projection(est.E, x_c, x_t, inl)
             inl = inl & np.isfinite(xc0).all(axis=1)
         y_ratio = self.config.y_ratio
@@ -216,15 +218,16 @@ class TargetGeometry:
         try:
             general = self.ct_estimator(x_c, x_t)
         except EpihomeError:
-            return self.planar_estimator(x_c, x_t), "planar"
+            planar = self.planar_estimator(x_c, x_t)
+            return planar, "planar" if planar.method in _PLANAR_METHODS else "general"
         try:
             planar = self.planar_estimator(x_c, x_t)
         except EpihomeError:
             return general, "general"
-        if planar.method not in ("planar", "upright"):  # it fell back to a general solver
+        if planar.method not in _PLANAR_METHODS:  # it fell back to a general solver
             return general, "general"
         choice = choose_motion_model(planar.n_inliers, general.n_inliers)
-        return (planar, "planar") if choice.planar else (general, "general")
+        return (planar if choice.planar else general), choice.model
 
     # ------------------------------------------------------------------ lookups
     def matched(self, x_c: NDArray, ids: NDArray) -> tuple[NDArray, NDArray, NDArray]:

@@ -43,9 +43,10 @@ LEVEL_MIN_TILT_RAD = math.radians(0.3)
 #: ... and smallest squared Mahalanobis distance of the tilt from 0 (the reading's first-order
 #: covariance, 2 degrees of freedom). The sigmas are overconfident (3-25 x on KITTI), hence
 #: 100 (10 sigma): a level camera in the rendered room read 0.03 deg median, 0.68 deg at the
-#: 99th percentile with chi2 4.8 median and 58 at the 99th; KITTI's tilts of 0.5-2.5 deg read
-#: chi2 400-8000 (one level rendered run levelled by a 0.3-0.7 deg noise tilt ended 12.4 mm
-#: from the goal against 0.4 mm without)
+#: 99th percentile with chi2 4.8 median and 58 at the 99th; on in_turn and turn_exit (KITTI)
+#: the usable readings' chi2 was 465-8000 from the 10th to the 90th percentile. Single-frame
+#: noise tilts of 0.4-1.8 deg still passed both tests in the first 3 s of a level rendered
+#: run, hence also the previous reading's agreement (TargetReader._levelling)
 LEVEL_MIN_CHI2 = 100.0
 
 
@@ -138,16 +139,17 @@ class TargetReader:
         if not worst <= c.target_max_sigma_deg:
             why = f"1-sigma {worst:.2g} deg > {c.target_max_sigma_deg:g} deg"
             return TargetReading(False, why, **fields)
-        self.L = self._levelling(R, rd)
+        self.L = self._levelling(R, rd, fields["L"])
         return TargetReading(True, "", **fields)
 
-    def _levelling(self, R: NDArray, rd: PlanarReading) -> NDArray:
+    def _levelling(self, R: NDArray, rd: PlanarReading, L: NDArray) -> NDArray:
         """The current view's levelling rotation from a usable reading: only a tilt well
         above the reading's noise (``LEVEL_MIN_TILT_RAD``, ``LEVEL_MIN_CHI2``) that the
         previous usable reading also showed (plane normals within the tilt of each other). A
         level camera's noise tilt would only add itself to E_cv's rays, for as long as the
         readings that follow are not usable (near the goal: the whole terminal phase); a
-        real one (a mount, a road's grade) persists from frame to frame."""
+        real one (a mount, a road's grade) persists from frame to frame. ``L``: the
+        reading's own levelling rotation of ``R``."""
         normal = np.asarray(R, dtype=float)[1]  # the target's plane normal, current frame
         if not (rd.tilt >= LEVEL_MIN_TILT_RAD and rd.tilt_chi2 >= LEVEL_MIN_CHI2):
             self._normal = None
@@ -155,7 +157,7 @@ class TargetReader:
         prev, self._normal = self._normal, normal
         if prev is None or math.acos(min(1.0, float(prev @ normal))) > rd.tilt:
             return np.eye(3)
-        return level_rotation(R)
+        return L
 
 
 __all__ = ["TargetReader", "TargetReading", "near_planar_estimator"]
