@@ -249,6 +249,57 @@ def test_initialization_matching_is_a_choice_and_is_reported(world):
         ImageConfig(matching="greedy")
 
 
+def test_without_replenish_wait_a_frame_never_waits_for_the_background_detection(world):
+    """The node's setting: a background detection (here a re-anchoring, held back by an event)
+    that is not done when due is collected on the first frame where it is, and one that
+    lags MAX_PENDING_FRAMES behind is dropped; the frames in between are estimated and
+    commanded without it. The offline default waits for it on the due frame instead."""
+    import threading
+
+    from epihome.pipeline.replenish import MAX_PENDING_FRAMES
+
+    release = threading.Event()
+    config = ImageConfig(replenish_wait=False, redetect_every_s=None)
+    ctl = ImageHomingController(world.camera, HomingConfig(gains=FAST), config)
+    rep = ctl.replenisher
+    detect = rep.detect_and_match
+    rep.detect_and_match = lambda *a: release.wait(30.0) and detect(*a)
+    used = []  # the detections the controller used, with the number of features found
+    add = ctl._add_found
+    ctl._add_found = lambda found, cmd: used.append(len(found[1])) or add(found, cmd)
+    frame = world.render(pose(-1, -3, -20))
+
+    def step(t: float):  # noqa: ANN202 (a robot held still: the odometry says so)
+        return ctl.step(frame, t, motion=(0.0, 0.0))
+
+    with ctl:
+        ctl.initialize(world.render(pose(0, 0, 0)), frame)
+        t = 2.1  # reanchor_every_s = 2 s: this frame starts a detection
+        assert step(t).ok and rep.pending is not None
+        for _ in range(config.replenish_latency_frames + 3):  # due, and not done
+            t += 0.1
+            assert step(t).ok and rep.pending is not None
+        assert not release.is_set()  # no frame has waited for it
+        release.set()
+        rep.pending.future.result(30.0)
+        t += 0.1
+        assert step(t).ok and rep.pending is None  # collected when done
+        assert rep.n_dropped == 0 and len(used) == 1 and used[0] > 50
+        release.clear()  # the next one never finishes in time: dropped, never waited for
+        for _ in range(25):  # frames at 10 Hz until the next one starts, 2 s later
+            t += 0.1
+            assert step(t).ok
+            if rep.pending is not None:
+                break
+        pending = rep.pending
+        assert pending is not None
+        for _ in range(MAX_PENDING_FRAMES):
+            t += 0.1
+            assert step(t).ok
+        assert rep.n_dropped == 1 and rep.pending is not pending and len(used) == 1
+        release.set()
+
+
 def test_a_redetection_replenishes_and_the_target_is_detected_once(world, monkeypatch):
     """Tracking by detection on a frame with few tracks: the frame's matches become tracks,
     those its estimates keep get virtual points by transfer (no separate replenishment

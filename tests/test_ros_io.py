@@ -96,6 +96,11 @@ def test_params_file_sets_gains_limits_and_configs(tmp_path):
     assert homing.gains.k_rho == 0.2 and homing.gains.k_alpha == 0.8  # the flag wins
     assert homing.limits.v_max == 0.5 and math.isclose(homing.limits.omega_max, math.pi / 2)
     assert homing.threshold_px == 1.5 and image_cfg.max_tracks == 200 and node == {"stamped": True}
+    # replay reads the same file and waits for background detections (reproducible); the node
+    # does not (its CLI sets replenish_wait off unless the file sets it)
+    from epihome.ros.node import NodeConfig
+
+    assert image_cfg.replenish_wait and not NodeConfig().image.replenish_wait
 
 
 @pytest.mark.parametrize(

@@ -112,16 +112,23 @@ def moving(w: Watcher) -> bool:
     return any(abs(c.linear.x) > 1e-3 for _, c in w.cmds[-5:])
 
 
+#: Stops the node lifts by itself on the next frame in time: on a loaded machine (the suite's
+#: other worker) one frame once took 0.48 s and the watchdog stopped the robot for it
+TRANSIENT = ("watchdog", "late frame")
+
+
 def settled(w: Watcher) -> bool:
     """The node has arrived, or, once the robot has moved, stopped it and said why (a WARN or
-    ERROR status; before the first move those say it is waiting, e.g. for camera_info)."""
+    ERROR status other than a TRANSIENT one; before the first move those say it is waiting,
+    e.g. for camera_info)."""
     if any(s.status[0].message.startswith("arrived") for s in w.status):
         return True
     t_move = next((t for t, c in w.cmds if abs(c.linear.x) > 1e-3), None)
     return t_move is not None and any(
         t > t_move and s.status[0].level != msgs.DiagnosticStatus.OK
+        and not s.status[0].message.startswith(TRANSIENT)
         for t, s in zip(w.status_t, w.status, strict=True)
-    )
+    )  # fmt: skip
 
 
 def run_until_settled(watcher: Watcher, robot: subprocess.Popen, limit_s: float) -> str:

@@ -14,6 +14,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -140,9 +141,9 @@ def node(
         flat = read_params(params) if params is not None else {}
         gains = {"k_rho": k_rho, "k_phi": k_phi, "k_alpha": k_alpha}
         homing, image, node_kw = configs_from_params(flat, gains)
+        if "image.replenish_wait" not in flat:  # the node's default: never wait in real time
+            image = replace(image, replenish_wait=False)
         if given(ctx, "limits"):
-            from dataclasses import replace
-
             homing = replace(homing, limits=parse_limits(limits))
         remaps = Remaps(remap)
         camera = load_camera_info_yaml(camera_info) if camera_info is not None else None
@@ -228,7 +229,6 @@ def sim_robot(
     A pitched or rolled camera (--camera-pitch-deg, --camera-roll-deg) is not in camera_info
     (as on a real robot): give the node the same angles (its camera_pitch_deg and
     camera_roll_deg parameters)."""
-    from dataclasses import replace
 
     from epihome.perception.lens import Distortion
     from epihome.ros.dds import RosPeer

@@ -51,7 +51,12 @@ class ImageConfig:
     around the published ones (4x gains): with 40 alone, starts that began with 36 virtual
     points never transferred, fell to 19-23 tracks and 1 of 12 ended on a wrong E_cv.
     ``replenish_latency_frames``: frames between starting a replenishment's detection in the
-    background and using its features (0: in the step itself; see the module docstring).
+    background and using its features (0: in the step itself; see
+    :mod:`epihome.pipeline.replenish`). ``replenish_wait``: a detection not done by then is
+    waited for, so that a run is the same on any machine (offline loops, replay); off (the
+    node's default), it is used on the first frame where it is done and a frame waits only
+    when it has too few tracks without it. Measured in the rendered room at 8x gains: waits of
+    41-72 ms on the collecting frames, which took 60-105 ms against a median frame of 8 ms.
     ``redetect_every_s`` (ours; None = off; with ``HomingConfig.target_reading``): tracking
     by detection. When fewer than ``redetect_below`` tracks remain, or the last target-view
     reading was not usable (for another reason than no parallax), the frame is matched to the
@@ -99,6 +104,7 @@ class ImageConfig:
     replenish_latency_frames: int = checked(
         2, integer("frames", lo=0, example="0 (in the step) or 2")
     )
+    replenish_wait: bool = checked(True, flag())
     redetect_every_s: float | None = checked(0.3, number("s", lo=0.0, optional=True))
     redetect_below: int = checked(60, _COUNT)
     redetect_max_px: float = checked(8.0, number("px", positive=True))

@@ -303,7 +303,7 @@ class ImageHomingController(Closing):
         found = None  # (uv, target ids) of a replenishment, to check with this frame's estimate
         if rep.pending is not None:
             rep.pending.frames.append(gray)
-            if len(rep.pending.frames) >= c.replenish_latency_frames or len(tracks) < c.min_tracks:
+            if rep.collect_due(starved=len(tracks) < c.min_tracks):
                 found, wait_ms = rep.collect()
         if len(tracks) < c.min_tracks and c.replenish and self._last_ok is not None:
             # too few to estimate: replenish now, from the last good estimate

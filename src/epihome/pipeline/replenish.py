@@ -18,7 +18,11 @@ The detection and matching (80-110 ms at 640 x 480 here: SIFT 65-90 ms, matching
 more than a frame at 12 Hz) run in a background thread: started on frame ``k``, collected on
 frame ``k + replenish_latency_frames`` (waiting only if not done yet), the new features are
 tracked with LK through the frames in between and checked with that frame's estimate.
-Collecting on a fixed frame, not "when done", keeps a run the same whatever the machine's load.
+Collecting on a fixed frame, not "when done", keeps a run the same whatever the machine's load
+(the offline loops and replay). A robot cannot wait: with ``ImageConfig.replenish_wait`` off
+(the node's default) a detection not done by then is collected on the first later frame where
+it is, and one not done after :data:`MAX_PENDING_FRAMES` frames is dropped; only a frame with
+fewer than ``min_tracks`` tracks, which cannot be estimated without it, still waits.
 """
 
 from __future__ import annotations
@@ -99,6 +103,11 @@ class Tracks:
         return int(np.count_nonzero(near))
 
 
+#: Frames a background detection may lag behind before it is dropped unused (``replenish_wait``
+#: off): its features would be tracked through all of them on the frame that collects it.
+MAX_PENDING_FRAMES = 12
+
+
 @dataclass
 class _Pending:
     """A detection running in the background: features of ``gray0`` matched to the target
@@ -124,6 +133,7 @@ class Replenisher:
         self.pending: _Pending | None = None
         self.executor: ThreadPoolExecutor | None = None
         self.last_error: str | None = None  # why a background detection failed
+        self.n_dropped = 0  # background detections dropped unused (MAX_PENDING_FRAMES)
 
     def close(self) -> None:
         """Stop the thread (a running detection is let finish, not used)."""
@@ -206,6 +216,21 @@ class Replenisher:
             self.executor = ThreadPoolExecutor(1, thread_name_prefix="epihome-replenish")
         fut = self.executor.submit(self.detect_and_match, gray, live_uv)
         self.pending = _Pending(fut, gray)
+
+    def collect_due(self, starved: bool) -> bool:
+        """Whether the pending detection is collected on this frame (``starved``: too few
+        tracks to estimate without it); drops one that lags :data:`MAX_PENDING_FRAMES` frames
+        behind when ``replenish_wait`` is off."""
+        assert self.pending is not None
+        c, n = self.config, len(self.pending.frames)
+        if starved or (n >= c.replenish_latency_frames and c.replenish_wait):
+            return True
+        if n >= c.replenish_latency_frames and self.pending.future.done():
+            return True
+        if n >= max(MAX_PENDING_FRAMES, c.replenish_latency_frames):
+            self.pending = None
+            self.n_dropped += 1
+        return False
 
     def collect(self) -> tuple[Found, float]:
         """The background detection's features, tracked to the current frame, and the ms

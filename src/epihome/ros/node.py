@@ -118,7 +118,8 @@ class NodeConfig:
     """Settings of :class:`HomingNode` (the controller's in ``homing`` and ``image``)."""
 
     homing: HomingConfig = field(default_factory=HomingConfig)
-    image: ImageConfig = field(default_factory=ImageConfig)
+    # in real time a frame never waits for a background detection (ImageConfig.replenish_wait)
+    image: ImageConfig = field(default_factory=lambda: ImageConfig(replenish_wait=False))
     stamped: bool = checked(False, flag())  # TwistStamped on cmd_vel
     compressed: bool = checked(False, flag())  # subscribe .../compressed (jpeg, png)
     # the first image (or the next after Empty) is the target
