@@ -14,7 +14,8 @@ no tracking and no filtering.
 
 Columns: psi and phi error median and p90 (deg) over the frames with a state; frames with a
 state (status "ok" or "arrived"); "ok" frames whose psi or phi error exceeds 10 deg (a wrong
-state reported as good; not counting the coasted ones); frames coasted on the filter's
+state reported as good; the coasted ones included, in brackets, as they drive the robot too);
+frames coasted on the filter's
 prediction (status "ok" with ``Command.coasting``: no measurement, or one its gate refused;
 at most ``max_rejects`` in a row) and refused as "estimate unconfirmed" (the target view
 contradicted the virtual target); replay speed as a multiple of real time (wall time of the
@@ -118,14 +119,16 @@ def run_segment(folder: Path, segment: str, motion: str = "none") -> dict[str, o
     (pm, p9), (hm, h9) = _stats(psi_e[has]), _stats(phi_e[has])
     coasting = np.array([bool(r["coasting"]) for r in rows], dtype=bool)
     wrong = (psi_e > WRONG_DEG) | (phi_e > WRONG_DEG)
-    wrong_ok = int(np.count_nonzero((status == "ok") & ~coasting & wrong))
+    # a coasted state drives the robot as a measured one does: both count
+    wrong_ok = int(np.count_nonzero((status == "ok") & wrong))
+    wrong_coasted = int(np.count_nonzero((status == "ok") & coasting & wrong))
     coasted = int(np.count_nonzero(coasting))
     refused = int(np.count_nonzero(status == UNCONFIRMED_STATE))
     duration = float(res.t_s[-1] - res.t_s[0]) if len(res.t_s) > 1 else math.nan
     return {
         "segment": f"{folder.name.split('_')[0]} {segment}", "frames": len(rows),
         "with_state": int(np.count_nonzero(has)), "psi_med": pm, "psi_p90": p9, "phi_med": hm,
-        "phi_p90": h9, "wrong_ok": wrong_ok, "coasted": coasted,
+        "phi_p90": h9, "wrong_ok": wrong_ok, "wrong_coasted": wrong_coasted, "coasted": coasted,
         "refused": refused, "x_real_time": duration / wall if wall > 0 else 0.0,
         "baseline": baseline(folder / f"{segment}_baseline.csv"),
     }  # fmt: skip
@@ -142,6 +145,7 @@ def table(results: list[dict]) -> str:
 
     lines = [
         "| segment | psi med / p90 | phi med / p90 | frames with a state | ok frames > 10 deg "
+        "(coasted) "
         "| coasted / refused | x real time | baseline psi med / p90 | baseline phi med / p90 |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
@@ -149,7 +153,8 @@ def table(results: list[dict]) -> str:
         b = r["baseline"]
         lines.append(
             f"| {r['segment']} | {f(r['psi_med'])} / {f(r['psi_p90'])} | {f(r['phi_med'])} / "
-            f"{f(r['phi_p90'])} | {r['with_state']} / {r['frames']} | {r['wrong_ok']} | "
+            f"{f(r['phi_p90'])} | {r['with_state']} / {r['frames']} | {r['wrong_ok']} "
+            f"({r['wrong_coasted']}) | "
             f"{r['coasted']} / {r['refused']} | "
             f"{r['x_real_time']:.1f} | {f(b['psi_med'])} / {f(b['psi_p90'])} | "
             f"{f(b['phi_med'])} / {f(b['phi_p90'])} |"

@@ -255,7 +255,8 @@ def test_a_persistent_clock_jump_is_refused_once_then_followed():
     assert jump.status == BAD_INPUT and "jumped" in jump.message and "max_gap_s" in jump.message
     after = [ctl.step((x0, ids), 100 + k / 12) for k in range(25, 40)]
     assert all(c.status == OK for c in after)
-    assert max(abs(c.v) for c in after) <= max(abs(v) for v in vs) + 1e-9
+    # the bug ramped v to 11x; the filter's own state moves v by a fraction of a percent
+    assert max(abs(c.v) for c in after) <= 1.01 * max(abs(v) for v in vs)
 
 
 @pytest.mark.parametrize("bad", [math.nan, math.inf, "soon", None])

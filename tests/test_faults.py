@@ -70,16 +70,19 @@ def test_fault_points(name):
         assert r.outcome in ("arrived", "converged"), r
 
 
-def test_focal_9_mm_is_no_longer_a_false_arrival():
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_focal_9_mm_is_no_longer_a_false_arrival(seed):
     case, start = BY_NAME["focal 9 mm"], STARTS[QUICK["focal 9 mm"]]
-    # the arrival check alone (without the consistency and the jump stops, which end this run
-    # first)
+    # the arrival check alone (without the consistency and the jump stops, which end these
+    # runs first): no run says "arrived" away from the goal. It does not keep the robot
+    # safe: measured on these four seeds, three turn at up to the 100 deg/s limit on the
+    # drifting estimate until the scene is lost (0.26-0.67 m out) and one arrives 1.7 cm out
     r = run_case(case, start, FAST, duration_s=150.0, min_inlier_retention=None,
-                 max_state_jump=None)  # fmt: skip
-    _check(r)
-    assert r.outcome == "stopped" and r.reason.startswith("arrival not confirmed"), r
-    assert r.final_error_m > ARRIVE_BOUND_M  # the state estimate converged away from the goal
-    r = run_case(case, start, FAST, duration_s=150.0)
+                 max_state_jump=None, seed=seed)  # fmt: skip
+    assert r.outcome != "time limit", r
+    assert r.outcome != "arrived" or r.final_error_m <= ARRIVE_BOUND_M, r
+    # the default checks stop it early and bounded
+    r = run_case(case, start, FAST, duration_s=150.0, seed=seed)
     _check(r)
     assert r.reason.startswith("tracks inconsistent"), r
 

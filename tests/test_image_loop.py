@@ -300,6 +300,28 @@ def test_without_replenish_wait_a_frame_never_waits_for_the_background_detection
         release.set()
 
 
+def test_large_image_motion_redetects_on_that_frame(world):
+    """A frame whose tracks moved more than redetect_flow_px (a 3 deg turn between frames:
+    about 15 px here) is matched to the target on that frame, whatever redetect_every_s; a
+    small motion (0.3 deg, 1.5 px) is not."""
+    ctl = ImageHomingController(world.camera, HomingConfig(gains=FAST))
+    with ctl:
+        ctl.initialize(world.render(pose(0, 0, 0)), world.render(pose(-1, -3, -20)))
+        assert ctl.step(world.render(pose(-1, -3, -20)), 0.1, motion=(0.0, 0.0)).ok
+        assert ctl.n_redetections == 0
+        assert ctl.step(world.render(pose(-1, -3, -19.7)), 0.2, motion=(0.0, 0.05)).ok
+        assert ctl.n_redetections == 0 and ctl._flow_px < ctl.image_config.redetect_flow_px
+        ctl.step(world.render(pose(-1, -3, -16.7)), 0.3, motion=(0.0, 0.5))
+        assert ctl._flow_px > ctl.image_config.redetect_flow_px
+        assert ctl.n_redetections == 1  # 0.1 s after the last frame: not the period's
+    off = ImageConfig(redetect_flow_px=1e6)
+    with ImageHomingController(world.camera, HomingConfig(gains=FAST), off) as ctl:
+        ctl.initialize(world.render(pose(0, 0, 0)), world.render(pose(-1, -3, -20)))
+        ctl.step(world.render(pose(-1, -3, -20)), 0.1, motion=(0.0, 0.0))
+        ctl.step(world.render(pose(-1, -3, -17)), 0.2, motion=(0.0, 0.5))
+        assert ctl.n_redetections == 0
+
+
 def test_a_redetection_replenishes_and_the_target_is_detected_once(world, monkeypatch):
     """Tracking by detection on a frame with few tracks: the frame's matches become tracks,
     those its estimates keep get virtual points by transfer (no separate replenishment

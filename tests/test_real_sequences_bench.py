@@ -57,3 +57,32 @@ def test_a_hard_segment_reports_no_wrong_state_as_good():
     r = bench.run_segment(bench.DATA / "kitti01_000000-000050", "in_turn_hard_016-035")
     assert r["wrong_ok"] == 0, r
     assert r["with_state"] >= 10
+
+
+@pytest.mark.skipif(
+    not (bench.DATA / "kitti01_000000-000050").is_dir(),
+    reason="the development recordings (../shared) are absent",
+)
+def test_with_odometry_no_coasted_state_is_wrong_either():
+    """The same segment with the truth's velocities as odometry, the scale still the prior
+    (3-4x off): the filter's predicted steps are that uncertain, so correct readings pass its
+    gate, and a prediction that no longer knows the bearing stops the robot. Before, 11
+    frames coasted "ok" 115-175 deg off the bearing."""
+    r = bench.run_segment(bench.DATA / "kitti01_000000-000050", "in_turn_hard_016-035", "truth")
+    assert r["wrong_ok"] == 0 and r["wrong_coasted"] == 0, r
+    assert r["with_state"] >= 5, r
+
+
+@pytest.mark.skipif(
+    not (bench.DATA / "kitti01_000000-000050").is_dir(),
+    reason="the development recordings (../shared) are absent",
+)
+def test_a_fast_turn_keeps_its_state_on_every_frame():
+    """in_turn (KITTI 01, 1 m and several degrees a frame, tracks moving 34 px a frame): each
+    frame is matched to the target afresh (redetect_flow_px). Measured 19 of 19 frames with a
+    state, psi 0.25 / 2.07 deg (median / p90), phi 0.12 / 0.50; the floors of issue #26 are
+    the baseline's median + 0.1 (0.40, 0.26) and 2x its p90 + 0.2 (4.02, 1.06)."""
+    r = bench.run_segment(bench.DATA / "kitti01_000000-000050", "in_turn_001-020")
+    assert r["with_state"] >= 18 and r["wrong_ok"] == 0, r
+    assert r["psi_med"] <= 0.40 and r["psi_p90"] <= 4.02, r
+    assert r["phi_med"] <= 0.26 and r["phi_p90"] <= 1.06, r

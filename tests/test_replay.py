@@ -302,12 +302,15 @@ def test_bad_sources_end_in_one_line_and_exit_2(tmp_path, sim, capsys, case, exp
     assert len(errors) == 1 and errors[0] == err[-1] and expect in errors[0], err
 
 
-def test_a_camera_ahead_of_the_axle_needs_the_offset_model(tmp_path, world):
+def test_a_camera_ahead_of_the_axle_is_replayed_with_the_offset_model(tmp_path, world):
     # a platform turning on an arc (an exact unicycle at its axle) with the camera 1.5 m
     # ahead, rendered at the camera's poses; the truth is the camera's pose. Replay derives
-    # the axle's velocities from it; only with --camera-offset-m does the filter's motion
-    # model swing the camera sideways as it truly moved (measured: bearing error median 1.30
-    # against 2.31 deg, p90 3.00 against 5.52 deg, 18 against 20 gate rejections in 36 frames)
+    # the axle's velocities from it and --camera-offset-m swings the predicted camera
+    # sideways as it truly moved (the prediction itself is exact: test_open_loop_motion).
+    # In these 3 s the scale is still the prior, so the filter keeps each predicted step as
+    # uncertain as the scale and follows the readings with either model (measured: 1 against
+    # 2 rejections in 36 frames, bearing p90 0.30 and 0.29 deg; before the filter took the
+    # scale's uncertainty, 18 against 20 rejections and p90 3.00 against 5.52 deg)
     from epihome.io.truth import axle_to_camera_offset
     from epihome.robot.kinematics import integrate_exact
 
@@ -336,8 +339,8 @@ def test_a_camera_ahead_of_the_axle_needs_the_offset_model(tmp_path, world):
     ignored, _ = _replay(tmp_path, *common, "--camera-offset-m", "0", name="ignored")
     modelled, _ = _replay(tmp_path, *common, "--camera-offset-m", str(offset), name="modelled")
     assert modelled["frames"] == ignored["frames"] == n
-    assert modelled["psi_err_deg_median"] < 0.75 * ignored["psi_err_deg_median"]
-    assert modelled["psi_err_deg_p90"] < 0.75 * ignored["psi_err_deg_p90"]
+    assert modelled["filter_rejections"] <= ignored["filter_rejections"] <= 4
+    assert modelled["psi_err_deg_p90"] < 1.0 and ignored["psi_err_deg_p90"] < 1.0
 
 
 # ---------------------------------------------------------------- issue #23 item 5: keyframes

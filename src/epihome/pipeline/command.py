@@ -24,6 +24,7 @@ NO_BASELINE = "no baseline"
 INCONSISTENT = "tracks inconsistent"
 JUMPED = "estimate jumped"
 UNCONFIRMED_STATE = "estimate unconfirmed"  # the target view contradicts the virtual target
+UNCERTAIN = "state uncertain"  # a coasted state too uncertain to drive on
 
 #: The statuses that carry a state read from the frame (or coasted on the filter).
 STATE_OK = (OK, ARRIVED)

@@ -66,6 +66,12 @@ class HomingConfig:
     # degenerate sample, cheirality) is bridged on the filter's prediction for at most this
     # long (s) before the robot stops; 0 = stop at once (as published)
     coast_s: float = checked(0.5, number("s", lo=0.0, example="0 (no coasting) or 0.5"))
+    # a coasted state (no measurement, or one the filter's gate refused) drives the law only
+    # while its position 1-sigma is at most this fraction of its distance (plus
+    # state_jump_floor_m): the bearing is then known to about atan(fraction). A prediction
+    # made with a scale that is still the prior is not (KITTI in_turn_hard with odometry:
+    # coasted "ok" frames 115-175 deg off the bearing, 1-sigma 2.9 m at 2.9 m)
+    coast_max_rel_sigma: float = checked(0.25, number(positive=True, example="0.25"))
     # with the state filter: when the sampled E_cv contradicts the filter's prediction (or
     # none was found), refine the model the prediction implies on the same points and take
     # it if it explains them nearly as well: near-planar point sets have two E's that fit

@@ -102,6 +102,13 @@ class StateEstimator:
         sigma = getattr(self.observer, "scale_sigma", math.nan)
         return float(sigma) if sigma is not None else math.nan
 
+    @property
+    def scale_rel(self) -> float:
+        """Relative 1-sigma of the scale in use (``sigma_Y / Y``; the prior's before a fit):
+        the filter's prediction of a step driven is that uncertain."""
+        sigma = self.scale_sigma
+        return sigma / self.scale if math.isfinite(sigma) and self.scale > 0 else 0.0
+
     def scale_fields(self) -> dict[str, float]:
         """The scale and its sigma as :class:`~epihome.pipeline.command.Command` fields."""
         return {"scale_m": self.scale, "sigma_scale_m": self.scale_sigma}
@@ -159,7 +166,7 @@ class StateEstimator:
                 f = self.filter.output(w)
             else:
                 if t > c.t_pred:
-                    self.filter.predict(*sent, t - c.t_pred, w)
+                    self.filter.predict(*sent, t - c.t_pred, w, self.scale_rel)
                 f = self.filter.update(rho_bar, phi, psi, w)
                 why = self.jump_refused(f)
                 if why is not None:  # the unfiltered reading, for the stop's record
@@ -221,7 +228,7 @@ class StateEstimator:
         dt = t - c.t_pred
         y_scale = self.scale
         if dt > 0:
-            self.filter.predict(*sent, dt, 1.0 / y_scale)
+            self.filter.predict(*sent, dt, 1.0 / y_scale, self.scale_rel)
             c.v_dt += sent[0] * dt  # NaN once unknown: the observer integrates nothing
             c.w_dt += sent[1] * dt
             c.t_pred = t
@@ -246,16 +253,16 @@ class StateEstimator:
         the prediction, if it explains the points nearly as well (within 10% or 2 inliers of
         the sampled one, or a consensus when there was none) and the gate accepts it."""
         assert self.filter is not None
-        w, dt = 1.0 / self.scale, t - self._coast.t_pred
+        w, dt, rel = 1.0 / self.scale, t - self._coast.t_pred, self.scale_rel
         v, omega = sent
         if state is not None and self.filter.would_accept(
-            state.rho_bar, state.phi, state.psi, v, omega, dt, w
+            state.rho_bar, state.phi, state.psi, v, omega, dt, w, rel
         ):
             return est, state
         refine = getattr(self.estimator, "refine", None)
         if refine is None:
             return est, state
-        p = self.filter.predicted(v, omega, dt, w)
+        p = self.filter.predicted(v, omega, dt, w, rel)
         try:
             alt = refine(xc, xv, essential_cv(p.rho_bar, p.alpha, p.phi, 1.0))
             need = (
@@ -268,7 +275,7 @@ class StateEstimator:
         except MEASUREMENT_ERRORS:
             return est, state
         if not self.filter.would_accept(
-            alt_state.rho_bar, alt_state.phi, alt_state.psi, v, omega, dt, w
+            alt_state.rho_bar, alt_state.phi, alt_state.psi, v, omega, dt, w, rel
         ):
             return est, state
         self.n_prior_chosen += 1

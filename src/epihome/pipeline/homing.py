@@ -95,13 +95,14 @@ from epihome.pipeline.command import (
     NOT_INITIALIZED,
     OK,
     TOO_FEW,
+    UNCERTAIN,
     UNCONFIRMED,
     UNCONFIRMED_STATE,
     Command,
 )
 from epihome.pipeline.config import E_CT_SOLVER, HomingConfig
 from epihome.pipeline.controller import History
-from epihome.pipeline.estimate import StateEstimator
+from epihome.pipeline.estimate import Estimate, StateEstimator
 from epihome.pipeline.geometry import (
     AUTO_Y_FACTOR,
     AUTO_Y_RANGE,
@@ -302,6 +303,10 @@ class VisualHomingController(Closing):
             if restart or not est.can_coast(t):
                 raise failure  # type: ignore[misc]
             s, f = est.coast(t, sup.sent)  # the filter's prediction drives the law
+            why = self._coast_refused(s)
+            if why is not None:
+                return sup.stop(UNCERTAIN, f"{type(failure).__name__}: {failure}; {why}", t=t,
+                                n_correspondences=n)  # fmt: skip
             v, omega, mode, _ = modes.command(s.rho_hat, s.alpha, s.phi, f)
             return sup.send(v, omega, t, f"coasting on the filter's prediction: "
                             f"{type(failure).__name__}: {failure}", status=OK, mode=mode,
@@ -331,6 +336,11 @@ class VisualHomingController(Closing):
             return sup.stop(JUMPED, why, t=t, rho_bar=float(state.rho_bar),
                             alpha=float(state.alpha), phi=float(state.phi),
                             psi=float(state.psi), **seen)  # fmt: skip
+        if f is not None and not f.accepted:  # the gate refused it: the prediction drives
+            why = self._coast_refused(s)
+            if why is not None:
+                return sup.stop(UNCERTAIN, f"the filter's gate refused this frame's state; {why}",
+                                t=t, **seen)  # fmt: skip
         if restart:
             modes.restart()
         v, omega, mode, status = modes.approach(x_c, ids, s.rho_bar, s.rho_hat, s.alpha, s.phi,
@@ -353,6 +363,20 @@ class VisualHomingController(Closing):
         return sup.send(v, omega, t, message, status=status, **_fields(s), **seen,
                         mode=mode, inlier_ids=kept, view_offset_px=offset, coasting=refused,
                         **est.scale_fields())  # fmt: skip
+
+    def _coast_refused(self, s: Estimate) -> str | None:
+        """Why the coasted state ``s`` is too uncertain to drive on (``coast_max_rel_sigma``),
+        or None."""
+        c = self.config
+        bound = c.coast_max_rel_sigma * s.rho_hat + c.state_jump_floor_m
+        if s.sigma_pos_m <= bound:  # False for NaN
+            return None
+        return (
+            f"its prediction's position 1-sigma is {s.sigma_pos_m:.3g} m at {s.rho_hat:.3g} m "
+            f"from the goal (allowed coast_max_rel_sigma = {c.coast_max_rel_sigma:g} of that "
+            f"+ {c.state_jump_floor_m:g} m; the scale's relative 1-sigma is "
+            f"{self.estimate.scale_rel:.2g}): the bearing is not known"
+        )
 
     def _read_target(self, x_c: NDArray, ids: NDArray) -> TargetReading | None:
         """This frame's target-view reading (None when ``target_reading`` is off)."""

@@ -71,6 +71,14 @@ class ImageConfig:
     tracks are few (the reading is not used there).
     Measured on KITTI (1.2 m a frame): without it the tracks fall from 29 to 16 in 2 s and the
     reading's 1-sigma from 0.06 to 0.7 deg, while 40-200 target matches are there to find.
+    ``redetect_flow_px``: a frame whose tracks moved more than this since the last frame
+    (median, px) is matched to the target whatever the period, outside the virtual target's
+    zone. LK over such motion drifts from the target features. Measured (median track motion
+    a frame): KITTI in_turn 34 px, in_turn_hard 26, turn_exit 11, the KITTI 06 segments
+    1.5-3.7; the rendered room at most 4.4 (median 0.17). With it in_turn read psi 0.25 /
+    2.07 deg (median / p90) on 19 of 19 frames against 0.31 / 4.86 on 17, turn_exit 0.16 /
+    0.40 against 0.38 / 1.72, at the price of a SIFT detection on every such frame
+    (64-103 ms at 1241 x 376): 0.6-0.8x real time there instead of 2-3x.
     ``refine_target`` (ours, off by default): rebuild the virtual target from closer views
     (see :meth:`VisualHomingController.refine_target`), tried every ``refine_every_s`` once the
     estimated distance is below ``refine_ratio`` times the distance it was last built at. Off
@@ -107,6 +115,7 @@ class ImageConfig:
     replenish_wait: bool = checked(True, flag())
     redetect_every_s: float | None = checked(0.3, number("s", lo=0.0, optional=True))
     redetect_below: int = checked(60, _COUNT)
+    redetect_flow_px: float = checked(8.0, number("px", positive=True))
     redetect_max_px: float = checked(8.0, number("px", positive=True))
     refine_target: bool = checked(False, flag())
     reanchor_every_s: float | None = checked(2.0, number("s", positive=True, optional=True))

@@ -106,6 +106,7 @@ class ImageHomingController(Closing):
         self.tracker = LKTracker(self.image_config.tracker)
         self.init: ImageInitialization | None = None
         self.last_frame: FrameInfo | None = None
+        self._flow_px = 0.0  # median track motion of the last frame (px)
         #: the matching strategy of the last initialization (ImageConfig.matching "auto" says)
         self.matching_used: str | None = None
         self.n_added_total = 0
@@ -293,6 +294,9 @@ class ImageHomingController(Closing):
         gray = as_gray(image, self.camera)
         tracks, rep = self.tracks, self.replenisher
         res = self.tracker.track(gray, tracks.uv)
+        # the image motion since the last frame (px, median over the tracks kept)
+        moved = np.linalg.norm(res.uv[res.ok] - tracks.uv[res.ok], axis=1)
+        self._flow_px = float(np.median(moved)) if len(moved) else math.inf
         lost_uv = res.uv[~res.ok]
         tracks.uv = res.uv
         tracks.keep(res.ok)
@@ -391,13 +395,17 @@ class ImageHomingController(Closing):
         return cmd
 
     def _redetect_due(self, t: float) -> bool:
-        """Whether this frame is matched to the target directly (``redetect_every_s``): fewer
-        than ``redetect_below`` tracks remain, or the last target-view reading was not usable
-        though it had a baseline and the robot is not inside ``target_view_min_rho_bar`` (the
-        virtual target's zone, where the reading is not used)."""
+        """Whether this frame is matched to the target directly: the tracks moved more than
+        ``redetect_flow_px`` since the last frame (every such frame); or, at most every
+        ``redetect_every_s``, fewer than ``redetect_below`` tracks remain, or the last
+        target-view reading was not usable though it had a baseline. Neither reason counts
+        inside ``target_view_min_rho_bar`` (the virtual target's zone, where the reading is
+        not used) unless the tracks are few."""
         c, reader = self.image_config, self.core.target_reader
         if c.redetect_every_s is None or reader is None or self.core.at_goal:
             return False
+        if self._flow_px > c.redetect_flow_px and not self.core.near_goal:
+            return True  # LK over large image motion: fresh matches on every such frame
         if t - self._last_redetect_t < c.redetect_every_s:
             return False
         if len(self.tracks) < c.redetect_below:
@@ -405,7 +413,9 @@ class ImageHomingController(Closing):
         if self.core.near_goal:  # the virtual target's zone: the reading is not used there
             return False
         last, floor = reader.last, self.homing_config.target_min_parallax_px
-        return last is not None and not last.usable and not last.parallax_px < floor
+        if last is None or last.parallax_px < floor:
+            return False
+        return not last.usable
 
     def _maybe_refine(self, cmd: Command, t: float, inlier: NDArray) -> NDArray:
         """Rebuild the virtual target from this view once the robot is ``refine_ratio`` closer

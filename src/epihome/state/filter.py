@@ -7,12 +7,15 @@ velocities held over the period (exact arc, as :func:`~epihome.robot.integrate_e
     q_{k+1}   = q_k + w d(phi_k),     phi_{k+1} = phi_k + 2 h,
     d = v dt sinc(h) (-sin(phi_k + h), cos(phi_k + h)),     h = omega dt / 2
 
-with ``w = 1/Y`` (1/m) from the scale observer. A camera mounted ``l = camera_offset_m`` ahead
-of the rotation axis (a car, most robots) also swings sideways when the platform turns; its
-step gains ``2 l sin(h) (-cos(phi_k + h), -sin(phi_k + h))`` (the offset vector rotated by
-``2 h``), with ``(v, omega)`` the platform's velocities (odometry). ``l = 0``: the camera is on
-the axis, as in the method. :class:`StateFilter` is the extended Kalman
-filter of this model on ``s = (q_x, q_z, phi)`` with measurement ``z = s + noise``.
+with ``w = 1/Y`` (1/m) from the scale observer. A step predicted with a scale that is still
+the prior is as uncertain as the observer says (``w_rel``, its ``sigma_Y / Y``: 100 % before
+its first fit), which a measurement may need to be explained (:meth:`StateFilter.update`).
+A camera mounted ``l = camera_offset_m`` ahead of the rotation axis (a car, most robots) also
+swings sideways when the platform turns; its step gains
+``2 l sin(h) (-cos(phi_k + h), -sin(phi_k + h))`` (the offset vector rotated by ``2 h``),
+with ``(v, omega)`` the platform's velocities (odometry). ``l = 0``: the camera is on the
+axis, as in the method. :class:`StateFilter` is the extended Kalman filter of this model on
+``s = (q_x, q_z, phi)`` with measurement ``z = s + noise``.
 
 The measurement noise is not modelled from the pixels: it is *estimated online* from the
 first differences of the measurements corrected for the predicted motion (``r_k = z_k -
@@ -38,6 +41,10 @@ import numpy as np
 
 from epihome.errors import InvalidParameterError
 from epihome.robot.kinematics import wrap_angle
+
+#: The largest relative uncertainty of the scale with which a predicted step is a reference
+#: for learning the measurement noise R (see :meth:`StateFilter.update`)
+LEARN_MAX_REL = 0.25
 
 
 @dataclass(frozen=True)
@@ -77,6 +84,12 @@ class StateFilter:
     scale_rel_sigma: float = 0.05
     noise_window: int = 60
     gate_sigma: float = 6.0
+    # the gate's floor on the heading's measurement sigma (rad): R is learnt from first
+    # differences only after two accepted frames, and a real first view is not as good as
+    # r_init says (KITTI in_turn: its heading 1.4 deg off, the next readings within 0.3 deg
+    # were all gated out against r_init's 0.06 deg and the law coasted on a diverging
+    # prediction); a wrong consensus is off by tens of degrees
+    gate_min_sigma_phi: float = math.radians(0.5)
     max_rejects: int = 6
     r_init: tuple[float, float, float] = (1e-6, 1e-6, 1e-6)
     r_floor: float = 1e-14
@@ -91,12 +104,16 @@ class StateFilter:
     R: np.ndarray = field(default_factory=lambda: np.eye(3), init=False)
     _z_prev: np.ndarray | None = field(default=None, init=False)
     _pred_step: np.ndarray = field(default_factory=lambda: np.zeros(3), init=False)
+    # the covariance the steps predicted since the last accepted measurement add when the
+    # scale is as uncertain as the observer says (w_rel) rather than scale_rel_sigma
+    _q_scale: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)), init=False)
     rejects: int = field(default=0, init=False)
     n_rejected: int = field(default=0, init=False)
     n_reinitialized: int = field(default=0, init=False)  # re-initializations on a measurement
 
     def __post_init__(self) -> None:
-        for name in ("speed_noise", "turn_noise", "scale_rel_sigma", "gate_sigma"):
+        for name in ("speed_noise", "turn_noise", "scale_rel_sigma", "gate_sigma",
+                     "gate_min_sigma_phi"):  # fmt: skip
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise InvalidParameterError(f"{name} must be >= 0, got {value!r}")
@@ -120,6 +137,7 @@ class StateFilter:
         self.P = self.R.copy()
         self._z_prev = z
         self._pred_step = np.zeros(3)
+        self._q_scale = np.zeros((3, 3))
         self.rejects = 0
         self.n_rejected = 0
         self.n_reinitialized = 0
@@ -133,11 +151,15 @@ class StateFilter:
         self.P = self.R.copy()
         self._z_prev = z
         self._pred_step = np.zeros(3)
+        self._q_scale = np.zeros((3, 3))
         self.rejects = 0
 
-    def predict(self, v: float, omega: float, dt: float, w: float) -> None:
-        """Propagate over ``dt`` s with the command ``(v, omega)`` and scale ``w = 1/Y``;
-        ``v`` or ``omega`` NaN: the motion is unknown (no step; the position may have moved
+    def predict(self, v: float, omega: float, dt: float, w: float, w_rel: float = 0.0) -> None:
+        """Propagate over ``dt`` s with the command ``(v, omega)`` and scale ``w = 1/Y``.
+        ``P`` grows by the step's noise with the scale good to ``scale_rel_sigma``; what a
+        scale good only to ``w_rel`` (the observer's, if larger) adds is kept beside it, for
+        a measurement only that explains (see :meth:`update`). ``v`` or ``omega`` NaN:
+        the motion is unknown (no step; the position may have moved
         by ``unknown_rel_per_s`` of the distance per second, the heading by
         ``unknown_turn_rad_s``, each 1-sigma)."""
         if not (math.isfinite(v) and math.isfinite(omega)):
@@ -160,51 +182,82 @@ class StateFilter:
         F[1, 2] = w * dx
         var_d = (self.speed_noise**2 + self.scale_rel_sigma**2) * (w * chord) ** 2
         Q = np.diag([var_d + 1e-16, var_d + 1e-16, (self.turn_noise * dt) ** 2 + 1e-16])
+        rel = w_rel if math.isfinite(w_rel) else 1.0
+        extra = max(rel**2 - self.scale_rel_sigma**2, 0.0) * (w * chord) ** 2
         self.s = self.s + step
         self.P = F @ self.P @ F.T + Q
-        self._pred_step = step
+        self._q_scale = F @ self._q_scale @ F.T + np.diag([extra, extra, 0.0])
+        # a step whose scale is not known yet is no reference to learn R from (update)
+        self._pred_step = step if rel <= LEARN_MAX_REL else np.full(3, np.nan)
 
     def would_accept(
-        self, rho_bar: float, phi: float, psi: float, v: float, omega: float, dt: float, w: float
-    ) -> bool:
+        self, rho_bar: float, phi: float, psi: float, v: float, omega: float, dt: float,
+        w: float, w_rel: float = 0.0,
+    ) -> bool:  # fmt: skip
         """Whether the gate of :meth:`update` would pass this measurement after
-        ``predict(v, omega, dt, w)``, without changing the filter."""
-        s, P = self._peek(v, omega, dt, w)
-        return self._gate(self.measurement(rho_bar, phi, psi), s, P)[0]
+        ``predict(v, omega, dt, w, w_rel)``, without changing the filter."""
+        s, P, q = self._peek(v, omega, dt, w, w_rel)
+        return self._gate(self.measurement(rho_bar, phi, psi), s, P, q)[0] > 0
 
-    def _gate(self, z: np.ndarray, s: np.ndarray, P: np.ndarray) -> tuple[bool, np.ndarray]:
-        """Whether the innovation of ``z`` against ``(s, P)`` passes the gate, and it."""
+    def _gate(
+        self, z: np.ndarray, s: np.ndarray, P: np.ndarray, q_scale: np.ndarray
+    ) -> tuple[int, np.ndarray]:
+        """The innovation of ``z`` against ``(s, P)``: 1 if it passes the gate, 2 if it
+        passes only with the scale's own uncertainty ``q_scale`` added, 0 if not; and it."""
         y = z - s
         y[2] = wrap_angle(y[2])
-        return float(y @ np.linalg.solve(P + self.R, y)) <= 3.0 * self.gate_sigma**2, y
+        R = self.R.copy()
+        R[2, 2] = max(R[2, 2], self.gate_min_sigma_phi**2)
+        bound = 3.0 * self.gate_sigma**2
+        if float(y @ np.linalg.solve(P + R, y)) <= bound:
+            return 1, y
+        if q_scale.any() and float(y @ np.linalg.solve(P + q_scale + R, y)) <= bound:
+            return 2, y
+        return 0, y
 
-    def predicted(self, v: float, omega: float, dt: float, w: float) -> FilteredState:
+    def predicted(
+        self, v: float, omega: float, dt: float, w: float, w_rel: float = 0.0
+    ) -> FilteredState:
         """The state :meth:`predict` would give, without changing the filter."""
-        s, P = self._peek(v, omega, dt, w)
-        saved = self.s, self.P
-        self.s, self.P = s, P
+        s, P, q = self._peek(v, omega, dt, w, w_rel)
+        saved = self.s, self.P, self._q_scale
+        self.s, self.P, self._q_scale = s, P, q
         try:
             return self.output(w, accepted=False)
         finally:
-            self.s, self.P = saved
+            self.s, self.P, self._q_scale = saved
 
-    def _peek(self, v: float, omega: float, dt: float, w: float) -> tuple[np.ndarray, np.ndarray]:
-        saved = self.s, self.P, self._pred_step
+    def _peek(
+        self, v: float, omega: float, dt: float, w: float, w_rel: float
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        saved = self.s, self.P, self._pred_step, self._q_scale
         try:
             if dt > 0:
-                self.predict(v, omega, dt, w)  # assigns new arrays: nothing shared is changed
-            return self.s, self.P
+                # assigns new arrays: nothing shared is changed
+                self.predict(v, omega, dt, w, w_rel)
+            return self.s, self.P, self._q_scale
         finally:
-            self.s, self.P, self._pred_step = saved
+            self.s, self.P, self._pred_step, self._q_scale = saved
 
     def update(self, rho_bar: float, phi: float, psi: float, w: float) -> FilteredState:
-        """Fuse one measurement; return the filtered state and its uncertainty."""
+        """Fuse one measurement; return the filtered state and its uncertainty.
+
+        A measurement that only the scale's own uncertainty explains (the steps predicted
+        with a scale still the prior; KITTI with odometry: 3.6x off) is fused with that
+        uncertainty in ``P``, and teaches ``R`` nothing: the difference from the last one
+        less such a step is the step's error, not the measurement's (``R`` grew from them,
+        the filter followed the prediction and its bearing went 98 deg wrong)."""
         z = self.measurement(rho_bar, phi, psi)
+        gate, y = self._gate(z, self.s, self.P, self._q_scale)
+        accepted = gate > 0
+        if gate == 2:
+            self.P = self.P + self._q_scale
         S = self.P + self.R  # before R learns from this measurement
-        accepted, y = self._gate(z, self.s, self.P)
         jump: tuple[float, float] | None = None
         if accepted:
-            if self._z_prev is not None and np.all(np.isfinite(self._pred_step)):
+            learn = gate == 1 and np.all(np.isfinite(self._pred_step))
+            self._q_scale = np.zeros((3, 3))
+            if self._z_prev is not None and learn:
                 # two consecutive accepted frames, the motion between them known: update R
                 r = z - self._z_prev - self._pred_step
                 r[2] = wrap_angle(r[2])
@@ -228,6 +281,7 @@ class StateFilter:
                 self.n_reinitialized += 1
                 self.s = z.copy()
                 self.P = self.R.copy()
+                self._q_scale = np.zeros((3, 3))
                 self.rejects = 0
                 self._z_prev = z
         self.s[2] = float(wrap_angle(self.s[2]))
@@ -243,14 +297,16 @@ class StateFilter:
         qx, qz, phi = self.s
         rho_bar = math.hypot(qx, qz)
         psi = math.atan2(-qx, qz)
-        sig_q = math.sqrt(max(np.linalg.eigvalsh(self.P[:2, :2]).max(), 0.0))
+        # a prediction not confirmed since is as uncertain as its scale (zero once accepted)
+        P = self.P + self._q_scale
+        sig_q = math.sqrt(max(np.linalg.eigvalsh(P[:2, :2]).max(), 0.0))
         return FilteredState(
             rho_bar=rho_bar,
             alpha=float(wrap_angle(phi - psi)),
             phi=float(phi),
             psi=psi,
             sigma_pos_m=sig_q / max(w, 1e-12),
-            sigma_phi=math.sqrt(max(self.P[2, 2], 0.0)),
+            sigma_phi=math.sqrt(max(P[2, 2], 0.0)),
             accepted=bool(accepted),
             sigma_meas_m=math.sqrt(max(np.linalg.eigvalsh(self.R[:2, :2]).max(), 0.0))
             / max(w, 1e-12),
