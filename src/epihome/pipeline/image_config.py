@@ -71,6 +71,9 @@ class ImageConfig:
     tracks are few (the reading is not used there).
     Measured on KITTI (1.2 m a frame): without it the tracks fall from 29 to 16 in 2 s and the
     reading's 1-sigma from 0.06 to 0.7 deg, while 40-200 target matches are there to find.
+    ``redetect_below`` 150 rather than 60: KITTI 06 straight_031 read psi 0.21 against 0.29 deg
+    (median) and far had a state on 30 of 30 frames against 27; the room's 13-run sweep
+    2.48 / 5.00 mm (median / worst) against 2.38 / 5.40.
     ``redetect_flow_px``: a frame whose tracks moved more than this since the last frame
     (median, px) is matched to the target whatever the period, outside the virtual target's
     zone. LK over such motion drifts from the target features. Measured (median track motion
@@ -114,7 +117,7 @@ class ImageConfig:
     )
     replenish_wait: bool = checked(True, flag())
     redetect_every_s: float | None = checked(0.3, number("s", lo=0.0, optional=True))
-    redetect_below: int = checked(60, _COUNT)
+    redetect_below: int = checked(150, _COUNT)
     redetect_flow_px: float = checked(8.0, number("px", positive=True))
     redetect_max_px: float = checked(8.0, number("px", positive=True))
     refine_target: bool = checked(False, flag())
