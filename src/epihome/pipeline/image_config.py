@@ -81,7 +81,7 @@ class ImageConfig:
     1.5-3.7; the rendered room at most 4.4 (median 0.17). With it in_turn read psi 0.25 /
     2.07 deg (median / p90) on 19 of 19 frames against 0.31 / 4.86 on 17, turn_exit 0.16 /
     0.40 against 0.38 / 1.72, at the price of a SIFT detection on every such frame
-    (64-103 ms at 1241 x 376): 0.6-0.8x real time there instead of 2-3x.
+    (64-103 ms at 1241 x 376): 0.9-1.1x real time there instead of 2-3x.
     ``refine_target`` (ours, off by default): rebuild the virtual target from closer views
     (see :meth:`VisualHomingController.refine_target`), tried every ``refine_every_s`` once the
     estimated distance is below ``refine_ratio`` times the distance it was last built at. Off
