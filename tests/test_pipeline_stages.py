@@ -133,6 +133,33 @@ def test_arrival_is_not_confirmed_when_the_image_disagrees():
     assert modes.confirm_arrival(view(np.zeros(3)), IDS)[0] == "arrived"
 
 
+def test_the_arrival_check_takes_a_suspension_pitch_out_but_not_a_translation():
+    """At the target position with the camera pitched 1.5 deg (a suspension's swing) and
+    turned 3 deg, every point moves by about f tan(1.5 deg) = 17 px here: the check takes
+    that rotation out. A lateral step of 0.2 m is not a rotation and stays."""
+    from epihome.state.target_view import compare_with_target
+
+    def pitched(pose: np.ndarray, deg: float) -> np.ndarray:
+        a = math.radians(deg)
+        R = np.array([[1.0, 0.0, 0.0], [0.0, math.cos(a), -math.sin(a)],
+                      [0.0, math.sin(a), math.cos(a)]])  # fmt: skip
+        x = view(pose) @ R.T
+        return x / x[:, 2:3]
+
+    goal = view(np.zeros(3))
+    turned = np.array([0.0, 0.0, math.radians(3.0)])
+    m = compare_with_target(pitched(turned, 1.5), goal)
+    assert m.offset * CAM.fx < 0.1 and math.degrees(m.tilt) == pytest.approx(1.5, abs=0.05)
+    assert math.degrees(m.phi) == pytest.approx(3.0, abs=0.05)
+    yaw_only = compare_with_target(pitched(turned, 1.5), goal, out_of_plane=False)
+    assert yaw_only.offset * CAM.fx > 10.0
+    moved = compare_with_target(pitched(np.array([0.2, 0.0, 0.0]), 1.5), goal)
+    level_moved = compare_with_target(view(np.array([0.2, 0.0, 0.0])), goal)
+    assert moved.offset * CAM.fx > 0.5 * level_moved.offset * CAM.fx > 1.0
+    far = compare_with_target(pitched(np.zeros(3), 8.0), goal)  # beyond a suspension's swing
+    assert far.tilt == 0.0 and far.offset * CAM.fx > 10.0
+
+
 # ------------------------------------------------------------------ supervisor
 def test_supervisor_admits_increasing_time_and_refuses_the_rest_with_the_reason():
     sup = Supervisor(0.5, None, None)

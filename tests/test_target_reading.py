@@ -207,6 +207,21 @@ def test_a_tilt_levels_the_view_only_once_two_readings_show_it() -> None:
     assert np.array_equal(reader.L, np.eye(3))
 
 
+def test_a_swinging_tilt_is_levelled_again_right_after_it_crosses_level() -> None:
+    """A suspension's swing (+-1.5 deg at 1 Hz) passes through level twice a period: the
+    reading there is too small a tilt to level by, but its plane normal is still the previous
+    one for the next frame, which is levelled at once if it agrees with it (measured in the
+    room: without this, the first frame after each crossing was not levelled and E_cv's
+    position jumped on it, 2 of 3 runs stopped)."""
+    reader = TargetReader(HomingConfig(focal_px=CAM.fx))
+    goal = view(np.zeros(3), 0.3, 2)
+    for k, deg in enumerate((1.2, 1.2, 0.15)):
+        reader.read(level_points(view(START, 0.3, 10 + k), _rot(0, math.radians(deg))), goal, IDS)
+    assert np.array_equal(reader.L, np.eye(3))  # at the crossing: not levelled
+    reader.read(level_points(view(START, 0.3, 20), _rot(0, math.radians(1.0))), goal, IDS)
+    assert math.degrees(math.acos(min(1.0, reader.L[1, 1]))) == pytest.approx(1.0, abs=0.2)
+
+
 def test_near_the_goal_the_virtual_target_gives_the_state() -> None:
     """Inside target_view_min_rho_bar (units of Y) the angles come from the virtual target
     though the target view is still usable, until the robot is back beyond 1.5 x."""

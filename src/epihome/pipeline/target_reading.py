@@ -145,16 +145,17 @@ class TargetReader:
     def _levelling(self, R: NDArray, rd: PlanarReading, L: NDArray) -> NDArray:
         """The current view's levelling rotation from a usable reading: only a tilt well
         above the reading's noise (``LEVEL_MIN_TILT_RAD``, ``LEVEL_MIN_CHI2``) that the
-        previous usable reading also showed (plane normals within the tilt of each other). A
-        level camera's noise tilt would only add itself to E_cv's rays, for as long as the
-        readings that follow are not usable (near the goal: the whole terminal phase); a
-        real one (a mount, a road's grade) persists from frame to frame. ``L``: the
+        previous usable reading also showed (plane normals within the tilt of each other;
+        the previous normal counts even when its own tilt was too small to level by, so a
+        swing through level is levelled again on its next frame). A level camera's noise
+        tilt would only add itself to E_cv's rays, for as long as the readings that follow
+        are not usable (near the goal: the whole terminal phase); a real one (a mount, a
+        road's grade, a suspension's swing) persists from frame to frame. ``L``: the
         reading's own levelling rotation of ``R``."""
         normal = np.asarray(R, dtype=float)[1]  # the target's plane normal, current frame
-        if not (rd.tilt >= LEVEL_MIN_TILT_RAD and rd.tilt_chi2 >= LEVEL_MIN_CHI2):
-            self._normal = None
-            return np.eye(3)
         prev, self._normal = self._normal, normal
+        if not (rd.tilt >= LEVEL_MIN_TILT_RAD and rd.tilt_chi2 >= LEVEL_MIN_CHI2):
+            return np.eye(3)
         if prev is None or math.acos(min(1.0, float(prev @ normal))) > rd.tilt:
             return np.eye(3)
         return L

@@ -20,6 +20,7 @@ where ``E_ct`` is undefined for lack of baseline).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -37,25 +38,57 @@ class TargetViewMatch:
     phi: float
     offset: float
     n_points: int
+    tilt: float = 0.0  # the rotation taken out beyond the heading (rad; 0: none)
 
 
-def compare_with_target(x_c: NDArray, x_t: NDArray) -> TargetViewMatch:
+def compare_with_target(x_c: NDArray, x_t: NDArray, out_of_plane: bool = True) -> TargetViewMatch:
     """Heading and residual offset of ``x_c`` against ``x_t`` (row ``i`` of each the same
     scene point; ``(N, 3)`` normalized homogeneous points with third coordinate 1, ``N >= 1``).
+    ``out_of_plane``: also take out a rotation of up to :data:`MAX_OUT_OF_PLANE_RAD` left
+    after the heading (a suspension's pitch, a mount's error), when it lowers the offset: a
+    ground robot cannot translate vertically, and a rotation moves every point alike.
     """
     az = wrap_angle(np.arctan2(x_c[:, 0], x_c[:, 2]) - np.arctan2(x_t[:, 0], x_t[:, 2]))
     # circular median: the median, then the median of the differences wrapped around it
     m = float(np.median(az))
     phi = float(wrap_angle(m + float(np.median(wrap_angle(az - m)))))
     c, s = np.cos(phi), np.sin(phi)
-    xt_x = c * x_c[:, 0] - s * x_c[:, 2]
-    xt_z = s * x_c[:, 0] + c * x_c[:, 2]
+    b = np.column_stack([c * x_c[:, 0] - s * x_c[:, 2], x_c[:, 1], s * x_c[:, 0] + c * x_c[:, 2]])
+    d = _offsets(b, x_t)
+    tilt = 0.0
+    if out_of_plane and len(d) >= 3 and np.isfinite(d).sum() >= 3:
+        # what is left of the rotation (suspension pitch and roll, the heading's residual),
+        # fitted on the half the heading alone explains best (a wrong match is not in it)
+        R = _rotation(b, x_t, d <= np.median(d))
+        angle = math.acos(min(1.0, max(-1.0, (float(np.trace(R)) - 1.0) / 2.0)))
+        if angle <= MAX_OUT_OF_PLANE_RAD:
+            d_r = _offsets(b @ R.T, x_t)
+            if np.median(d_r) < np.median(d):
+                d, tilt = d_r, angle
+    return TargetViewMatch(phi=phi, offset=float(np.median(d)), n_points=len(d), tilt=tilt)
+
+
+#: The largest rotation left after the heading that :func:`compare_with_target` takes out of
+#: the offset (rad): a ground robot's suspension and a mount's error are a few degrees
+MAX_OUT_OF_PLANE_RAD = math.radians(5.0)
+
+
+def _offsets(b: NDArray, x_t: NDArray) -> NDArray:
+    """Image distance of the rays ``b`` from the target points (inf behind the camera)."""
     with np.errstate(divide="ignore", invalid="ignore"):
-        u = xt_x / xt_z
-        v = x_c[:, 1] / xt_z
-        d = np.hypot(u - x_t[:, 0] / x_t[:, 2], v - x_t[:, 1] / x_t[:, 2])
-    d = np.where(xt_z > 0, d, np.inf)  # derotated behind the camera: not the same view
-    return TargetViewMatch(phi=phi, offset=float(np.median(d)), n_points=len(d))
+        d = np.hypot(b[:, 0] / b[:, 2] - x_t[:, 0] / x_t[:, 2],
+                     b[:, 1] / b[:, 2] - x_t[:, 1] / x_t[:, 2])  # fmt: skip
+    return np.where(b[:, 2] > 0, d, np.inf)  # behind the camera: not the same view
 
 
-__all__ = ["TargetViewMatch", "compare_with_target"]
+def _rotation(b: NDArray, x_t: NDArray, use: NDArray) -> NDArray:
+    """The rotation ``R`` that takes the rays ``b[use]`` closest to ``x_t[use]`` (Kabsch on
+    unit vectors)."""
+    a = b[use] / np.linalg.norm(b[use], axis=1, keepdims=True)
+    t = x_t[use] / np.linalg.norm(x_t[use], axis=1, keepdims=True)
+    U, _, Vt = np.linalg.svd(a.T @ t)
+    D = np.diag([1.0, 1.0, float(np.sign(np.linalg.det(Vt.T @ U.T)) or 1.0)])
+    return Vt.T @ D @ U.T
+
+
+__all__ = ["MAX_OUT_OF_PLANE_RAD", "TargetViewMatch", "compare_with_target"]
