@@ -26,6 +26,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from epihome.estimation.decompose import rotation_angle_deg
+from epihome.estimation.parallax import kabsch
 from epihome.robot.kinematics import wrap_angle
 
 
@@ -56,11 +58,12 @@ def compare_with_target(x_c: NDArray, x_t: NDArray, out_of_plane: bool = True) -
     b = np.column_stack([c * x_c[:, 0] - s * x_c[:, 2], x_c[:, 1], s * x_c[:, 0] + c * x_c[:, 2]])
     d = _offsets(b, x_t)
     tilt = 0.0
-    if out_of_plane and len(d) >= 3 and np.isfinite(d).sum() >= 3:
+    if out_of_plane and np.isfinite(d).sum() >= 3:
         # what is left of the rotation (suspension pitch and roll, the heading's residual),
         # fitted on the half the heading alone explains best (a wrong match is not in it)
-        R = _rotation(b, x_t, d <= np.median(d))
-        angle = math.acos(min(1.0, max(-1.0, (float(np.trace(R)) - 1.0) / 2.0)))
+        use = d <= np.median(d)
+        R = kabsch(_unit(b[use]), _unit(x_t[use]))
+        angle = math.radians(rotation_angle_deg(R))
         if angle <= MAX_OUT_OF_PLANE_RAD:
             d_r = _offsets(b @ R.T, x_t)
             if np.median(d_r) < np.median(d):
@@ -81,14 +84,8 @@ def _offsets(b: NDArray, x_t: NDArray) -> NDArray:
     return np.where(b[:, 2] > 0, d, np.inf)  # behind the camera: not the same view
 
 
-def _rotation(b: NDArray, x_t: NDArray, use: NDArray) -> NDArray:
-    """The rotation ``R`` that takes the rays ``b[use]`` closest to ``x_t[use]`` (Kabsch on
-    unit vectors)."""
-    a = b[use] / np.linalg.norm(b[use], axis=1, keepdims=True)
-    t = x_t[use] / np.linalg.norm(x_t[use], axis=1, keepdims=True)
-    U, _, Vt = np.linalg.svd(a.T @ t)
-    D = np.diag([1.0, 1.0, float(np.sign(np.linalg.det(Vt.T @ U.T)) or 1.0)])
-    return Vt.T @ D @ U.T
+def _unit(x: NDArray) -> NDArray:
+    return x / np.linalg.norm(x, axis=1, keepdims=True)
 
 
 __all__ = ["MAX_OUT_OF_PLANE_RAD", "TargetViewMatch", "compare_with_target"]
