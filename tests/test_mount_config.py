@@ -163,3 +163,27 @@ def test_the_node_puts_its_mount_on_every_camera_model(peer):
     level = HomingNode(peer, NodeConfig(), target, cam)
     assert level._camera.mount is None
     assert math.isclose(Mount(6.0).R[1, 2], math.sin(math.radians(6.0)))
+
+
+def test_simulate_calibrate_mount_reads_the_mount_into_the_summary(tmp_path):
+    """A real run: the rendered camera pitched 8 deg, the controller told nothing; the 20 deg
+    turn in place reads the mount into summary.json, and homing starts after it."""
+    import json
+
+    r = CliRunner().invoke(app, ["simulate", "--vision", "images", START, "--resolution",
+                                 "320x240", "--camera-pitch-deg", "8", "--calibrate-mount",
+                                 "--duration", "7", "--out", str(tmp_path)])  # fmt: skip
+    assert r.exit_code == 0, r.output
+    s = json.loads((tmp_path / "summary.json").read_text())
+    m = s["mount_calibration"]
+    assert m["accepted"] and m["refused"] == "" and m["n_frames"] >= 10
+    assert m["pitch_deg"] == pytest.approx(8.0, abs=0.2)
+    assert m["roll_deg"] == pytest.approx(0.0, abs=0.2)
+    assert s["mount_given"] is False
+
+
+def test_calibrate_mount_is_for_the_image_loop(calls, tmp_path):
+    line = one_line_error(CliRunner().invoke(
+        app, ["simulate", START, "--calibrate-mount", "--out", str(tmp_path)]
+    ))  # fmt: skip
+    assert "--calibrate-mount" in line and "--vision images" in line

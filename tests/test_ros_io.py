@@ -103,6 +103,23 @@ def test_params_file_sets_gains_limits_and_configs(tmp_path):
     assert image_cfg.replenish_wait and not NodeConfig().image.replenish_wait
 
 
+def test_params_file_turns_the_mount_calibration_on(tmp_path):
+    p = tmp_path / "p.yaml"
+    p.write_text(
+        "epihome:\n  ros__parameters:\n    image:\n      calibrate_mount: true\n"
+        "      mount_turn_deg: 15\n      mount_max_sigma_deg: 0.3\n"
+    )
+    _, image_cfg, _ = configs_from_params(read_params(p))
+    assert image_cfg.calibrate_mount and image_cfg.mount_turn_deg == 15.0
+    assert image_cfg.mount_max_sigma_deg == 0.3 and image_cfg.mount_turn_s == 6.0
+    p.write_text(
+        "epihome:\n  ros__parameters:\n    image:\n      calibrate_mount: true\n"
+        "      mount_turn_deg: 0\n"
+    )
+    with pytest.raises(InvalidParameterError, match="would not move"):
+        configs_from_params(read_params(p))
+
+
 @pytest.mark.parametrize(
     "text,match",
     [

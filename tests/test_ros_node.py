@@ -332,3 +332,39 @@ def test_pose_from_state_matches_the_kinematics():
     w, qy = q[3], q[1]
     R = np.array([[1 - 2 * qy**2, 0, 2 * w * qy], [0, 1, 0], [-2 * w * qy, 0, 1 - 2 * qy**2]])
     assert np.allclose(R @ [0, 0, 1], [-math.sin(phi), 0, math.cos(phi)])
+
+
+def test_the_node_calibrates_an_unknown_mount_then_homes(domain, tmp_path):
+    """The rendered camera pitched 8 deg, the node told nothing but ``image.calibrate_mount``:
+    over DDS it first turns the robot in place (no linear velocity, status "ok: calibrating
+    the mount"), then homes on the mount it read (the robot drives forward)."""
+    from epihome.perception.camera import Mount
+    from epihome.world import RoomWorld, world_camera
+
+    with RoomWorld(world_camera(mount=Mount(8.0))) as pitched:
+        target = pitched.render((0.0, 0.0, 0.0))
+    png = tmp_path / "target.png"
+    cv2.imwrite(str(png), cv2.cvtColor(target, cv2.COLOR_RGB2BGR))
+    params = tmp_path / "params.yaml"
+    params.write_text("epihome:\n  ros__parameters:\n    image:\n      calibrate_mount: true\n")
+    watcher = Watcher(domain)
+    robot = start(["sim-robot", START, "--duration", "40", "--camera-pitch-deg", "8"], domain)
+    node = start(["node", "--target", str(png), "--params", str(params), *FAST], domain)
+    try:
+        assert watcher.wait_for(lambda: moving(watcher), timeout=35), finish(node, 1)
+        with watcher.lock:
+            cmds = [c for _, c in watcher.cmds]
+            texts = [s.status[0].message for s in watcher.status]
+        first_move = next(k for k, c in enumerate(cmds) if abs(c.linear.x) > 1e-3)
+        turning = cmds[:first_move]
+        assert max(abs(c.angular.z) for c in turning) > 0.1  # the turn, in place
+        assert all(c.linear.x == 0.0 for c in turning)
+        assert any(m.startswith("ok: calibrating the mount") for m in texts)
+        assert not any(m.startswith("mount not calibrated") for m in texts)
+    finally:
+        for p in (robot, node):
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        for p in (robot, node):
+            finish(p, 30)
+        watcher.close()

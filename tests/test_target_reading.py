@@ -222,6 +222,36 @@ def test_a_swinging_tilt_is_levelled_again_right_after_it_crosses_level() -> Non
     assert math.degrees(math.acos(min(1.0, reader.L[1, 1]))) == pytest.approx(1.0, abs=0.2)
 
 
+def test_with_no_baseline_the_swing_is_levelled_from_the_rotation_alone() -> None:
+    """At the goal position (no parallax: the reading is not usable) under a 1.2 deg pitch and
+    a 4 deg heading, the levelling is the tilt of the rotation onto the target view, not the
+    last usable reading's; below 0.3 deg it is none; within 3 px of parallax, also for a
+    reading not usable for another reason."""
+    reader = TargetReader(HomingConfig(focal_px=CAM.fx))
+    goal = view(np.zeros(3), 0.3, 2)
+    for k in range(2):  # two usable readings of an opposite tilt: that levelling is kept
+        reader.read(level_points(view(START, 0.3, 30 + k), _rot(0, math.radians(-1.0))), goal,
+                    IDS)  # fmt: skip
+    assert reader.L[1, 2] != 0.0
+    here = np.array([0.0, 0.0, math.radians(4.0)])
+    tilted = level_points(view(here, 0.3, 40), _rot(0, math.radians(1.2)))
+    rd = reader.read(tilted, goal, IDS)
+    assert not rd.usable and "no baseline" in rd.why
+    tilt = math.degrees(math.acos(min(1.0, reader.L[1, 1])))
+    assert tilt == pytest.approx(1.2, abs=0.05)
+    level = level_points(tilted, reader.L)  # the target's attitude but for the heading
+    back = level_points(view(here, 0.3, 40), np.eye(3))
+    assert np.abs(level - back).max() < 2e-3
+    reader.read(level_points(view(here, 0.3, 41), _rot(0, math.radians(0.1))), goal, IDS)
+    assert np.array_equal(reader.L, np.eye(3))
+    # 2 cm out (1.2 px of parallax), a reading not usable for another reason: the same
+    strict = TargetReader(HomingConfig(focal_px=CAM.fx, target_max_sigma_deg=1e-6))
+    near = np.array([0.02, -0.02, math.radians(4.0)])
+    rd = strict.read(level_points(view(near, 0.3, 42), _rot(0, math.radians(1.2))), goal, IDS)
+    assert not rd.usable and "1-sigma" in rd.why and 1.0 < rd.parallax_px < 3.0
+    assert math.degrees(math.acos(min(1.0, strict.L[1, 1]))) == pytest.approx(1.2, abs=0.15)
+
+
 def test_near_the_goal_the_virtual_target_gives_the_state() -> None:
     """Inside target_view_min_rho_bar (units of Y) the angles come from the virtual target
     though the target view is still usable, until the robot is back beyond 1.5 x."""

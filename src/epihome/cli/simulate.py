@@ -12,6 +12,7 @@ from __future__ import annotations
 import contextlib
 import math
 from collections.abc import Callable, Iterator
+from dataclasses import replace
 from pathlib import Path
 from typing import Any, get_args
 
@@ -72,7 +73,7 @@ APPLIES_TO: dict[str, tuple[str, ...]] = {
     "y_ratio": _VISION, "threshold_px": _VISION, "solver": _VISION, "ctrl_focal_mm": _VISION,
     "ctrl_x0": _VISION, "ctrl_y0": _VISION, "seed": _VISION, "limits": _VISION,
     "record": _VISION, "camera_pitch_deg": _VISION, "camera_roll_deg": _VISION,
-    "ctrl_no_mount": _VISION, "pitch_oscillation": ("images",),
+    "ctrl_no_mount": _VISION, "pitch_oscillation": ("images",), "calibrate_mount": ("images",),
     "fov": ("points",), "noise_px": ("points",), "outliers": ("points",),
     "n_points": ("points",), "scene_seed": ("points",), "horizon": ("points",),
     "resolution": ("images",), "lens_mm": ("images",), "video": ("images",),
@@ -212,6 +213,13 @@ _MODE = {"truth": "--truth", "points": "--vision points", "images": "--vision im
     "/ --camera-roll-deg): a what-if.",
 )
 @click.option(
+    "--calibrate-mount",
+    is_flag=True,
+    help="--vision images: the controller is not told of --camera-pitch-deg / --camera-roll-deg"
+    " and reads them itself from a turn in place of 20 deg out and back before homing "
+    "(ImageConfig.calibrate_mount).",
+)
+@click.option(
     "--alpha-star",
     type=click.Choice(["auto", "0", "pi"]),
     default="auto",
@@ -260,7 +268,7 @@ def simulate(
     y_ratio: str | None, threshold_px: float | None, solver: str,
     ctrl_focal_mm: float | None, ctrl_x0: float | None, ctrl_y0: float | None,
     camera_pitch_deg: float, camera_roll_deg: float, pitch_oscillation: str | None,
-    ctrl_no_mount: bool, alpha_star: str,
+    ctrl_no_mount: bool, calibrate_mount: bool, alpha_star: str,
     duration: float, horizon: bool, dt: float, k_rho: float, k_phi: float, k_alpha: float,
     saturation: str,
     limits: str | None, position_tol: float, heading_tol: float, out: Path | None,
@@ -317,14 +325,14 @@ def simulate(
             "published": published, "observer": observer, "solver": solver, "seed": seed,
             "limits": UNBOUNDED if robot_limits is None else robot_limits.describe(), **gains,
             "camera_pitch_deg": camera_pitch_deg, "camera_roll_deg": camera_roll_deg,
-            "mount_given": not ctrl_no_mount,
+            "mount_given": not (ctrl_no_mount or calibrate_mount),
         }  # fmt: skip
         if vision == "images":
             summary = _run_images(
                 start_pose, out_dir, where, scheme, common, context, resolution, lens_mm,
                 video, no_replenish or published, threshold_px, config,
                 (ctrl_focal_mm, ctrl_x0, ctrl_y0), record_path, mount, oscillation,
-                ctrl_no_mount,
+                ctrl_no_mount, calibrate_mount,
             )  # fmt: skip
         else:
             try:
@@ -409,7 +417,7 @@ def _run_images(
     no_replenish: bool, threshold_px: float | None, config: SimConfig,
     ctrl_errors: tuple[float | None, float | None, float | None], record: Path | None = None,
     mount: Any = None, oscillation: tuple[float, float] | None = None,
-    ctrl_no_mount: bool = False,
+    ctrl_no_mount: bool = False, calibrate_mount: bool = False,
 ) -> dict:  # fmt: skip
     """``--vision images``: the rendered room, the image controller, frames or video."""
     from epihome.pipeline.image_homing import ImageConfig, ImageHomingController
@@ -426,11 +434,12 @@ def _run_images(
             x0=None if x0_err is None else cam.cx + x0_err,
             y0=None if y0_err is None else cam.cy + y0_err,
         ).check_plausible()
-        if ctrl_no_mount:
+        if ctrl_no_mount or calibrate_mount:
             ctrl = ctrl.with_mount(None)
         osc = None if oscillation is None else PitchOscillation(*oscillation)
         homing = scheme(threshold_px=threshold_px or 1.0, **common)
         image = ImageConfig.published() if no_replenish else ImageConfig()
+        image = replace(image, calibrate_mount=calibrate_mount)
         writer = FrameWriter(out_dir, video=video, fps=1.0 / config.dt)
         with (
             RoomWorld(cam, oscillation=osc) as world,
@@ -456,9 +465,24 @@ def _run_images(
         "y_ratio": controller.core.init.y_ratio if controller.core.init else None,
         "ctrl_focal_mm": ctrl.focal_mm, "ctrl_cx_px": ctrl.cx, "ctrl_cy_px": ctrl.cy,
         "camera_output": str(writer.path.name), "pitch_oscillation": oscillation,
+        "mount_calibration": _mount_summary(controller.mount_report),
         **run.summary(),
     })  # fmt: skip
     return write_run(run.trajectory, out_dir, f"image-based loop {where}", **context)
+
+
+def _mount_summary(report: Any) -> dict | None:
+    """``--calibrate-mount``'s reading for summary.json (None without it)."""
+    if report is None:
+        return None
+    e = report.estimate
+    return {
+        "accepted": report.accepted, "refused": report.refused, "n_frames": report.n_pairs,
+        "pitch_deg": None if e is None else e.pitch_deg,
+        "roll_deg": None if e is None else e.roll_deg,
+        "sigma_pitch_deg": None if e is None else e.sigma_pitch_deg,
+        "sigma_roll_deg": None if e is None else e.sigma_roll_deg,
+    }  # fmt: skip
 
 
 def _oscillation(text: str | None) -> tuple[float, float] | None:

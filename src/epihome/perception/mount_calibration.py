@@ -92,7 +92,7 @@ def estimate_mount(
     Raises :class:`~epihome.errors.InvalidParameterError` for fewer than :data:`MIN_PAIRS`
     pairs, shapes that do not match, non-finite values, or motion that does not fix the
     normal (neither turns nor translations in two directions); the bootstrap draws from
-    ``rng`` (a seed or a Generator).
+    ``rng`` (a seed or a Generator); ``n_bootstrap = 0`` skips it (NaN sigmas).
     """
     R = np.asarray(rotations, dtype=float)
     t = np.asarray(translations, dtype=float)
@@ -122,6 +122,8 @@ def estimate_mount(
         )
     n = _normal(axes, w, tu)
     pitch, roll = _angles_deg(n)
+    if n_bootstrap <= 0:  # no uncertainty asked for (e.g. a caller's own jackknife)
+        return MountEstimate(float(pitch[0]), float(roll[0]), math.nan, math.nan, n, len(R))
     gen = as_generator(rng)
     idx = gen.integers(0, len(R), size=(int(n_bootstrap), len(R)))
     boot = np.array([_normal(axes[i], w[i], tu[i]) for i in idx])

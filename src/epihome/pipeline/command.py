@@ -25,6 +25,9 @@ INCONSISTENT = "tracks inconsistent"
 JUMPED = "estimate jumped"
 UNCONFIRMED_STATE = "estimate unconfirmed"  # the target view contradicts the virtual target
 UNCERTAIN = "state uncertain"  # a coasted state too uncertain to drive on
+MOUNT_UNCALIBRATED = "mount not calibrated"  # ImageConfig.calibrate_mount's manoeuvre failed
+#: ``Command.mode`` during the mount's calibration manoeuvre (status "ok": it moves the robot)
+CALIBRATING = "calibrating mount"
 
 #: The statuses that carry a state read from the frame (or coasted on the filter).
 STATE_OK = (OK, ARRIVED)

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Iterable
 from dataclasses import astuple, dataclass, fields
 from typing import Any, NamedTuple, Protocol, runtime_checkable
 
@@ -81,6 +82,10 @@ class History:
 
     def clear(self) -> None:
         self._records.clear()
+
+    def extend(self, records: Iterable[StepRecord]) -> None:
+        """Append records (e.g. kept across a re-initialization), oldest first."""
+        self._records.extend(records)
 
     def __len__(self) -> int:
         return len(self._records)

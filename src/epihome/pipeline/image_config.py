@@ -3,11 +3,13 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 from numpy.typing import NDArray
 
 from epihome.checks import check_fields, checked, choice, flag, integer, number
+from epihome.errors import InvalidParameterError
 from epihome.perception.features import MATCHINGS
 from epihome.perception.tracking import TrackerConfig
 from epihome.pipeline.geometry import Initialization
@@ -96,6 +98,11 @@ class ImageConfig:
     :data:`IMAGE_POSITION_FLOOR_M` (1 cm). Measured on the 13-run sweep: median final error
     2.33 mm (worst 5.49 mm, heading within 0.05 deg) against 8.33 mm (17.66 mm, 0.15 deg)
     without.
+    ``calibrate_mount`` (ours, off by default): the camera's pitch and roll are not known;
+    before homing the robot drives an arc of ``mount_turn_deg`` and ``mount_advance_m`` out and
+    back in ``mount_turn_s`` and reads the mount from its frame pairs (refused above
+    ``mount_max_sigma_deg``, 1-sigma); see :mod:`epihome.pipeline.mount_turn`. The camera's own
+    mount, if any, is replaced by the calibrated one.
     """
 
     features: str = checked("sift", choice(("sift", "orb")))
@@ -125,10 +132,20 @@ class ImageConfig:
     reanchor_max_px: float = checked(2.0, number("px", positive=True))
     refine_ratio: float = checked(0.6, number(lo=0.0, lo_open=True, hi=1.0, hi_open=True))
     refine_every_s: float = checked(2.0, number("s", lo=0.0))
+    calibrate_mount: bool = checked(False, flag())
+    mount_turn_deg: float = checked(20.0, number("deg", example="20"))
+    mount_advance_m: float = checked(0.0, number("m", example="0.1"))
+    mount_turn_s: float = checked(6.0, number("s", positive=True))
+    mount_max_sigma_deg: float = checked(0.2, number("deg", positive=True))
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
 
     def __post_init__(self) -> None:
         check_fields(self)
+        if self.calibrate_mount and self.mount_turn_deg == 0 and self.mount_advance_m == 0:
+            raise InvalidParameterError(
+                "calibrate_mount with mount_turn_deg = 0 and mount_advance_m = 0: the "
+                "manoeuvre would not move; give it a turn (e.g. mount_turn_deg = 20)"
+            )
 
     def may_transfer(self, n_correspondences: int, n_inliers: int) -> bool:
         """Whether an estimate supported by ``n_inliers`` of ``n_correspondences`` may
@@ -148,22 +165,28 @@ class ImageConfig:
 
 @dataclass(frozen=True)
 class ImageInitialization:
-    """Outcome of :meth:`ImageHomingController.initialize`."""
+    """Outcome of :meth:`ImageHomingController.initialize`. ``core`` is None while the mount
+    is being calibrated (``ImageConfig.calibrate_mount``): the target is in view, the virtual
+    target is built when the manoeuvre ends (the controller's ``init`` is then replaced)."""
 
     n_target_features: int
     n_current_features: int
     n_matches: int
     n_tracks: int
-    core: Initialization
+    core: Initialization | None
 
     @property
     def alpha_star(self) -> float:
-        return self.core.alpha_star
+        """The goal's alpha (rad); NaN before the virtual target is built."""
+        return self.core.alpha_star if self.core is not None else math.nan
 
     @property
     def n_virtual(self) -> int:
-        """Virtual points built at initialization (0 when started at the goal)."""
-        return self.core.virtual.n_points if self.core.virtual is not None else 0
+        """Virtual points built at initialization (0 when started at the goal or before the
+        virtual target is built)."""
+        if self.core is None or self.core.virtual is None:
+            return 0
+        return self.core.virtual.n_points
 
 
 @dataclass(frozen=True, eq=False)

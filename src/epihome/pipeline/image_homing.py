@@ -13,6 +13,11 @@ correspondence controller :class:`~epihome.pipeline.homing.VisualHomingControlle
         or are rejected by RANSAC ``outlier_frames`` times in a row are dropped;
         replenishment when fewer than ``replenish_below`` tracks remain (below)
 
+With ``ImageConfig.calibrate_mount`` the camera's pitch and roll are first read from a short
+arc out and back (:mod:`epihome.pipeline.mount_turn`): ``initialize`` only checks that the
+target is in view, ``step`` drives the manoeuvre, then builds the virtual target with the
+calibrated mount on the frame where it ends and goes on homing from that frame.
+
 Tracks are named after the target feature they were matched to; replenishment (new tracks,
 re-acquired lost ones) and re-anchoring (drift removed) are beyond the published method and
 live in :mod:`epihome.pipeline.replenish`.
@@ -40,7 +45,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from epihome.closing import Closing
-from epihome.errors import InvalidParameterError, NoConsensusError, TooFewPointsError
+from epihome.errors import EpihomeError, InvalidParameterError, NoConsensusError, TooFewPointsError
 from epihome.perception.camera import PinholeCamera
 from epihome.perception.features import (
     Features,
@@ -49,6 +54,7 @@ from epihome.perception.features import (
     unique_matches,
 )
 from epihome.perception.tracking import LKTracker
+from epihome.pipeline.command import CALIBRATING, MOUNT_UNCALIBRATED, OK
 from epihome.pipeline.controller import History
 from epihome.pipeline.homing import (
     NOT_INITIALIZED,
@@ -66,6 +72,7 @@ from epihome.pipeline.image_config import (
     ImageInitialization,
 )
 from epihome.pipeline.inputs import as_gray
+from epihome.pipeline.mount_turn import MountTurn, MountTurnReport, mount_turn_of
 from epihome.pipeline.replenish import Found, Replenisher, Tracks, spread_subset
 
 
@@ -128,6 +135,11 @@ class ImageHomingController(Closing):
         self.n_redetect_transferred_total = 0  # their new tracks given virtual points
         self._last_ok: Command | None = None
         self._target_cache: tuple[bytes, Features] | None = None
+        self._turn: MountTurn | None = None  # the mount's calibration manoeuvre, while it runs
+        self._target_gray: NDArray[np.uint8] | None = None
+        self._mount_refused: str | None = None
+        #: the mount's calibration (``ImageConfig.calibrate_mount``): None before it ends
+        self.mount_report: MountTurnReport | None = None
 
     @property
     def target_features(self) -> Features | None:
@@ -204,6 +216,8 @@ class ImageHomingController(Closing):
                 "(a wider lens, a textured scene or a closer start helps)"
             )
         cam = self.camera
+        if c.calibrate_mount and not (self.mount_report and self.mount_report.accepted):
+            return self._start_turn(g_t, g_c, f_t, f_c, len(i_c), float(t))
         try:
             core_init = self.core.initialize(
                 cam.normalize(f_c.uv[i_c]), cam.normalize(f_t.uv[i_t]), i_t, t
@@ -292,6 +306,8 @@ class ImageHomingController(Closing):
         if self.init is None:
             return self._stop(NOT_INITIALIZED, "call initialize() with the target image first", tic)
         gray = as_gray(image, self.camera)
+        if self._turn is not None or self._mount_refused is not None:
+            return self._turn_step(gray, t, tic)
         tracks, rep = self.tracks, self.replenisher
         res = self.tracker.track(gray, tracks.uv)
         # the image motion since the last frame (px, median over the tracks kept)
@@ -450,6 +466,76 @@ class ImageHomingController(Closing):
         _, x_v, _ = self.core.matched(self.tracks.uv, self.tracks.ids)
         with np.errstate(divide="ignore", invalid="ignore"):
             return self.camera.denormalize(x_v, lens=False)
+
+    # ------------------------------------------------------------------ mount calibration
+    def _start_turn(
+        self, g_t: NDArray[np.uint8], g_c: NDArray[np.uint8], f_t: Features, f_c: Features,
+        n_matches: int, t: float,
+    ) -> ImageInitialization:  # fmt: skip
+        """Begin the mount's calibration manoeuvre at ``t`` on the first image."""
+        c, cam = self.image_config, self.camera
+        turn = mount_turn_of(cam, c, self.homing_config.threshold_px, self.homing_config.seed)
+        keep = spread_subset(f_c.uv, c.max_tracks, (int(cam.width), int(cam.height)), c.grid)
+        turn.start(g_c, f_c.uv[keep], t)
+        self._turn, self._target_gray, self._mount_refused = turn, g_t, None
+        self.mount_report = None
+        self.core.supervisor.reset(t)
+        self.tracks = Tracks()
+        self.history.clear()
+        self.init = ImageInitialization(len(f_t), len(f_c), n_matches, 0, None)
+        self.last_frame = self._turn_frame()
+        return self.init
+
+    def _turn_frame(self, ms: float = 0.0) -> FrameInfo:
+        uv = self._turn._uv.copy() if self._turn is not None else np.empty((0, 2))
+        n = len(uv)
+        return FrameInfo(uv, np.full(n, -1), np.ones(n, dtype=bool), np.empty((0, 2)),
+                         total_ms=ms)  # fmt: skip
+
+    def _turn_step(self, gray: NDArray[np.uint8], t: float, tic: float) -> Command:
+        """A frame of the mount's calibration: the manoeuvre's command; at its end the mount,
+        the virtual target built with it, and this frame's homing command."""
+        if self._mount_refused is not None:
+            return self._stop(MOUNT_UNCALIBRATED, self._mount_refused, tic)
+        turn = self._turn
+        assert turn is not None and turn.t0 is not None
+        if t > turn.t0:  # the first frame is the one the manoeuvre started on
+            try:
+                turn.add(gray, t)
+            except EpihomeError as exc:
+                return self._refuse_mount(str(exc), tic)
+        if not turn.done(t):
+            v, w = turn.command(t)
+            cmd = self.core.supervisor.send(
+                v, w, t, f"calibrating the mount: {t - turn.t0:.1f} of {turn.duration_s:g} s, "
+                f"{turn.n_pairs} frame pairs", status=OK, mode=CALIBRATING,
+            )  # fmt: skip
+            self.last_frame = self._turn_frame(1e3 * (time.perf_counter() - tic))
+            return cmd
+        report = turn.result()
+        self.mount_report = report
+        if not report.accepted:
+            return self._refuse_mount(report.refused, tic)
+        assert report.estimate is not None
+        self.camera = self.camera.with_mount(report.estimate.mount)
+        self.replenisher.camera = self.camera
+        self._turn = None
+        assert self._target_gray is not None
+        kept = list(self.history)  # the manoeuvre stays in the run's history
+        try:
+            self.initialize(self._target_gray, gray, t)
+            self.history.extend(kept)
+        except EpihomeError as exc:
+            return self._refuse_mount(
+                f"the mount was calibrated, but the virtual target could not be built: {exc}",
+                tic,
+            )
+        return self._step(gray, t, tic)
+
+    def _refuse_mount(self, why: str, tic: float) -> Command:
+        """Stop for good: the mount is not known (the manoeuvre failed or was uncertain)."""
+        self._turn, self._mount_refused = None, why
+        return self._stop(MOUNT_UNCALIBRATED, why, tic)
 
     # ------------------------------------------------------------------ replenishment
     def _start(self, gray: NDArray[np.uint8], live_uv: NDArray) -> None:

@@ -37,6 +37,14 @@ from epihome.estimation.uncertainty import PlanarReading, level_rotation, planar
 from epihome.pipeline.config import HomingConfig
 from epihome.state.target_view import compare_with_target
 
+#: Below this parallax to the target (px), a frame whose reading is not usable is levelled by
+#: the rotation onto the target view (TargetReader._rotation_levelling) instead of the last
+#: usable reading's levelling: a translation shows there as at most about this much tilt
+#: (3 px at a focal of 500 px: 0.3 deg), a suspension's swing as all of it. Measured with a
+#: +-1.5 deg swing at 1 Hz: the last 2.8 cm read 1.0-1.6 px and few usable readings, the kept
+#: levelling froze at 1.25 deg while the camera swung, and the robot stopped on "estimate
+#: jumped" 2.6 cm from the goal.
+ROTATION_LEVEL_MAX_PX = 3.0
 #: Smallest out-of-plane rotation (rad) that levels the current view before E_cv (0.3 deg:
 #: KITTI's are 0.8-2.5 deg, a level camera's estimate a few hundredths)
 LEVEL_MIN_TILT_RAD = math.radians(0.3)
@@ -112,12 +120,16 @@ class TargetReader:
         n = len(x_c)
         if n < c.target_min_inliers:
             return TargetReading(False, f"{n} target matches < {c.target_min_inliers}", n)
-        parallax = compare_with_target(x_c, x_t).offset * c.focal_px
+        match = compare_with_target(x_c, x_t)
+        parallax = match.offset * c.focal_px
         if not parallax >= c.target_min_parallax_px:
+            self.L = self._rotation_levelling(match.rotation)
             return TargetReading(
                 False, f"parallax {parallax:.1f} px < {c.target_min_parallax_px:g} px: no "
                 "baseline to the target", n, parallax_px=parallax,
             )  # fmt: skip
+        if parallax < ROTATION_LEVEL_MAX_PX:  # until a usable reading says otherwise
+            self.L = self._rotation_levelling(match.rotation)
         try:
             est = self.estimator(x_c, x_t)
             inl = est.inliers
@@ -141,6 +153,23 @@ class TargetReader:
             return TargetReading(False, why, **fields)
         self.L = self._levelling(R, rd, fields["L"])
         return TargetReading(True, "", **fields)
+
+    def _rotation_levelling(self, R: NDArray | None) -> NDArray:
+        """The levelling with no baseline to the target (near the goal): the current view's
+        attitude to the target's is then the rotation that maps its points onto the target's
+        (``compare_with_target``), and its part beyond the heading is the camera's tilt (a
+        ground robot neither climbs nor sinks, so no translation looks like it). Levelled by
+        it when it is at least ``LEVEL_MIN_TILT_RAD``, else not at all: the last usable
+        reading's levelling, kept instead, was wrong half the time under a swing (a +-1.5 deg
+        pitch at 1 Hz moved E_cv's state 4 cm at 2 cm from the goal, and the robot stopped
+        on "estimate jumped")."""
+        if R is None:
+            return np.eye(3)
+        self._normal = np.asarray(R, dtype=float)[1]
+        L = level_rotation(R)
+        if math.acos(min(1.0, max(-1.0, 0.5 * (float(np.trace(L)) - 1.0)))) < LEVEL_MIN_TILT_RAD:
+            return np.eye(3)
+        return L
 
     def _levelling(self, R: NDArray, rd: PlanarReading, L: NDArray) -> NDArray:
         """The current view's levelling rotation from a usable reading: only a tilt well

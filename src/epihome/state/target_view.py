@@ -41,6 +41,9 @@ class TargetViewMatch:
     offset: float
     n_points: int
     tilt: float = 0.0  # the rotation taken out beyond the heading (rad; 0: none)
+    #: the whole rotation fitted, ``x_t ~ rotation @ x_c`` (the heading, then what was taken
+    #: out beyond it): with no baseline it is the current camera's attitude to the target's
+    rotation: NDArray | None = None
 
 
 def compare_with_target(x_c: NDArray, x_t: NDArray, out_of_plane: bool = True) -> TargetViewMatch:
@@ -58,6 +61,7 @@ def compare_with_target(x_c: NDArray, x_t: NDArray, out_of_plane: bool = True) -
     b = np.column_stack([c * x_c[:, 0] - s * x_c[:, 2], x_c[:, 1], s * x_c[:, 0] + c * x_c[:, 2]])
     d = _offsets(b, x_t)
     tilt = 0.0
+    rotation = np.array([[c, 0.0, -s], [0.0, 1.0, 0.0], [s, 0.0, c]])  # b = rotation @ x_c
     if out_of_plane and np.isfinite(d).sum() >= 3:
         # what is left of the rotation (suspension pitch and roll, the heading's residual),
         # fitted on the half the heading alone explains best (a wrong match is not in it)
@@ -67,8 +71,9 @@ def compare_with_target(x_c: NDArray, x_t: NDArray, out_of_plane: bool = True) -
         if angle <= MAX_OUT_OF_PLANE_RAD:
             d_r = _offsets(b @ R.T, x_t)
             if np.median(d_r) < np.median(d):
-                d, tilt = d_r, angle
-    return TargetViewMatch(phi=phi, offset=float(np.median(d)), n_points=len(d), tilt=tilt)
+                d, tilt, rotation = d_r, angle, R @ rotation
+    return TargetViewMatch(phi=phi, offset=float(np.median(d)), n_points=len(d), tilt=tilt,
+                           rotation=rotation)  # fmt: skip
 
 
 #: The largest rotation left after the heading that :func:`compare_with_target` takes out of
