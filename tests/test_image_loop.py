@@ -322,6 +322,24 @@ def test_large_image_motion_redetects_on_that_frame(world):
         assert ctl.n_redetections == 0
 
 
+def test_a_redetection_at_half_scale_returns_full_resolution_pixels(world):
+    """``redetect_scale`` 0.5: the features of a redetection are found on the image halved and
+    returned in the image's own pixels: each sits within a pixel of a feature detected at full
+    resolution (the same corners), and a fraction of their number."""
+    img = world.render(pose(-1, -3, -20))
+    gray = cv2.cvtColor(img, cv2.COLOR_RGB2GRAY)
+    with ImageHomingController(world.camera, image=ImageConfig(redetect_scale=0.5)) as ctl:
+        full = ctl._detect(gray)
+        half = ctl._detect(gray, None, 0.5)
+    assert 0.1 * len(full) < len(half) < 0.6 * len(full)
+    d = np.linalg.norm(half.uv[:, None, :] - full.uv[None, :, :], axis=2).min(axis=1)
+    assert np.median(d) < 0.5 and np.mean(d < 1.5) > 0.7, np.percentile(d, [50, 70, 90])
+    with pytest.raises(ValueError, match="redetect_scale"):
+        ImageConfig(redetect_scale=1.5)
+    with pytest.raises(ValueError, match="redetect_scale"):
+        ImageConfig(redetect_scale=0.0)
+
+
 def test_a_redetection_replenishes_and_the_target_is_detected_once(world, monkeypatch):
     """Tracking by detection on a frame with few tracks: the frame's matches become tracks,
     those its estimates keep get virtual points by transfer (no separate replenishment

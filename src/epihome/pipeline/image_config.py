@@ -84,6 +84,14 @@ class ImageConfig:
     2.07 deg (median / p90) on 19 of 19 frames against 0.31 / 4.86 on 17, turn_exit 0.16 /
     0.40 against 0.38 / 1.72, at the price of a SIFT detection on every such frame
     (64-103 ms at 1241 x 376): 0.9-1.1x real time there instead of 2-3x.
+    ``redetect_scale``: a redetection detects on the image resized by this factor (speed
+    against accuracy; 1: full resolution). Measured on KITTI (1241 x 376, 2 cores), SIFT is
+    71 % of a replay's time (76 ms a detection); at 0.5 the six segments replay at 2.1-4.5x
+    real time instead of 1.1-2.6x, but with a quarter of the features turn_exit read psi
+    0.37 deg (median) against 0.16, straight_010 0.46 against 0.09, and far had a state on 23
+    of 30 frames: not the default. At 0.75 (1.5-3.3x) in_turn_hard had 4 "ok" frames over 10
+    deg: a chance consensus (24 of 27 tracks) built the virtual target and the target view,
+    read from the same matches, vouched for it (psi 104 deg off, 1-sigma 0.37 deg).
     ``refine_target`` (ours, off by default): rebuild the virtual target from closer views
     (see :meth:`VisualHomingController.refine_target`), tried every ``refine_every_s`` once the
     estimated distance is below ``refine_ratio`` times the distance it was last built at. Off
@@ -127,6 +135,7 @@ class ImageConfig:
     redetect_below: int = checked(150, _COUNT)
     redetect_flow_px: float = checked(8.0, number("px", positive=True))
     redetect_max_px: float = checked(8.0, number("px", positive=True))
+    redetect_scale: float = checked(1.0, number(lo=0.0, lo_open=True, hi=1.0, example="0.5"))
     refine_target: bool = checked(False, flag())
     reanchor_every_s: float | None = checked(2.0, number("s", positive=True, optional=True))
     reanchor_max_px: float = checked(2.0, number("px", positive=True))

@@ -41,6 +41,7 @@ import time
 from dataclasses import replace
 from typing import Any
 
+import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -173,9 +174,21 @@ class ImageHomingController(Closing):
         behind the level camera."""
         return self.camera.distortion is not None or self.camera.mount is not None
 
-    def _detect(self, gray: NDArray[np.uint8], mask: NDArray | None = None) -> Features:
+    def _detect(
+        self, gray: NDArray[np.uint8], mask: NDArray | None = None, scale: float = 1.0
+    ) -> Features:
+        """Features of ``gray`` (where ``mask`` is non-zero), detected on the image resized by
+        ``scale`` (``ImageConfig.redetect_scale``) and returned in ``gray``'s pixels."""
         c = self.image_config
-        f = detect_features(gray, c.features, c.max_features, mask)
+        if scale != 1.0:
+            small = cv2.resize(gray, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+            m = None if mask is None else cv2.resize(mask, small.shape[::-1],
+                                                     interpolation=cv2.INTER_NEAREST)  # fmt: skip
+            f = detect_features(small, c.features, c.max_features, m)
+            # pixel centres: x_small = (x + 0.5) scale - 0.5
+            f = Features((f.uv + 0.5) / scale - 0.5, f.descriptors, f.method)
+        else:
+            f = detect_features(gray, c.features, c.max_features, mask)
         if not self._rays_may_fail or not len(f):
             return f
         # a pixel the lens model cannot invert (beyond its valid radius) has no ray

@@ -123,7 +123,7 @@ class Replenisher:
 
     def __init__(
         self, camera: PinholeCamera, config: ImageConfig, homing: HomingConfig,
-        detect: Callable[[NDArray[np.uint8], NDArray | None], Features],
+        detect: Callable[..., Features],  # (gray, mask, scale=1.0)
     ) -> None:  # fmt: skip
         self.camera = camera
         self.config = config
@@ -162,7 +162,7 @@ class Replenisher:
         one way (ratio test; a target feature claimed twice drops all its claims), as the
         initialization matches: ``(uv, target ids)``."""
         assert self.target is not None
-        f_c = self.detect(gray, None)
+        f_c = self.detect(gray, None, self.config.redetect_scale)
         i_c, i_t, _ = match_features_with(f_c, self.target, self.config.ratio, matching="one-way")
         i_c, i_t = unique_matches(i_c, i_t)
         return f_c.uv[i_c], i_t
