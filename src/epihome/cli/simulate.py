@@ -477,7 +477,7 @@ def _mount_summary(report: Any) -> dict | None:
         return None
     e = report.estimate
     return {
-        "accepted": report.accepted, "refused": report.refused, "n_frames": report.n_pairs,
+        "accepted": report.accepted, "refused": report.refused, "n_frames": report.n_frames,
         "pitch_deg": None if e is None else e.pitch_deg,
         "roll_deg": None if e is None else e.roll_deg,
         "sigma_pitch_deg": None if e is None else e.sigma_pitch_deg,

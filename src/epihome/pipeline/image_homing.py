@@ -500,7 +500,7 @@ class ImageHomingController(Closing):
         return self.init
 
     def _turn_frame(self, ms: float = 0.0) -> FrameInfo:
-        uv = self._turn._uv.copy() if self._turn is not None else np.empty((0, 2))
+        uv = self._turn.uv if self._turn is not None else np.empty((0, 2))
         n = len(uv)
         return FrameInfo(uv, np.full(n, -1), np.ones(n, dtype=bool), np.empty((0, 2)),
                          total_ms=ms)  # fmt: skip
@@ -521,7 +521,7 @@ class ImageHomingController(Closing):
             v, w = turn.command(t)
             cmd = self.core.supervisor.send(
                 v, w, t, f"calibrating the mount: {t - turn.t0:.1f} of {turn.duration_s:g} s, "
-                f"{turn.n_pairs} frame pairs", status=OK, mode=CALIBRATING,
+                f"{turn.n_frames} frames measured", status=OK, mode=CALIBRATING,
             )  # fmt: skip
             self.last_frame = self._turn_frame(1e3 * (time.perf_counter() - tic))
             return cmd

@@ -1,28 +1,35 @@
 r"""The camera's mount self-calibrated by a short manoeuvre before homing (beyond the published
-method; ``ImageConfig.calibrate_mount``).
+method; ``ImageConfig.calibrate_mount``; docs/method.md section 12.12).
 
 The upright and planar solvers need the rays in the level frame, so a pitched or rolled camera
 whose mount is not known cannot start homing: in the rendered room a level model of a camera
 pitched 5 deg down stopped within 11 s from every published start. So the controller first
-drives one arc out and back along itself::
+turns the robot in place and back (by default; with ``mount_advance_m`` along an arc)::
 
     v(tau) = V sin(2 pi tau / T),  omega(tau) = W sin(2 pi tau / T),  0 <= tau <= T,
     V = pi * advance_m / T,  W = pi * turn / T
 
-(``T = mount_turn_s``): the robot turns by ``mount_turn_deg`` and advances ``mount_advance_m``
-along the arc by ``T / 2``, then comes back along the same arc, the velocities starting and
-ending at zero. Meanwhile the first frame's features are tracked (LK) and every frame pair
-``(first, k)`` with enough image motion gives a five-point relative pose ``X_k = R_k X_0 +
-t_k`` in the camera's own frame (no mount). A planar motion turns the camera about the floor's
-normal and moves it within the floor, whatever the camera's offset from the axle, so
-:func:`~epihome.perception.mount_calibration.estimate_mount` reads the mount from the pairs'
-rotation axes and translation directions, with a bootstrap 1-sigma. Both motions are needed: a
-pure turn has no parallax for the five-point solver, and a straight advance fixes one
-direction in the floor only.
+(``T = mount_turn_s``): by ``T / 2`` the robot has turned ``mount_turn_deg`` (and advanced
+``mount_advance_m``), then it comes back the same way, the velocities starting and ending at
+zero. Meanwhile the first frame's features are tracked (LK) and, every
+:data:`PAIR_SPACING_S` at most once the tracks moved :data:`MIN_PAIR_MOTION_PX`, the frame's
+pose relative to the first, ``X_k = R_k X_0 + t_k`` in the camera's own frame (no mount): the
+five-point estimate or, when a pure rotation explains the tracks as well (GRIC,
+:func:`~epihome.estimation.parallax.check_parallax`: a camera on the turning axis), the
+rotation alone with ``t_k = 0``.
+
+A planar motion turns the camera about the floor's normal and moves it within the floor,
+whatever the camera's offset from the axle, so
+:func:`~epihome.perception.mount_calibration.estimate_mount` reads the normal from rotation
+axes and translation directions. The rotations enter as the pairs between two measured frames,
+``R_k R_j^T``, after a 1 s average (:data:`SMOOTH_S`), so that a suspension's swing cancels (its
+share of each rotation is about the camera's x axis, i.e. the roll); the translations enter as
+they are. The 1-sigma is a jackknife over consecutive blocks of frames (:meth:`MountTurn.result`).
 
 A mount whose 1-sigma (pitch or roll) is above ``mount_max_sigma_deg`` is refused: the robot
 stays stopped with the figures ("mount not calibrated"), and so does a manoeuvre that loses its
-tracks. The arc needs ``mount_advance_m`` of free space ahead (or behind, for a negative one).
+tracks; a new ``initialize`` starts a new manoeuvre. A turn in place needs no free space; an
+arc needs ``mount_advance_m`` of it ahead (or behind, for a negative one).
 """
 
 from __future__ import annotations
@@ -62,17 +69,17 @@ JACKKNIFE_BLOCKS = 6
 #: The frames' rotations are averaged over this window (s, centred) before their axes are
 #: read: a suspension's swing (1-3 Hz) is faster than the manoeuvre, the floor's normal is what
 #: the slow turn shows. A 1 s window nulls a 1 Hz swing; measured in the rendered room with
-#: +-1.5 deg at 1 Hz, the roll's jackknife 1-sigma fell from 0.86 to XX deg.
+#: +-1.5 deg at 1 Hz, the roll's jackknife 1-sigma fell from 0.86 to 0.10 deg.
 SMOOTH_S = 1.0
 
 
 @dataclass(frozen=True)
 class MountTurnReport:
-    """The manoeuvre's outcome: the estimate (None: failed), how many pairs went in, and why
-    it was refused (``""``: accepted)."""
+    """The manoeuvre's outcome: the estimate (None: failed), how many measured frames went in,
+    and why it was refused (``""``: accepted)."""
 
     estimate: MountEstimate | None
-    n_pairs: int
+    n_frames: int
     refused: str = ""
 
     @property
@@ -131,13 +138,18 @@ class MountTurn:
         self._last_pair_t = -math.inf
 
     @property
-    def n_pairs(self) -> int:
+    def n_frames(self) -> int:
         """Frames measured against the first so far."""
         return len(self._R)
 
     @property
     def n_tracks(self) -> int:
         return len(self._uv)
+
+    @property
+    def uv(self) -> NDArray:
+        """The tracks' pixels in the last frame (a copy)."""
+        return self._uv.copy()
 
     def start(self, gray: NDArray[np.uint8], uv: NDArray, t: float) -> None:
         """Begin at time ``t`` (s) on ``gray`` with features ``uv`` ``(N, 2)`` px to track."""
@@ -276,7 +288,7 @@ class MountTurn:
         try:
             est = estimate_mount(*self.pairs(), n_bootstrap=0)
         except EpihomeError as exc:
-            return MountTurnReport(None, self.n_pairs, str(exc))
+            return MountTurnReport(None, self.n_frames, str(exc))
         usable = self.usable()
         angles = []
         for b in np.array_split(usable, JACKKNIFE_BLOCKS):
@@ -291,17 +303,17 @@ class MountTurn:
         with np.errstate(invalid="ignore"):
             sig = np.sqrt((g - 1) / g * ((a - a.mean(axis=0)) ** 2).sum(axis=0))
         sp, sr = (float(v) if np.isfinite(v) else math.inf for v in sig)
-        est = replace(est, sigma_pitch_deg=sp, sigma_roll_deg=sr, n_pairs=len(usable))
+        est = replace(est, sigma_pitch_deg=sp, sigma_roll_deg=sr)
         worst = max(sp, sr)
         if not worst <= self.max_sigma_deg:
             return MountTurnReport(
-                est, est.n_pairs,
+                est, len(usable),
                 f"the mount reads pitch {est.pitch_deg:.2f} +- {sp:.2f} deg, roll "
-                f"{est.roll_deg:.2f} +- {sr:.2f} deg from {est.n_pairs} frames: 1-sigma "
+                f"{est.roll_deg:.2f} +- {sr:.2f} deg from {len(usable)} frames: 1-sigma "
                 f"above mount_max_sigma_deg = {self.max_sigma_deg:g} (turn further, or longer: "
                 "mount_turn_deg, mount_turn_s; or give the mount)",
             )  # fmt: skip
-        return MountTurnReport(est, est.n_pairs)
+        return MountTurnReport(est, len(usable))
 
 
 def _smoothed(R: NDArray, t: NDArray, window_s: float) -> NDArray:
