@@ -69,6 +69,18 @@ def rotation_axis_angle(R: ArrayLike) -> tuple[NDArray, NDArray]:
     return axis, angle
 
 
+def axis_angle_rotation(axis: ArrayLike, angle: ArrayLike) -> NDArray:
+    """Rotations ``(N, 3, 3)`` of unit ``axis`` ``(N, 3)`` by ``angle`` ``(N,)`` (rad;
+    Rodrigues), the inverse of :func:`rotation_axis_angle`."""
+    k = np.asarray(axis, dtype=float).reshape(-1, 3)
+    th = np.asarray(angle, dtype=float).reshape(-1)
+    K = np.zeros((len(k), 3, 3))
+    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -k[:, 2], k[:, 1], -k[:, 0]
+    K = K - np.swapaxes(K, 1, 2)
+    s, c = np.sin(th)[:, None, None], np.cos(th)[:, None, None]
+    return np.eye(3) + s * K + (1.0 - c) * (K @ K)
+
+
 def _normal(axes: NDArray, weights: NDArray, t: NDArray) -> NDArray:
     """The unit ``n`` minimizing ``n^T M n`` (module docstring), ``n_y >= 0``."""
     eye = np.eye(3)
@@ -133,4 +145,10 @@ def estimate_mount(
     )
 
 
-__all__ = ["MIN_PAIRS", "MountEstimate", "estimate_mount", "rotation_axis_angle"]
+__all__ = [
+    "MIN_PAIRS",
+    "MountEstimate",
+    "axis_angle_rotation",
+    "estimate_mount",
+    "rotation_axis_angle",
+]

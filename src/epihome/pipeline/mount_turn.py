@@ -48,6 +48,7 @@ from epihome.estimation.robust import make_estimator
 from epihome.perception.camera import PinholeCamera
 from epihome.perception.mount_calibration import (
     MountEstimate,
+    axis_angle_rotation,
     estimate_mount,
     rotation_axis_angle,
 )
@@ -266,18 +267,12 @@ class MountTurn:
         the frames' translations have no common scale) that turn at least
         :data:`MIN_PAIR_ROTATION_DEG`. A swing (suspension) of the first frame would bias
         every rotation relative to it; between two later frames it cancels."""
-        R = _smoothed(np.array(self._R).reshape(-1, 3, 3), np.array(self._tk), SMOOTH_S)
-        t = np.array(self._t).reshape(-1, 3)
         keep = self.usable() if frames is None else frames
-        R, t = R[keep], t[keep]
-        j, k = np.triu_indices(len(R), 1)
-        Rjk = R[k] @ np.swapaxes(R[j], 1, 2)
-        _, angle = rotation_axis_angle(Rjk)
-        Rjk = Rjk[angle >= math.radians(MIN_PAIR_ROTATION_DEG)]
-        # the first frame's own swing is in every R_k: its rotations enter only through the
-        # pairs between later frames, where it cancels; its translations enter as they are
-        eye = np.broadcast_to(np.eye(3), R.shape)
-        return np.concatenate([eye, Rjk]), np.concatenate([t, np.zeros((len(Rjk), 3))])
+        return _pairs(self._smoothed(), np.array(self._t).reshape(-1, 3), keep)
+
+    def _smoothed(self) -> NDArray:
+        """The measured frames' rotations averaged over :data:`SMOOTH_S`."""
+        return _smoothed(np.array(self._R).reshape(-1, 3, 3), np.array(self._tk), SMOOTH_S)
 
     def result(self) -> MountTurnReport:
         """The mount from the measured frames, with a delete-a-block jackknife 1-sigma over
@@ -285,15 +280,15 @@ class MountTurn:
         raises). Blocks in time, not single pairs or frames: a swing makes the frames' errors
         correlated in time, and a pair bootstrap read 0.001 deg where the static mounts were
         0.03 deg off."""
+        R, t, usable = self._smoothed(), np.array(self._t).reshape(-1, 3), self.usable()
         try:
-            est = estimate_mount(*self.pairs(), n_bootstrap=0)
+            est = estimate_mount(*_pairs(R, t, usable), n_bootstrap=0)
         except EpihomeError as exc:
             return MountTurnReport(None, self.n_frames, str(exc))
-        usable = self.usable()
         angles = []
         for b in np.array_split(usable, JACKKNIFE_BLOCKS):
             try:
-                e = estimate_mount(*self.pairs(np.setdiff1d(usable, b)), n_bootstrap=0)
+                e = estimate_mount(*_pairs(R, t, np.setdiff1d(usable, b)), n_bootstrap=0)
             except EpihomeError:
                 angles.append((math.inf, math.inf))
                 continue
@@ -316,6 +311,20 @@ class MountTurn:
         return MountTurnReport(est, len(usable))
 
 
+def _pairs(R: NDArray, t: NDArray, keep: NDArray) -> tuple[NDArray, NDArray]:
+    """:meth:`MountTurn.pairs` of the (smoothed) rotations ``R`` and translations ``t`` of
+    the frames ``keep``."""
+    R, t = R[keep], t[keep]
+    j, k = np.triu_indices(len(R), 1)
+    Rjk = R[k] @ np.swapaxes(R[j], 1, 2)
+    _, angle = rotation_axis_angle(Rjk)
+    Rjk = Rjk[angle >= math.radians(MIN_PAIR_ROTATION_DEG)]
+    # the first frame's own swing is in every R_k: its rotations enter only through the
+    # pairs between later frames, where it cancels; its translations enter as they are
+    eye = np.broadcast_to(np.eye(3), R.shape)
+    return np.concatenate([eye, Rjk]), np.concatenate([t, np.zeros((len(Rjk), 3))])
+
+
 def _smoothed(R: NDArray, t: NDArray, window_s: float) -> NDArray:
     """Rotations ``(N, 3, 3)`` at times ``t`` (s) averaged over a centred window: the mean
     rotation vector of the frames within ``window_s / 2``, back to a rotation (Rodrigues;
@@ -328,12 +337,7 @@ def _smoothed(R: NDArray, t: NDArray, window_s: float) -> NDArray:
     near = (dt >= -0.5 * window_s) & (dt < 0.5 * window_s)  # half-open: a period's samples
     w = (near @ w) / near.sum(axis=1)[:, None]
     th = np.linalg.norm(w, axis=1)
-    k = w / np.where(th > 0, th, 1.0)[:, None]
-    K = np.zeros((len(w), 3, 3))
-    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -k[:, 2], k[:, 1], -k[:, 0]
-    K = K - np.swapaxes(K, 1, 2)
-    s, c = np.sin(th)[:, None, None], np.cos(th)[:, None, None]
-    return np.eye(3) + s * K + (1.0 - c) * (K @ K)
+    return axis_angle_rotation(w / np.where(th > 0, th, 1.0)[:, None], th)
 
 
 def mount_turn_of(

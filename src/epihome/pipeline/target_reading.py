@@ -33,6 +33,7 @@ from numpy.typing import NDArray
 
 from epihome.errors import EpihomeError
 from epihome.estimation import decompose_essential, make_estimator
+from epihome.estimation.decompose import rotation_angle_deg
 from epihome.estimation.uncertainty import PlanarReading, level_rotation, planar_reading
 from epihome.pipeline.config import HomingConfig
 from epihome.state.target_view import compare_with_target
@@ -167,7 +168,7 @@ class TargetReader:
             return np.eye(3)
         self._normal = np.asarray(R, dtype=float)[1]
         L = level_rotation(R)
-        if math.acos(min(1.0, max(-1.0, 0.5 * (float(np.trace(L)) - 1.0)))) < LEVEL_MIN_TILT_RAD:
+        if math.radians(rotation_angle_deg(L)) < LEVEL_MIN_TILT_RAD:
             return np.eye(3)
         return L
 
