@@ -105,8 +105,9 @@ def _bf_reference(f1, f2, ratio: float, matching: str = "two-way") -> set[tuple[
 
 @pytest.mark.parametrize(("method", "block"), [("sift", None), ("sift", 50_000), ("orb", None)])
 def test_matches_equal_opencv_brute_force(world, method, block, monkeypatch):
-    """SIFT's BLAS matcher (and its row-block path, forced with a small block) and the ORB
-    path give exactly OpenCV's brute-force ratio + mutual matches on a rendered pose pair."""
+    """SIFT's matrix-product matcher (cv2.gemm; and its row-block path, forced with a small
+    block) and the ORB path give exactly OpenCV's brute-force ratio + mutual matches on a
+    rendered pose pair."""
     import epihome.perception.features as features
 
     if block is not None:

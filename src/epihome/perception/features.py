@@ -7,11 +7,11 @@ principal point): build the camera with ``origin_px=(0, 0)`` and a principal poi
 corner-origin pixels before normalizing.
 
 Matching is brute force with the two nearest neighbours of every descriptor in both directions.
-SIFT (L2): both directions are read off one squared-distance matrix from a BLAS matrix product,
-the same matches as ``cv2.BFMatcher.knnMatch(k=2)`` both ways in about a fifth of the time
-(18 against 113 ms for 1661 x 1722 features). ORB (Hamming): ``cv2.BFMatcher``, whose popcount
-is faster than a product of unpacked bits. A match ``i -> j`` (``j`` the nearest neighbour of
-``i``) is kept, by the ``matching`` strategy:
+SIFT (L2): both directions are read off one squared-distance matrix from a matrix product
+(``cv2.gemm``), the same matches as ``cv2.BFMatcher.knnMatch(k=2)`` both ways in about a
+fifth of the time (18 against 113 ms for 1661 x 1722 features). ORB (Hamming):
+``cv2.BFMatcher``, whose popcount is faster than a product of unpacked bits. A match
+``i -> j`` (``j`` the nearest neighbour of ``i``) is kept, by the ``matching`` strategy:
 
 - ``"one-way"``: Lowe's ratio test passes forward, ``d1(i) < ratio * d2(i)`` (nearest and
   second-nearest distance of descriptor ``i`` of image 1 among those of image 2);
@@ -140,6 +140,14 @@ def _knn_ratio(
     return nearest, ok
 
 
+def _products(q: NDArray[np.float32], t: NDArray[np.float32]) -> NDArray[np.float32]:
+    """``q t^T`` (float32) by ``cv2.gemm``: on OpenCV's threads, which the SIFT detection
+    uses too, rather than BLAS's, whose workers spin after a call and take the cores from
+    the next detection (:mod:`epihome.threads`). 3000 x 3000 SIFT descriptors on 2 cores:
+    25 ms, against 25 ms for NumPy on two BLAS threads and 38 ms on one."""
+    return cv2.gemm(q, t, 1.0, None, 0.0, flags=cv2.GEMM_2_T)
+
+
 def _nearest_two(
     q: NDArray[np.float32], t: NDArray[np.float32]
 ) -> tuple[NDArray[np.intp], NDArray, NDArray, NDArray[np.intp], NDArray, NDArray]:
@@ -160,7 +168,7 @@ def _nearest_two(
     cols = np.arange(nt)
     step = max(1, _BLOCK_ENTRIES // max(nt, 1))
     for r0 in range(0, nq, step):  # one block for the usual sizes; bounds memory otherwise
-        D = q[r0 : r0 + step] @ t.T
+        D = _products(q[r0 : r0 + step], t)
         D *= -2.0
         D += qq[r0 : r0 + step, None]
         D += tt[None, :]
@@ -196,7 +204,7 @@ def _nearest_two_forward(
     d1, d2 = np.empty(nq, dtype=np.float32), np.full(nq, np.inf, dtype=np.float32)
     step = max(1, _BLOCK_ENTRIES // max(nt, 1))
     for r0 in range(0, nq, step):
-        D = q[r0 : r0 + step] @ t.T
+        D = _products(q[r0 : r0 + step], t)
         D *= -2.0
         D += tt[None, :]  # |q|^2 is constant along a row: added to the two minima only
         rows = np.arange(len(D))

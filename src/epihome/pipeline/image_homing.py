@@ -75,6 +75,7 @@ from epihome.pipeline.image_config import (
 from epihome.pipeline.inputs import as_gray
 from epihome.pipeline.mount_turn import MountTurn, MountTurnReport, mount_turn_of
 from epihome.pipeline.replenish import Found, Replenisher, Tracks, spread_subset
+from epihome.threads import one_blas_thread
 
 
 class ImageHomingController(Closing):
@@ -210,6 +211,12 @@ class ImageHomingController(Closing):
     ) -> ImageInitialization:
         """Match the target image with the first current image and build the virtual target.
         Raises on failure (the robot has not moved; there is nothing to servo to)."""
+        with one_blas_thread():  # see epihome.threads: BLAS workers slow the detections
+            return self._initialize(target_image, current_image, t)
+
+    def _initialize(
+        self, target_image: ArrayLike, current_image: ArrayLike, t: float
+    ) -> ImageInitialization:
         if self.closed:
             raise InvalidParameterError("the controller is closed: build a new one")
         g_t = as_gray(target_image, self.camera)
@@ -291,7 +298,8 @@ class ImageHomingController(Closing):
             cmd = self._stopped(cmd, tic)
         else:
             try:
-                cmd = self._step(image, float(t), tic, motion)
+                with one_blas_thread():  # see epihome.threads: BLAS workers slow the detections
+                    cmd = self._step(image, float(t), tic, motion)
             except Exception as exc:  # noqa: BLE001 (the robot must get a stop, not a traceback)
                 cmd = self._stopped(sup.failure(exc, n_correspondences=len(self.tracks)), tic)
         self.history.append(t, cmd)
