@@ -1,0 +1,96 @@
+"""``epihome sweep``: the closed loops of a TOML file on Dask, one Parquet row each."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import click
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
+
+from epihome.cli.app import (
+    MAX_WORKERS,
+    BoundedInt,
+    app,
+    check_out_dir,
+    default_out_dir,
+    fail,
+    out_dir_option,
+)
+from epihome.errors import InvalidParameterError
+
+
+@app.command()
+@click.argument("config", type=click.Path(path_type=Path))
+@click.option(
+    "--scheduler",
+    default=None,
+    metavar="tcp://HOST:PORT",
+    help="A running Dask scheduler (`dask scheduler`; workers: `dask worker ADDRESS`) "
+    "[a local cluster of --workers processes].",
+)
+@click.option(
+    "--workers",
+    type=BoundedInt(min=1, max=MAX_WORKERS, budget="MAX_WORKERS"),
+    default=None,
+    help="Worker processes of the local cluster [one a core].",
+)
+@out_dir_option()
+@click.option(
+    "--resume",
+    is_flag=True,
+    help="Complete the sweep already in --out: run only the runs whose rows are missing.",
+)
+@click.option("--no-report", is_flag=True, help="Skip report.md and its figures.")
+def sweep(
+    config: Path, scheduler: str | None, workers: int | None, out: Path | None, resume: bool,
+    no_report: bool,
+) -> None:  # fmt: skip
+    """Run every closed loop of the sweep file CONFIG (TOML: starts, noise, calibration
+    errors, controllers, gains; see epihome.experiments.sweep_config) and write runs.parquet
+    (a row a run), sweep.json and report.md with the maps and CDFs into --out."""
+    from epihome.experiments.sweep import run_sweep
+    from epihome.experiments.sweep_config import load_sweep
+    from epihome.experiments.sweep_report import write_report
+
+    if scheduler is not None and workers is not None:
+        fail("--workers sizes the local cluster; with --scheduler the cluster's own workers run")
+    try:
+        cfg = load_sweep(config)
+    except InvalidParameterError as exc:
+        fail(str(exc))
+    out_dir = check_out_dir(out or default_out_dir())
+    t0 = time.perf_counter()
+    with Progress(
+        BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), TextColumn("ETA"),
+        TimeRemainingColumn(), TextColumn("{task.description}"), transient=False,
+    ) as bar:  # fmt: skip
+        task = bar.add_task("runs", total=None)
+
+        def progress(done: int, total: int) -> None:
+            bar.update(task, completed=done, total=total)
+
+        try:
+            res = run_sweep(cfg, out_dir, scheduler=scheduler, workers=workers, resume=resume,
+                            progress=progress)  # fmt: skip
+        except InvalidParameterError as exc:
+            fail(str(exc))
+        except KeyboardInterrupt:
+            bar.stop()
+            click.echo(
+                f"interrupted: the finished runs are in {out_dir / 'parts'}; `epihome sweep "
+                f"{config} --out {out_dir} --resume` completes the sweep",
+                err=True,
+            )
+            raise SystemExit(130) from None
+    click.echo(f"rows: {res.rows_path} ({res.n_runs} runs, {res.n_ran} run now, "
+               f"{res.workers} workers, {time.perf_counter() - t0:.0f} s)")  # fmt: skip
+    if not no_report:
+        click.echo(f"report: {write_report(out_dir)}")

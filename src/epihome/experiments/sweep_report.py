@@ -1,0 +1,117 @@
+"""A sweep's one-page report: a table per controller, the maps and the CDFs (``report.md``).
+
+:func:`summary` groups the rows by controller (and mode) and noise level; :func:`write_report`
+writes ``OUT/report.md`` beside one success map and one error map per controller and a CDF
+figure, from ``OUT/runs.parquet``.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from epihome.experiments.sweep import read_rows
+
+Rows = Sequence[dict[str, Any]]
+
+
+def _median(values: list[float]) -> float | None:
+    return float(np.median(values)) if values else None
+
+
+def _p90(values: list[float]) -> float | None:
+    return float(np.percentile(values, 90)) if values else None
+
+
+def summary(rows: Rows, by: Sequence[str] = ("mode", "controller", "noise_px")) -> list[dict]:
+    """One line per distinct value of ``by``: runs, success rate, median and p90 final position
+    error (m), median final heading error (deg), median settle time over the arrivals (s),
+    median path length (m), total cusps, peak ``|v|`` and ``|omega|``, errors (runs that
+    raised)."""
+    groups: dict[tuple, list[dict[str, Any]]] = {}
+    for r in rows:
+        groups.setdefault(tuple(r[k] for k in by), []).append(r)
+    out = []
+    for key, sel in sorted(groups.items(), key=lambda kv: tuple(map(str, kv[0]))):
+        err = [r["final_position_error_m"] for r in sel if r["final_position_error_m"] is not None]
+        head = [r["final_heading_error_deg"] for r in sel
+                if r["final_heading_error_deg"] is not None]  # fmt: skip
+        settle = [r["settle_time_s"] for r in sel if r["settle_time_s"] is not None]
+        path = [r["path_length_m"] for r in sel if r["path_length_m"] is not None]
+        out.append({
+            **dict(zip(by, key, strict=True)), "runs": len(sel),
+            "success_rate": float(np.mean([bool(r["success"]) for r in sel])),
+            "final_error_median_m": _median(err), "final_error_p90_m": _p90(err),
+            "heading_error_median_deg": _median(head), "settle_median_s": _median(settle),
+            "arrived": len(settle), "path_median_m": _median(path),
+            "cusps": int(sum(r["cusps"] or 0 for r in sel)),
+            "peak_v_m_s": max((r["peak_abs_v_m_s"] or 0.0 for r in sel), default=0.0),
+            "peak_omega_rad_s": max((r["peak_abs_omega_rad_s"] or 0.0 for r in sel), default=0.0),
+            "errors": sum(str(r["stop_reason"]).startswith("error") for r in sel),
+        })  # fmt: skip
+    return out
+
+
+def _fmt(v: Any, digits: int = 3) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, float):
+        return f"{v:.{digits}g}"
+    return str(v)
+
+
+def summary_table(lines: list[dict]) -> list[str]:
+    """:func:`summary`'s lines as a Markdown table."""
+    head = ("| mode | controller | noise (px) | runs | success | final error median / p90 (m) | "
+            "heading error median (deg) | settle median (s), arrived | path median (m) | cusps "
+            "| peak v (m/s) / omega (rad/s) | errors |")  # fmt: skip
+    out = [head, "|" + "---|" * 12]
+    for s in lines:
+        out.append(
+            f"| {s['mode']} | {s['controller']} | {_fmt(s['noise_px'])} | {s['runs']} | "
+            f"{100 * s['success_rate']:.0f} % | {_fmt(s['final_error_median_m'])} / "
+            f"{_fmt(s['final_error_p90_m'])} | {_fmt(s['heading_error_median_deg'])} | "
+            f"{_fmt(s['settle_median_s'])}, {s['arrived']} | {_fmt(s['path_median_m'])} | "
+            f"{s['cusps']} | {_fmt(s['peak_v_m_s'])} / {_fmt(s['peak_omega_rad_s'])} | "
+            f"{s['errors']} |"
+        )
+    return out
+
+
+def write_report(out: str | Path, n_bins: int = 3) -> Path:
+    """``OUT/report.md`` and its figures (PNG) from a finished sweep in ``out``."""
+    from epihome.plotting.sweep import cdf_figure, label, start_map
+
+    out = Path(out)
+    rows = read_rows(out)
+    meta_path = out / "sweep.json"
+    meta = json.loads(meta_path.read_text()) if meta_path.is_file() else {}
+    succ = meta.get("success", {})
+    lines = [
+        f"# Sweep {meta.get('name', out.name)}", "",
+        f"{len(rows)} runs; horizon {meta.get('horizon_s', '?')} s; success: ending within "
+        f"{succ.get('position_m', '?')} m and {succ.get('heading_deg', '?')} deg of the goal. "
+        f"Commit {meta.get('commit') or 'unknown'}; {meta.get('workers', '?')} workers, "
+        f"{_fmt(meta.get('wall_s'))} s.", "",
+        *summary_table(summary(rows)), "",
+    ]  # fmt: skip
+    names = sorted({label(r) for r in rows})
+    for i, name in enumerate(names):
+        sel = [r for r in rows if label(r) == name]
+        for value, stem in (("success", "success"), ("final_position_error_m", "error")):
+            png = f"map_{stem}_{i}.png"
+            start_map(sel, value, n_bins, title=f"{name}: {stem}").savefig(out / png, dpi=110)
+            lines.append(f"![{name}: {stem}]({png})")
+        lines.append("")
+    cdf_figure(rows).savefig(out / "cdf.png", dpi=110)
+    lines += ["![CDFs](cdf.png)", ""]
+    path = out / "report.md"
+    path.write_text("\n".join(lines))
+    return path
+
+
+__all__ = ["summary", "summary_table", "write_report"]
