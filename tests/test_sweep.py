@@ -63,7 +63,7 @@ def test_the_runs_are_the_starts_times_the_axes_in_a_stable_order():
     assert [r.index for r in runs] == list(range(len(runs)))
     assert [(r.start_x_m, r.start_z_m, r.start_phi_deg) for r in runs[:5]] == [(-4, -6, -50)] * 5
     truth = [r for r in runs if r.axes["mode"] == "truth"]
-    assert len(truth) == 3 and {r.axes["controller"] for r in truth} == {"law"}
+    assert len(truth) == 3 and {r.axes["controller"] for r in truth} == {"polar"}
     assert {r.axes["noise_px"] for r in truth} == {0.0}
     ids = [r.run_id for r in runs]
     assert len(set(ids)) == len(ids)
@@ -327,6 +327,30 @@ def test_report_tables_and_figures(tmp_path):
         ("truth", 0.0, 3),
     ]
     report = write_report(tmp_path).read_text()
-    assert "| truth | law | 0 | 3 |" in report
+    assert "| truth | polar | 0 | 3 |" in report
     for png in ("cdf.png", "map_success_0.png", "map_error_1.png"):
         assert (tmp_path / png).stat().st_size > 5000 and f"]({png})" in report
+
+
+def test_compare_runs_every_controller_on_the_same_runs(tmp_path):
+    """`epihome compare` replaces the file's controller axis with every controller: the same
+    starts and noise for each, side by side; the baselines not built are marked."""
+    toml = tmp_path / "c.toml"
+    toml.write_text('horizon_s = 20.0\nmode = ["points", "truth"]\nnoise_px = 0.5\nseed = 1\n'
+                    "[starts]\nlist = [[-2.0, -10.0, 0.0]]\n")  # fmt: skip
+    out = tmp_path / "out"
+    r = subprocess.run([sys.executable, "-m", "epihome.cli", "compare", str(toml), "--out",
+                        str(out), "--workers", "1"], capture_output=True, text=True,
+                       env={**os.environ, "MPLBACKEND": "Agg"}, timeout=300)  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    rows = read_rows(out)
+    pts = {x["controller"] for x in rows if x["mode"] == "points"}
+    assert pts == {"published", "ours", "aicardi"}
+    assert {x["controller"] for x in rows if x["mode"] == "truth"} == {"polar", "aicardi"}
+    text = (out / "compare.md").read_text()
+    for c in ("published", "ours", "aicardi"):
+        assert f"| points | 0.5 | {c} | 1 |" in text
+    assert "| pbvs | not built yet" in text and "| homography | not built yet" in text
+    bad = subprocess.run([sys.executable, "-m", "epihome.cli", "compare", str(toml),
+                          "--controllers", "ours,pid"], capture_output=True, text=True)  # fmt: skip
+    assert bad.returncode == 2 and "unknown pid" in bad.stderr

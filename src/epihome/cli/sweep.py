@@ -94,3 +94,69 @@ def sweep(
                f"{res.workers} workers, {time.perf_counter() - t0:.0f} s)")  # fmt: skip
     if not no_report:
         click.echo(f"report: {write_report(out_dir)}")
+
+
+@app.command()
+@click.argument("config", type=click.Path(path_type=Path))
+@click.option(
+    "--controllers",
+    default=None,
+    metavar="NAMES",
+    help="Comma-separated controllers to compare [all: published,ours,aicardi].",
+)
+@click.option("--scheduler", default=None, metavar="tcp://HOST:PORT",
+              help="A running Dask scheduler [a local cluster].")  # fmt: skip
+@click.option(
+    "--workers",
+    type=BoundedInt(min=1, max=MAX_WORKERS, budget="MAX_WORKERS"),
+    default=None,
+    help="Worker processes of the local cluster [one a core].",
+)
+@out_dir_option()
+@click.option("--resume", is_flag=True, help="Complete the comparison already in --out.")
+def compare(
+    config: Path, controllers: str | None, scheduler: str | None, workers: int | None,
+    out: Path | None, resume: bool,
+) -> None:  # fmt: skip
+    """Run the sweep file CONFIG once per controller (its own controller axis replaced) and
+    write compare.md (the controllers side by side per mode and noise level), runs.parquet
+    and report.md into --out."""
+    import dataclasses
+
+    from epihome.experiments.sweep import run_sweep
+    from epihome.experiments.sweep_config import CONTROLLERS, load_sweep
+    from epihome.experiments.sweep_report import write_compare, write_report
+
+    names = list(CONTROLLERS)
+    if controllers is not None:
+        names = [c.strip() for c in controllers.split(",") if c.strip()]
+        unknown = [c for c in names if c not in CONTROLLERS]
+        if unknown or not names:
+            fail(f"--controllers {controllers!r}: unknown {', '.join(unknown) or '(none given)'}; "
+                 f"choose from {','.join(CONTROLLERS)}")  # fmt: skip
+    if scheduler is not None and workers is not None:
+        fail("--workers sizes the local cluster; with --scheduler the cluster's own workers run")
+    try:
+        cfg = load_sweep(config)
+    except InvalidParameterError as exc:
+        fail(str(exc))
+    cfg = dataclasses.replace(cfg, axes={**cfg.axes, "controller": names})
+    out_dir = check_out_dir(out or default_out_dir())
+    with Progress(
+        BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), TextColumn("ETA"),
+        TimeRemainingColumn(), transient=False,
+    ) as bar:  # fmt: skip
+        task = bar.add_task("runs", total=None)
+        try:
+            run_sweep(cfg, out_dir, scheduler=scheduler, workers=workers, resume=resume,
+                      progress=lambda d, n: bar.update(task, completed=d, total=n))  # fmt: skip
+        except InvalidParameterError as exc:
+            fail(str(exc))
+        except KeyboardInterrupt:
+            bar.stop()
+            click.echo(f"interrupted: `epihome compare {config} --out {out_dir} --resume` "
+                       "completes it", err=True)  # fmt: skip
+            raise SystemExit(130) from None
+    path = write_compare(out_dir)
+    click.echo(path.read_text())
+    click.echo(f"compare: {path}\nreport: {write_report(out_dir)}")

@@ -113,7 +113,10 @@ def _homing(axes: dict[str, Any]) -> Any:
     from epihome.pipeline.config import HomingConfig
 
     make = HomingConfig.published if axes["controller"] == "published" else HomingConfig.ours
-    kw: dict[str, Any] = {
+    kw: dict[str, Any] = {}
+    if axes["controller"] == "aicardi":  # epihome's state, the baseline law
+        kw = {"law": "aicardi", "terminal_phase": False}
+    kw |= {
         "threshold_px": max(1.0, 3.0 * float(axes["noise_px"] or 0.0)),  # RANSAC for the noise
         "seed": int(axes["seed"] or 0),
     }
@@ -193,6 +196,7 @@ def run_images(run: Run, settings: Settings) -> dict[str, Any]:
 def run_truth(runs: tuple[Run, ...], settings: Settings) -> list[dict[str, Any]]:
     """A batch of truth-mode runs of one gain and limit setting: the law on the true state,
     every robot in one array program."""
+    from epihome.control.aicardi import AicardiGains, AicardiLaw
     from epihome.control.law import Gains, PolarLaw, Saturation
     from epihome.sim.truth import SimConfig, simulate_batch
 
@@ -202,9 +206,12 @@ def run_truth(runs: tuple[Run, ...], settings: Settings) -> list[dict[str, Any]]
     if a["v_max"] is not None or a["omega_max_deg"] is not None:
         w_max = math.radians(a["omega_max_deg"]) if a["omega_max_deg"] is not None else math.inf
         sat = Saturation(v_max=a["v_max"] or math.inf, omega_max=w_max)
+    if a["controller"] == "aicardi":
+        law: Any = AicardiLaw(AicardiGains.from_gains(gains), sat)
+    else:
+        law = PolarLaw(gains, sat)
     starts = np.array([_start_rad(r) for r in runs])
-    res = simulate_batch(starts, PolarLaw(gains, sat), SimConfig(duration=settings.horizon_s),
-                         record=False)  # fmt: skip
+    res = simulate_batch(starts, law, SimConfig(duration=settings.horizon_s), record=False)
     pos_err = np.hypot(res.final_pose[:, 0], res.final_pose[:, 1])
     head_err = np.degrees(np.abs(np.angle(np.exp(1j * res.final_pose[:, 2]))))
     ok = (pos_err <= settings.success_position_m) & (head_err <= settings.success_heading_deg)

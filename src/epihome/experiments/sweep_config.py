@@ -30,9 +30,10 @@ list; the runs are the starts times the Cartesian product of the lists, in the f
     position_m = 0.05
     heading_deg = 2.0
 
-In ``truth`` mode the perception axes (controller, noise, outliers, fov, seed, calibration)
-do not apply: they take one value each (controller ``"law"``), so a truth sweep has one run a
-start per gain and limit setting. Every run has an ``index`` (its place in the expansion) and
+In ``truth`` mode the perception axes (noise, outliers, fov, seed, calibration) do not apply:
+they take one value each, and the controller becomes the law it runs (``"polar"`` for the
+published and epihome's schemes, ``"aicardi"``), so a truth sweep has one run a start per law,
+gain and limit setting. Every run has an ``index`` (its place in the expansion) and
 a ``run_id`` (a hash of its axis values), so a resumed or redistributed sweep writes the same
 rows.
 """
@@ -53,8 +54,9 @@ import numpy as np
 from epihome.errors import InvalidParameterError
 
 MODES = ("points", "truth", "images")
-#: controllers a sweep can run; the baselines of issue #27 register here as they land
-CONTROLLERS = ("published", "ours")
+#: controllers a sweep can run: the published scheme, epihome's, and epihome's state with the
+#: Astolfi / Aicardi law (epihome.control.aicardi; its terminal phase off)
+CONTROLLERS = ("published", "ours", "aicardi")
 #: the axes, in the order a run's fields are listed, with their defaults (None: the
 #: controller's or the camera's own)
 AXES: dict[str, Any] = {
@@ -119,9 +121,10 @@ class SweepConfig:
         seen: set[str] = set()
         for combo in itertools.product(*(self.axes[n] for n in names)):
             values = dict(zip(names, combo, strict=True))
-            if values["mode"] == "truth":
+            if values["mode"] == "truth":  # the law alone: the controller names its law
+                law = "aicardi" if values["controller"] == "aicardi" else "polar"
                 values.update({a: AXES[a] for a in PERCEPTION_AXES})
-                values["controller"] = "law"
+                values["controller"] = law
             if values["mode"] != "images":
                 values["resolution"] = None
             key = json.dumps(values, sort_keys=True)

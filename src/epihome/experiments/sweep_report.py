@@ -114,4 +114,45 @@ def write_report(out: str | Path, n_bins: int = 3) -> Path:
     return path
 
 
-__all__ = ["summary", "summary_table", "write_report"]
+#: baselines of issue #27 that are not built yet: the compare table says so
+NOT_BUILT = {
+    "pbvs": "position-based servoing from E_ct alone (no virtual target)",
+    "homography": "homography-based homing (Lopez-Nicolas et al.)",
+}
+
+
+def compare_table(rows: Rows) -> list[str]:
+    """The controllers side by side, per mode and noise level (Markdown), then the baselines
+    that are not built."""
+    lines = summary(rows, by=("mode", "noise_px", "controller"))
+    head = ("| mode | noise (px) | controller | runs | success | final error median / p90 (m) | "
+            "settle median (s), arrived | path median (m) | cusps | peak v (m/s) / omega "
+            "(rad/s) |")  # fmt: skip
+    out = [head, "|" + "---|" * 10]
+    for s in lines:
+        out.append(
+            f"| {s['mode']} | {_fmt(s['noise_px'])} | {s['controller']} | {s['runs']} | "
+            f"{100 * s['success_rate']:.0f} % | {_fmt(s['final_error_median_m'])} / "
+            f"{_fmt(s['final_error_p90_m'])} | {_fmt(s['settle_median_s'])}, {s['arrived']} | "
+            f"{_fmt(s['path_median_m'])} | {s['cusps']} | {_fmt(s['peak_v_m_s'])} / "
+            f"{_fmt(s['peak_omega_rad_s'])} |"
+        )
+    for name, what in NOT_BUILT.items():
+        out.append(f"| - | - | {name} | not built yet: {what} | | | | | | |")
+    return out
+
+
+def write_compare(out: str | Path) -> Path:
+    """``OUT/compare.md``: :func:`compare_table` of the sweep in ``out``."""
+    out = Path(out)
+    rows = read_rows(out)
+    path = out / "compare.md"
+    intro = (f"{len(rows)} runs (`runs.parquet`); success: ending within the sweep file's "
+             "[success] tolerance.")  # fmt: skip
+    text = ["# Controllers compared", "", intro, "", *compare_table(rows), ""]
+    path.write_text("\n".join(text))
+    return path
+
+
+__all__ = ["NOT_BUILT", "compare_table", "summary", "summary_table", "write_compare",
+           "write_report"]  # fmt: skip

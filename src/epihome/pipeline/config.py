@@ -16,6 +16,8 @@ from epihome.observer.scale import OBSERVERS, ScaleObserver
 E_CT_SOLVER = {"upright": "planar", "5point": "5point", "8point": "8point", "opencv": "opencv",
                 "8point_lsq": "8point_lsq"}  # fmt: skip
 
+#: control laws of the controller (``HomingConfig.law``)
+LAWS = ("polar", "aicardi")
 _POSITIVE_PX = number("px", positive=True)
 _OPTIONAL_M = number("m", positive=True, optional=True)
 
@@ -24,6 +26,9 @@ _OPTIONAL_M = number("m", positive=True, optional=True)
 class HomingConfig:
     """Settings of the controller.
 
+    ``law``: ``"polar"`` (the published law) or ``"aicardi"`` (a baseline for comparisons:
+    :class:`~epihome.control.aicardi.AicardiLaw` with the gains' ``k_rho``, ``k_alpha`` and
+    ``k_beta = -k_phi``; with the terminal phase off: it is tuned for the published law).
     ``solver``: E_cv estimator, ``"upright"`` (3-point, structure-aware), ``"5point"``
     (general five-point LO-MSAC with manifold refinement), ``"8point"``, ``"opencv"``
     (OpenCV's five-point RANSAC) or ``"8point_lsq"`` (the linear 8-point on all points, no
@@ -38,6 +43,9 @@ class HomingConfig:
 
     gains: Gains = field(default_factory=Gains)
     saturation: Saturation | None = None
+    # the control law: "polar" (the published law) or "aicardi" (a baseline: the Astolfi /
+    # Aicardi law of epihome.control.aicardi with k_rho, k_alpha and k_beta = -k_phi)
+    law: str = checked("polar", choice(LAWS))
     solver: str = checked("upright", choice(E_CT_SOLVER))
     threshold_px: float = checked(1.0, _POSITIVE_PX)
     focal_px: float = checked(640.0, _POSITIVE_PX)
@@ -156,7 +164,8 @@ class HomingConfig:
     def ours(cls, **kw: Any) -> HomingConfig:
         """epihome's scheme: integral scale estimator, state filter, terminal phase."""
         kw.setdefault("observer", "lsq")
-        return cls(state_filter=True, terminal_phase=True, **kw)
+        kw.setdefault("terminal_phase", True)
+        return cls(state_filter=True, **kw)
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -172,6 +181,15 @@ class HomingConfig:
                 f"gains must be a Gains, got {type(self.gains).__name__}; e.g. Gains(0.03, 0.1, "
                 "0.2)"
             )
+        if self.law == "aicardi":
+            from epihome.control.aicardi import AicardiGains
+
+            AicardiGains.from_gains(self.gains)  # Astolfi's conditions, or the fix
+            if self.terminal_phase:
+                raise InvalidParameterError(
+                    "law='aicardi' needs terminal_phase=False (the terminal phase is tuned for "
+                    "the published law): HomingConfig.ours(law='aicardi', terminal_phase=False)"
+                )
         if self.limits is not None and not isinstance(self.limits, RobotLimits):
             raise InvalidParameterError(
                 f"limits must be a RobotLimits or None, got {type(self.limits).__name__}; "

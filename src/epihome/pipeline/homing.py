@@ -77,6 +77,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from epihome.closing import Closing
+from epihome.control.aicardi import AicardiGains, AicardiLaw
 from epihome.control.law import PolarLaw
 from epihome.control.limits import CommandLimiter
 from epihome.control.terminal import ARRIVED, TerminalPhase
@@ -164,8 +165,11 @@ def build_stages(cfg: HomingConfig) -> tuple[TargetGeometry, StateEstimator, Mod
     retention = cfg.min_inlier_retention
     geometry = TargetGeometry(cfg, ct_estimator, planar)
     estimate = StateEstimator(cfg, estimator, observer, filt)
-    modes = Modes(PolarLaw(cfg.gains, cfg.saturation), terminal, geometry, cfg.match_px,
-                  cfg.focal_px)  # fmt: skip
+    if cfg.law == "aicardi":  # a baseline law, for comparisons
+        law: Any = AicardiLaw(AicardiGains.from_gains(cfg.gains), cfg.saturation)
+    else:
+        law = PolarLaw(cfg.gains, cfg.saturation)
+    modes = Modes(law, terminal, geometry, cfg.match_px, cfg.focal_px)
     supervisor = Supervisor(
         cfg.max_gap_s, CommandLimiter(cfg.limits) if cfg.limits is not None else None,
         InlierConsistency(retention) if retention is not None else None,

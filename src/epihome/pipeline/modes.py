@@ -21,6 +21,7 @@ from typing import Any
 
 from numpy.typing import NDArray
 
+from epihome.control.aicardi import AicardiLaw
 from epihome.control.law import PolarLaw
 from epihome.control.terminal import APPROACH, ARRIVED, TerminalPhase
 from epihome.pipeline.command import NO_BASELINE, NOT_INITIALIZED, OK, TOO_FEW, UNCONFIRMED
@@ -52,7 +53,8 @@ class Modes:
     """The law and the terminal behaviour (see the module docstring)."""
 
     def __init__(
-        self, law: PolarLaw, terminal: TerminalPhase | None, geometry: TargetGeometry,
+        self, law: PolarLaw | AicardiLaw, terminal: TerminalPhase | None,
+        geometry: TargetGeometry,
         match_px: float, focal_px: float,
     ) -> None:  # fmt: skip
         self.law = law

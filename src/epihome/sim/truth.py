@@ -21,6 +21,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from epihome.checks import check_fields, checked, flag, number
+from epihome.control.aicardi import AicardiLaw
 from epihome.control.law import AlphaStarChoice, PolarLaw, choose_alpha_star
 from epihome.errors import InvalidParameterError
 from epihome.robot.kinematics import TWO_PI, UnicycleBatch, cartesian_to_polar
@@ -172,16 +173,19 @@ def check_starts(starts: ArrayLike) -> NDArray:
 
 def simulate_batch(
     starts: ArrayLike,
-    law: PolarLaw | None = None,
+    law: PolarLaw | AicardiLaw | None = None,
     config: SimConfig | None = None,
     record: bool = True,
 ) -> BatchResult:
     """Simulate N robots from ``starts`` (shape ``(N, 3)``: x m, z m, phi rad) in one program.
+    ``law``: the published law (:class:`PolarLaw`, default) or a baseline law with a
+    ``from_pose(x, z, phi)`` (:class:`~epihome.control.aicardi.AicardiLaw`).
 
     ``record=False`` keeps only the final poses and the per-robot metrics (memory ``O(N)``: the
     benchmark's 10,000 robots x 3,600 steps would otherwise need gigabytes).
     """
     law = law or PolarLaw()
+    pose_law = not isinstance(law, PolarLaw)  # e.g. AicardiLaw: from_pose(x, z, phi)
     config = config or SimConfig()
     starts = check_starts(starts)
     n = starts.shape[0]
@@ -214,7 +218,10 @@ def simulate_batch(
         err += phi
         err -= alpha_star
         err -= TWO_PI * np.rint(err * (1.0 / TWO_PI))
-        v, w = law.from_pose_terms(z * robots.cos_phi - x * robots.sin_phi, err, phi)
+        if pose_law:  # a law that needs the pose itself (a baseline: control.aicardi)
+            v, w = law.from_pose(x, z, phi)
+        else:
+            v, w = law.from_pose_terms(z * robots.cos_phi - x * robots.sin_phi, err, phi)
 
         done = (x * x + z * z < tol_rho2) & (np.abs(phi) < tol_phi) & (active > 0)
         if done.any():
