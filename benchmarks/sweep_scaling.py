@@ -55,6 +55,7 @@ def task_overhead_ms(workers: int, n_tasks: int = 500) -> tuple[float, float]:
         processes=True,
         host="127.0.0.1",
         scheduler_port=0,
+        dashboard_address=":0",
         scheduler_kwargs={"dashboard": False},
         worker_dashboard_address=None,
         silence_logs=logging.ERROR,

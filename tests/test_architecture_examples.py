@@ -22,8 +22,8 @@ def _run(k: int) -> dict:
     return scope
 
 
-def test_the_document_has_the_four_examples():
-    assert len(BLOCKS) == 4
+def test_the_document_has_the_five_examples():
+    assert len(BLOCKS) == 5
 
 
 def test_a_new_controller_is_a_controller():
@@ -61,3 +61,10 @@ def test_a_new_camera_model_is_the_controllers():
     small = np.zeros((10, 10), np.uint8)
     with pytest.raises(InvalidParameterError, match="the camera model is 640x480 px"):
         s["controller"].initialize(small, small)
+
+
+def test_a_new_law_is_the_one_the_controller_runs():
+    s = _run(4)
+    v, omega = s["controller"].modes.law(10.0, np.pi, 0.0, np.pi)  # behind the goal, facing it
+    assert v > 0 and omega == pytest.approx(0.0)
+    assert s["truth"].converge_step[0] > 0  # arrived (1 mm, 0.1 deg) within 600 s

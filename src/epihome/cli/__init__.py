@@ -15,6 +15,7 @@ from epihome.cli import reproduce as _reproduce  # noqa: F401
 from epihome.cli import ros as _ros  # noqa: F401
 from epihome.cli import simulate as _simulate  # noqa: F401
 from epihome.cli import sweep as _sweep  # noqa: F401
+from epihome.cli import tune as _tune  # noqa: F401
 from epihome.cli import world as _world  # noqa: F401
 from epihome.cli.app import app
 

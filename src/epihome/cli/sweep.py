@@ -1,9 +1,11 @@
-"""``epihome sweep``: the closed loops of a TOML file on Dask, one Parquet row each."""
+"""``epihome sweep`` and ``epihome compare``: the closed loops of a TOML file on Dask."""
 
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any, TypeVar
 
 import click
 from rich.progress import (
@@ -26,28 +28,74 @@ from epihome.cli.app import (
 )
 from epihome.errors import InvalidParameterError
 
+_F = TypeVar("_F", bound=Callable[..., Any])
+
+
+def cluster_options(f: _F) -> _F:
+    """CONFIG, ``--scheduler``, ``--workers``, ``--out`` and ``--resume``."""
+    for deco in reversed([
+        click.argument("config", type=click.Path(path_type=Path)),
+        click.option(
+            "--scheduler", default=None, metavar="tcp://HOST:PORT",
+            help="A running Dask scheduler (`dask scheduler`; workers: `dask worker ADDRESS`) "
+            "[a local cluster of --workers processes].",
+        ),
+        click.option(
+            "--workers", type=BoundedInt(min=1, max=MAX_WORKERS, budget="MAX_WORKERS"),
+            default=None, help="Worker processes of the local cluster [one a core].",
+        ),
+        out_dir_option(),
+        click.option(
+            "--resume", is_flag=True,
+            help="Complete the sweep already in --out: run only the runs whose rows are missing.",
+        ),
+    ]):  # fmt: skip
+        f = deco(f)
+    return f
+
+
+def _load(config: Path, scheduler: str | None, workers: int | None) -> Any:
+    from epihome.experiments.sweep_config import load_sweep
+
+    if scheduler is not None and workers is not None:
+        fail("--workers sizes the local cluster; with --scheduler the cluster's own workers run")
+    try:
+        return load_sweep(config)
+    except InvalidParameterError as exc:
+        fail(str(exc))
+
+
+def _run(cfg: Any, out_dir: Path, scheduler: str | None, workers: int | None, resume: bool,
+         again: str) -> Any:  # fmt: skip
+    """``run_sweep`` under a progress bar with an ETA; Ctrl-C says how to go on (``again``:
+    the command that resumes) and exits 130."""
+    from epihome.experiments.sweep import run_sweep
+
+    with Progress(
+        BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), TextColumn("ETA"),
+        TimeRemainingColumn(), TextColumn("{task.description}"), transient=False,
+    ) as bar:  # fmt: skip
+        task = bar.add_task("runs", total=None)
+        try:
+            return run_sweep(
+                cfg,
+                out_dir,
+                scheduler=scheduler,
+                workers=workers,
+                resume=resume,
+                progress=lambda d, n: bar.update(task, completed=d, total=n),
+            )
+        except InvalidParameterError as exc:
+            fail(str(exc))
+        except KeyboardInterrupt:
+            bar.stop()
+            click.echo(f"interrupted: the finished runs are in {out_dir / 'parts'}; `{again} "
+                       f"--out {out_dir} --resume` completes the sweep", err=True)  # fmt: skip
+            raise SystemExit(130) from None
+
 
 @app.command()
-@click.argument("config", type=click.Path(path_type=Path))
-@click.option(
-    "--scheduler",
-    default=None,
-    metavar="tcp://HOST:PORT",
-    help="A running Dask scheduler (`dask scheduler`; workers: `dask worker ADDRESS`) "
-    "[a local cluster of --workers processes].",
-)
-@click.option(
-    "--workers",
-    type=BoundedInt(min=1, max=MAX_WORKERS, budget="MAX_WORKERS"),
-    default=None,
-    help="Worker processes of the local cluster [one a core].",
-)
-@out_dir_option()
-@click.option(
-    "--resume",
-    is_flag=True,
-    help="Complete the sweep already in --out: run only the runs whose rows are missing.",
-)
+@cluster_options
 @click.option("--no-report", is_flag=True, help="Skip report.md and its figures.")
 def sweep(
     config: Path, scheduler: str | None, workers: int | None, out: Path | None, resume: bool,
@@ -56,40 +104,12 @@ def sweep(
     """Run every closed loop of the sweep file CONFIG (TOML: starts, noise, calibration
     errors, controllers, gains; see epihome.experiments.sweep_config) and write runs.parquet
     (a row a run), sweep.json and report.md with the maps and CDFs into --out."""
-    from epihome.experiments.sweep import run_sweep
-    from epihome.experiments.sweep_config import load_sweep
     from epihome.experiments.sweep_report import write_report
 
-    if scheduler is not None and workers is not None:
-        fail("--workers sizes the local cluster; with --scheduler the cluster's own workers run")
-    try:
-        cfg = load_sweep(config)
-    except InvalidParameterError as exc:
-        fail(str(exc))
+    cfg = _load(config, scheduler, workers)
     out_dir = check_out_dir(out or default_out_dir())
     t0 = time.perf_counter()
-    with Progress(
-        BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), TextColumn("ETA"),
-        TimeRemainingColumn(), TextColumn("{task.description}"), transient=False,
-    ) as bar:  # fmt: skip
-        task = bar.add_task("runs", total=None)
-
-        def progress(done: int, total: int) -> None:
-            bar.update(task, completed=done, total=total)
-
-        try:
-            res = run_sweep(cfg, out_dir, scheduler=scheduler, workers=workers, resume=resume,
-                            progress=progress)  # fmt: skip
-        except InvalidParameterError as exc:
-            fail(str(exc))
-        except KeyboardInterrupt:
-            bar.stop()
-            click.echo(
-                f"interrupted: the finished runs are in {out_dir / 'parts'}; `epihome sweep "
-                f"{config} --out {out_dir} --resume` completes the sweep",
-                err=True,
-            )
-            raise SystemExit(130) from None
+    res = _run(cfg, out_dir, scheduler, workers, resume, f"epihome sweep {config}")
     click.echo(f"rows: {res.rows_path} ({res.n_runs} runs, {res.n_ran} run now, "
                f"{res.workers} workers, {time.perf_counter() - t0:.0f} s)")  # fmt: skip
     if not no_report:
@@ -97,34 +117,21 @@ def sweep(
 
 
 @app.command()
-@click.argument("config", type=click.Path(path_type=Path))
+@cluster_options
 @click.option(
-    "--controllers",
-    default=None,
-    metavar="NAMES",
+    "--controllers", default=None, metavar="NAMES",
     help="Comma-separated controllers to compare [all: published,ours,aicardi].",
-)
-@click.option("--scheduler", default=None, metavar="tcp://HOST:PORT",
-              help="A running Dask scheduler [a local cluster].")  # fmt: skip
-@click.option(
-    "--workers",
-    type=BoundedInt(min=1, max=MAX_WORKERS, budget="MAX_WORKERS"),
-    default=None,
-    help="Worker processes of the local cluster [one a core].",
-)
-@out_dir_option()
-@click.option("--resume", is_flag=True, help="Complete the comparison already in --out.")
+)  # fmt: skip
 def compare(
-    config: Path, controllers: str | None, scheduler: str | None, workers: int | None,
-    out: Path | None, resume: bool,
+    config: Path, scheduler: str | None, workers: int | None, out: Path | None, resume: bool,
+    controllers: str | None,
 ) -> None:  # fmt: skip
     """Run the sweep file CONFIG once per controller (its own controller axis replaced) and
     write compare.md (the controllers side by side per mode and noise level), runs.parquet
     and report.md into --out."""
     import dataclasses
 
-    from epihome.experiments.sweep import run_sweep
-    from epihome.experiments.sweep_config import CONTROLLERS, load_sweep
+    from epihome.experiments.sweep_config import CONTROLLERS
     from epihome.experiments.sweep_report import write_compare, write_report
 
     names = list(CONTROLLERS)
@@ -134,29 +141,10 @@ def compare(
         if unknown or not names:
             fail(f"--controllers {controllers!r}: unknown {', '.join(unknown) or '(none given)'}; "
                  f"choose from {','.join(CONTROLLERS)}")  # fmt: skip
-    if scheduler is not None and workers is not None:
-        fail("--workers sizes the local cluster; with --scheduler the cluster's own workers run")
-    try:
-        cfg = load_sweep(config)
-    except InvalidParameterError as exc:
-        fail(str(exc))
+    cfg = _load(config, scheduler, workers)
     cfg = dataclasses.replace(cfg, axes={**cfg.axes, "controller": names})
     out_dir = check_out_dir(out or default_out_dir())
-    with Progress(
-        BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), TextColumn("ETA"),
-        TimeRemainingColumn(), transient=False,
-    ) as bar:  # fmt: skip
-        task = bar.add_task("runs", total=None)
-        try:
-            run_sweep(cfg, out_dir, scheduler=scheduler, workers=workers, resume=resume,
-                      progress=lambda d, n: bar.update(task, completed=d, total=n))  # fmt: skip
-        except InvalidParameterError as exc:
-            fail(str(exc))
-        except KeyboardInterrupt:
-            bar.stop()
-            click.echo(f"interrupted: `epihome compare {config} --out {out_dir} --resume` "
-                       "completes it", err=True)  # fmt: skip
-            raise SystemExit(130) from None
+    _run(cfg, out_dir, scheduler, workers, resume, f"epihome compare {config}")
     path = write_compare(out_dir)
     click.echo(path.read_text())
     click.echo(f"compare: {path}\nreport: {write_report(out_dir)}")

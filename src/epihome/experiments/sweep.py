@@ -356,7 +356,8 @@ def _cluster(scheduler: str | None, workers: int | None) -> tuple[Any, Any]:
     n = workers or os.cpu_count() or 1
     cluster = LocalCluster(
         n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1", scheduler_port=0,
-        scheduler_kwargs={"dashboard": False}, worker_dashboard_address=None,
+        dashboard_address=":0", scheduler_kwargs={"dashboard": False},
+        worker_dashboard_address=None,
         silence_logs=logging.ERROR,
     )  # fmt: skip
     return Client(cluster), cluster
