@@ -354,3 +354,12 @@ def test_compare_runs_every_controller_on_the_same_runs(tmp_path):
     bad = subprocess.run([sys.executable, "-m", "epihome.cli", "compare", str(toml),
                           "--controllers", "ours,pid"], capture_output=True, text=True)  # fmt: skip
     assert bad.returncode == 2 and "unknown pid" in bad.stderr
+
+
+def test_an_images_run_is_a_row_too():
+    """The rendered room at 640 x 480 for 2 s: the robot has moved towards the goal."""
+    runs = parse_sweep({"mode": "images", "horizon_s": 2.0, "controller": "ours",
+                        "starts": {"list": [[-1.0, -3.0, -20.0]]}}).runs()  # fmt: skip
+    (row,) = run_chunk(chunks(runs, 1)[0], Settings(2.0, 0.05, 2.0, None, "x"))
+    assert row["stop_reason"] == "time limit" and row["resolution"] == "640x480"
+    assert 0.05 < row["path_length_m"] and row["final_position_error_m"] < math.hypot(1.0, 3.0)
