@@ -105,6 +105,7 @@ def test_grid_and_random_starts():
         ({"starts": {"list": [[1.0, 2.0]]}}, r"starts.list: expected \[\[x, z, phi_deg\]"),
         ({"starts": {"spiral": {}}}, "unknown kind 'spiral'"),
         ({"success": {"position_m": -1}}, "success.position_m: a positive number"),
+        ({"mode": "images", "controller": "pbvs"}, "pbvs runs in the points mode only"),
     ],
 )
 def test_a_bad_file_names_the_key_and_the_fix(change, match):
@@ -345,12 +346,12 @@ def test_compare_runs_every_controller_on_the_same_runs(tmp_path):
     assert r.returncode == 0, r.stderr
     rows = read_rows(out)
     pts = {x["controller"] for x in rows if x["mode"] == "points"}
-    assert pts == {"published", "ours", "aicardi"}
+    assert pts == {"published", "ours", "aicardi", "pbvs"}
     assert {x["controller"] for x in rows if x["mode"] == "truth"} == {"polar", "aicardi"}
     text = (out / "compare.md").read_text()
-    for c in ("published", "ours", "aicardi"):
+    for c in ("published", "ours", "aicardi", "pbvs"):
         assert f"| points | 0.5 | {c} | 1 |" in text
-    assert "| pbvs | not built yet" in text and "| homography | not built yet" in text
+    assert "| homography | not built yet" in text
     bad = subprocess.run([sys.executable, "-m", "epihome.cli", "compare", str(toml),
                           "--controllers", "ours,pid"], capture_output=True, text=True)  # fmt: skip
     assert bad.returncode == 2 and "unknown pid" in bad.stderr

@@ -120,7 +120,7 @@ def sweep(
 @cluster_options
 @click.option(
     "--controllers", default=None, metavar="NAMES",
-    help="Comma-separated controllers to compare [all: published,ours,aicardi].",
+    help="Comma-separated controllers to compare [all: published,ours,aicardi,pbvs].",
 )  # fmt: skip
 def compare(
     config: Path, scheduler: str | None, workers: int | None, out: Path | None, resume: bool,
@@ -142,6 +142,11 @@ def compare(
             fail(f"--controllers {controllers!r}: unknown {', '.join(unknown) or '(none given)'}; "
                  f"choose from {','.join(CONTROLLERS)}")  # fmt: skip
     cfg = _load(config, scheduler, workers)
+    if "images" in cfg.axes["mode"] and "pbvs" in names:
+        if controllers is not None:
+            fail("--controllers pbvs runs in the points mode only; the file has mode images")
+        names.remove("pbvs")
+        click.echo("pbvs left out: it runs in the points mode only", err=True)
     cfg = dataclasses.replace(cfg, axes={**cfg.axes, "controller": names})
     out_dir = check_out_dir(out or default_out_dir())
     _run(cfg, out_dir, scheduler, workers, resume, f"epihome compare {config}")

@@ -116,6 +116,8 @@ def _homing(axes: dict[str, Any]) -> Any:
     kw: dict[str, Any] = {}
     if axes["controller"] == "aicardi":  # epihome's state, the baseline law
         kw = {"law": "aicardi", "terminal_phase": False}
+    elif axes["controller"] == "pbvs":  # its settings: solver, threshold, seed, gains, limits
+        kw = {"terminal_phase": False, "state_filter": False}
     kw |= {
         "threshold_px": max(1.0, 3.0 * float(axes["noise_px"] or 0.0)),  # RANSAC for the noise
         "seed": int(axes["seed"] or 0),
@@ -167,11 +169,16 @@ def run_points(run: Run, settings: Settings) -> dict[str, Any]:
 
     a = run.axes
     cam = PinholeCamera.reference()
+    controller = None
+    if a["controller"] == "pbvs":  # the baseline without a virtual target
+        from epihome.pipeline.pbvs import EctServoController
+
+        controller = EctServoController(_homing(a), rho0_m=math.hypot(run.start_x_m, run.start_z_m))
     vision = VisionConfig(camera=cam, ctrl_camera=_ctrl_camera(cam, a), noise_px=a["noise_px"],
                           outliers=a["outliers"], fov=a["fov"], seed=int(a["seed"]))  # fmt: skip
     tr = simulate_vision(
         _start_rad(run), reference_scene(0).points, _homing(a), vision,
-        SimConfig(duration=settings.horizon_s, stop_at_tolerance=True),
+        SimConfig(duration=settings.horizon_s, stop_at_tolerance=True), controller=controller,
     ).trajectory  # fmt: skip
     return _outcome(tr, settings)
 
@@ -184,6 +191,8 @@ def run_images(run: Run, settings: Settings) -> dict[str, Any]:
     from epihome.world.room import RoomWorld, world_camera
 
     a = run.axes
+    if a["controller"] == "pbvs":
+        raise InvalidParameterError("pbvs runs in the points mode only (no image front end)")
     cam = world_camera(a["resolution"])
     ctrl_cam = _ctrl_camera(cam, a) or cam
     image = ImageConfig.published() if a["controller"] == "published" else ImageConfig()

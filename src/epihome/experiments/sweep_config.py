@@ -8,7 +8,8 @@ list; the runs are the starts times the Cartesian product of the lists, in the f
     mode = "points"                   # "points" (the scene's points, projected), "truth"
                                       # (the law on the true state: batched), "images"
                                       # (the rendered room; minutes a run)
-    controller = ["published", "ours"]
+    controller = ["published", "ours"]  # also "aicardi" (a baseline law on epihome's
+                                      # state), "pbvs" (E_ct alone; points mode only)
     noise_px = [0.0, 0.5]             # image noise, Gaussian (px)
     outliers = 0.0                    # fraction of wrong matches each frame
     fov = "unbounded"                 # or "image" (points outside the image are not seen)
@@ -54,9 +55,10 @@ import numpy as np
 from epihome.errors import InvalidParameterError
 
 MODES = ("points", "truth", "images")
-#: controllers a sweep can run: the published scheme, epihome's, and epihome's state with the
-#: Astolfi / Aicardi law (epihome.control.aicardi; its terminal phase off)
-CONTROLLERS = ("published", "ours", "aicardi")
+#: controllers a sweep can run: the published scheme, epihome's, epihome's state with the
+#: Astolfi / Aicardi law (epihome.control.aicardi; its terminal phase off), and servoing from
+#: E_ct alone with no virtual target (epihome.pipeline.pbvs; points mode only)
+CONTROLLERS = ("published", "ours", "aicardi", "pbvs")
 #: the axes, in the order a run's fields are listed, with their defaults (None: the
 #: controller's or the camera's own)
 AXES: dict[str, Any] = {
@@ -268,6 +270,9 @@ def parse_sweep(table: dict[str, Any], name: str = "sweep") -> SweepConfig:
     axes = {k: _check_axis(k, _as_list(k, table.get(k, d))) for k, d in AXES.items()
             if k in table or d is not None}  # fmt: skip
     axes = {k: axes.get(k, [None]) for k in AXES}
+    if "pbvs" in axes["controller"] and "images" in axes["mode"]:
+        raise _fail("controller", "pbvs runs in the points mode only (no image front end); "
+                    "drop images from mode, or pbvs from controller")  # fmt: skip
     return SweepConfig(
         starts_deg=_starts(table["starts"]), axes=axes, horizon_s=float(horizon),
         success_position_m=float(pos), success_heading_deg=float(head),

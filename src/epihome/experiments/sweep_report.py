@@ -115,10 +115,7 @@ def write_report(out: str | Path, n_bins: int = 3) -> Path:
 
 
 #: baselines of issue #27 that are not built yet: the compare table says so
-NOT_BUILT = {
-    "pbvs": "position-based servoing from E_ct alone (no virtual target)",
-    "homography": "homography-based homing (Lopez-Nicolas et al.)",
-}
+NOT_BUILT = {"homography": "homography-based homing (Lopez-Nicolas et al.)"}
 
 
 def compare_table(rows: Rows) -> list[str]:

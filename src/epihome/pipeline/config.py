@@ -165,7 +165,8 @@ class HomingConfig:
         """epihome's scheme: integral scale estimator, state filter, terminal phase."""
         kw.setdefault("observer", "lsq")
         kw.setdefault("terminal_phase", True)
-        return cls(state_filter=True, **kw)
+        kw.setdefault("state_filter", True)
+        return cls(**kw)
 
     def __post_init__(self) -> None:
         check_fields(self)
