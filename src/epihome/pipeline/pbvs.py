@@ -31,7 +31,7 @@ import numpy as np
 from epihome.closing import Closing
 from epihome.control.law import PolarLaw, choose_alpha_star
 from epihome.control.limits import CommandLimiter
-from epihome.errors import EpihomeError, InvalidParameterError
+from epihome.errors import InvalidParameterError
 from epihome.estimation import make_estimator
 from epihome.pipeline.command import NOT_INITIALIZED, TOO_FEW, Command
 from epihome.pipeline.config import E_CT_SOLVER, HomingConfig
@@ -77,7 +77,8 @@ class EctServoController(Closing):
         self.history = History()
         self.last_frame = None
         self.init: EctInitialization | None = None
-        self._x_t: dict[int, np.ndarray] = {}
+        self._ids = np.empty(0, dtype=np.int64)
+        self._x_t = np.empty((0, 3))
         self.rho_hat = math.nan
         self._t_last: float | None = None
         self._alpha_last = self._phi_last = math.nan
@@ -93,16 +94,20 @@ class EctServoController(Closing):
         self.supervisor.note_stop(t)
 
     def _pairs(self, x_c: np.ndarray, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        keep = np.array([int(i) in self._x_t for i in ids], dtype=bool)
-        x_t = np.array([self._x_t[int(i)] for i in ids[keep]]).reshape(-1, 3)
-        return x_c[keep], x_t
+        """The current points that have a target partner, and their partners (by id)."""
+        if not len(self._ids):
+            return x_c[:0], self._x_t[:0]
+        pos = np.minimum(np.searchsorted(self._ids, ids), len(self._ids) - 1)
+        keep = self._ids[pos] == ids
+        return x_c[keep], self._x_t[pos[keep]]
 
     def initialize(self, x_c: Any, x_t: Any, ids: Any, t: float = 0.0) -> EctInitialization:
         """The target points by id, the first frame's state and ``alpha*``. Raises on failure
         (nothing to servo to)."""
         xc, xt = as_points(x_c, "x_c"), as_points(x_t, "x_t")
         ids = as_ids(ids, len(xc), "ids")
-        self._x_t = {int(i): p for i, p in zip(ids, xt, strict=True)}
+        order = np.argsort(ids)
+        self._ids, self._x_t = ids[order], xt[order]  # sorted by id, for _pairs
         est = self.estimator(xc, xt)
         st = initial_state_from_E_ct(est.E, xc[est.inliers], xt[est.inliers])
         astar = float(choose_alpha_star(st.psi0, self.config.alpha_star))
@@ -127,7 +132,7 @@ class EctServoController(Closing):
         if cmd is None:
             try:
                 cmd = self._step(observation, float(t), motion)
-            except EpihomeError as exc:  # the robot gets a stop and the reason
+            except Exception as exc:  # noqa: BLE001 (the robot gets a stop and the reason)
                 cmd = sup.failure(exc, t)
         self.history.append(t, cmd)
         return cmd

@@ -149,6 +149,7 @@ class SimRobot:
         self._lock = threading.Lock()
         self._cmds: list[tuple[float, float, float]] = []  # (monotonic s, v, omega)
         self._last_cmd: tuple[float, float, float] | None = None
+        self._ended = False
         self.result = SimRobotResult()
         self._image_writer = peer.publisher("/camera/image_raw", msgs.Image, sensor=True)
         self._info_writer = peer.publisher("/camera/camera_info", msgs.CameraInfo, sensor=True)
@@ -160,9 +161,13 @@ class SimRobot:
         if not (math.isfinite(v) and math.isfinite(w)):
             v = w = 0.0  # a robot base refuses a non-finite command
         with self._lock:
+            if self._ended:  # after run(): the log may be closed, the count is final
+                return
             self._cmds.append((time.monotonic(), v, w))
             self.result.commands_received += 1
-        self._record("command", time.time(), v, w)
+            # counted and logged together: a command that arrived while the run ended was
+            # counted and not logged (413 logged of 414 counted, once in a loaded suite)
+            self._record("command", time.time(), v, w)
 
     @property
     def record_error(self) -> str:
@@ -239,6 +244,8 @@ class SimRobot:
             delay = t_start + k * period - time.monotonic()
             if delay > 0:
                 stop.wait(delay)
+        with self._lock:
+            self._ended = True
         return self.result
 
     def _odom(self, pose: NDArray, v: float, w: float, stamp: Any) -> Any:
