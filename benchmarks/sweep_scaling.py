@@ -19,14 +19,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import logging
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-from epihome.experiments.sweep import run_sweep
+from epihome.experiments.sweep import local_cluster, run_sweep
 from epihome.experiments.sweep_config import parse_sweep
 
 FLOOR_2_WORKERS = 1.7
@@ -46,20 +45,10 @@ def sweep_table(n_runs: int, horizon_s: float) -> dict:
 
 def task_overhead_ms(workers: int, n_tasks: int = 500) -> tuple[float, float]:
     """(cluster start-up s, ms a no-op task) on a local cluster of ``workers`` processes."""
-    from dask.distributed import Client, LocalCluster
+    from dask.distributed import Client
 
     tic = time.perf_counter()
-    with LocalCluster(
-        n_workers=workers,
-        threads_per_worker=1,
-        processes=True,
-        host="127.0.0.1",
-        scheduler_port=0,
-        dashboard_address=":0",
-        scheduler_kwargs={"dashboard": False},
-        worker_dashboard_address=None,
-        silence_logs=logging.ERROR,
-    ) as cluster:
+    with local_cluster(workers) as cluster:
         start_s = time.perf_counter() - tic
         with Client(cluster) as client:
             client.gather(client.map(_noop, range(20), pure=False))  # warm

@@ -66,6 +66,23 @@ def figure() -> None:
     """Figures of the published experiments."""
 
 
+def progress_bar() -> Any:
+    """The commands' progress bar (rich): bar, done / total, elapsed, ETA, the task's text."""
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+
+    return Progress(
+        BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), TextColumn("ETA"),
+        TimeRemainingColumn(), TextColumn("{task.description}"), transient=False,
+    )  # fmt: skip
+
+
 def fail(message: str) -> NoReturn:
     """Abort the command with a one-line error (exit 2)."""
     raise OneLineError(message)

@@ -6,14 +6,6 @@ import time
 from pathlib import Path
 
 import click
-from rich.progress import (
-    BarColumn,
-    MofNCompleteColumn,
-    Progress,
-    TextColumn,
-    TimeElapsedColumn,
-    TimeRemainingColumn,
-)
 
 from epihome.cli.app import (
     MAX_WORKERS,
@@ -23,6 +15,7 @@ from epihome.cli.app import (
     default_out_dir,
     fail,
     out_dir_option,
+    progress_bar,
     seed_option,
 )
 from epihome.errors import InvalidParameterError
@@ -71,10 +64,7 @@ def reproduce(
             fail(f"--only {only!r}: {what}; choose from {','.join(GROUPS)}, e.g. --only full,law")
     out_dir = check_out_dir(out or default_out_dir())
     t0 = time.perf_counter()
-    with Progress(
-        BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), TextColumn("ETA"),
-        TimeRemainingColumn(), TextColumn("{task.description}"), transient=False,
-    ) as bar:  # fmt: skip
+    with progress_bar() as bar:
         task = bar.add_task("starting", total=None)
 
         def progress(done: int, total: int, name: str) -> None:

@@ -8,14 +8,6 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 import click
-from rich.progress import (
-    BarColumn,
-    MofNCompleteColumn,
-    Progress,
-    TextColumn,
-    TimeElapsedColumn,
-    TimeRemainingColumn,
-)
 
 from epihome.cli.app import (
     MAX_WORKERS,
@@ -25,6 +17,7 @@ from epihome.cli.app import (
     default_out_dir,
     fail,
     out_dir_option,
+    progress_bar,
 )
 from epihome.errors import InvalidParameterError
 
@@ -71,10 +64,7 @@ def _run(cfg: Any, out_dir: Path, scheduler: str | None, workers: int | None, re
     the command that resumes) and exits 130."""
     from epihome.experiments.sweep import run_sweep
 
-    with Progress(
-        BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), TextColumn("ETA"),
-        TimeRemainingColumn(), TextColumn("{task.description}"), transient=False,
-    ) as bar:  # fmt: skip
+    with progress_bar() as bar:
         task = bar.add_task("runs", total=None)
         try:
             return run_sweep(

@@ -207,6 +207,7 @@ def run_truth(runs: tuple[Run, ...], settings: Settings) -> list[dict[str, Any]]
     every robot in one array program."""
     from epihome.control.aicardi import AicardiGains, AicardiLaw
     from epihome.control.law import Gains, PolarLaw, Saturation
+    from epihome.robot.kinematics import wrap_angle
     from epihome.sim.truth import SimConfig, simulate_batch
 
     a = runs[0].axes
@@ -222,7 +223,7 @@ def run_truth(runs: tuple[Run, ...], settings: Settings) -> list[dict[str, Any]]
     starts = np.array([_start_rad(r) for r in runs])
     res = simulate_batch(starts, law, SimConfig(duration=settings.horizon_s), record=False)
     pos_err = np.hypot(res.final_pose[:, 0], res.final_pose[:, 1])
-    head_err = np.degrees(np.abs(np.angle(np.exp(1j * res.final_pose[:, 2]))))
+    head_err = np.degrees(np.abs(wrap_angle(res.final_pose[:, 2])))
     ok = (pos_err <= settings.success_position_m) & (head_err <= settings.success_heading_deg)
     out = []
     for i in range(len(runs)):
@@ -349,7 +350,7 @@ Progress = Callable[[int, int], None]
 
 
 def _cluster(scheduler: str | None, workers: int | None) -> tuple[Any, Any]:
-    from dask.distributed import Client, LocalCluster
+    from dask.distributed import Client
 
     if scheduler is not None:
         try:
@@ -360,16 +361,24 @@ def _cluster(scheduler: str | None, workers: int | None) -> tuple[Any, Any]:
                 "scheduler` and workers with `dask worker ADDRESS`, or leave out --scheduler "
                 "for a local cluster"
             ) from None
+    cluster = local_cluster(workers)
+    return Client(cluster), cluster
+
+
+def local_cluster(workers: int | None = None) -> Any:
+    """A ``LocalCluster`` of ``workers`` single-threaded worker processes (default: one a
+    core) on 127.0.0.1, its HTTP server on a free port and no dashboard."""
     import os
 
+    from dask.distributed import LocalCluster
+
     n = workers or os.cpu_count() or 1
-    cluster = LocalCluster(
+    return LocalCluster(
         n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1", scheduler_port=0,
         dashboard_address=":0", scheduler_kwargs={"dashboard": False},
         worker_dashboard_address=None,
         silence_logs=logging.ERROR,
     )  # fmt: skip
-    return Client(cluster), cluster
 
 
 def run_sweep(
@@ -446,6 +455,6 @@ def run_sweep(
 
 
 __all__ = [
-    "OUTCOME_COLUMNS", "RUN_COLUMNS", "Chunk", "Settings", "SweepResult", "chunks",
+    "OUTCOME_COLUMNS", "RUN_COLUMNS", "Chunk", "Settings", "SweepResult", "chunks", "local_cluster",
     "read_parts", "read_rows", "run_chunk", "run_sweep", "schema",
 ]  # fmt: skip

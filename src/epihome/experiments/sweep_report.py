@@ -64,22 +64,37 @@ def _fmt(v: Any, digits: int = 3) -> str:
     return str(v)
 
 
+#: the table columns: heading and the cell of a :func:`summary` line
+_COLUMNS: dict[str, Any] = {
+    "mode": ("mode", lambda s: s["mode"]),
+    "controller": ("controller", lambda s: s["controller"]),
+    "noise": ("noise (px)", lambda s: _fmt(s["noise_px"])),
+    "runs": ("runs", lambda s: s["runs"]),
+    "success": ("success", lambda s: f"{100 * s['success_rate']:.0f} %"),
+    "error": ("final error median / p90 (m)",
+              lambda s: f"{_fmt(s['final_error_median_m'])} / {_fmt(s['final_error_p90_m'])}"),
+    "heading": ("heading error median (deg)", lambda s: _fmt(s["heading_error_median_deg"])),
+    "settle": ("settle median (s), arrived",
+               lambda s: f"{_fmt(s['settle_median_s'])}, {s['arrived']}"),
+    "path": ("path median (m)", lambda s: _fmt(s["path_median_m"])),
+    "cusps": ("cusps", lambda s: s["cusps"]),
+    "peak": ("peak v (m/s) / omega (rad/s)",
+             lambda s: f"{_fmt(s['peak_v_m_s'])} / {_fmt(s['peak_omega_rad_s'])}"),
+    "errors": ("errors", lambda s: s["errors"]),
+}  # fmt: skip
+
+
+def _markdown(lines: list[dict], columns: Sequence[str]) -> list[str]:
+    cols = [_COLUMNS[c] for c in columns]
+    out = ["| " + " | ".join(h for h, _ in cols) + " |", "|" + "---|" * len(cols)]
+    out += ["| " + " | ".join(str(cell(s)) for _, cell in cols) + " |" for s in lines]
+    return out
+
+
 def summary_table(lines: list[dict]) -> list[str]:
     """:func:`summary`'s lines as a Markdown table."""
-    head = ("| mode | controller | noise (px) | runs | success | final error median / p90 (m) | "
-            "heading error median (deg) | settle median (s), arrived | path median (m) | cusps "
-            "| peak v (m/s) / omega (rad/s) | errors |")  # fmt: skip
-    out = [head, "|" + "---|" * 12]
-    for s in lines:
-        out.append(
-            f"| {s['mode']} | {s['controller']} | {_fmt(s['noise_px'])} | {s['runs']} | "
-            f"{100 * s['success_rate']:.0f} % | {_fmt(s['final_error_median_m'])} / "
-            f"{_fmt(s['final_error_p90_m'])} | {_fmt(s['heading_error_median_deg'])} | "
-            f"{_fmt(s['settle_median_s'])}, {s['arrived']} | {_fmt(s['path_median_m'])} | "
-            f"{s['cusps']} | {_fmt(s['peak_v_m_s'])} / {_fmt(s['peak_omega_rad_s'])} | "
-            f"{s['errors']} |"
-        )
-    return out
+    return _markdown(lines, ("mode", "controller", "noise", "runs", "success", "error",
+                             "heading", "settle", "path", "cusps", "peak", "errors"))  # fmt: skip
 
 
 def write_report(out: str | Path, n_bins: int = 3) -> Path:
@@ -122,18 +137,8 @@ def compare_table(rows: Rows) -> list[str]:
     """The controllers side by side, per mode and noise level (Markdown), then the baselines
     that are not built."""
     lines = summary(rows, by=("mode", "noise_px", "controller"))
-    head = ("| mode | noise (px) | controller | runs | success | final error median / p90 (m) | "
-            "settle median (s), arrived | path median (m) | cusps | peak v (m/s) / omega "
-            "(rad/s) |")  # fmt: skip
-    out = [head, "|" + "---|" * 10]
-    for s in lines:
-        out.append(
-            f"| {s['mode']} | {_fmt(s['noise_px'])} | {s['controller']} | {s['runs']} | "
-            f"{100 * s['success_rate']:.0f} % | {_fmt(s['final_error_median_m'])} / "
-            f"{_fmt(s['final_error_p90_m'])} | {_fmt(s['settle_median_s'])}, {s['arrived']} | "
-            f"{_fmt(s['path_median_m'])} | {s['cusps']} | {_fmt(s['peak_v_m_s'])} / "
-            f"{_fmt(s['peak_omega_rad_s'])} |"
-        )
+    out = _markdown(lines, ("mode", "noise", "controller", "runs", "success", "error",
+                            "settle", "path", "cusps", "peak"))  # fmt: skip
     for name, what in NOT_BUILT.items():
         out.append(f"| - | - | {name} | not built yet: {what} | | | | | | |")
     return out

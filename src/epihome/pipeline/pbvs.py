@@ -38,7 +38,12 @@ from epihome.pipeline.config import E_CT_SOLVER, HomingConfig
 from epihome.pipeline.controller import History
 from epihome.pipeline.inputs import as_ids, as_points
 from epihome.pipeline.supervisor import Supervisor
-from epihome.robot.kinematics import integrate_exact, polar_to_cartesian
+from epihome.robot.kinematics import (
+    alpha_wrap_low,
+    integrate_exact,
+    polar_to_cartesian,
+    wrap_angle,
+)
 from epihome.state.reading import initial_state_from_E_ct
 
 
@@ -111,12 +116,12 @@ class EctServoController(Closing):
         est = self.estimator(xc, xt)
         st = initial_state_from_E_ct(est.E, xc[est.inliers], xt[est.inliers])
         astar = float(choose_alpha_star(st.psi0, self.config.alpha_star))
-        st = initial_state_from_E_ct(est.E, xc[est.inliers], xt[est.inliers], alpha_star=astar)
+        alpha0 = float(wrap_angle(st.alpha0, alpha_wrap_low(astar)))  # alpha*'s interval
         self.rho_hat = 1.0 if self.rho0_m is None else float(self.rho0_m)
-        self._t_last, self._alpha_last, self._phi_last = float(t), float(st.alpha0), float(st.phi0)
+        self._t_last, self._alpha_last, self._phi_last = float(t), alpha0, float(st.phi0)
         self.supervisor.reset(t)
         self.history.clear()
-        self.init = EctInitialization(float(st.psi0), float(st.alpha0), float(st.phi0), astar,
+        self.init = EctInitialization(float(st.psi0), alpha0, float(st.phi0), astar,
                                       self.rho_hat, len(xc))  # fmt: skip
         return self.init
 
