@@ -321,8 +321,22 @@ def test_every_scalar_field_of_the_configs_declares_its_check():
     from epihome.pipeline.image_homing import ImageConfig
     from epihome.ros.node import NodeConfig
 
-    own = {"gains", "saturation", "observer", "y_ratio", "alpha_star", "limits", "tracker",
-           "grid", "topics", "homing", "image", "frame_id", "base_frame_id"}  # fmt: skip
+    own = {
+        "gains",
+        "saturation",
+        "observer",
+        "y_ratio",
+        "alpha_star",
+        "limits",
+        "tracker",
+        "grid",
+        "topics",
+        "homing",
+        "image",
+        "frame_id",
+        "base_frame_id",
+        "base",
+    }  # fmt: skip  (base: a robot.base.BaseModel, checked there)
     for cls in (*map(_config_class, ("Gains", "HomingConfig", "SimConfig")), ImageConfig,
                 NodeConfig):  # fmt: skip
         for f in dataclasses.fields(cls):

@@ -64,5 +64,5 @@ def test_points_are_paired_with_the_target_by_id_in_any_order():
     ctl = EctServoController()
     ctl._ids, ctl._x_t = np.array([2, 5, 9]), np.array([[2.0, 0, 1], [5.0, 0, 1], [9.0, 0, 1]])
     x_c = np.array([[9.0, 1, 1], [7.0, 1, 1], [2.0, 1, 1], [11.0, 1, 1]])
-    xc, xt = ctl._pairs(x_c, np.array([9, 7, 2, 11]))
+    xc, xt = ctl._pairs((x_c, np.array([9, 7, 2, 11])))
     assert xc[:, 0].tolist() == [9.0, 2.0] and xt[:, 0].tolist() == [9.0, 2.0]

@@ -68,6 +68,9 @@ EXPECTED = [
     "diagnostic_msgs/msg/KeyValue",
     "diagnostic_msgs/msg/DiagnosticStatus",
     "diagnostic_msgs/msg/DiagnosticArray",
+    "rmw_dds_common/msg/Gid",
+    "rmw_dds_common/msg/NodeEntitiesInfo",
+    "rmw_dds_common/msg/ParticipantEntitiesInfo",
 ]
 
 # ---------------------------------------------------------------------------------------------
@@ -127,10 +130,14 @@ FLOAT_SEQ = st.one_of(
 def _field(node: tuple) -> st.SearchStrategy:
     kind, detail = node
     if kind == Nodetype.BASE:
+        if detail[0] == "string" and detail[1]:  # string<=N: N bytes at most
+            return TEXT.filter(lambda t, n=detail[1]: len(t.encode()) <= n)
         return BASE[detail[0]]
     if kind == Nodetype.NAME:
         return message(detail)
     sub, length = detail
+    if kind == Nodetype.ARRAY and sub == (Nodetype.BASE, ("char", 0)):  # a gid's char[16]
+        return st.lists(_ints(0, 255), min_size=length, max_size=length)
     if kind == Nodetype.ARRAY:
         assert sub == (Nodetype.BASE, ("float64", 0))
         values = st.lists(FLOAT, min_size=length, max_size=length)
@@ -169,7 +176,7 @@ def to_rosbags(name: str, obj: object, store: object = JAZZY) -> object:
             kw[f] = to_rosbags(detail, v, store)
         elif detail[0][0] == Nodetype.NAME:
             kw[f] = [to_rosbags(detail[0][1], x, store) for x in v]
-        elif detail[0][1][0] == "uint8":
+        elif detail[0][1][0] in ("uint8", "char"):
             kw[f] = np.frombuffer(_raw(v), np.uint8)
         else:
             kw[f] = np.asarray(v, dtype=np.float64).ravel()
@@ -191,7 +198,7 @@ def plain(name: str, obj: object) -> object:
             out[f] = plain(detail, v)
         elif detail[0][0] == Nodetype.NAME:
             out[f] = [plain(detail[0][1], x) for x in v]
-        elif detail[0][1][0] == "uint8":
+        elif detail[0][1][0] in ("uint8", "char"):
             out[f] = _raw(v)
         else:
             out[f] = np.asarray(v, dtype=np.float64).ravel().tobytes()
@@ -219,7 +226,10 @@ def test_fields_and_names_match_ros2(name: str) -> None:
     assert cls.__idl_annotations__["extensibility"] == "final"
     # exact ROS 2 field order, and Humble agrees with Jazzy on every field
     assert [f.name for f in fields(cls)] == [f for f, _ in JAZZY.fielddefs[name][1]]
-    assert JAZZY.fielddefs[name] == HUMBLE.fielddefs[name]
+    if name == "rmw_dds_common/msg/Gid":  # Jazzy's 16 bytes; Humble's 24 (README says so)
+        assert HUMBLE.fielddefs[name][1][0][1][1][1] == 24
+    else:
+        assert JAZZY.fielddefs[name] == HUMBLE.fielddefs[name]
     cls.__idl__.get_type_info()  # the XTypes type object (needed for a Topic) can be built
 
 
@@ -309,7 +319,8 @@ def test_same_bytes_as_rosbags(name: str, data: st.DataObject) -> None:
     ours = msg.serialize()
     theirs = bytes(JAZZY.serialize_cdr(to_rosbags(name, msg), name))
     assert ours == theirs
-    assert bytes(HUMBLE.serialize_cdr(to_rosbags(name, msg, HUMBLE), name)) == ours
+    if not name.startswith("rmw_dds_common/"):  # Humble's gid is 24 bytes: Jazzy's wire only
+        assert bytes(HUMBLE.serialize_cdr(to_rosbags(name, msg, HUMBLE), name)) == ours
 
     back = cls.deserialize(theirs)
     assert type(back) is cls

@@ -212,6 +212,92 @@ def test_sim_robot_and_node_drive_to_the_goal_through_a_distorted_lens(
     assert robot_log["/epihome/cmd"] == summary["commands_received"], robot_log
 
 
+def test_a_late_camera_and_a_deadband_base_over_the_wire(tmp_path, domain, target_png):
+    """sim-robot's images reach the node 0.17 s after they were taken (0.15 s rounded up to
+    its 12 Hz frames; stamped when taken), and its base does not move below 0.05 m/s and 5.7
+    deg/s. The node makes up the latency from the stamps and keeps the commands at the
+    minimums near the goal, as it is told (--deadband): the robot arrives."""
+    watcher = Watcher(domain)
+    robot = start(["sim-robot", START, "--duration", "90", "--image-delay", "0.15",
+                   "--deadband", "0.05,5.7", "--out", str(tmp_path / "robot")], domain)  # fmt: skip
+    node = start(["node", "--target", str(target_png), *FAST, "--deadband", "0.05,5.7",
+                  "--duration", "100"], domain)  # fmt: skip
+    try:
+        run_until_settled(watcher, robot, 85.0)
+    finally:
+        node.send_signal(signal.SIGTERM)
+        node_err = finish(node)
+        watcher.close()
+    summary = json.loads((tmp_path / "robot" / "summary.json").read_text())
+    assert summary["final_position_error_m"] < 0.01, (summary, node_err)
+    assert abs(summary["final_heading_error_deg"]) < 0.5, summary
+    statuses = {s.status[0].message.split(":")[0] for s in watcher.status}
+    assert "arrived" in statuses, statuses
+    ages = [float(kv.value) for s in watcher.status for kv in s.status[0].values
+            if kv.key == "image_age_ms" and kv.value != "nan"]  # fmt: skip
+    assert ages and np.median(ages) > 150, ages[:5]  # the stamps carry the latency
+    # the robot only moved at or above its minimums: the node sent what the base executes
+    rows = (tmp_path / "robot" / "trajectory.csv").read_text().splitlines()[1:]
+    v = np.abs([float(r.split(",")[4]) for r in rows])
+    assert not np.any((v > 1e-9) & (v < 0.05 - 1e-9)), sorted(set(v[(v > 0) & (v < 0.05)]))
+
+
+def test_ros2_node_list_sees_the_node(domain, target_png):
+    """The node says on ros_discovery_info which readers and writers it holds, as rmw does:
+    a participant joining later gets it (transient local), its gids are the GUIDs DDS
+    discovery gives for the node's participant and its /cmd_vel writer, and its bytes are
+    rosbags' rmw_dds_common/msg/ParticipantEntitiesInfo."""
+    from cyclonedds.builtin import BuiltinDataReader, BuiltinTopicDcpsPublication
+    from cyclonedds.core import Policy
+    from cyclonedds.domain import DomainParticipant
+    from cyclonedds.qos import Qos
+    from cyclonedds.sub import DataReader
+    from cyclonedds.topic import Topic
+    from cyclonedds.util import duration
+    from rosbags.typesys import Stores, get_typestore
+
+    node = start(["node", "--target", str(target_png), "--duration", "20"], domain)
+    try:
+        time.sleep(4.0)  # the node is up and has announced before we join
+        dp = DomainParticipant(domain)
+        qos = Qos(Policy.Reliability.Reliable(duration(milliseconds=100)),
+                  Policy.Durability.TransientLocal, Policy.History.KeepLast(1))  # fmt: skip
+        info_reader = DataReader(dp, Topic(dp, msgs.DISCOVERY_TOPIC, msgs.ParticipantEntitiesInfo),
+                                 qos=qos)  # fmt: skip
+        pubs = BuiltinDataReader(dp, BuiltinTopicDcpsPublication)
+        infos, cmd_writers = [], []
+        deadline = time.monotonic() + 20.0
+        while time.monotonic() < deadline and not (infos and cmd_writers):
+            infos += [s for s in info_reader.take(N=16) if s.node_entities_info_seq]
+            cmd_writers += [p for p in pubs.take(N=64) if p.topic_name == "rt/cmd_vel"]
+            time.sleep(0.1)
+    finally:
+        node.send_signal(signal.SIGTERM)
+        finish(node)
+    assert infos and cmd_writers, (len(infos), len(cmd_writers))
+    info = infos[-1]
+    (ent,) = info.node_entities_info_seq
+    assert (ent.node_namespace, ent.node_name) == ("/", "epihome")
+    writer = cmd_writers[0]
+    assert bytes(info.gid.data) == writer.participant_key.bytes
+    assert writer.key.bytes in {bytes(g.data) for g in ent.writer_gid_seq}
+    assert len(ent.writer_gid_seq) >= 3 and len(ent.reader_gid_seq) >= 3  # cmd, status, pose
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    R = ts.types
+
+    def g(x):
+        return R["rmw_dds_common/msg/Gid"](np.frombuffer(bytes(x.data), dtype=np.uint8))
+
+    ref = R["rmw_dds_common/msg/ParticipantEntitiesInfo"](g(info.gid), [
+        R["rmw_dds_common/msg/NodeEntitiesInfo"](
+            ent.node_namespace, ent.node_name, [g(x) for x in ent.reader_gid_seq],
+            [g(x) for x in ent.writer_gid_seq],
+        )
+    ])  # fmt: skip
+    name = "rmw_dds_common/msg/ParticipantEntitiesInfo"
+    assert info.serialize() == bytes(ts.serialize_cdr(ref, name))
+
+
 def _topics(path: Path) -> dict[str, int]:
     from mcap.reader import make_reader
 

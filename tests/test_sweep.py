@@ -73,6 +73,33 @@ def test_the_runs_are_the_starts_times_the_axes_in_a_stable_order():
     assert set(ids) < {r.run_id for r in more}
 
 
+def test_the_scene_is_an_axis_of_points_runs_only():
+    runs = parse_sweep(small(scene=["cloud", "plane"], mode=["points", "truth", "images"],
+                             controller="ours")).runs()  # fmt: skip
+    by_mode: dict[str, set] = {}
+    for r in runs:
+        by_mode.setdefault(r.axes["mode"], set()).add(r.axes["scene"])
+    # the truth law has no scene; the images mode's is the rendered room
+    assert by_mode == {"points": {"cloud", "plane"}, "truth": {None}, "images": {None}}
+
+
+def test_a_plane_scene_row_of_the_homography_baseline():
+    """On the wall the homography baseline moves the robot (from 11.7 m, 20 s: it closes
+    in); on the cloud it is undefined and its row says so, with no final error."""
+    one = {"list": [[-2.0, -10.0, 0.0]]}
+    s = Settings(20.0, 0.05, 2.0, None, "0.1.0")
+    runs = parse_sweep(small(starts=one, mode="points", noise_px=0.0, horizon_s=20.0,
+                             controller="homography", scene=["plane", "cloud"])).runs()  # fmt: skip
+    rows = {r["scene"]: r for c in chunks(runs, 1) for r in run_chunk(c, s)}
+    plane, cloud = rows["plane"], rows["cloud"]
+    assert plane["stop_reason"] == "time limit" and plane["path_length_m"] > 0.5
+    assert plane["final_position_error_m"] < math.hypot(2.0, 10.0) - 0.5
+    assert (
+        cloud["stop_reason"].startswith("undefined:") and "dominant plane" in cloud["stop_reason"]
+    )
+    assert cloud["final_position_error_m"] is None and cloud["path_length_m"] is None
+
+
 def test_grid_and_random_starts():
     grid = parse_sweep(small(starts={"grid": {"x": [-4.0, 3.0, 5], "z": [-10.0, -6.0, 5],
                                               "phi_deg": [-50.0, 40.0, 2]}}))  # fmt: skip
@@ -106,6 +133,8 @@ def test_grid_and_random_starts():
         ({"starts": {"spiral": {}}}, "unknown kind 'spiral'"),
         ({"success": {"position_m": -1}}, "success.position_m: a positive number"),
         ({"mode": "images", "controller": "pbvs"}, "pbvs runs in the points mode only"),
+        ({"mode": "images", "controller": "homography"}, "homography runs in the points mode"),
+        ({"scene": "forest"}, "scene: unknown scene 'forest'; choose from cloud, plane"),
     ],
 )
 def test_a_bad_file_names_the_key_and_the_fix(change, match):
@@ -328,14 +357,14 @@ def test_report_tables_and_figures(tmp_path):
         ("truth", 0.0, 3),
     ]
     report = write_report(tmp_path).read_text()
-    assert "| truth | polar | 0 | 3 |" in report
+    assert "| truth | - | polar | 0 | 3 |" in report
     for png in ("cdf.png", "map_success_0.png", "map_error_1.png"):
         assert (tmp_path / png).stat().st_size > 5000 and f"]({png})" in report
 
 
 def test_compare_runs_every_controller_on_the_same_runs(tmp_path):
     """`epihome compare` replaces the file's controller axis with every controller: the same
-    starts and noise for each, side by side; the baselines not built are marked."""
+    starts and noise for each, side by side; a baseline undefined on the scene is marked."""
     toml = tmp_path / "c.toml"
     toml.write_text('horizon_s = 20.0\nmode = ["points", "truth"]\nnoise_px = 0.5\nseed = 1\n'
                     "[starts]\nlist = [[-2.0, -10.0, 0.0]]\n")  # fmt: skip
@@ -346,12 +375,17 @@ def test_compare_runs_every_controller_on_the_same_runs(tmp_path):
     assert r.returncode == 0, r.stderr
     rows = read_rows(out)
     pts = {x["controller"] for x in rows if x["mode"] == "points"}
-    assert pts == {"published", "ours", "aicardi", "pbvs"}
+    assert pts == {"published", "ours", "aicardi", "pbvs", "homography"}
     assert {x["controller"] for x in rows if x["mode"] == "truth"} == {"polar", "aicardi"}
     text = (out / "compare.md").read_text()
     for c in ("published", "ours", "aicardi", "pbvs"):
-        assert f"| points | 0.5 | {c} | 1 |" in text
-    assert "| homography | not built yet" in text
+        assert f"| points | cloud | 0.5 | {c} | 1 |" in text
+    # the reference cloud has no dominant plane: the homography baseline is undefined there
+    (h,) = [x for x in rows if x["controller"] == "homography"]
+    assert h["stop_reason"].startswith("undefined: homography-based homing is undefined")
+    assert not h["success"] and h["final_position_error_m"] is None
+    assert "| points | cloud | 0.5 | homography | 1 | undefined |" in text
+    assert "Undefined homography runs: homography-based homing needs a dominant" in text
     bad = subprocess.run([sys.executable, "-m", "epihome.cli", "compare", str(toml),
                           "--controllers", "ours,pid"], capture_output=True, text=True)  # fmt: skip
     assert bad.returncode == 2 and "unknown pid" in bad.stderr

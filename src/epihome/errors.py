@@ -37,3 +37,8 @@ class StateEstimationError(EpihomeError):
 
 class RenderingUnavailableError(EpihomeError, RuntimeError):
     """No offscreen OpenGL backend works here: the rendered world cannot produce images."""
+
+
+class UndefinedControllerError(EpihomeError, ValueError):
+    """A controller does not apply to this input (a homography-based one without a dominant
+    scene plane): not a fault of the robot or the images, a limit of that controller."""

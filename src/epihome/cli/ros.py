@@ -104,6 +104,9 @@ def _closing(recorder: Any) -> Iterator[None]:
 @gain_options(defaults=False)
 @click.option("--limits", default=None, metavar="p3dx|none|V,W,A,ALPHA",
               help="Command limits (m/s, deg/s, m/s^2, deg/s^2) [p3dx].")  # fmt: skip
+@click.option("--deadband", default=None, metavar="V_MIN,OMEGA_MIN_DEG",
+              help="The base does not move below these (m/s, deg/s): the minimum-speed "
+              "strategy near the goal [the --params file's deadband, else none].")  # fmt: skip
 @_domain_id_option()
 @click.option("--duration", type=FiniteFloat(min=0, min_open=True), default=None,
               help="Stop after this long (s) [until SIGINT/SIGTERM].")  # fmt: skip
@@ -125,13 +128,13 @@ def node(
     k_rho: float | None, k_phi: float | None, k_alpha: float | None, limits: str | None,
     domain_id: int | None, duration: float | None, stamped: bool, compressed: bool,
     remap: tuple[str, ...], capture_target: bool, debug_image: bool, loopback: bool,
-    record: Path | None,
+    record: Path | None, deadband: str | None,
 ) -> None:  # fmt: skip
     """Run the image controller as a ROS 2 node (cmd_vel out, camera images in)."""
     from epihome.perception.camera import load_camera_info_yaml
     from epihome.ros.dds import Remaps, RosPeer
     from epihome.ros.node import HomingNode, NodeConfig
-    from epihome.ros.params import configs_from_params, parse_limits, read_params
+    from epihome.ros.params import configs_from_params, parse_limits, read_params, with_deadband
 
     if target is None and not capture_target:
         fail("give the goal image with --target IMG, or --capture-target to take it live")
@@ -145,6 +148,10 @@ def node(
             image = replace(image, replenish_wait=False)
         if given(ctx, "limits"):
             homing = replace(homing, limits=parse_limits(limits))
+        if deadband is not None:
+            homing = with_deadband(homing, deadband, "--deadband")
+        elif given(ctx, "limits") and "deadband" in flat:  # --limits replaced the file's
+            homing = with_deadband(homing, flat["deadband"], "deadband")
         remaps = Remaps(remap)
         camera = load_camera_info_yaml(camera_info) if camera_info is not None else None
         node_kw.update(
@@ -218,11 +225,17 @@ def node(
 @click.option("--record", type=click.Path(path_type=Path), default=None,
               help="Also log the images, the true pose and the commands received to an MCAP "
               "file for Foxglove.")  # fmt: skip
+@click.option("--deadband", default=None, metavar="V_MIN,OMEGA_MIN_DEG[,BREAKAWAY]",
+              help="A base that does not move below V_MIN m/s and OMEGA_MIN_DEG deg/s, and "
+              "needs BREAKAWAY (>= 1) times them from rest [an ideal base].")  # fmt: skip
+@click.option("--image-delay", type=FiniteFloat(min=0, max=2), default=0.0, show_default=True,
+              help="The camera's latency (s): images are published this long after they are "
+              "taken, stamped when taken (rounded up to the frame period).")  # fmt: skip
 def sim_robot(
     start: str, rate: float, resolution: tuple[int, int], lens_mm: float,
     distortion: str | None, camera_pitch_deg: float, camera_roll_deg: float,
     domain_id: int | None, duration: float, out: Path | None, loopback: bool,
-    record: Path | None,
+    record: Path | None, deadband: str | None, image_delay: float,
 ) -> None:  # fmt: skip
     """The rendered room as a ROS 2 robot: camera out, cmd_vel in, in real time.
 
@@ -230,7 +243,9 @@ def sim_robot(
     (as on a real robot): give the node the same angles (its camera_pitch_deg and
     camera_roll_deg parameters)."""
 
+    from epihome.control.limits import parse_deadband
     from epihome.perception.lens import Distortion
+    from epihome.robot.base import BaseModel
     from epihome.ros.dds import RosPeer
     from epihome.ros.sim_robot import SimRobot, SimRobotConfig
     from epihome.world.room import RoomWorld, world_camera
@@ -244,7 +259,12 @@ def sim_robot(
             coeffs = [float(c) for c in distortion.split(",")]
             published = replace(cam, distortion=Distortion("plumb_bob", coeffs))
             published.check_plausible()  # the lens its images are rendered through
-        config = SimRobotConfig(start=(x, z, math.radians(phi_deg)), rate_hz=rate)
+        base = BaseModel(*parse_deadband(deadband)) if deadband is not None else BaseModel()
+    except EpihomeError as exc:
+        fail(f"--deadband: {exc}")
+    try:
+        config = SimRobotConfig(start=(x, z, math.radians(phi_deg)), rate_hz=rate, base=base,
+                                image_delay_s=image_delay)  # fmt: skip
     except EpihomeError as exc:  # first: it is a ValueError too
         fail(str(exc) if distortion is None else f"--distortion {distortion!r}: {exc}")
     except ValueError:

@@ -110,18 +110,18 @@ def sweep(
 @cluster_options
 @click.option(
     "--controllers", default=None, metavar="NAMES",
-    help="Comma-separated controllers to compare [all: published,ours,aicardi,pbvs].",
+    help="Comma-separated controllers to compare [all: published,ours,aicardi,pbvs,homography].",
 )  # fmt: skip
 def compare(
     config: Path, scheduler: str | None, workers: int | None, out: Path | None, resume: bool,
     controllers: str | None,
 ) -> None:  # fmt: skip
     """Run the sweep file CONFIG once per controller (its own controller axis replaced) and
-    write compare.md (the controllers side by side per mode and noise level), runs.parquet
+    write compare.md (the controllers side by side per mode, scene and noise level), runs.parquet
     and report.md into --out."""
     import dataclasses
 
-    from epihome.experiments.sweep_config import CONTROLLERS
+    from epihome.experiments.sweep_config import CONTROLLERS, POINTS_ONLY
     from epihome.experiments.sweep_report import write_compare, write_report
 
     names = list(CONTROLLERS)
@@ -132,11 +132,13 @@ def compare(
             fail(f"--controllers {controllers!r}: unknown {', '.join(unknown) or '(none given)'}; "
                  f"choose from {','.join(CONTROLLERS)}")  # fmt: skip
     cfg = _load(config, scheduler, workers)
-    if "images" in cfg.axes["mode"] and "pbvs" in names:
-        if controllers is not None:
-            fail("--controllers pbvs runs in the points mode only; the file has mode images")
-        names.remove("pbvs")
-        click.echo("pbvs left out: it runs in the points mode only", err=True)
+    for name in POINTS_ONLY:
+        if "images" in cfg.axes["mode"] and name in names:
+            if controllers is not None:
+                fail(f"--controllers {name} runs in the points mode only; the file has mode "
+                     "images")  # fmt: skip
+            names.remove(name)
+            click.echo(f"{name} left out: it runs in the points mode only", err=True)
     cfg = dataclasses.replace(cfg, axes={**cfg.axes, "controller": names})
     out_dir = check_out_dir(out or default_out_dir())
     _run(cfg, out_dir, scheduler, workers, resume, f"epihome compare {config}")

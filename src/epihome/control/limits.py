@@ -12,6 +12,13 @@ Given the law's ``(v, omega)`` at time ``t_k`` and the command sent at ``t_{k-1}
    at ``max_dt_s``, i.e. the command moves along the straight line from the previous one
    towards the requested one as far as the accelerations allow.
 
+4. *deadband* (``v_min``, ``omega_min`` > 0: a base that does not move below them): a slewed
+   command inside the deadband, ``0 < |v| < v_min``, is one the base ignores, so it becomes
+   ``v_min`` towards the request (the step up exceeds the acceleration bound by less than
+   ``v_min``: the base jumps to its minimum anyway), or 0 when the request is 0. Without it, a
+   ramp through the deadband loses a period to each crossing, which the estimators take for
+   motion. (:mod:`epihome.control.deadband` keeps the law's requests out of the deadband.)
+
 A stop (zero command on any doubt: a fault, a refused input) is **not** rate-limited: it is
 sent at once, and the next command ramps up from zero. Step 3 after step 2 keeps both bounds:
 the result lies on the segment between two commands inside the speed box.
@@ -25,10 +32,12 @@ driver (ROS 2: the ``max_velocity`` / ``max_accel`` of ``nav2_velocity_smoother`
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
 from epihome.errors import InvalidParameterError
+from epihome.robot.base import check_minimums
 
 
 @dataclass(frozen=True)
@@ -42,8 +51,19 @@ class RobotLimits:
     #: longest interval (s) over which one slew step may accumulate acceleration: a command
     #: after a long silence still ramps from the previous one instead of jumping
     max_dt_s: float = 0.25
+    #: the base's deadband (m/s, rad/s): it does not move below these (its firmware minimum);
+    #: 0: it executes any command. Non-zero turns on the minimum-speed strategy near the goal
+    #: (epihome.control.deadband)
+    v_min: float = 0.0
+    omega_min: float = 0.0
 
     def __post_init__(self) -> None:
+        check_minimums(self)
+        if self.v_min >= self.v_max or self.omega_min >= self.omega_max:
+            raise InvalidParameterError(
+                f"RobotLimits: the minimum speeds ({self.v_min:g} m/s, {self.omega_min:g} rad/s) "
+                f"must be below the maximums ({self.v_max:g} m/s, {self.omega_max:g} rad/s)"
+            )
         for name in ("v_max", "omega_max", "a_max", "alpha_max", "max_dt_s"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int | float):
@@ -81,12 +101,48 @@ class RobotLimits:
             ) from None
         return cls(v, math.radians(w), a, math.radians(al))
 
+    def with_deadband(self, v_min: float, omega_min: float) -> RobotLimits:
+        """These limits on a base with a deadband (m/s, rad/s)."""
+        return dataclasses.replace(self, v_min=v_min, omega_min=omega_min)
+
+    @property
+    def has_deadband(self) -> bool:
+        return self.v_min > 0.0 or self.omega_min > 0.0
+
     def describe(self) -> str:
+        dead = ""
+        if self.has_deadband:
+            dead = (f", deadband |v| >= {self.v_min:g} m/s, |omega| >= "
+                    f"{math.degrees(self.omega_min):g} deg/s")  # fmt: skip
         return (
             f"|v| <= {self.v_max:g} m/s, |omega| <= {math.degrees(self.omega_max):g} deg/s, "
             f"|dv/dt| <= {self.a_max:g} m/s^2, |domega/dt| <= "
-            f"{math.degrees(self.alpha_max):g} deg/s^2"
+            f"{math.degrees(self.alpha_max):g} deg/s^2{dead}"
         )
+
+
+def _through_deadband(x: float, requested: float, minimum: float) -> float:
+    """A slewed ``x`` inside the deadband ``0 < |x| < minimum``: the minimum towards the
+    request, or 0 when the request is 0 or below the minimum itself."""
+    if not 0.0 < abs(x) < minimum:
+        return x
+    return math.copysign(minimum, requested) if abs(requested) >= minimum else 0.0
+
+
+def parse_deadband(value: object) -> tuple[float, ...]:
+    """``"V_MIN,OMEGA_MIN_DEG"`` (or a list of them; a third number is the simulated base's
+    breakaway factor) -> ``(v_min m/s, omega_min rad/s[, breakaway])``."""
+    parts = value if isinstance(value, list | tuple) else str(value).split(",")
+    try:
+        nums = [float(p) for p in parts]
+    except (TypeError, ValueError):
+        nums = []
+    if len(nums) not in (2, 3) or not all(math.isfinite(n) and n >= 0 for n in nums):
+        raise InvalidParameterError(
+            f"deadband {value!r}: expected V_MIN,OMEGA_MIN_DEG (m/s, deg/s, >= 0), e.g. "
+            "0.05,5.7 for a base that does not move below 0.05 m/s and 5.7 deg/s"
+        )
+    return (nums[0], math.radians(nums[1]), *nums[2:])
 
 
 @dataclass(frozen=True)
@@ -143,8 +199,14 @@ class CommandLimiter:
         if r < 1.0:
             v, omega = self._v + r * dv, self._omega + r * dw
             reasons.append("acceleration")
+        if lim.has_deadband:  # a ramp through the deadband: the base executes 0 or the minimum
+            v_req, w_req = v + (1.0 - r) * dv, omega + (1.0 - r) * dw  # the speed-bounded request
+            v, omega = (
+                _through_deadband(v, v_req, lim.v_min),
+                _through_deadband(omega, w_req, lim.omega_min),
+            )
         self._v, self._omega, self._t = v, omega, t
         return LimitedCommand(v, omega, bool(reasons), "+".join(reasons))
 
 
-__all__ = ["CommandLimiter", "LimitedCommand", "RobotLimits"]
+__all__ = ["CommandLimiter", "LimitedCommand", "RobotLimits", "parse_deadband"]

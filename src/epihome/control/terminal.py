@@ -73,10 +73,14 @@ class TerminalPhase:
         self._r_enter = self.min_radius_m if r_enter_m is None else r_enter_m
 
     def __call__(
-        self, rho_hat: float, sigma_pos_m: float, phi: float, v: float, omega: float
-    ) -> tuple[float, float, str]:
-        """Return the command to send and the mode, given the law's ``(v, omega)``."""
-        r_enter = max(self.min_radius_m, self.n_sigma * sigma_pos_m)
+        self, rho_hat: float, sigma_pos_m: float, phi: float, v: float, omega: float,
+        floor_m: float = 0.0, heading_floor_rad: float = 0.0,
+    ) -> tuple[float, float, str]:  # fmt: skip
+        """Return the command to send and the mode, given the law's ``(v, omega)``.
+        ``floor_m`` and ``heading_floor_rad``: the closest the base can place the robot (a
+        deadband's quanta, :meth:`~epihome.control.deadband.MinimumSpeed.quanta`), which
+        raise the entry radius and the arrival heading (the latter by 25 %, for the noise)."""
+        r_enter = max(self.min_radius_m, self.n_sigma * sigma_pos_m, floor_m)
         if self.mode == APPROACH:
             self._count = self._count + 1 if rho_hat < r_enter else 0
             if self._count >= self.confirm_steps:
@@ -88,7 +92,8 @@ class TerminalPhase:
         if self.mode == APPROACH:
             return v, omega, self.mode
         if self.mode == ALIGN:
-            self._count = self._count + 1 if abs(phi) < self.arrive_heading_rad else 0
+            arrive = max(self.arrive_heading_rad, 1.25 * heading_floor_rad)
+            self._count = self._count + 1 if abs(phi) < arrive else 0
             if self._count >= self.confirm_steps:
                 self.mode = ARRIVED
         if self.mode == ARRIVED:

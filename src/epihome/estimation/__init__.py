@@ -45,7 +45,7 @@ from epihome.estimation.decompose import (
     rotation_angle_deg,
     skew,
 )
-from epihome.estimation.degeneracy import PlaneCheck, check_plane
+from epihome.estimation.degeneracy import HomographyFit, PlaneCheck, check_plane, fit_homography
 from epihome.estimation.fivepoint import essential_5point, essential_5point_batch
 from epihome.estimation.linear import (
     essential_8point,
@@ -92,6 +92,7 @@ __all__ = [
     "EssentialEstimator",
     "OpenCVEstimator",
     "ParallaxCheck",
+    "HomographyFit",
     "PlaneCheck",
     "RefineResult",
     "Ransac",
@@ -100,6 +101,7 @@ __all__ = [
     "as_homogeneous",
     "check_parallax",
     "check_plane",
+    "fit_homography",
     "decompose_essential",
     "essential_5point",
     "essential_5point_batch",

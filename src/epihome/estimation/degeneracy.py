@@ -287,6 +287,54 @@ def _motions(
     return [(R, t) for _, R, t in scored]
 
 
+@dataclass(frozen=True, eq=False)
+class HomographyFit:
+    """A robust homography ``x2 ~ H x1`` (compared by identity: it holds arrays).
+
+    Attributes:
+        H: ``(3, 3)``, middle singular value 1 and ``(H x1)_z > 0`` on most inliers, so that
+            ``H = R + t n^T / d`` exactly for the true plane (read-only).
+        inliers: ``(N,)`` bool, ``d_H <= 1.25 tau`` (read-only).
+        d2: ``(N,)`` squared Sampson distances ``d_H^2`` (normalized units).
+    """
+
+    H: FloatArray
+    inliers: NDArray[np.bool_]
+    d2: FloatArray
+
+    @property
+    def n_inliers(self) -> int:
+        return int(np.count_nonzero(self.inliers))
+
+
+def _homography(h1: FloatArray, h2: FloatArray, tau: float, seed: int | None) -> HomographyFit:
+    thr_h2 = (HOMOGRAPHY_INLIER_FACTOR * tau) ** 2
+    with np.errstate(all="ignore"):
+        H, d2h = _fit_homography(h1, h2, thr_h2, np.random.default_rng(seed))
+    h_in = d2h <= thr_h2
+    H = _physical_scale(H, h1, h_in)
+    H.setflags(write=False)
+    h_in.setflags(write=False)
+    return HomographyFit(H, h_in, d2h)
+
+
+def fit_homography(x1: ArrayLike, x2: ArrayLike, tau: float, seed: int | None = 0) -> HomographyFit:
+    """The homography ``x2 ~ H x1`` of :func:`check_plane` alone (MSAC over batched
+    four-point DLTs, least-squares refits; module docstring), without the essential model.
+
+    ``x1``, ``x2``: ``(N, 2)`` or ``(N, 3)`` normalized points, ``N >= 4``; ``tau``: the
+    threshold in normalized units (the homography's is ``1.25 tau``). Raises as
+    :func:`check_plane`.
+    """
+    t_ = float(tau)
+    if not (math.isfinite(t_) and t_ > 0.0):
+        raise InvalidParameterError(
+            f"tau must be a finite positive number (normalized units, px / focal), got {tau!r}"
+        )
+    h1, h2 = as_correspondences(x1, x2, 4, "fit_homography")
+    return _homography(h1, h2, t_, seed)
+
+
 def check_plane(
     x1: ArrayLike,
     x2: ArrayLike,
@@ -324,14 +372,9 @@ def check_plane(
     tau = t_
     h1, h2 = as_correspondences(x1, x2, 4, "check_plane")
     n = h1.shape[0]
-    thr_h2 = (HOMOGRAPHY_INLIER_FACTOR * tau) ** 2
-    with np.errstate(all="ignore"):
-        H, d2h = _fit_homography(h1, h2, thr_h2, np.random.default_rng(seed))
-    h_in = d2h <= thr_h2
+    fit = _homography(h1, h2, tau, seed)
+    H, d2h, h_in = fit.H, fit.d2, fit.inliers
     n_h = int(np.count_nonzero(h_in))
-    H = _physical_scale(H, h1, h_in)
-    H.setflags(write=False)
-    h_in.setflags(write=False)
 
     if essential is None:
         try:
@@ -412,10 +455,12 @@ def check_plane(
 
 __all__ = [
     "HOMOGRAPHY_INLIER_FACTOR",
+    "HomographyFit",
     "MIN_PLANE_CONSENSUS",
     "MIN_VISIBLE_FRACTION",
     "PlaneCheck",
     "check_plane",
+    "fit_homography",
     "homographies_4pt",
     "homography_lsq",
     "homography_residuals_sq",

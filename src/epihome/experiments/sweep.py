@@ -44,7 +44,7 @@ from typing import Any
 import numpy as np
 
 from epihome.errors import InvalidParameterError
-from epihome.experiments.sweep_config import AXES, Run, SweepConfig
+from epihome.experiments.sweep_config import AXES, POINTS_ONLY, Run, SweepConfig
 
 MIN_TRUTH_BATCH = 256
 MAX_TRUTH_BATCH = 20_000
@@ -53,7 +53,7 @@ TASKS_PER_WORKER = 4
 RUN_COLUMNS: dict[str, str] = {
     "index": "int64", "run_id": "string", "start_x_m": "float64", "start_z_m": "float64",
     "start_phi_deg": "float64",
-    **{k: ("string" if k in ("mode", "controller", "fov", "resolution")
+    **{k: ("string" if k in ("mode", "controller", "scene", "fov", "resolution")
            else "int64" if k == "seed" else "float64") for k in AXES},
 }  # fmt: skip
 OUTCOME_COLUMNS: dict[str, str] = {
@@ -118,6 +118,8 @@ def _homing(axes: dict[str, Any]) -> Any:
         kw = {"law": "aicardi", "terminal_phase": False}
     elif axes["controller"] == "pbvs":  # its settings: solver, threshold, seed, gains, limits
         kw = {"terminal_phase": False, "state_filter": False}
+    elif axes["controller"] == "homography":  # no observer to filter; the terminal phase on
+        kw = {"state_filter": False}
     kw |= {
         "threshold_px": max(1.0, 3.0 * float(axes["noise_px"] or 0.0)),  # RANSAC for the noise
         "seed": int(axes["seed"] or 0),
@@ -160,26 +162,45 @@ def _start_rad(run: Run) -> np.ndarray:
     return np.array([run.start_x_m, run.start_z_m, math.radians(run.start_phi_deg)])
 
 
+def _undefined(exc: Exception) -> dict[str, Any]:
+    """The row of a run whose controller does not apply (it never moved): no final error."""
+    return {
+        "stop_reason": f"undefined: {' '.join(str(exc).split())}", "success": False,
+        "final_position_error_m": None, "final_heading_error_deg": None, "settle_time_s": None,
+        "path_length_m": None, "cusps": 0, "peak_abs_v_m_s": 0.0, "peak_abs_omega_rad_s": 0.0,
+    }  # fmt: skip
+
+
 def run_points(run: Run, settings: Settings) -> dict[str, Any]:
-    """One points-mode run (the reference scene's 150 points, projected)."""
+    """One points-mode run (the scene's 150 points, projected: the reference cloud, or the
+    same points on one wall)."""
+    from epihome.errors import UndefinedControllerError
     from epihome.perception.camera import PinholeCamera
-    from epihome.perception.scene import reference_scene
+    from epihome.perception.scene import PLANE_DISTANCE_M, planar_scene, reference_scene
     from epihome.sim.truth import SimConfig
     from epihome.sim.vision import VisionConfig, simulate_vision
 
     a = run.axes
     cam = PinholeCamera.reference()
-    controller = None
+    scene = planar_scene(0) if a["scene"] == "plane" else reference_scene(0)
+    controller: Any = None
     if a["controller"] == "pbvs":  # the baseline without a virtual target
         from epihome.pipeline.pbvs import EctServoController
 
         controller = EctServoController(_homing(a), rho0_m=math.hypot(run.start_x_m, run.start_z_m))
+    elif a["controller"] == "homography":  # the plane's true distance, as pbvs's true rho0
+        from epihome.pipeline.homography import HomographyServoController
+
+        controller = HomographyServoController(_homing(a), plane_distance_m=PLANE_DISTANCE_M)
     vision = VisionConfig(camera=cam, ctrl_camera=_ctrl_camera(cam, a), noise_px=a["noise_px"],
                           outliers=a["outliers"], fov=a["fov"], seed=int(a["seed"]))  # fmt: skip
-    tr = simulate_vision(
-        _start_rad(run), reference_scene(0).points, _homing(a), vision,
-        SimConfig(duration=settings.horizon_s, stop_at_tolerance=True), controller=controller,
-    ).trajectory  # fmt: skip
+    try:
+        tr = simulate_vision(
+            _start_rad(run), scene.points, _homing(a), vision,
+            SimConfig(duration=settings.horizon_s, stop_at_tolerance=True), controller=controller,
+        ).trajectory  # fmt: skip
+    except UndefinedControllerError as exc:
+        return _undefined(exc)
     return _outcome(tr, settings)
 
 
@@ -191,8 +212,10 @@ def run_images(run: Run, settings: Settings) -> dict[str, Any]:
     from epihome.world.room import RoomWorld, world_camera
 
     a = run.axes
-    if a["controller"] == "pbvs":
-        raise InvalidParameterError("pbvs runs in the points mode only (no image front end)")
+    if a["controller"] in POINTS_ONLY:
+        raise InvalidParameterError(
+            f"{a['controller']} runs in the points mode only (no image front end)"
+        )
     cam = world_camera(a["resolution"])
     ctrl_cam = _ctrl_camera(cam, a) or cam
     image = ImageConfig.published() if a["controller"] == "published" else ImageConfig()

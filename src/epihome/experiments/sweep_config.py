@@ -9,7 +9,10 @@ list; the runs are the starts times the Cartesian product of the lists, in the f
                                       # (the law on the true state: batched), "images"
                                       # (the rendered room; minutes a run)
     controller = ["published", "ours"]  # also "aicardi" (a baseline law on epihome's
-                                      # state), "pbvs" (E_ct alone; points mode only)
+                                      # state), "pbvs" (E_ct alone; points mode only),
+                                      # "homography" (a scene plane; points mode only)
+    scene = "cloud"                   # points mode: "cloud" (the reference 3-D cloud) or
+                                      # "plane" (the same points on one wall, z = 8 m)
     noise_px = [0.0, 0.5]             # image noise, Gaussian (px)
     outliers = 0.0                    # fraction of wrong matches each frame
     fov = "unbounded"                 # or "image" (points outside the image are not seen)
@@ -57,13 +60,19 @@ from epihome.errors import InvalidParameterError
 MODES = ("points", "truth", "images")
 #: controllers a sweep can run: the published scheme, epihome's, epihome's state with the
 #: Astolfi / Aicardi law (epihome.control.aicardi; its terminal phase off), and servoing from
-#: E_ct alone with no virtual target (epihome.pipeline.pbvs; points mode only)
-CONTROLLERS = ("published", "ours", "aicardi", "pbvs")
+#: E_ct alone with no virtual target (epihome.pipeline.pbvs; points mode only), and
+#: homography-based homing on a scene plane (epihome.pipeline.homography; points mode only)
+CONTROLLERS = ("published", "ours", "aicardi", "pbvs", "homography")
+#: controllers that run in the points mode only (no image front end)
+POINTS_ONLY = ("pbvs", "homography")
+#: the points mode's scenes (epihome.perception.scene): the reference cloud, one wall
+SCENES = ("cloud", "plane")
 #: the axes, in the order a run's fields are listed, with their defaults (None: the
 #: controller's or the camera's own)
 AXES: dict[str, Any] = {
     "mode": "points",
     "controller": "published",
+    "scene": "cloud",
     "noise_px": 0.0,
     "outliers": 0.0,
     "fov": "unbounded",
@@ -79,10 +88,10 @@ AXES: dict[str, Any] = {
     "resolution": "640x480",
 }
 #: axes that do not apply to truth runs (the law on the true state)
-PERCEPTION_AXES = ("controller", "noise_px", "outliers", "fov", "seed", "focal_mm", "x0_px",
-                   "y0_px", "resolution")  # fmt: skip
+PERCEPTION_AXES = ("controller", "scene", "noise_px", "outliers", "fov", "seed", "focal_mm",
+                   "x0_px", "y0_px", "resolution")  # fmt: skip
 _TOP = {"horizon_s", "starts", "success", "name", *AXES}
-_STRING_AXES = {"mode", "controller", "fov", "resolution"}
+_STRING_AXES = {"mode", "controller", "scene", "fov", "resolution"}
 
 
 @dataclass(frozen=True)
@@ -126,9 +135,11 @@ class SweepConfig:
             if values["mode"] == "truth":  # the law alone: the controller names its law
                 law = "aicardi" if values["controller"] == "aicardi" else "polar"
                 values.update({a: AXES[a] for a in PERCEPTION_AXES})
-                values["controller"] = law
+                values["controller"], values["scene"] = law, None
             if values["mode"] != "images":
                 values["resolution"] = None
+            else:  # the rendered room is the images mode's scene
+                values["scene"] = None
             key = json.dumps(values, sort_keys=True)
             if key not in seen:  # a truth run repeated by the perception axes
                 seen.add(key)
@@ -165,6 +176,8 @@ def _check_axis(key: str, values: list[Any]) -> list[Any]:
             raise _fail(key, f"unknown mode {v!r}; choose from {', '.join(MODES)}")
         if key == "controller" and v not in CONTROLLERS:
             raise _fail(key, f"unknown controller {v!r}; choose from {', '.join(CONTROLLERS)}")
+        if key == "scene" and v not in SCENES:
+            raise _fail(key, f"unknown scene {v!r}; choose from {', '.join(SCENES)}")
         if key == "fov" and v not in ("unbounded", "image"):
             raise _fail(key, f"fov must be 'unbounded' or 'image', got {v!r}")
         if key == "seed" and (not isinstance(v, int) or v < 0):
@@ -270,9 +283,10 @@ def parse_sweep(table: dict[str, Any], name: str = "sweep") -> SweepConfig:
     axes = {k: _check_axis(k, _as_list(k, table.get(k, d))) for k, d in AXES.items()
             if k in table or d is not None}  # fmt: skip
     axes = {k: axes.get(k, [None]) for k in AXES}
-    if "pbvs" in axes["controller"] and "images" in axes["mode"]:
-        raise _fail("controller", "pbvs runs in the points mode only (no image front end); "
-                    "drop images from mode, or pbvs from controller")  # fmt: skip
+    for name in POINTS_ONLY:
+        if name in axes["controller"] and "images" in axes["mode"]:
+            raise _fail("controller", f"{name} runs in the points mode only (no image front "
+                        f"end); drop images from mode, or {name} from controller")  # fmt: skip
     return SweepConfig(
         starts_deg=_starts(table["starts"]), axes=axes, horizon_s=float(horizon),
         success_position_m=float(pos), success_heading_deg=float(head),
@@ -294,4 +308,14 @@ def load_sweep(path: str | Path) -> SweepConfig:
     return parse_sweep(table, name=p.stem)
 
 
-__all__ = ["AXES", "CONTROLLERS", "MODES", "Run", "SweepConfig", "load_sweep", "parse_sweep"]
+__all__ = [
+    "AXES",
+    "CONTROLLERS",
+    "MODES",
+    "POINTS_ONLY",
+    "SCENES",
+    "Run",
+    "SweepConfig",
+    "load_sweep",
+    "parse_sweep",
+]

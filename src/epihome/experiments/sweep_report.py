@@ -27,14 +27,17 @@ def _p90(values: list[float]) -> float | None:
     return float(np.percentile(values, 90)) if values else None
 
 
-def summary(rows: Rows, by: Sequence[str] = ("mode", "controller", "noise_px")) -> list[dict]:
+def summary(
+    rows: Rows, by: Sequence[str] = ("mode", "scene", "controller", "noise_px")
+) -> list[dict]:
     """One line per distinct value of ``by``: runs, success rate, median and p90 final position
     error (m), median final heading error (deg), median settle time over the arrivals (s),
     median path length (m), total cusps, peak ``|v|`` and ``|omega|``, errors (runs that
-    raised)."""
+    raised), undefined (runs the controller does not apply to: they count as failures and
+    have no final error)."""
     groups: dict[tuple, list[dict[str, Any]]] = {}
     for r in rows:
-        groups.setdefault(tuple(r[k] for k in by), []).append(r)
+        groups.setdefault(tuple(r.get(k) for k in by), []).append(r)  # older rows: no scene
     out = []
     for key, sel in sorted(groups.items(), key=lambda kv: tuple(map(str, kv[0]))):
         err = [r["final_position_error_m"] for r in sel if r["final_position_error_m"] is not None]
@@ -52,6 +55,7 @@ def summary(rows: Rows, by: Sequence[str] = ("mode", "controller", "noise_px")) 
             "peak_v_m_s": max((r["peak_abs_v_m_s"] or 0.0 for r in sel), default=0.0),
             "peak_omega_rad_s": max((r["peak_abs_omega_rad_s"] or 0.0 for r in sel), default=0.0),
             "errors": sum(str(r["stop_reason"]).startswith("error") for r in sel),
+            "undefined": sum(str(r["stop_reason"]).startswith("undefined") for r in sel),
         })  # fmt: skip
     return out
 
@@ -70,7 +74,8 @@ _COLUMNS: dict[str, Any] = {
     "controller": ("controller", lambda s: s["controller"]),
     "noise": ("noise (px)", lambda s: _fmt(s["noise_px"])),
     "runs": ("runs", lambda s: s["runs"]),
-    "success": ("success", lambda s: f"{100 * s['success_rate']:.0f} %"),
+    "success": ("success", lambda s: "undefined" if s["undefined"] == s["runs"]
+                else f"{100 * s['success_rate']:.0f} %"),  # fmt: skip
     "error": ("final error median / p90 (m)",
               lambda s: f"{_fmt(s['final_error_median_m'])} / {_fmt(s['final_error_p90_m'])}"),
     "heading": ("heading error median (deg)", lambda s: _fmt(s["heading_error_median_deg"])),
@@ -81,6 +86,8 @@ _COLUMNS: dict[str, Any] = {
     "peak": ("peak v (m/s) / omega (rad/s)",
              lambda s: f"{_fmt(s['peak_v_m_s'])} / {_fmt(s['peak_omega_rad_s'])}"),
     "errors": ("errors", lambda s: s["errors"]),
+    "scene": ("scene", lambda s: s["scene"] or "-"),
+    "undefined": ("undefined", lambda s: s["undefined"]),
 }  # fmt: skip
 
 
@@ -93,8 +100,9 @@ def _markdown(lines: list[dict], columns: Sequence[str]) -> list[str]:
 
 def summary_table(lines: list[dict]) -> list[str]:
     """:func:`summary`'s lines as a Markdown table."""
-    return _markdown(lines, ("mode", "controller", "noise", "runs", "success", "error",
-                             "heading", "settle", "path", "cusps", "peak", "errors"))  # fmt: skip
+    return _markdown(lines, ("mode", "scene", "controller", "noise", "runs", "success", "error",
+                             "heading", "settle", "path", "cusps", "peak", "errors",
+                             "undefined"))  # fmt: skip
 
 
 def write_report(out: str | Path, n_bins: int = 3) -> Path:
@@ -129,18 +137,22 @@ def write_report(out: str | Path, n_bins: int = 3) -> Path:
     return path
 
 
-#: baselines of issue #27 that are not built yet: the compare table says so
-NOT_BUILT = {"homography": "homography-based homing (Lopez-Nicolas et al.)"}
+#: why a controller can be undefined, for the compare table's note
+UNDEFINED_WHY = {
+    "homography": "homography-based homing needs a dominant scene plane in the first view "
+                  "(GRIC, epihome.estimation.degeneracy.check_plane); a 3-D cloud has none",
+}  # fmt: skip
 
 
 def compare_table(rows: Rows) -> list[str]:
-    """The controllers side by side, per mode and noise level (Markdown), then the baselines
-    that are not built."""
-    lines = summary(rows, by=("mode", "noise_px", "controller"))
-    out = _markdown(lines, ("mode", "noise", "controller", "runs", "success", "error",
-                            "settle", "path", "cusps", "peak"))  # fmt: skip
-    for name, what in NOT_BUILT.items():
-        out.append(f"| - | - | {name} | not built yet: {what} | | | | | | |")
+    """The controllers side by side, per mode, scene and noise level (Markdown); a note says
+    why a controller was undefined where it was ("undefined" in the success column when it was
+    on every run, its count in the undefined column)."""
+    lines = summary(rows, by=("mode", "scene", "noise_px", "controller"))
+    out = _markdown(lines, ("mode", "scene", "noise", "controller", "runs", "success", "error",
+                            "settle", "path", "cusps", "peak", "undefined"))  # fmt: skip
+    for name in sorted({s["controller"] for s in lines if s["undefined"]}):
+        out += ["", f"Undefined {name} runs: {UNDEFINED_WHY.get(name, 'see stop_reason')}."]
     return out
 
 
@@ -156,5 +168,5 @@ def write_compare(out: str | Path) -> Path:
     return path
 
 
-__all__ = ["NOT_BUILT", "compare_table", "summary", "summary_table", "write_compare",
+__all__ = ["UNDEFINED_WHY", "compare_table", "summary", "summary_table", "write_compare",
            "write_report"]  # fmt: skip

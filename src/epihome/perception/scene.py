@@ -121,6 +121,24 @@ def reference_scene(seed: int = 0, n_points: int = REFERENCE_N_POINTS) -> Scene:
     return Scene(points=points, starts=starts, target=np.array(REFERENCE_TARGET), seed=int(seed))
 
 
+#: The planar scene's wall: its distance from the target camera along ``z`` (m) and extents.
+PLANE_DISTANCE_M = REFERENCE_CENTRE_DISTANCE_M
+PLANE_EXTENT_M = REFERENCE_EXTENT_M[:2]
+
+
+def planar_scene(seed: int = 0, n_points: int = REFERENCE_N_POINTS) -> Scene:
+    """The reference scene flattened onto one wall: ``n_points`` uniform on the plane ``z =
+    8 m`` (normal ``(0, 0, 1)``, facing the target camera), ``x in [-6, 6]``, ``y in [-3, 3]``
+    m, the same starts and target. A scene where a homography explains every match: the
+    homography-based baseline is defined on it, and the essential matrix is ill-conditioned
+    (:mod:`epihome.estimation.degeneracy`)."""
+    pts = random_point_cloud(n_points, seed, PLANE_DISTANCE_M, (*PLANE_EXTENT_M, 1.0), 0.0, 0.0)
+    pts[:, 2] = PLANE_DISTANCE_M
+    starts = np.array(REFERENCE_STARTS_DEG, dtype=float)
+    starts[:, 2] = np.deg2rad(starts[:, 2])
+    return Scene(points=pts, starts=starts, target=np.array(REFERENCE_TARGET), seed=int(seed))
+
+
 def depths_in_cameras(points_world: ArrayLike, poses: ArrayLike) -> FloatArray:
     """Depth (m) of every point in every robot camera: shape (M, N) for (M, 3) poses.
 

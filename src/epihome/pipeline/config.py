@@ -88,8 +88,15 @@ class HomingConfig:
     # Safety of the command (see the module docstring). ``limits``: speed and acceleration
     # bounds of the robot (None: the unbounded law, as published)
     limits: RobotLimits | None = field(default_factory=RobotLimits.p3dx)
-    # longest accepted interval between two frames' timestamps (s)
+    # longest accepted interval between two frames' timestamps (s); also the oldest image
+    # (now - its stamp) the controller drives on
     max_gap_s: float = checked(0.5, number("s", positive=True))
+    # the camera's latency (s) when the image stamps are not trustworthy: a step's t is then
+    # the image's arrival and its stamp t - latency_s (pipeline.latency); None: from the
+    # stamps, step(..., t=stamp, now=now)
+    latency_s: float | None = checked(
+        None, number("s", lo=0.0, optional=True, none_means="from the stamps (step's now)")
+    )
     # arrival is reported only if the image agrees: median offset (px) of the current points
     # from the target image after derotation; None = max(2, threshold_px)
     arrive_match_px: float | None = checked(

@@ -143,11 +143,12 @@ class Controller(Protocol):
 
     def step(
         self, observation: Any, t: float, motion: tuple[float, float] | None = None,
-        gap_s: float | None = None,
+        gap_s: float | None = None, now: float | None = None,
     ) -> Command:  # fmt: skip
-        """One frame at time ``t`` (s) -> the command to send. ``motion``: the robot's measured
-        mean ``(v m/s, omega rad/s)`` since the last frame when the commands are not what
-        moved it; ``gap_s``: a longer gap since the last frame to accept for this frame."""
+        """One frame stamped ``t`` (s) -> the command to send. ``motion``: the robot's
+        measured mean ``(v m/s, omega rad/s)`` since the last frame when the commands are not
+        what moved it; ``gap_s``: a longer gap since the last frame to accept for this frame;
+        ``now``: the time the command is for (None: ``t``; later: the image is that old)."""
         ...
 
     def note_stop(self, t: float | None = None) -> None:

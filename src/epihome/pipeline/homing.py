@@ -78,6 +78,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from epihome.closing import Closing
 from epihome.control.aicardi import AicardiGains, AicardiLaw
+from epihome.control.deadband import MinimumSpeed
 from epihome.control.law import PolarLaw
 from epihome.control.limits import CommandLimiter
 from epihome.control.terminal import ARRIVED, TerminalPhase
@@ -114,6 +115,7 @@ from epihome.pipeline.geometry import (
     scene_height_ratio,
 )
 from epihome.pipeline.inputs import as_matches, as_motion, as_observation
+from epihome.pipeline.latency import predict_state
 from epihome.pipeline.modes import ARRIVE_CHECK_HEADING_RAD, BEARING_LOST_RAD, NEAR_RHO_BAR, Modes
 from epihome.pipeline.supervisor import FIRST_FRAME_GAP_S, Supervisor
 from epihome.pipeline.target_reading import TargetReader, TargetReading, near_planar_estimator
@@ -169,7 +171,11 @@ def build_stages(cfg: HomingConfig) -> tuple[TargetGeometry, StateEstimator, Mod
         law: Any = AicardiLaw(AicardiGains.from_gains(cfg.gains), cfg.saturation)
     else:
         law = PolarLaw(cfg.gains, cfg.saturation)
-    modes = Modes(law, terminal, geometry, cfg.match_px, cfg.focal_px)
+    lim = cfg.limits
+    minimum = (
+        MinimumSpeed(lim.v_min, lim.omega_min) if lim is not None and lim.has_deadband else None
+    )
+    modes = Modes(law, terminal, geometry, cfg.match_px, cfg.focal_px, minimum)
     supervisor = Supervisor(
         cfg.max_gap_s, CommandLimiter(cfg.limits) if cfg.limits is not None else None,
         InlierConsistency(retention) if retention is not None else None,
@@ -203,6 +209,8 @@ class VisualHomingController(Closing):
         )  # fmt: skip
         self.init: Initialization | None = None
         self.history, self.last_frame = History(), None
+        self._now = math.nan  # the time the command being computed is for (s)
+        self._stamp_prev: float | None = None  # the last admitted image's stamp (s)
 
     # ------------------------------------------------------------------ the method
     def initialize(
@@ -220,6 +228,7 @@ class VisualHomingController(Closing):
         if len(x_c) == 0:
             raise TooFewPointsError("no matches between the current and the target view")
         self.init = None
+        self._stamp_prev = t
         self.supervisor.reset(t)
         self.estimate.reset(t)
         self.modes.reset()
@@ -245,38 +254,59 @@ class VisualHomingController(Closing):
 
     def step(
         self, observation: Any, t: float, motion: tuple[float, float] | None = None,
-        gap_s: float | None = None,
+        gap_s: float | None = None, now: float | None = None,
     ) -> Command:  # fmt: skip
-        """One control period: ``Points(x_c, ids)`` at ``t`` (s) -> command; never raises.
+        """One control period: ``Points(x_c, ids)`` stamped ``t`` (s) -> command; never raises.
         ``motion``: the measured mean ``(v m/s, omega rad/s)`` since the last frame when the
-        commands sent did not move the robot (replay: odometry, or ``(0, 0)``)."""
-        if isinstance(observation, np.ndarray):  # the old step(x_c, ids, t) call
-            cmd = self.supervisor.stop(BAD_INPUT, "step takes the observation Points(x_c, ids) "
-                                       "and the time: call step((x_c, ids), t)")  # fmt: skip
-        else:
+        commands sent did not move the robot (replay: odometry, or ``(0, 0)``). ``now``: the
+        time the command is for (s, the stamps' clock; None: ``t``); from a later ``now`` the
+        state is moved forward by the commands sent since the stamp (pipeline.latency)."""
+        sup = self.supervisor
+        t, now, cmd = sup.stamp_and_now(t, now, self.config.latency_s)  # a stop if too old
+        if cmd is None and isinstance(observation, np.ndarray):  # the old step(x_c, ids, t)
+            cmd = sup.stop(BAD_INPUT, "step takes the observation Points(x_c, ids) and the "
+                           "time: call step((x_c, ids), t)")  # fmt: skip
+        if cmd is None:
             cmd = self.admit(t, gap_s)
         if cmd is None:
             try:
                 x_c, ids = observation
             except (TypeError, ValueError):
                 why = f"the observation must be Points(x_c, ids), got {type(observation).__name__}"
-                cmd = self.supervisor.stop(BAD_INPUT, why, t=t)
+                cmd = sup.stop(BAD_INPUT, why, t=t)
             else:
-                cmd = self.control(x_c, ids, float(t), motion)
+                cmd = self.control(x_c, ids, float(t), motion, now)
         self.history.append(t, cmd)
+        sup.log.record(now, cmd.v, cmd.omega)
         return cmd
 
     def control(
-        self, x_c: ArrayLike, ids: ArrayLike, t: float, motion: tuple[float, float] | None = None
-    ) -> Command:
+        self, x_c: ArrayLike, ids: ArrayLike, t: float, motion: tuple[float, float] | None = None,
+        now: float | None = None,
+    ) -> Command:  # fmt: skip
         """:meth:`step` after :meth:`admit` accepted ``t``. Never raises."""
         sup = self.supervisor
+        self._now = t if now is None else float(now)
         try:
+            if motion is None and self._now > t and self._stamp_prev is not None:
+                # the image is older than now: what moved the robot between the two images'
+                # stamps is the commands then, not the last one sent
+                motion = sup.log.mean(self._stamp_prev, t)
             if motion is not None:
                 sup.sent = as_motion(motion)  # what moved the robot since the last frame
             return self._step(x_c, ids, t)
         except Exception as exc:  # noqa: BLE001 (the robot must get a stop, not a traceback)
             return sup.failure(exc, t=t)
+        finally:
+            self._stamp_prev = t
+
+    def _ahead(self, rho_hat: float, alpha: float, phi: float, t: float) -> tuple[float, ...]:
+        """The state at the image's stamp ``t`` moved to now by the commands sent since
+        (pipeline.latency); as is without a latency."""
+        if not self._now > t:
+            return rho_hat, alpha, phi
+        return predict_state(rho_hat, alpha, phi, self.geometry.alpha_star, self.supervisor.log,
+                             t, self._now)  # fmt: skip
 
     def _step(self, x_c: ArrayLike, ids: ArrayLike, t: float) -> Command:
         sup, est, modes = self.supervisor, self.estimate, self.modes
@@ -285,6 +315,7 @@ class VisualHomingController(Closing):
         if sup.latched is not None:
             return sup.stop(JUMPED, sup.latched, t=t)
         x_c, ids = as_observation(x_c, ids)
+        modes.tick(self._now)
         if self.geometry.at_goal:
             d = modes.at_goal(x_c, ids)
             if d.stop:
@@ -311,7 +342,7 @@ class VisualHomingController(Closing):
             if why is not None:
                 return sup.stop(UNCERTAIN, f"{type(failure).__name__}: {failure}; {why}", t=t,
                                 n_correspondences=n)  # fmt: skip
-            v, omega, mode, _ = modes.command(s.rho_hat, s.alpha, s.phi, f)
+            v, omega, mode, _ = modes.command(*self._ahead(s.rho_hat, s.alpha, s.phi, t), f)
             return sup.send(v, omega, t, f"coasting on the filter's prediction: "
                             f"{type(failure).__name__}: {failure}", status=OK, mode=mode,
                             coasting=True, n_correspondences=n, **_fields(s),
@@ -347,7 +378,8 @@ class VisualHomingController(Closing):
                                 t=t, **seen)  # fmt: skip
         if restart:
             modes.restart()
-        v, omega, mode, status = modes.approach(x_c, ids, s.rho_bar, s.rho_hat, s.alpha, s.phi,
+        rho_hat, alpha, phi = self._ahead(s.rho_hat, s.alpha, s.phi, t)  # at now
+        v, omega, mode, status = modes.approach(x_c, ids, s.rho_bar, rho_hat, alpha, phi,
                                                 est.last_filtered)  # law (v, omega)  # fmt: skip
         message, offset = "", math.nan
         if status == ARRIVED:  # vouched by the image
@@ -490,9 +522,10 @@ class VisualHomingController(Closing):
         """None if the frame's time is accepted, else the stop (:meth:`Supervisor.admit`)."""
         return self.supervisor.admit(t, gap_s)
 
-    def note_stop(self, t: float | None = None) -> None:
-        """The robot was stopped upstream (e.g. a bad image): predict with zero velocity."""
-        self.supervisor.note_stop(t)
+    def note_stop(self, t: float | None = None, sent_at: float | None = None) -> None:
+        """The robot was stopped upstream (e.g. a bad image): predict with zero velocity
+        (``sent_at``: when, if not at ``t``; see :meth:`Supervisor.note_stop`)."""
+        self.supervisor.note_stop(t, sent_at)
 
     def add_points(
         self, x_c: ArrayLike, x_t: ArrayLike, ids: ArrayLike, epipolar_px: float | None = None

@@ -115,6 +115,7 @@ class ImageHomingController(Closing):
         self.tracker = LKTracker(self.image_config.tracker)
         self.init: ImageInitialization | None = None
         self.last_frame: FrameInfo | None = None
+        self._now = math.nan  # the time the command being computed is for (s)
         self._flow_px = 0.0  # median track motion of the last frame (px)
         #: the matching strategy of the last initialization (ImageConfig.matching "auto" says)
         self.matching_used: str | None = None
@@ -284,16 +285,21 @@ class ImageHomingController(Closing):
     # ------------------------------------------------------------------ the control step
     def step(
         self, image: ArrayLike, t: float, motion: tuple[float, float] | None = None,
-        gap_s: float | None = None,
+        gap_s: float | None = None, now: float | None = None,
     ) -> Command:  # fmt: skip
-        """One frame at time ``t`` (s) -> command. Never raises; ``status`` says why a
+        """One frame stamped ``t`` (s) -> command. Never raises; ``status`` says why a
         command is zero. ``motion``: the robot's measured mean ``(v, omega)`` since the last
         frame when the commands are not what moved it (open loop; see
         :meth:`VisualHomingController.step`). ``gap_s``: a longer gap since the last frame to
-        accept for this frame (s; see :meth:`VisualHomingController.admit`)."""
+        accept for this frame (s; see :meth:`VisualHomingController.admit`). ``now``: the
+        time the command is for (None: ``t``); the camera's latency ``now - t`` is made up by
+        moving the state forward with the commands sent since (pipeline.latency)."""
         tic = time.perf_counter()
         sup = self.core.supervisor  # the same supervisor in front of every command
-        cmd = sup.admit(t, gap_s)  # closed, or a timestamp that is not usable
+        t, now, cmd = sup.stamp_and_now(t, now, self.core.config.latency_s)
+        self._now = now
+        if cmd is None:
+            cmd = sup.admit(t, gap_s)  # closed, or a timestamp that is not usable
         if cmd is not None:
             cmd = self._stopped(cmd, tic)
         else:
@@ -303,11 +309,13 @@ class ImageHomingController(Closing):
             except Exception as exc:  # noqa: BLE001 (the robot must get a stop, not a traceback)
                 cmd = self._stopped(sup.failure(exc, n_correspondences=len(self.tracks)), tic)
         self.history.append(t, cmd)
+        sup.log.record(now, cmd.v, cmd.omega)
         return cmd
 
-    def note_stop(self, t: float | None = None) -> None:
-        """The robot was stopped upstream (e.g. a bad image): predict with zero velocity."""
-        self.core.note_stop(t)
+    def note_stop(self, t: float | None = None, sent_at: float | None = None) -> None:
+        """The robot was stopped upstream (e.g. a bad image): predict with zero velocity
+        (``sent_at``: when, if not at ``t``, for the latency's command log)."""
+        self.core.note_stop(t, sent_at)
 
     def _stop(self, status: str, message: str, tic: float) -> Command:
         cmd = self.core.supervisor.stop(status, message, n_correspondences=len(self.tracks))
@@ -380,7 +388,7 @@ class ImageHomingController(Closing):
             if not ok.all():
                 tracks.keep(ok)
                 x_c = x_c[ok]
-        cmd = self.core.control(x_c, tracks.ids, t, motion)
+        cmd = self.core.control(x_c, tracks.ids, t, motion, self._now)
         t_ctrl = time.perf_counter()
         inlier = np.zeros(len(tracks), dtype=bool)
         if cmd.inlier_ids is not None:

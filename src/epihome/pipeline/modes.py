@@ -8,7 +8,9 @@
   the in-place alignment when the image already matches the target view;
 - *arrived*: vouched by the image (:meth:`Modes.confirm_arrival`);
 - *at the goal from the start*: no baseline; the heading read from the image is aligned
-  (:meth:`Modes.at_goal`).
+  (:meth:`Modes.at_goal`);
+- *a base with a deadband* (``RobotLimits.v_min`` / ``omega_min``): whatever the mode, the
+  command is one the base executes, or zero (:class:`~epihome.control.deadband.MinimumSpeed`).
 
 Each call returns the law's command before the limits; the supervisor sends it.
 """
@@ -22,6 +24,7 @@ from typing import Any
 from numpy.typing import NDArray
 
 from epihome.control.aicardi import AicardiLaw
+from epihome.control.deadband import MinimumSpeed
 from epihome.control.law import PolarLaw
 from epihome.control.terminal import APPROACH, ARRIVED, TerminalPhase
 from epihome.pipeline.command import NO_BASELINE, NOT_INITIALIZED, OK, TOO_FEW, UNCONFIRMED
@@ -55,10 +58,12 @@ class Modes:
     def __init__(
         self, law: PolarLaw | AicardiLaw, terminal: TerminalPhase | None,
         geometry: TargetGeometry,
-        match_px: float, focal_px: float,
+        match_px: float, focal_px: float, minimum: MinimumSpeed | None = None,
     ) -> None:  # fmt: skip
         self.law = law
         self.terminal = terminal
+        #: the minimum-speed strategy of a base with a deadband (None: none)
+        self.minimum = minimum
         self.geometry = geometry
         self.match_px = match_px
         self.focal_px = focal_px
@@ -67,7 +72,14 @@ class Modes:
     def reset(self) -> None:
         if self.terminal is not None:
             self.terminal.reset()
+        if self.minimum is not None:
+            self.minimum.reset()
         self._view_aligned = False
+
+    def tick(self, t: float) -> None:
+        """A control step at ``t`` (s): the minimum-speed strategy's period."""
+        if self.minimum is not None:
+            self.minimum.tick(t)
 
     def restart(self) -> None:
         """After a refused timestamp: the terminal phase starts over (the view flag stays)."""
@@ -85,12 +97,15 @@ class Modes:
         v, omega = self.law(rho_hat, alpha, phi, self.geometry.alpha_star)
         v, omega = float(v), float(omega)
         mode, status = APPROACH, OK
+        quanta = self.minimum.quanta() if self.minimum is not None else (0.0, 0.0)
         if self.terminal is not None:
             # "inside its own uncertainty": the online per-frame position noise (which bounds
             # the heading-coupled bias of the transfer), not the filter's smaller sigma
             sigma = f.sigma_meas_m if f is not None and f.sigma_meas_m == f.sigma_meas_m else 0.0
-            v, omega, mode = self.terminal(rho_hat, sigma, phi, v, omega)
+            v, omega, mode = self.terminal(rho_hat, sigma, phi, v, omega, *quanta)
             status = ARRIVED if mode == ARRIVED else OK
+        if self.minimum is not None:  # what a base with a deadband will execute
+            v, omega = self.minimum(v, omega, rho_hat, alpha, phi, mode)
         return v, omega, mode, status
 
     def approach(
@@ -180,6 +195,9 @@ class Modes:
                 True, NO_BASELINE, f"{why}, turned by {math.degrees(match.phi):+.2f} deg: turn "
                 "the robot, or start from a pose with parallax", fields=kw,
             )  # fmt: skip
-        v, omega, mode = self.terminal(0.0, 0.0, match.phi, 0.0, 0.0)
+        quanta = self.minimum.quanta() if self.minimum is not None else (0.0, 0.0)
+        v, omega, mode = self.terminal(0.0, 0.0, match.phi, 0.0, 0.0, *quanta)
+        if self.minimum is not None:
+            v, omega = self.minimum(v, omega, 0.0, 0.0, match.phi, mode)
         status = ARRIVED if mode == ARRIVED else OK
         return Decision(False, status, why, v, omega, {"mode": mode, **kw})

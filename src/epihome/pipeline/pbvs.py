@@ -28,16 +28,12 @@ from typing import Any
 
 import numpy as np
 
-from epihome.closing import Closing
-from epihome.control.law import PolarLaw, choose_alpha_star
-from epihome.control.limits import CommandLimiter
+from epihome.control.law import choose_alpha_star
 from epihome.errors import InvalidParameterError
 from epihome.estimation import make_estimator
 from epihome.pipeline.command import NOT_INITIALIZED, TOO_FEW, Command
 from epihome.pipeline.config import E_CT_SOLVER, HomingConfig
-from epihome.pipeline.controller import History
-from epihome.pipeline.inputs import as_ids, as_points
-from epihome.pipeline.supervisor import Supervisor
+from epihome.pipeline.target_servo import TargetServo
 from epihome.robot.kinematics import (
     alpha_wrap_low,
     integrate_exact,
@@ -62,12 +58,12 @@ class EctInitialization:
     virtual: None = None
 
 
-class EctServoController(Closing):
+class EctServoController(TargetServo):
     """Position-based servoing from ``E_ct`` (see the module docstring); a
     :class:`~epihome.pipeline.controller.Controller` on ``(x_c, ids)`` observations."""
 
     def __init__(self, config: HomingConfig | None = None, rho0_m: float | None = None) -> None:
-        self.config = config or HomingConfig.ours(terminal_phase=False, state_filter=False)
+        super().__init__(config or HomingConfig.ours(terminal_phase=False, state_filter=False))
         if rho0_m is not None and not (math.isfinite(rho0_m) and rho0_m > 0):
             raise InvalidParameterError(f"rho0_m must be a positive distance (m), got {rho0_m!r}")
         c = self.config
@@ -75,80 +71,31 @@ class EctServoController(Closing):
         if c.solver != "opencv":
             kw["seed"] = c.seed
         self.estimator = make_estimator(E_CT_SOLVER[c.solver], **kw)
-        self.law = PolarLaw(c.gains, c.saturation)
-        limiter = CommandLimiter(c.limits) if c.limits is not None else None
-        self.supervisor = Supervisor(c.max_gap_s, limiter, None)
         self.rho0_m = rho0_m
-        self.history = History()
-        self.last_frame = None
         self.init: EctInitialization | None = None
-        self._ids = np.empty(0, dtype=np.int64)
-        self._x_t = np.empty((0, 3))
         self.rho_hat = math.nan
         self._t_last: float | None = None
         self._alpha_last = self._phi_last = math.nan
 
-    @property
-    def closed(self) -> bool:
-        return self.supervisor.closed
-
-    def close(self) -> None:
-        self.supervisor.close()
-
-    def note_stop(self, t: float | None = None) -> None:
-        self.supervisor.note_stop(t)
-
-    def _pairs(self, x_c: np.ndarray, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The current points that have a target partner, and their partners (by id)."""
-        if not len(self._ids):
-            return x_c[:0], self._x_t[:0]
-        pos = np.minimum(np.searchsorted(self._ids, ids), len(self._ids) - 1)
-        keep = self._ids[pos] == ids
-        return x_c[keep], self._x_t[pos[keep]]
-
     def initialize(self, x_c: Any, x_t: Any, ids: Any, t: float = 0.0) -> EctInitialization:
         """The target points by id, the first frame's state and ``alpha*``. Raises on failure
         (nothing to servo to)."""
-        xc, xt = as_points(x_c, "x_c"), as_points(x_t, "x_t")
-        ids = as_ids(ids, len(xc), "ids")
-        order = np.argsort(ids)
-        self._ids, self._x_t = ids[order], xt[order]  # sorted by id, for _pairs
+        xc, xt = self._set_target(x_c, x_t, ids, t)
         est = self.estimator(xc, xt)
         st = initial_state_from_E_ct(est.E, xc[est.inliers], xt[est.inliers])
         astar = float(choose_alpha_star(st.psi0, self.config.alpha_star))
         alpha0 = float(wrap_angle(st.alpha0, alpha_wrap_low(astar)))  # alpha*'s interval
         self.rho_hat = 1.0 if self.rho0_m is None else float(self.rho0_m)
         self._t_last, self._alpha_last, self._phi_last = float(t), alpha0, float(st.phi0)
-        self.supervisor.reset(t)
-        self.history.clear()
         self.init = EctInitialization(float(st.psi0), alpha0, float(st.phi0), astar,
                                       self.rho_hat, len(xc))  # fmt: skip
         return self.init
-
-    def step(
-        self, observation: Any, t: float, motion: tuple[float, float] | None = None,
-        gap_s: float | None = None,
-    ) -> Command:  # fmt: skip
-        """One frame at time ``t`` (s) -> command; never raises (``status`` says why a
-        command is zero). ``motion``: the measured ``(v, omega)`` since the last frame, used
-        for the distance instead of the command sent."""
-        sup = self.supervisor
-        cmd = sup.admit(t, gap_s)
-        if cmd is None:
-            try:
-                cmd = self._step(observation, float(t), motion)
-            except Exception as exc:  # noqa: BLE001 (the robot gets a stop and the reason)
-                cmd = sup.failure(exc, t)
-        self.history.append(t, cmd)
-        return cmd
 
     def _step(self, observation: Any, t: float, motion: tuple[float, float] | None) -> Command:
         sup = self.supervisor
         if self.init is None or self._t_last is None:
             return sup.stop(NOT_INITIALIZED, "call initialize() first", t=t)
-        x_c, ids = observation
-        xc = as_points(x_c, "x_c")
-        xc, xt = self._pairs(xc, as_ids(ids, len(xc), "ids"))
+        xc, xt = self._pairs(observation)
         need = self.estimator.min_points
         # the distance, dead-reckoned over the last period from the last state and what moved
         # the robot (exact unicycle integration, as the simulators move it)

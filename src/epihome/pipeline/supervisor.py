@@ -19,6 +19,7 @@ from epihome.control.limits import CommandLimiter
 from epihome.errors import EpihomeError, InvalidParameterError, TooFewPointsError
 from epihome.estimation.consistency import InlierConsistency
 from epihome.pipeline.command import BAD_INPUT, CLOSED, ESTIMATE_FAILED, OK, TOO_FEW, Command
+from epihome.pipeline.latency import FUTURE_TOLERANCE_S, CommandLog
 
 #: The first frame after initialize() may come this long (s) after its time.
 FIRST_FRAME_GAP_S = 5.0
@@ -35,6 +36,9 @@ class Supervisor:
         self.limiter = limiter
         self.consistency = consistency
         self.sent = (0.0, 0.0)  # the command sent (after the limits): what moved the robot
+        #: every command with the time it was sent (pipeline.latency): the motion between an
+        #: image's stamp and now
+        self.log = CommandLog()
         self.restart = False  # the next good frame restarts the observer and the filter
         self.latched: str | None = None  # why the estimate was refused for good
         self._closed = False
@@ -54,6 +58,7 @@ class Supervisor:
         self._first_frame = True
         self.restart = False
         self.sent = (0.0, 0.0)
+        self.log.reset(t)
 
     # ------------------------------------------------------------------ lifecycle
     def close(self) -> None:
@@ -111,6 +116,37 @@ class Supervisor:
         return self._refuse(t, why + "; the robot is stopped, the estimators restart on the "
                             "next frame")  # fmt: skip
 
+    def stamp_and_now(
+        self, t: float, now: float | None, latency_s: float | None
+    ) -> tuple[float, float, Command | None]:
+        """``(stamp, now, None)`` of a frame given at ``t`` (s), or the stop when its age is
+        not usable (pipeline.latency). ``t`` is the image's stamp and ``now`` (None: ``t``)
+        the time the command is for; with ``latency_s`` (the config's) the stamp is ``now -
+        latency_s`` instead (``t`` is then the image's arrival when ``now`` is None)."""
+        try:
+            t = float(t)
+            now = t if now is None else float(now)
+        except (TypeError, ValueError):
+            return math.nan, math.nan, None  # admit() refuses the time and says why
+        if not math.isfinite(t):
+            return t, t, None  # admit() refuses it and says why
+        if latency_s is not None:  # the stamps are not trusted: the image is latency_s old
+            t = now - latency_s
+        if not math.isfinite(now):
+            return t, t, self.stop(BAD_INPUT, f"now = {now!r} s is not finite: the clock is "
+                                   "broken")  # fmt: skip
+        age = now - t
+        if age < -FUTURE_TOLERANCE_S:
+            return t, now, self.stop(BAD_INPUT, f"the image is stamped {-age:.3g} s after now "
+                                     f"({t:.6g} against {now:.6g} s): the camera's clock and "
+                                     "the controller's differ; stamp both on one clock, or set "
+                                     "latency_s", t=now)  # fmt: skip
+        if age > self.max_gap_s:
+            why = (f"the image is {age:.3g} s old (stamped {t:.6g} s, now {now:.6g} s), more "
+                   f"than max_gap_s = {self.max_gap_s:g} s: too old to drive on")  # fmt: skip
+            return t, now, self.stop(BAD_INPUT, why, t=now)
+        return t, max(now, t), None
+
     def _refuse(self, t: float | None, why: str) -> Command:
         self._refused_t = t
         self.restart = True
@@ -123,11 +159,16 @@ class Supervisor:
         return self.consistency.update(n_inliers, n_correspondences)
 
     # ------------------------------------------------------------------ commands
-    def note_stop(self, t: float | None = None) -> None:
-        """The robot was stopped (here or upstream, e.g. a bad image): predict zero motion."""
+    def note_stop(self, t: float | None = None, sent_at: float | None = None) -> None:
+        """The robot was stopped (here or upstream, e.g. a bad image): predict zero motion.
+        ``sent_at``: when the zero was sent, if not at ``t`` (s, the stamps' clock), for the
+        command log."""
         self.sent = (0.0, 0.0)
         if self.limiter is not None:
             self.limiter.stop(t)
+        at = sent_at if sent_at is not None else t
+        if at is not None:
+            self.log.record(at, 0.0, 0.0)
 
     def stop(self, status: str, message: str, t: float | None = None, **kw: Any) -> Command:
         """Zero velocity, ``status`` and why."""

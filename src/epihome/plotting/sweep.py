@@ -16,7 +16,10 @@ Rows = Sequence[dict[str, Any]]
 
 
 def label(row: dict[str, Any]) -> str:
-    """The name of a row's controller in a legend: ``controller (mode)``."""
+    """The name of a row's controller in a legend: ``controller (mode)``, or ``controller
+    (mode, scene)`` on the plane scene."""
+    if row.get("scene") == "plane":
+        return f"{row['controller']} ({row['mode']}, plane)"
     return f"{row['controller']} ({row['mode']})"
 
 

@@ -148,6 +148,10 @@ class RosPeer(Closing):
         self.errors: deque[str] = deque(maxlen=100)  # callback failures, newest last
         self._lock = threading.Lock()
         self._closed = False
+        self._readers: list[Any] = []  # the node's own, for ros_discovery_info
+        self._writers: list[Any] = []
+        self._node: tuple[str, str] | None = None  # (namespace, name) once announced
+        self._discovery: Any = None
 
     def _topic(self, name: str, msg_type: type) -> Any:
         from cyclonedds.topic import Topic
@@ -166,6 +170,8 @@ class RosPeer(Closing):
         qos = self.sensor_qos if sensor else self.reliable_qos
         writer = DataWriter(self._dp, self._topic(name, msg_type), qos=qos)
         self._entities.append(writer)
+        self._writers.append(writer)
+        self._reannounce()
         return writer
 
     def subscribe(
@@ -196,7 +202,60 @@ class RosPeer(Closing):
             listener=Listener(on_data_available=on_data),
         )  # fmt: skip
         self._entities.append(reader)
+        self._readers.append(reader)
+        self._reannounce()
         return reader
+
+    # ------------------------------------------------------------------ the ROS 2 graph
+    def announce(self, node_name: str, namespace: str = "/") -> Any:
+        """Say on ``ros_discovery_info`` that this participant holds the node ``namespace`` /
+        ``node_name`` with its readers and writers, as rmw does, so that ``ros2 node list``
+        shows it (``rmw_dds_common/msg/ParticipantEntitiesInfo``: the GUIDs as gids; reliable,
+        transient local, keep last 1, so a late joiner gets it). Readers and writers made later
+        are announced as they come. Returns the message sent."""
+        from cyclonedds.core import Policy
+        from cyclonedds.pub import DataWriter
+        from cyclonedds.qos import Qos
+        from cyclonedds.topic import Topic
+        from cyclonedds.util import duration
+
+        from epihome.ros.msgs import DISCOVERY_TOPIC, ParticipantEntitiesInfo
+
+        if not re.fullmatch(r"[A-Za-z][A-Za-z0-9_]*", node_name or ""):
+            raise InvalidParameterError(
+                f"node name {node_name!r}: letters, digits and '_', starting with a letter"
+            )
+        if self._discovery is None:
+            qos = Qos(
+                Policy.Reliability.Reliable(duration(milliseconds=100)),
+                Policy.Durability.TransientLocal,
+                Policy.History.KeepLast(1),
+            )
+            topic = Topic(self._dp, DISCOVERY_TOPIC, ParticipantEntitiesInfo)
+            self._discovery = DataWriter(self._dp, topic, qos=qos)
+            self._entities += [topic, self._discovery]
+        self._node = (namespace, node_name)
+        return self._reannounce()
+
+    def entities_info(self) -> Any:
+        """This participant's ``ParticipantEntitiesInfo`` (its node, once announced)."""
+        from epihome.ros.msgs import NodeEntitiesInfo, ParticipantEntitiesInfo, gid
+
+        nodes = []
+        if self._node is not None:
+            nodes.append(NodeEntitiesInfo(
+                node_namespace=self._node[0], node_name=self._node[1],
+                reader_gid_seq=[gid(r.guid) for r in self._readers],
+                writer_gid_seq=[gid(w.guid) for w in self._writers],
+            ))  # fmt: skip
+        return ParticipantEntitiesInfo(gid=gid(self._dp.guid), node_entities_info_seq=nodes)
+
+    def _reannounce(self) -> Any:
+        if self._discovery is None or self._closed:
+            return None
+        info = self.entities_info()
+        self._discovery.write(info)
+        return info
 
     def close(self) -> None:
         """Delete the participant and every writer, reader and topic of it, now, in the

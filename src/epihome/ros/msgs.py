@@ -32,7 +32,16 @@ from cyclonedds.idl._machinery import (
     PlainCdrV2ArrayOfPrimitiveMachine,
     PlainCdrV2SequenceOfPrimitiveMachine,
 )
-from cyclonedds.idl.types import array, byte, float64, int32, sequence, uint8, uint32
+from cyclonedds.idl.types import (
+    array,
+    bounded_str,
+    byte,
+    float64,
+    int32,
+    sequence,
+    uint8,
+    uint32,
+)
 
 from epihome.errors import InvalidParameterError
 
@@ -518,6 +527,45 @@ class DiagnosticArray(IdlStruct, typename=dds_type_name("diagnostic_msgs/msg/Dia
     status: sequence[DiagnosticStatus] = field(default_factory=list)
 
 
+# --------------------------------------------------------------------------------------------
+# rmw_dds_common: the ROS 2 graph (``ros2 node list``)
+
+#: The DDS topic on which each ROS 2 participant says which nodes it holds (no ``rt/``).
+DISCOVERY_TOPIC = "ros_discovery_info"
+
+
+@_message
+class Gid(IdlStruct, typename=dds_type_name("rmw_dds_common/msg/Gid")):
+    """``rmw_dds_common/msg/Gid``: a DDS entity's GUID, 16 bytes (Jazzy; ``char[16]``)."""
+
+    data: array[uint8, 16] = field(default_factory=lambda: [0] * 16)
+
+
+@_message
+class NodeEntitiesInfo(IdlStruct, typename=dds_type_name("rmw_dds_common/msg/NodeEntitiesInfo")):
+    """``rmw_dds_common/msg/NodeEntitiesInfo``: a node's name and its readers and writers."""
+
+    node_namespace: bounded_str[256] = "/"
+    node_name: bounded_str[256] = ""
+    reader_gid_seq: sequence[Gid] = field(default_factory=list)
+    writer_gid_seq: sequence[Gid] = field(default_factory=list)
+
+
+@_message
+class ParticipantEntitiesInfo(
+    IdlStruct, typename=dds_type_name("rmw_dds_common/msg/ParticipantEntitiesInfo")
+):
+    """``rmw_dds_common/msg/ParticipantEntitiesInfo``: a participant's GUID and its nodes."""
+
+    gid: Gid = field(default_factory=Gid)
+    node_entities_info_seq: sequence[NodeEntitiesInfo] = field(default_factory=list)
+
+
+def gid(guid: Any) -> Gid:
+    """The ``Gid`` of a DDS entity's GUID (a ``uuid.UUID``, as cyclonedds gives it)."""
+    return Gid(data=list(guid.bytes))
+
+
 #: Every message type here by its ROS 2 name (``"geometry_msgs/msg/Twist"``).
 MESSAGE_TYPES: dict[str, type] = {
     ros_type_name(cls): cls
@@ -543,6 +591,9 @@ MESSAGE_TYPES: dict[str, type] = {
         KeyValue,
         DiagnosticStatus,
         DiagnosticArray,
+        Gid,
+        NodeEntitiesInfo,
+        ParticipantEntitiesInfo,
     )
 }
 

@@ -47,7 +47,11 @@ across machines it also holds their offset), ``wait_ms`` (receive to the worker'
 (``rqt_runtime_monitor``, Foxglove's diagnostics panel, ``ros2 topic echo``).
 
 Time. ``t`` is the image header stamp; a zero stamp is replaced by the receive time (wall
-clock) and ``stamp_source`` says ``"receive time"``.
+clock) and ``stamp_source`` says ``"receive time"``. The camera's latency: the controller
+estimates the state at the stamp and moves it to the wall clock's now with the commands sent
+since (:mod:`epihome.pipeline.latency`), when the stamp is within ``OTHER_CLOCK_S`` (10 s) of
+the wall clock; a stamp farther away is on another clock and is used as is. Stamps that are
+not trustworthy (a driver that stamps on reception): set the ``homing.latency_s`` parameter.
 
 Pose. ``/epihome/pose`` is the estimated camera pose in the target camera's frame
 (``frame_id`` ``epihome_target``; axes as a ROS optical frame: x right, y down, z forward):
@@ -93,6 +97,12 @@ SHUTDOWN = "shutdown"
 INIT_RETRY_S = 1.0
 #: The window of the status value ``frames_dropped_per_s`` (s).
 DROP_WINDOW_S = 5.0
+
+
+#: A header stamp this far (s) from the wall clock is on another clock: not an image's age.
+OTHER_CLOCK_S = 10.0
+#: The node's ROS 2 name (``ros2 node list``: ``/epihome``), as its parameters file's section.
+NODE_NAME = "epihome"
 
 
 @dataclass(frozen=True)
@@ -276,6 +286,7 @@ class HomingNode:
             peer.subscribe(t.image, msgs.Image, self._on_image, sensor=True)
         peer.subscribe(t.camera_info, msgs.CameraInfo, self._on_camera_info, sensor=True)
         peer.subscribe(t.capture, msgs.Empty, self._on_capture)
+        peer.announce(NODE_NAME)  # ros_discovery_info: `ros2 node list` shows /epihome
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> None:
@@ -479,11 +490,17 @@ class HomingNode:
             return
         # a zero sent since the last step (the watchdog's, a bad image's) stopped the robot
         # without the controller: its limiter must ramp up from rest again
+        now: float | None = time.time()
+        # the camera's latency is made up from the stamps when they are on this clock; a
+        # stamp far from it (another clock: a camera's own, a simulation's) is not an age
+        if source != "header" or abs(now - t) > OTHER_CLOCK_S:
+            now = None
         stopped = self._last_zero_mono > self._step_mono
-        if stopped:
-            self._ctl.note_stop()
+        if stopped:  # on the stamps' clock, the zero is in the commands the state moves by
+            zero_at = None if now is None else now - (time.monotonic() - self._last_zero_mono)
+            self._ctl.note_stop(sent_at=zero_at)
         gap_s, motion = self._own_gap(t, mono, rx_gap, rx_dropped, stopped)
-        cmd = self._ctl.step(img, t, motion=motion, gap_s=gap_s)
+        cmd = self._ctl.step(img, t, motion=motion, gap_s=gap_s, now=now)
         self._prev_frame = (t, mono)
         frame = self._ctl.last_frame
         frame_ms = 1e3 * (time.perf_counter() - tic)

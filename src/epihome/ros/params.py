@@ -10,6 +10,7 @@ or ``/**`` at the top, then ``ros__parameters``; nested mappings are dotted name
         k_alpha: 0.8
         limits: p3dx           # or none, or [v_max m/s, omega_max deg/s, a_max m/s^2,
                                #            alpha_max deg/s^2]
+        deadband: [0.05, 5.7]  # the base's minimum speeds [m/s, deg/s] (default: none)
         stamped: false         # node settings (NodeConfig)
         compressed: false
         capture_target: false
@@ -34,7 +35,7 @@ from typing import Any
 
 from epihome.checks import choice, field_check
 from epihome.control.law import Gains
-from epihome.control.limits import RobotLimits
+from epihome.control.limits import RobotLimits, parse_deadband
 from epihome.errors import InvalidParameterError
 from epihome.observer.scale import OBSERVERS
 from epihome.pipeline.homing import HomingConfig
@@ -98,7 +99,7 @@ def read_params(path: str | Path, node_name: str = "epihome") -> dict[str, Any]:
         )
     flat = _flatten(section["ros__parameters"])
     allowed = (
-        set(GAIN_KEYS) | set(NODE_KEYS) | {"limits"}
+        set(GAIN_KEYS) | set(NODE_KEYS) | {"limits", "deadband"}
         | {f"homing.{k}" for k in HOMING_KEYS} | {f"image.{k}" for k in IMAGE_KEYS}
     )  # fmt: skip
     unknown = sorted(set(flat) - allowed)
@@ -115,6 +116,19 @@ def parse_limits(value: Any) -> RobotLimits | None:
     if isinstance(value, list | tuple):
         value = ",".join(str(v) for v in value)
     return RobotLimits.parse(str(value))
+
+
+def with_deadband(homing: HomingConfig, value: Any, key: str) -> HomingConfig:
+    """``homing`` on a base with the deadband ``value`` (``[v_min m/s, omega_min deg/s]`` or
+    ``"V,W"``); ``key`` names it in the message. Needs limits (the deadband is one)."""
+    try:
+        v_min, omega_min = parse_deadband(value)[:2]
+        if homing.limits is None:
+            raise InvalidParameterError("limits are none: the deadband is one of the limits; "
+                                        "use limits p3dx or V,W,A,ALPHA")  # fmt: skip
+        return dataclasses.replace(homing, limits=homing.limits.with_deadband(v_min, omega_min))
+    except InvalidParameterError as exc:
+        raise InvalidParameterError(f"{key}: {exc}") from None
 
 
 def configs_from_params(
@@ -143,6 +157,8 @@ def configs_from_params(
         image = ImageConfig(**image_kw)
     except TypeError as exc:  # a value of the wrong kind for a field
         raise InvalidParameterError(f"parameters: {exc}") from None
+    if "deadband" in flat:
+        homing = with_deadband(homing, flat["deadband"], "deadband")
     node: dict[str, Any] = {}
     if any(k in flat for k in NODE_KEYS):
         from epihome.ros.node import NodeConfig  # the DDS stack: only for a node's settings
@@ -168,4 +184,4 @@ def _typed(cls: type, name: str, value: Any, key: str) -> Any:
     return value
 
 
-__all__ = ["configs_from_params", "parse_limits", "read_params"]
+__all__ = ["configs_from_params", "parse_limits", "read_params", "with_deadband"]

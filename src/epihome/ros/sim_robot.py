@@ -9,7 +9,12 @@ z forward; the camera is on the rotation axis; twist in ``base_link``: ``linear.
 ``linear.x = v`` m/s forward, ``angular.z = omega`` rad/s, positive to the left, as REP 103's
 ``base_link``). Between two frames the unicycle is integrated exactly
 (:func:`~epihome.robot.kinematics.integrate_exact`), piecewise over the commands in the order
-they arrived; a command older than ``watchdog_s`` (0.5 s) counts as zero.
+they arrived; a command older than ``watchdog_s`` (0.5 s) counts as zero. A ``base`` with a
+deadband (:class:`~epihome.robot.base.BaseModel`) executes a command below its minimums as
+zero, and needs its breakaway factor times them to start from rest. With ``image_delay_s``
+each image is published that long after it was rendered (at the first frame time after, so
+the delay is rounded up to the frame period), stamped when it was rendered: a camera's
+latency, which the node reads from the stamps.
 
 With a ``distortion`` the pinhole render is warped to the distorted camera (``cv2.remap``; the
 map sends each distorted pixel to its undistorted position) and camera_info states the model
@@ -24,6 +29,7 @@ import json
 import math
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -34,6 +40,7 @@ from numpy.typing import NDArray
 from epihome.errors import InvalidParameterError
 from epihome.io.mcap_log import GuardedRecorder
 from epihome.perception.camera import PinholeCamera
+from epihome.robot.base import BaseModel, SimulatedBase
 from epihome.robot.kinematics import integrate_exact, wrap_angle
 from epihome.ros import msgs
 from epihome.ros.dds import RosPeer
@@ -50,6 +57,11 @@ class SimRobotConfig:
     frame_id: str = "epihome_target"
     camera_frame_id: str = "camera"
     base_frame_id: str = "base_link"  # /odom's child frame (REP 105)
+    #: the base's deadband and static friction (epihome.robot.base; default: ideal)
+    base: BaseModel = BaseModel()
+    #: the camera's latency (s): an image is published this long after it was taken (at the
+    #: first frame time after that), stamped when it was taken
+    image_delay_s: float = 0.0
 
     def __post_init__(self) -> None:
         if not (isinstance(self.rate_hz, int | float) and 0 < self.rate_hz <= 200):
@@ -58,6 +70,11 @@ class SimRobotConfig:
             raise InvalidParameterError(f"watchdog_s must be positive, got {self.watchdog_s!r}")
         if len(self.start) != 3 or not all(math.isfinite(float(v)) for v in self.start):
             raise InvalidParameterError(f"start must be finite (x, z, phi), got {self.start!r}")
+        d = self.image_delay_s
+        if isinstance(d, bool) or not isinstance(d, int | float) or not 0 <= d <= 2.0:
+            raise InvalidParameterError(
+                f"image_delay_s must be in [0, 2] s (a camera's latency), got {d!r}"
+            )
 
 
 @dataclass
@@ -147,7 +164,8 @@ class SimRobot:
         self.config = config or SimRobotConfig()
         self._maps = distortion_maps(self.camera)
         self._lock = threading.Lock()
-        self._cmds: list[tuple[float, float, float]] = []  # (monotonic s, v, omega)
+        self._cmds: list[tuple[float, float, float]] = []  # (monotonic s, v, omega) executed
+        self._base = SimulatedBase(self.config.base)  # what the base executes of a command
         self._last_cmd: tuple[float, float, float] | None = None
         self._ended = False
         self.result = SimRobotResult()
@@ -155,6 +173,7 @@ class SimRobot:
         self._info_writer = peer.publisher("/camera/camera_info", msgs.CameraInfo, sensor=True)
         self._odom_writer = peer.publisher("/odom", msgs.Odometry)
         peer.subscribe("/cmd_vel", msgs.Twist, self._on_cmd)
+        peer.announce("epihome_sim_robot")  # ros_discovery_info: `ros2 node list`
 
     def _on_cmd(self, msg: Any) -> None:
         v, w = float(msg.linear.x), float(msg.angular.z)
@@ -163,7 +182,11 @@ class SimRobot:
         with self._lock:
             if self._ended:  # after run(): the log may be closed, the count is final
                 return
-            self._cmds.append((time.monotonic(), v, w))
+            now = time.monotonic()
+            last = self._cmds[-1] if self._cmds else self._last_cmd
+            if last is None or now - last[0] > self.config.watchdog_s:
+                self._base = SimulatedBase(self.config.base)  # stood still: from rest again
+            self._cmds.append((now, *self._base(v, w)))
             self.result.commands_received += 1
             # counted and logged together: a command that arrived while the run ended was
             # counted and not logged (413 logged of 414 counted, once in a loaded suite)
@@ -215,6 +238,7 @@ class SimRobot:
         t_start = time.monotonic()
         t_prev = t_start
         k = 0
+        pending: deque[tuple[float, Any, NDArray]] = deque()  # (due monotonic s, stamp, image)
         while not stop.is_set():
             now = time.monotonic()
             if now - t_start > duration_s:
@@ -228,8 +252,11 @@ class SimRobot:
             if self._maps is not None:
                 rgb = cv2.remap(rgb, self._maps[0], self._maps[1], cv2.INTER_LINEAR)
             stamp = msgs.time_from_s(time.time())
-            self._info_writer.write(camera_info_msg(self.camera, stamp, cfg.camera_frame_id))
-            self._image_writer.write(array_to_image(rgb, stamp, cfg.camera_frame_id))
+            pending.append((now + cfg.image_delay_s, stamp, rgb))  # taken now, stamped now
+            while pending and pending[0][0] <= now + 1e-6:  # delivered: its latency is over
+                _, taken, img = pending.popleft()
+                self._info_writer.write(camera_info_msg(self.camera, taken, cfg.camera_frame_id))
+                self._image_writer.write(array_to_image(img, taken, cfg.camera_frame_id))
             self._odom_writer.write(self._odom(pose, v, w, stamp))
             t_wall = msgs.stamp_to_s(stamp)
             self._record("image", t_wall, rgb)

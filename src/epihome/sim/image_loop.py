@@ -29,7 +29,9 @@ from epihome.control.terminal import ARRIVED
 from epihome.errors import InvalidParameterError
 from epihome.pipeline.homing import HomingConfig
 from epihome.pipeline.image_homing import FrameInfo, ImageConfig, ImageHomingController
+from epihome.robot.base import SimulatedBase
 from epihome.robot.kinematics import UnicycleBatch
+from epihome.sim.camera_clock import WAITING, PoseHistory
 from epihome.sim.faults import Faults
 from epihome.sim.recording import Patience, StepRecorder, StepSink
 from epihome.sim.tracks import TrackLog
@@ -156,6 +158,9 @@ def _run(
     rgb = first
     patience = patience or Patience()
     fault_rng = faults.rng() if faults is not None else None
+    base = SimulatedBase(sim.base)  # what the base executes of each command
+    clock = sim.camera_clock  # None: each tick's image is taken then and delivered at once
+    history = PoseHistory(sim.dt)  # where the robot was when a delayed image was taken
     cmd = None
     v = w = 0.0
     for k in range(sim.n_steps + 1):
@@ -164,31 +169,37 @@ def _run(
         pose = np.array([x, z, phi])
         done = math.hypot(x, z) < tol_rho and abs(phi) < tol_phi
         r_ms = 0.0
-        if k > 0:
-            if not world.room.contains(x, z, margin_m=0.0):
-                stop_reason = f"left the room at ({x:.2f}, {z:.2f}) m"
-                break
-            if cmd is not None and faults is not None and not faults.delivered(k):
-                # a lost frame: the robot goes on with the command it has
-                held = ctl.last_frame.n_tracked if ctl.last_frame is not None else 0
-                rec.record(pose, v, w, cmd, n_tracked=held, n_added=0, frame_ms=0.0,
-                           render_ms=0.0)  # fmt: skip
-                robot.step(np.array([v]), np.array([w]), sim.dt)
-                continue
+        taken = t if clock is None else clock.new_image(t)
+        if k > 0 and not world.room.contains(x, z, margin_m=0.0):
+            stop_reason = f"left the room at ({x:.2f}, {z:.2f}) m"
+            break
+        lost = k > 0 and cmd is not None and faults is not None and not faults.delivered(k)
+        if lost or taken is None:
+            # a lost frame, or no new image yet: the robot goes on with the command it has
+            held = ctl.last_frame.n_tracked if ctl.last_frame is not None else 0
+            rec.record(pose, v, w, cmd if cmd is not None else WAITING, n_tracked=held,
+                       n_added=0, frame_ms=0.0, render_ms=0.0)  # fmt: skip
+            history.record(pose, v, w)
+            robot.step(np.array([v]), np.array([w]), sim.dt)
+            continue
+        if k > 0 or taken != t:
             tic = time.perf_counter()
             if set_time is not None:
-                set_time(t)
-            rgb = world.render(pose)
+                set_time(taken)
+            rgb = world.render(pose if taken == t else history.pose_at(taken))
             r_ms = 1e3 * (time.perf_counter() - tic)
-        stamp = t
+        stamp = taken
         if faults is not None:
-            rgb = faults.image(t, rgb)
-            stamp = faults.stamp(t, sim.dt, fault_rng)  # type: ignore[arg-type]
+            rgb = faults.image(taken, rgb)
+            stamp = faults.stamp(taken, sim.dt, fault_rng)  # type: ignore[arg-type]
         # t = 0: the first image (which initialized the tracks) gives the first command
-        cmd = ctl.step(rgb, stamp)
+        if clock is None:
+            cmd = ctl.step(rgb, stamp)
+        else:  # stamped when taken, for a command now
+            cmd = ctl.step(rgb, stamp, now=t)
         info = ctl.last_frame
         assert info is not None
-        v, w = (0.0, 0.0) if done else (cmd.v, cmd.omega)
+        v, w = base(*((0.0, 0.0) if done else (cmd.v, cmd.omega)))
         rec.record(
             pose, v, w, cmd, n_tracked=info.n_tracked, n_added=info.n_added + info.n_reacquired,
             frame_ms=info.total_ms - info.replenish_wait_ms, render_ms=r_ms,
@@ -215,6 +226,7 @@ def _run(
             break
         if k == sim.n_steps:
             break
+        history.record(pose, v, w)
         robot.step(np.array([v]), np.array([w]), sim.dt)
     traj = rec.trajectory(sim.dt, alpha_star, converged, converge_time, stop_reason)
     return ImageRun(

@@ -24,7 +24,9 @@ from epihome.checks import check_fields, checked, flag, number
 from epihome.control.aicardi import AicardiLaw
 from epihome.control.law import AlphaStarChoice, PolarLaw, choose_alpha_star
 from epihome.errors import InvalidParameterError
+from epihome.robot.base import BaseModel
 from epihome.robot.kinematics import TWO_PI, UnicycleBatch, cartesian_to_polar
+from epihome.sim.camera_clock import CameraClock
 from epihome.sim.metrics import run_metrics
 
 #: Farthest start from the target (m, in x or z): far beyond any camera's view of the target,
@@ -50,6 +52,16 @@ class SimConfig:
     heading_tol_deg: float = checked(0.1, number("deg", positive=True))
     alpha_star: AlphaStarChoice = "auto"
     stop_at_tolerance: bool = checked(True, flag())
+    #: the simulated base: a deadband and static friction (robot.base; default: ideal).
+    #: The perception loops (simulate_vision, simulate_images) use it, and the camera clock:
+    base: BaseModel = BaseModel()
+    #: the camera's latency (s): an image reaches the controller this long after it was
+    #: taken, stamped when it was taken (sim.camera_clock)
+    image_delay_s: float = checked(0.0, number("s", lo=0.0))
+    #: the camera's period (s); None: one image a command period dt
+    image_period_s: float | None = checked(
+        None, number("s", positive=True, optional=True, none_means="dt")
+    )
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -62,6 +74,18 @@ class SimConfig:
                 f"duration / dt ({self.duration} s / {self.dt} s) is not a finite number of steps"
             )
         choose_alpha_star(0.0, self.alpha_star)  # validates the choice
+        if not isinstance(self.base, BaseModel):
+            raise InvalidParameterError(
+                f"base must be a robot.base.BaseModel, got {type(self.base).__name__}"
+            )
+
+    @property
+    def camera_clock(self) -> CameraClock | None:
+        """The camera's clock, or None when each tick's image is taken then and there."""
+        period = self.dt if self.image_period_s is None else self.image_period_s
+        if self.image_delay_s == 0.0 and period == self.dt:
+            return None
+        return CameraClock(period, self.image_delay_s)
 
     @property
     def n_steps(self) -> int:

@@ -27,7 +27,9 @@ from epihome.errors import EpihomeError, InvalidParameterError
 from epihome.estimation import make_estimator
 from epihome.perception.camera import PinholeCamera
 from epihome.pipeline.homing import HomingConfig, VisualHomingController
+from epihome.robot.base import SimulatedBase
 from epihome.robot.kinematics import UnicycleBatch, cartesian_to_polar
+from epihome.sim.camera_clock import WAITING, PoseHistory
 from epihome.sim.faults import Faults
 from epihome.sim.metrics import settle_time
 from epihome.sim.recording import Patience, StepRecorder, StepSink
@@ -186,6 +188,9 @@ def simulate_vision(
         faults = replace(faults or Faults(), blackout=(drop_points_at_s, math.inf))
     fault_rng = faults.rng() if faults is not None else None
     patience = Patience(patience_s)
+    base = SimulatedBase(sim.base)  # what the base executes of each command
+    clock = sim.camera_clock  # None: each tick's image is taken then and delivered at once
+    history = PoseHistory(dt)  # where the robot was when a delayed image was taken
     cmd = None
     v = w = 0.0
     for k in range(steps + 1):
@@ -193,22 +198,29 @@ def simulate_vision(
         x, z, phi = float(robot.x[0]), float(robot.z[0]), float(robot.phi[0])
         pose = np.array([x, z, phi])
         done = math.hypot(x, z) < tol_rho and abs(phi) < tol_phi
-        if cmd is not None and faults is not None and not faults.delivered(k):
-            # a lost frame: the robot goes on with the command it has
-            rec.record(pose, v, w, cmd)
+        taken = t if clock is None else clock.new_image(t)
+        lost = cmd is not None and faults is not None and not faults.delivered(k)
+        if lost or taken is None:
+            # a lost frame, or no new image yet: the robot goes on with the command it has
+            rec.record(pose, v, w, cmd if cmd is not None else WAITING)
+            history.record(pose, v, w)
             robot.step(np.array([v]), np.array([w]), dt)
             continue
         tic = time.perf_counter()
-        if faults is not None and faults.blind(t):
+        sx, sz, sphi = pose if taken == t else history.pose_at(taken)  # where it was taken
+        if faults is not None and faults.blind(taken):
             uv_c, ids_c = np.empty((0, 2)), np.empty(0, dtype=np.int64)
         else:
-            uv_c, ids_c = _observe(cam, pts, np.array([x, 0.0, z]), phi, vision, rng)
+            uv_c, ids_c = _observe(cam, pts, np.array([sx, 0.0, sz]), sphi, vision, rng)
         x_c = ctrl_cam.normalize(uv_c)
-        stamp = t if fault_rng is None else faults.stamp(t, dt, fault_rng)  # type: ignore[union-attr]
-        cmd = ctl.step((x_c, ids_c), stamp)
+        stamp = taken if fault_rng is None else faults.stamp(taken, dt, fault_rng)  # type: ignore[union-attr]
+        if clock is None:
+            cmd = ctl.step((x_c, ids_c), stamp)
+        else:  # stamped when taken, for a command now
+            cmd = ctl.step((x_c, ids_c), stamp, now=t)
         step_ms.append(1e3 * (time.perf_counter() - tic))
         stop_here = done and sim.stop_at_tolerance
-        v, w = (0.0, 0.0) if stop_here else (cmd.v, cmd.omega)
+        v, w = base(*((0.0, 0.0) if stop_here else (cmd.v, cmd.omega)))
         rec.record(pose, v, w, cmd)
         if on_step is not None:
             on_step(t, pose, cmd, None, None)
@@ -239,6 +251,7 @@ def simulate_vision(
             break
         if k == steps:
             break
+        history.record(pose, v, w)
         robot.step(np.array([v]), np.array([w]), dt)
 
     if not sim.stop_at_tolerance:

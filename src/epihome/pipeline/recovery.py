@@ -1,0 +1,310 @@
+r"""Search for the target, and retry: what a robot does when the target is not in view.
+
+:class:`RecoveringHoming` wraps an :class:`~epihome.pipeline.image_homing.ImageHomingController`
+in a small state machine. Every command still goes through the controller's supervisor, so the
+limits, the ramps and the command log apply to it as well.
+
+- **search** (at the start, or after a back-off): the robot turns in place at
+  ``SearchConfig.omega_rad_s`` in the direction given, and every ``try_every_s`` it matches the
+  frame against the target image (the controller's ``initialize``). It resumes homing once an
+  initialization holds at least ``min_matches`` matches. After ``max_turn_rad`` of turning (a
+  full turn) it fails with "target not found", and the best match count is in the message.
+- **homing**: the controller's own commands. When a stop status (too few tracks, tracks
+  inconsistent, estimate jumped, ...) lasts ``RetryConfig.give_up_after_s``, the attempt has
+  failed, and its reason is kept.
+- **back off**: the robot reverses at ``backoff_v_m_s`` for ``backoff_m``, then searches
+  again (re-initialization on the new view).
+- After ``max_attempts`` failed attempts it fails for good ("failed"), with the reason of each
+  attempt. A failure or an arrival holds the robot at zero.
+
+While searching or backing off, the command's status is "ok" and its ``mode`` says
+``"search"`` or ``"back off"``, so a driver executes it as any other. The turned angle and the
+backed-off distance are integrated from the commands sent.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from epihome.control.terminal import ARRIVED
+from epihome.errors import EpihomeError, InvalidParameterError
+from epihome.pipeline.command import OK, Command
+from epihome.pipeline.image_config import FrameInfo
+from epihome.pipeline.image_homing import ImageHomingController
+
+SEARCH = "search"
+HOMING = "homing"
+BACK_OFF = "back off"
+FAILED = "failed"
+DONE = "arrived"
+#: The stop status of a search that turned a full turn without finding the target.
+NOT_FOUND = "target not found"
+NO_TRACKS = FrameInfo(np.empty((0, 2)), np.empty(0, dtype=np.int64), np.zeros(0, dtype=bool),
+                      np.empty((0, 2)))  # fmt: skip
+
+
+def _positive(obj: object, *names: str) -> None:
+    for name in names:
+        v = getattr(obj, name)
+        if (
+            isinstance(v, bool)
+            or not isinstance(v, int | float)
+            or not (math.isfinite(v) and v > 0)
+        ):
+            raise InvalidParameterError(
+                f"{type(obj).__name__}.{name} must be a positive number, got {v!r}"
+            )
+
+
+@dataclass(frozen=True)
+class SearchConfig:
+    """The turn in place that looks for the target (rad/s, rad, s)."""
+
+    omega_rad_s: float = 0.3
+    max_turn_rad: float = 2.0 * math.pi
+    try_every_s: float = 0.5  # a match against the target takes 30-100 ms
+    min_matches: int = 30
+    direction: int = 1  # +1: to the left (omega > 0), -1: to the right
+
+    def __post_init__(self) -> None:
+        _positive(self, "omega_rad_s", "max_turn_rad", "try_every_s", "min_matches")
+        if self.direction not in (-1, 1):
+            raise InvalidParameterError(
+                f"SearchConfig.direction must be 1 or -1, got {self.direction!r}"
+            )
+
+
+@dataclass(frozen=True)
+class RetryConfig:
+    """How an attempt ends and what follows (m, m/s, s)."""
+
+    max_attempts: int = 3
+    backoff_m: float = 0.3
+    backoff_v_m_s: float = 0.1
+    give_up_after_s: float = 2.0
+
+    def __post_init__(self) -> None:
+        _positive(self, "max_attempts", "backoff_m", "backoff_v_m_s", "give_up_after_s")
+
+
+@dataclass
+class Attempt:
+    """One attempt: when it started (s), how it ended, and why."""
+
+    start_s: float
+    outcome: str = ""  # "", "arrived", or the stop that ended it
+    reason: str = ""
+
+
+@dataclass
+class _Motion:
+    """The angle turned (rad) and the distance driven (m), from the commands sent."""
+
+    t: float = math.nan
+    v: float = 0.0
+    omega: float = 0.0
+    turned: float = 0.0
+    driven: float = 0.0
+
+    def advance(self, t: float) -> None:
+        if math.isfinite(self.t) and t > self.t:
+            self.turned += abs(self.omega) * (t - self.t)
+            self.driven += abs(self.v) * (t - self.t)
+        self.t = t
+
+
+@dataclass
+class RecoveringHoming:
+    """An image controller with a search for the target and retries (module docstring).
+
+    A :class:`~epihome.pipeline.controller.Controller` on images: ``initialize(target,
+    image, t)`` never raises (a first view without the target starts the search), and ``step``
+    never raises.
+    """
+
+    controller: ImageHomingController
+    search: SearchConfig = field(default_factory=SearchConfig)
+    retry: RetryConfig = field(default_factory=RetryConfig)
+    state: str = field(default=SEARCH, init=False)
+    attempts: list[Attempt] = field(default_factory=list, init=False)
+    _target: Any = field(default=None, init=False)
+    _motion: _Motion = field(default_factory=_Motion, init=False)
+    _last_try: float = field(default=-math.inf, init=False)
+    _best: int = field(default=0, init=False)
+    _stopped_since: float | None = field(default=None, init=False)
+    _final: str = field(default=FAILED, init=False)  # the failure's status
+    _why: str = field(default="", init=False)  # why the last match against the target failed
+
+    # the controller's per-frame details and counters, as the simulators read them
+    def __getattr__(self, name: str) -> Any:
+        if name.startswith("_"):
+            raise AttributeError(name)
+        return getattr(self.controller, name)
+
+    @property
+    def history(self) -> Any:
+        return self.controller.history
+
+    def initialize(self, target_image: ArrayLike, current_image: ArrayLike, t: float = 0.0) -> Any:
+        """Keep the target; home at once if the first view shows it, else search. Returns
+        the controller's initialization, or a :class:`SearchStart` while searching."""
+        self._target = target_image
+        self.attempts = [Attempt(float(t))]
+        init = self._try(current_image, float(t))
+        if init is None:
+            self._begin(SEARCH, float(t))
+            return SearchStart(self._best)
+        return init
+
+    def _begin(self, state: str, t: float) -> None:
+        self.state = state
+        self._motion = _Motion(t=t)
+        self._last_try = -math.inf
+        self._stopped_since = None
+
+    def _try(self, image: ArrayLike, t: float) -> Any:
+        """The controller initialized on this view, or None (too few matches, no geometry)."""
+        self._last_try = t
+        try:
+            init = self.controller.initialize(self._target, image, t)
+        except EpihomeError as exc:
+            self._why = " ".join(str(exc).split())
+            return None
+        self._best = max(self._best, int(init.n_matches))
+        if init.n_matches < self.search.min_matches:
+            self._why = f"{init.n_matches} matches, fewer than {self.search.min_matches}"
+            return None
+        self.state = HOMING
+        self._stopped_since = None
+        return init
+
+    def step(
+        self, image: ArrayLike, t: float, motion: tuple[float, float] | None = None,
+        gap_s: float | None = None, now: float | None = None,
+    ) -> Command:  # fmt: skip
+        """One frame -> command (module docstring); never raises."""
+        try:
+            return self._step(image, float(t), motion, gap_s, now)
+        except Exception as exc:  # noqa: BLE001 (the robot gets a stop and the reason)
+            self.state, self._final = FAILED, FAILED
+            self.attempts[-1].reason = f"unexpected {type(exc).__name__}: {exc}"
+            return self._stop(FAILED, self._failure(), t)
+
+    def _stop(self, status: str, message: str, t: float) -> Command:
+        """Zero, with the status and why (kept in the history and the command log)."""
+        ctl = self.controller
+        cmd = ctl.core.supervisor.stop(status, message, t=t)
+        ctl.history.append(t, cmd)
+        return cmd
+
+    def _step(
+        self, image: ArrayLike, t: float, motion: tuple[float, float] | None,
+        gap_s: float | None, now: float | None,
+    ) -> Command:  # fmt: skip
+        if self.state == HOMING:
+            cmd = self.controller.step(image, t, motion, gap_s, now)
+            return self._homing(cmd, t)
+        if self.state == DONE:
+            return self._stop(ARRIVED, "arrived: holding", t)
+        if self.state == FAILED:
+            return self._stop(self._final, self._failure(), t)
+        self._motion.advance(t)
+        if self.state == BACK_OFF:
+            if self._motion.driven >= self.retry.backoff_m:
+                self._begin(SEARCH, t)
+            else:
+                return self._send(-self.retry.backoff_v_m_s, 0.0, t, BACK_OFF,
+                                  f"backing off {self._motion.driven:.2f} of "
+                                  f"{self.retry.backoff_m:g} m")  # fmt: skip
+        # search: try the view now and then, turn in place meanwhile
+        if t - self._last_try >= self.search.try_every_s and self._try(image, t) is not None:
+            return self.controller.step(image, t, motion, gap_s, now)
+        if self._motion.turned >= self.search.max_turn_rad:
+            self.state, self._final = FAILED, NOT_FOUND
+            why = (f"{NOT_FOUND} after turning {math.degrees(self._motion.turned):.0f} deg (best "
+                   f"{self._best} matches; last: {self._why})")  # fmt: skip
+            self.attempts[-1].outcome, self.attempts[-1].reason = NOT_FOUND, why
+            return self._stop(NOT_FOUND, self._failure(), t)
+        omega = self.search.direction * self.search.omega_rad_s
+        return self._send(0.0, omega, t, SEARCH, f"searching for the target: turned "
+                          f"{math.degrees(self._motion.turned):.0f} deg")  # fmt: skip
+
+    def _send(self, v: float, omega: float, t: float, mode: str, message: str) -> Command:
+        ctl = self.controller
+        cmd = ctl.core.supervisor.send(v, omega, t, message, status=OK, mode=mode)
+        ctl.core.supervisor.log.record(t, cmd.v, cmd.omega)
+        ctl.history.append(t, cmd)
+        ctl.last_frame = NO_TRACKS  # no tracks while it searches or backs off
+        self._motion.v, self._motion.omega = cmd.v, cmd.omega
+        return cmd
+
+    def _homing(self, cmd: Command, t: float) -> Command:
+        if cmd.status == ARRIVED:
+            self.state = DONE
+            self.attempts[-1].outcome = ARRIVED
+            return cmd
+        if cmd.ok:
+            self._stopped_since = None
+            return cmd
+        if self._stopped_since is None:
+            self._stopped_since = t
+        if t - self._stopped_since < self.retry.give_up_after_s:
+            return cmd  # a stop the controller may recover from by itself
+        last = self.attempts[-1]
+        last.outcome, last.reason = cmd.status, f"{cmd.status}: {cmd.message}"
+        if len(self.attempts) >= self.retry.max_attempts:
+            self.state, self._final = FAILED, FAILED
+            return self._stop(FAILED, self._failure(), t)
+        self.attempts.append(Attempt(t))
+        self._begin(BACK_OFF, t)
+        return self._send(-self.retry.backoff_v_m_s, 0.0, t, BACK_OFF,
+                          f"attempt {len(self.attempts) - 1} failed ({last.reason[:80]}); "
+                          "backing off")  # fmt: skip
+
+    def _failure(self) -> str:
+        parts = [f"attempt {i + 1}: {a.reason or a.outcome or 'unfinished'}"
+                 for i, a in enumerate(self.attempts)]  # fmt: skip
+        return f"gave up after {len(self.attempts)} attempt(s): " + "; ".join(parts)
+
+    def close(self) -> None:
+        self.controller.close()
+
+    @property
+    def closed(self) -> bool:
+        return bool(self.controller.closed)
+
+    def note_stop(self, t: float | None = None, sent_at: float | None = None) -> None:
+        self.controller.note_stop(t, sent_at)
+
+
+@dataclass(frozen=True)
+class SearchStart:
+    """What :meth:`RecoveringHoming.initialize` returns when the first view has no target:
+    the search begins (the simulators read these fields)."""
+
+    n_matches: int
+    n_target_features: int = 0
+    n_current_features: int = 0
+    n_tracks: int = 0
+    n_virtual: int = 0
+    alpha_star: float = 0.0
+
+
+__all__ = [
+    "BACK_OFF",
+    "DONE",
+    "FAILED",
+    "HOMING",
+    "NOT_FOUND",
+    "SEARCH",
+    "Attempt",
+    "RecoveringHoming",
+    "RetryConfig",
+    "SearchConfig",
+    "SearchStart",
+]
