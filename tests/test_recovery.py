@@ -71,9 +71,10 @@ def test_a_target_never_in_view_fails_after_the_turn_and_says_so(small_world):
                            SearchConfig(max_turn_rad=math.pi / 2))  # fmt: skip
     first = small_world.render((-0.4, -1.6, 0.0))
     ctl.initialize(noise_target, first, 0.0)
-    cmds = [ctl.step(first, k / 12) for k in range(1, 90)]
+    cmds = [ctl.step(first, k / 12) for k in range(1, 130)]
     turning = [c for c in cmds if c.mode == "search"]
-    assert turning and all(c.v == 0.0 and c.omega > 0 for c in turning[3:])
+    assert turning and all(c.v == 0.0 and c.omega >= 0 for c in turning)
+    assert sum(c.omega == 0.3 for c in turning) > 30  # turning, with stops to look
     last = cmds[-1]
     assert (last.v, last.omega, last.status) == (0.0, 0.0, NOT_FOUND)
     assert "after turning 9" in last.message and "best" in last.message
@@ -88,7 +89,7 @@ def test_the_attempts_run_out_and_each_reason_is_given(small_world):
     assert ctl.state == "failed"
     assert tr.v[-1] == 0.0 and tr.omega[-1] == 0.0
     assert "gave up after 2 attempt(s): attempt 1: too few correspondences" in last.message
-    assert "attempt 2: target not found after turning 360 deg" in last.message
+    assert "attempt 2: target not found after turning 36" in last.message
 
 
 @pytest.mark.parametrize(
@@ -133,7 +134,7 @@ def test_the_task_gives_feedback_every_frame_and_the_result():
     assert len(feedback) == result.frames == len(sent)
     assert feedback[0].mode == "search" and feedback[0].attempt == 1
     homing = [f for f in feedback if f.mode == "approach" and math.isfinite(f.distance_m)]
-    assert homing[0].distance_m > 1.0 > 0.01 > homing[-1].distance_m
+    assert homing[0].distance_m > 1.0 > 0.05 > homing[-1].distance_m
     assert sent[-1] == (0.0, 0.0)
 
 

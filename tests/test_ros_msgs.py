@@ -71,6 +71,10 @@ EXPECTED = [
     "rmw_dds_common/msg/Gid",
     "rmw_dds_common/msg/NodeEntitiesInfo",
     "rmw_dds_common/msg/ParticipantEntitiesInfo",
+    "unique_identifier_msgs/msg/UUID",
+    "action_msgs/msg/GoalInfo",
+    "action_msgs/msg/GoalStatus",
+    "action_msgs/msg/GoalStatusArray",
 ]
 
 # ---------------------------------------------------------------------------------------------
@@ -93,6 +97,7 @@ def _ints(lo: int, hi: int) -> st.SearchStrategy[int]:
 
 BASE = {
     "int32": _ints(INT32_MIN, INT32_MAX),
+    "int8": _ints(-128, 127),
     "uint32": _ints(0, 2**32 - 1),
     "uint8": _ints(0, 255),
     "byte": _ints(0, 255),
@@ -136,7 +141,7 @@ def _field(node: tuple) -> st.SearchStrategy:
     if kind == Nodetype.NAME:
         return message(detail)
     sub, length = detail
-    if kind == Nodetype.ARRAY and sub == (Nodetype.BASE, ("char", 0)):  # a gid's char[16]
+    if kind == Nodetype.ARRAY and sub[0] == Nodetype.BASE and sub[1][0] in ("char", "uint8"):
         return st.lists(_ints(0, 255), min_size=length, max_size=length)
     if kind == Nodetype.ARRAY:
         assert sub == (Nodetype.BASE, ("float64", 0))

@@ -242,6 +242,116 @@ def test_a_late_camera_and_a_deadband_base_over_the_wire(tmp_path, domain, targe
     assert not np.any((v > 1e-9) & (v < 0.05 - 1e-9)), sorted(set(v[(v > 0) & (v < 0.05)]))
 
 
+def test_a_robot_facing_away_searches_then_homes_over_the_wire(tmp_path, domain, target_png):
+    """sim-robot starts facing away from the scene (150 deg); the node, with --search, turns
+    it in place until the target is in view, then homes."""
+    watcher = Watcher(domain)
+    robot = start(["sim-robot", "--start=-0.4,-1.6,150", "--duration", "100", "--out",
+                   str(tmp_path / "robot")], domain)  # fmt: skip
+    node = start(["node", "--target", str(target_png), *FAST, "--search", "--duration", "110"],
+                 domain)  # fmt: skip
+
+    def ended() -> bool:  # a retry's stops are not the end: the arrival or the give-up is
+        return robot.poll() is not None or any(
+            s.status[0].message.startswith(("arrived", "failed", "target not found"))
+            for s in watcher.status
+        )  # fmt: skip
+
+    try:
+        watcher.wait_for(ended, 95.0)
+        time.sleep(2.0)
+        if robot.poll() is None:
+            robot.send_signal(signal.SIGTERM)
+        robot_err = finish(robot, timeout=30)
+        assert robot.returncode == 0, robot_err
+    finally:
+        node.send_signal(signal.SIGTERM)
+        node_err = finish(node)
+        watcher.close()
+    summary = json.loads((tmp_path / "robot" / "summary.json").read_text())
+    messages = [s.status[0].message for s in watcher.status]
+    print("\n".join(dict.fromkeys(m[:110] for m in messages)), summary)
+    assert summary["final_position_error_m"] < 0.02, (summary, node_err)
+    assert abs(summary["final_heading_error_deg"]) < 1.0, summary
+    assert any("not in view" in m for m in messages), messages[:5]
+    assert any("searching for the target" in m for m in messages), messages[:5]
+    assert any(m.startswith("arrived") for m in messages), messages[-5:]
+
+
+def test_goals_by_topic_cancel_then_a_new_goal(tmp_path, domain, target_png):
+    """The goal API: the --target goal executes; /epihome/cancel stops the robot (CANCELED);
+    a target image on /epihome/goal is a new goal (a new id), which succeeds. The goal status
+    is action_msgs/GoalStatusArray as rosbags writes it, and latched."""
+    from cyclonedds.sub import DataReader
+    from cyclonedds.topic import Topic
+    from rosbags.typesys import Stores, get_typestore
+
+    from epihome.ros.dds import _latched_qos
+    from epihome.ros.images import array_to_image
+
+    watcher = Watcher(domain)
+    robot = start(["sim-robot", START, "--duration", "90", "--out", str(tmp_path / "robot")],
+                  domain)  # fmt: skip
+    node = start(["node", "--target", str(target_png), *FAST, "--duration", "100"], domain)
+    peer = RosPeer(domain)
+    goal_w, cancel_w = peer.publisher("/epihome/goal", msgs.Image), peer.publisher(
+        "/epihome/cancel", msgs.Empty)  # fmt: skip
+    reader = DataReader(peer._dp, Topic(peer._dp, "rt/epihome/goal_status",
+                                        msgs.GoalStatusArray), qos=_latched_qos())  # fmt: skip
+    states: list = []
+
+    def poll(until, limit):
+        end = time.monotonic() + limit
+        while time.monotonic() < end:
+            states.extend(s for s in reader.take(N=16) if s.status_list)
+            if until():
+                return True
+            time.sleep(0.1)
+        return False
+
+    def last():
+        return states[-1].status_list[0] if states else None
+
+    try:
+        executing = msgs.GoalStatus.STATUS_EXECUTING
+        assert poll(lambda: last() is not None and last().status == executing, 20.0), states
+        first_id = bytes(last().goal_info.goal_id.uuid)
+        moving = watcher.wait_for(lambda: any(abs(c.linear.x) > 0.02 for _, c in watcher.cmds),
+                                  30.0)  # fmt: skip
+        assert moving
+        cancel_w.write(msgs.Empty())
+        assert poll(lambda: last().status == msgs.GoalStatus.STATUS_CANCELED, 10.0), states
+        time.sleep(1.0)
+        with watcher.lock:
+            after = [c for t, c in watcher.cmds if t > time.monotonic() - 0.5]
+        assert after and all(c.linear.x == 0.0 and c.angular.z == 0.0 for c in after)
+        target = cv2.cvtColor(cv2.imread(str(target_png)), cv2.COLOR_BGR2RGB)
+        goal_w.write(array_to_image(target, msgs.time_from_s(time.time()), "camera"))
+        succeeded = msgs.GoalStatus.STATUS_SUCCEEDED
+        assert poll(lambda: last().status == succeeded, 80.0), [s.status_list[0].status
+                                                                 for s in states]  # fmt: skip
+    finally:
+        node.send_signal(signal.SIGTERM)
+        finish(node)
+        robot.send_signal(signal.SIGTERM)
+        finish(robot)
+        peer.close()
+        watcher.close()
+    assert bytes(last().goal_info.goal_id.uuid) != first_id  # a new goal, a new id
+    seq = [s.status_list[0].status for s in states]
+    assert seq[0] == executing and msgs.GoalStatus.STATUS_CANCELED in seq
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    R = ts.types
+    g = last()
+    ref = R["action_msgs/msg/GoalStatusArray"]([R["action_msgs/msg/GoalStatus"](
+        R["action_msgs/msg/GoalInfo"](
+            R["unique_identifier_msgs/msg/UUID"](np.frombuffer(bytes(g.goal_info.goal_id.uuid),
+                                                               dtype=np.uint8)),
+            R["builtin_interfaces/msg/Time"](g.goal_info.stamp.sec, g.goal_info.stamp.nanosec),
+        ), g.status)])  # fmt: skip
+    assert states[-1].serialize() == bytes(ts.serialize_cdr(ref, "action_msgs/msg/GoalStatusArray"))
+
+
 def test_ros2_node_list_sees_the_node(domain, target_png):
     """The node says on ros_discovery_info which readers and writers it holds, as rmw does:
     a participant joining later gets it (transient local), its gids are the GUIDs DDS

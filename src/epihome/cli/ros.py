@@ -118,6 +118,9 @@ def _closing(recorder: Any) -> Iterator[None]:
               help="The first image (or the first after std_msgs/Empty on "
               "/epihome/capture_target) becomes the target.")  # fmt: skip
 @click.option("--debug-image", is_flag=True, help="Publish /epihome/debug_image (tracks drawn).")
+@click.option("--search", is_flag=True,
+              help="Turn in place to find the target when it is not in view, and retry a "
+              "failed attempt (back off, search, re-initialize; at most 3).")  # fmt: skip
 @click.option("--loopback", is_flag=True, help=LOOPBACK_HELP)
 @click.option("--record", type=click.Path(path_type=Path), default=None,
               help="Also log every frame to an MCAP file for Foxglove.")  # fmt: skip
@@ -127,8 +130,8 @@ def node(
     camera_pitch_deg: float, camera_roll_deg: float, params: Path | None,
     k_rho: float | None, k_phi: float | None, k_alpha: float | None, limits: str | None,
     domain_id: int | None, duration: float | None, stamped: bool, compressed: bool,
-    remap: tuple[str, ...], capture_target: bool, debug_image: bool, loopback: bool,
-    record: Path | None, deadband: str | None,
+    remap: tuple[str, ...], capture_target: bool, debug_image: bool, search: bool,
+    loopback: bool, record: Path | None, deadband: str | None,
 ) -> None:  # fmt: skip
     """Run the image controller as a ROS 2 node (cmd_vel out, camera images in)."""
     from epihome.perception.camera import load_camera_info_yaml
@@ -162,6 +165,7 @@ def node(
                     ("compressed", compressed),
                     ("capture_target", capture_target),
                     ("debug_image", debug_image),
+                    ("search", search),
                 )
                 if v
             }

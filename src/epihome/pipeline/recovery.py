@@ -5,10 +5,19 @@ in a small state machine. Every command still goes through the controller's supe
 limits, the ramps and the command log apply to it as well.
 
 - **search** (at the start, or after a back-off): the robot turns in place at
-  ``SearchConfig.omega_rad_s`` in the direction given, and every ``try_every_s`` it matches the
-  frame against the target image (the controller's ``initialize``). It resumes homing once an
-  initialization holds at least ``min_matches`` matches. After ``max_turn_rad`` of turning (a
-  full turn) it fails with "target not found", and the best match count is in the message.
+  ``SearchConfig.omega_rad_s`` in the direction given. Every ``try_every_s`` it stops for
+  ``pause_s`` and matches the frame, taken at rest, against the target image (the controller's
+  ``initialize``). On a robot the match takes about a second, and a view that kept turning
+  meanwhile is not the view the tracks start from: over DDS the first homing attempt then
+  ended "tracks inconsistent". It resumes homing once an
+  initialization's first motion estimate is supported by at least ``min_matches`` matches and
+  ``min_inlier_fraction`` of them: in the rendered room another wall gave 58-84 matches, of
+  which 15-17 agreed on a motion, and the target 118-218, of which 55-86 % did. While the
+  target is still coming into view (under ``good_fraction`` of the matches agree, and more
+  than at the last look) it turns on, so that the robot homes from a view with the target in
+  it rather than at its edge. After
+  ``max_turn_rad`` of turning (a full turn) it fails with "target not found", and the best
+  consensus is in the message.
 - **homing**: the controller's own commands. When a stop status (too few tracks, tracks
   inconsistent, estimate jumped, ...) lasts ``RetryConfig.give_up_after_s``, the attempt has
   failed, and its reason is kept.
@@ -67,12 +76,18 @@ class SearchConfig:
 
     omega_rad_s: float = 0.3
     max_turn_rad: float = 2.0 * math.pi
-    try_every_s: float = 0.5  # a match against the target takes 30-100 ms
-    min_matches: int = 30
+    try_every_s: float = 0.5  # a match against the target takes 30-100 ms (0.9 s on a robot)
+    pause_s: float = 0.25  # stopped this long before each look, so that it looks at rest
+    min_matches: int = 30  # of the first view's E_ct0 consensus (inliers), not raw matches
+    min_inlier_fraction: float = 0.35  # ... and this fraction of the matches
+    #: below this fraction, while the consensus still grows from look to look, the target is
+    #: at the edge of the view: the search turns on (a view past the peak is taken)
+    good_fraction: float = 0.75
     direction: int = 1  # +1: to the left (omega > 0), -1: to the right
 
     def __post_init__(self) -> None:
-        _positive(self, "omega_rad_s", "max_turn_rad", "try_every_s", "min_matches")
+        _positive(self, "omega_rad_s", "max_turn_rad", "try_every_s", "pause_s", "min_matches",
+                  "min_inlier_fraction", "good_fraction")  # fmt: skip
         if self.direction not in (-1, 1):
             raise InvalidParameterError(
                 f"SearchConfig.direction must be 1 or -1, got {self.direction!r}"
@@ -139,6 +154,8 @@ class RecoveringHoming:
     _stopped_since: float | None = field(default=None, init=False)
     _final: str = field(default=FAILED, init=False)  # the failure's status
     _why: str = field(default="", init=False)  # why the last match against the target failed
+    _pause_since: float | None = field(default=None, init=False)  # stopped to look since (s)
+    _coming: int = field(default=0, init=False)  # the consensus of the last look, growing
 
     # the controller's per-frame details and counters, as the simulators read them
     def __getattr__(self, name: str) -> Any:
@@ -155,7 +172,7 @@ class RecoveringHoming:
         the controller's initialization, or a :class:`SearchStart` while searching."""
         self._target = target_image
         self.attempts = [Attempt(float(t))]
-        init = self._try(current_image, float(t))
+        init = self._try(current_image, float(t), centre=False)  # in view: home from here
         if init is None:
             self._begin(SEARCH, float(t))
             return SearchStart(self._best)
@@ -166,18 +183,36 @@ class RecoveringHoming:
         self._motion = _Motion(t=t)
         self._last_try = -math.inf
         self._stopped_since = None
+        self._pause_since = None
+        self._coming = 0
 
-    def _try(self, image: ArrayLike, t: float) -> Any:
-        """The controller initialized on this view, or None (too few matches, no geometry)."""
+    def _try(self, image: ArrayLike, t: float, centre: bool = True) -> Any:
+        """The controller initialized on this view, or None (too few matches, no geometry;
+        ``centre``: the target still coming into view)."""
         self._last_try = t
         try:
             init = self.controller.initialize(self._target, image, t)
         except EpihomeError as exc:
             self._why = " ".join(str(exc).split())
             return None
-        self._best = max(self._best, int(init.n_matches))
-        if init.n_matches < self.search.min_matches:
-            self._why = f"{init.n_matches} matches, fewer than {self.search.min_matches}"
+        core = getattr(init, "core", None)  # None while a mount calibration runs
+        n_in = int(core.n_inliers) if core is not None else int(init.n_matches)
+        self._best = max(self._best, n_in)
+        c = self.search
+        frac = n_in / max(int(init.n_matches), 1)
+        if n_in < c.min_matches or frac < c.min_inlier_fraction:
+            # another wall's texture can give 60-80 matches, of which a two-point solver
+            # keeps 15-17 (measured in the room): a chance consensus, not the target
+            self._why = (f"{n_in} of {init.n_matches} matches agree on a motion (need "
+                         f"{c.min_matches} and {c.min_inlier_fraction:.0%})")  # fmt: skip
+            return None
+        if centre and frac < c.good_fraction and n_in > self._coming:
+            # the target at the edge of the view: the virtual target built there led every
+            # attempt over DDS to "estimate jumped" 0.2-0.5 m from the goal; turn on while
+            # the consensus grows (measured in the room: 55 % at the edge, 79-86 % in view)
+            self._coming = n_in
+            self._why = (f"the target is coming into view ({n_in} of {init.n_matches} matches "
+                         "agree): turning on")  # fmt: skip
             return None
         self.state = HOMING
         self._stopped_since = None
@@ -210,7 +245,7 @@ class RecoveringHoming:
             cmd = self.controller.step(image, t, motion, gap_s, now)
             return self._homing(cmd, t)
         if self.state == DONE:
-            return self._stop(ARRIVED, "arrived: holding", t)
+            return self._stop(ARRIVED, "holding at the goal", t)
         if self.state == FAILED:
             return self._stop(self._final, self._failure(), t)
         self._motion.advance(t)
@@ -221,9 +256,19 @@ class RecoveringHoming:
                 return self._send(-self.retry.backoff_v_m_s, 0.0, t, BACK_OFF,
                                   f"backing off {self._motion.driven:.2f} of "
                                   f"{self.retry.backoff_m:g} m")  # fmt: skip
-        # search: try the view now and then, turn in place meanwhile
-        if t - self._last_try >= self.search.try_every_s and self._try(image, t) is not None:
-            return self.controller.step(image, t, motion, gap_s, now)
+        # search: turn in place; now and then stop, and match a view taken at rest (on a
+        # robot the match takes a second, and a view that turned meanwhile is not the one
+        # the tracks start from)
+        if self._pause_since is None and t - self._last_try >= self.search.try_every_s:
+            self._pause_since = t
+        if self._pause_since is not None:
+            if t - self._pause_since < self.search.pause_s:
+                return self._send(0.0, 0.0, t, SEARCH, "searching for the target: stopped to "
+                                  f"look (turned {math.degrees(self._motion.turned):.0f} "
+                                  "deg)")  # fmt: skip
+            self._pause_since = None
+            if self._try(image, t) is not None:
+                return self.controller.step(image, t, motion, gap_s, now)
         if self._motion.turned >= self.search.max_turn_rad:
             self.state, self._final = FAILED, NOT_FOUND
             why = (f"{NOT_FOUND} after turning {math.degrees(self._motion.turned):.0f} deg (best "

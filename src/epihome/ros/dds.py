@@ -117,6 +117,19 @@ def _qos() -> tuple[Any, Any]:
     return sensor, reliable
 
 
+def _latched_qos() -> Any:
+    """Reliable, transient local, keep last 1: a late joiner gets the last sample."""
+    from cyclonedds.core import Policy
+    from cyclonedds.qos import Qos
+    from cyclonedds.util import duration
+
+    return Qos(
+        Policy.Reliability.Reliable(duration(milliseconds=100)),
+        Policy.Durability.TransientLocal,
+        Policy.History.KeepLast(1),
+    )
+
+
 def _delete_now(participant: Any, owned: list[Any]) -> None:
     """``dds_delete`` the participant (Cyclone deletes its children with it) and unregister
     the Python objects of ``owned`` from cyclonedds' handle map, so that their finalizers,
@@ -162,12 +175,17 @@ class RosPeer(Closing):
         self._entities.append(topic)
         return topic
 
-    def publisher(self, name: str, msg_type: type, sensor: bool = False) -> Any:
+    def publisher(
+        self, name: str, msg_type: type, sensor: bool = False, latched: bool = False
+    ) -> Any:
         """A DataWriter for the ROS topic ``name`` (remapped) with the reliable or the
-        sensor-data QoS."""
+        sensor-data QoS; ``latched``: reliable, transient local, keep last 1 (a late joiner
+        gets the last sample, as a ROS 2 action's status topic)."""
         from cyclonedds.pub import DataWriter
 
         qos = self.sensor_qos if sensor else self.reliable_qos
+        if latched:
+            qos = _latched_qos()
         writer = DataWriter(self._dp, self._topic(name, msg_type), qos=qos)
         self._entities.append(writer)
         self._writers.append(writer)
@@ -213,11 +231,8 @@ class RosPeer(Closing):
         shows it (``rmw_dds_common/msg/ParticipantEntitiesInfo``: the GUIDs as gids; reliable,
         transient local, keep last 1, so a late joiner gets it). Readers and writers made later
         are announced as they come. Returns the message sent."""
-        from cyclonedds.core import Policy
         from cyclonedds.pub import DataWriter
-        from cyclonedds.qos import Qos
         from cyclonedds.topic import Topic
-        from cyclonedds.util import duration
 
         from epihome.ros.msgs import DISCOVERY_TOPIC, ParticipantEntitiesInfo
 
@@ -226,13 +241,8 @@ class RosPeer(Closing):
                 f"node name {node_name!r}: letters, digits and '_', starting with a letter"
             )
         if self._discovery is None:
-            qos = Qos(
-                Policy.Reliability.Reliable(duration(milliseconds=100)),
-                Policy.Durability.TransientLocal,
-                Policy.History.KeepLast(1),
-            )
             topic = Topic(self._dp, DISCOVERY_TOPIC, ParticipantEntitiesInfo)
-            self._discovery = DataWriter(self._dp, topic, qos=qos)
+            self._discovery = DataWriter(self._dp, topic, qos=_latched_qos())
             self._entities += [topic, self._discovery]
         self._node = (namespace, node_name)
         return self._reannounce()

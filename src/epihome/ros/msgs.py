@@ -37,6 +37,7 @@ from cyclonedds.idl.types import (
     bounded_str,
     byte,
     float64,
+    int8,
     int32,
     sequence,
     uint8,
@@ -561,6 +562,48 @@ class ParticipantEntitiesInfo(
     node_entities_info_seq: sequence[NodeEntitiesInfo] = field(default_factory=list)
 
 
+# --------------------------------------------------------------------------------------------
+# unique_identifier_msgs, action_msgs: a goal's state, as a ROS 2 action's status topic
+
+
+@_message
+class UUID(IdlStruct, typename=dds_type_name("unique_identifier_msgs/msg/UUID")):
+    """``unique_identifier_msgs/msg/UUID``: 16 bytes (a goal's id)."""
+
+    uuid: array[uint8, 16] = field(default_factory=lambda: [0] * 16)
+
+
+@_message
+class GoalInfo(IdlStruct, typename=dds_type_name("action_msgs/msg/GoalInfo")):
+    """``action_msgs/msg/GoalInfo``: a goal's id and when it was accepted."""
+
+    goal_id: UUID = field(default_factory=UUID)
+    stamp: Time = field(default_factory=Time)
+
+
+@_message
+class GoalStatus(IdlStruct, typename=dds_type_name("action_msgs/msg/GoalStatus")):
+    """``action_msgs/msg/GoalStatus`` (``status``: the ``STATUS_*`` constants, an int8)."""
+
+    STATUS_UNKNOWN = 0
+    STATUS_ACCEPTED = 1
+    STATUS_EXECUTING = 2
+    STATUS_CANCELING = 3
+    STATUS_SUCCEEDED = 4
+    STATUS_CANCELED = 5
+    STATUS_ABORTED = 6
+
+    goal_info: GoalInfo = field(default_factory=GoalInfo)
+    status: int8 = 0
+
+
+@_message
+class GoalStatusArray(IdlStruct, typename=dds_type_name("action_msgs/msg/GoalStatusArray")):
+    """``action_msgs/msg/GoalStatusArray``."""
+
+    status_list: sequence[GoalStatus] = field(default_factory=list)
+
+
 def gid(guid: Any) -> Gid:
     """The ``Gid`` of a DDS entity's GUID (a ``uuid.UUID``, as cyclonedds gives it)."""
     return Gid(data=list(guid.bytes))
@@ -594,6 +637,10 @@ MESSAGE_TYPES: dict[str, type] = {
         Gid,
         NodeEntitiesInfo,
         ParticipantEntitiesInfo,
+        UUID,
+        GoalInfo,
+        GoalStatus,
+        GoalStatusArray,
     )
 }
 

@@ -5,7 +5,9 @@ Data flow (each arrow a ROS 2 topic, names remappable)::
     /camera/image_raw (Image; or .../compressed)  --> worker thread --> /cmd_vel (Twist or
     /camera/camera_info (CameraInfo)                                     TwistStamped)
     /epihome/capture_target (Empty)                                 --> /epihome/status
-                                                                        (DiagnosticArray)
+    /epihome/goal (Image), /epihome/cancel (Empty)                      (DiagnosticArray)
+                                                                    --> /epihome/goal_status
+                                                                        (GoalStatusArray)
                                                                     --> /epihome/pose
                                                                         (PoseStamped)
                                                                     --> /epihome/debug_image
@@ -46,6 +48,16 @@ across machines it also holds their offset), ``wait_ms`` (receive to the worker'
 ``frame_ms`` (conversion and controller, up to the command). Standard tools show it
 (``rqt_runtime_monitor``, Foxglove's diagnostics panel, ``ros2 topic echo``).
 
+Goals (a topic API with an action's shape; the ROS 2 action protocol itself is not spoken).
+The target given at the start (or captured) is the first goal. A ``sensor_msgs/Image`` on
+``/epihome/goal`` is a new goal: the target is replaced, a fresh controller initializes on the
+next frame, and a goal still executing is aborted. ``std_msgs/Empty`` on ``/epihome/cancel``
+stops the robot and holds it until the next goal. ``/epihome/goal_status`` carries the goal's
+state as an action's status topic does (``action_msgs/GoalStatusArray``: a 16-byte goal id,
+the time it was accepted, EXECUTING, then SUCCEEDED on arrival, CANCELED, or ABORTED when the
+search and its retries gave up or a new goal replaced it; reliable, transient local, keep last
+1). The feedback is ``/epihome/status``, the result's reason its last message.
+
 Time. ``t`` is the image header stamp; a zero stamp is replaced by the receive time (wall
 clock) and ``stamp_source`` says ``"receive time"``. The camera's latency: the controller
 estimates the state at the stamp and moves it to the wall clock's now with the commands sent
@@ -63,6 +75,7 @@ from __future__ import annotations
 import math
 import threading
 import time
+import uuid
 from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
@@ -76,6 +89,7 @@ from epihome.io.mcap_log import GuardedRecorder
 from epihome.perception.camera import MOUNT_ANGLE_CHECK, Mount, PinholeCamera
 from epihome.pipeline.homing import ARRIVED, BAD_INPUT, OK, Command, HomingConfig
 from epihome.pipeline.image_homing import ImageConfig, ImageHomingController
+from epihome.pipeline.recovery import RecoveringHoming, SearchStart
 from epihome.robot.kinematics import polar_to_cartesian
 from epihome.ros import msgs
 from epihome.ros.dds import RosPeer, check_topic
@@ -92,6 +106,10 @@ WATCHDOG = "watchdog"
 CAMERA_CHANGED = "camera model changed"
 LATE = "late frame"
 TARGET_CAPTURED = "target captured"
+GOAL_ACCEPTED = "goal accepted"
+CANCELED = "canceled"
+#: the statuses that end a goal as aborted (the search and retries gave up)
+ABORTING = ("failed", "target not found")
 SHUTDOWN = "shutdown"
 #: An initialization that failed is retried at most this often (s).
 INIT_RETRY_S = 1.0
@@ -113,6 +131,9 @@ class NodeTopics:
     compressed: str = "/camera/image_raw/compressed"
     camera_info: str = "/camera/camera_info"
     capture: str = "/epihome/capture_target"
+    goal: str = "/epihome/goal"  # sensor_msgs/Image: a new target image, a new goal
+    cancel: str = "/epihome/cancel"  # std_msgs/Empty: stop, and wait for a new goal
+    goal_status: str = "/epihome/goal_status"  # action_msgs/GoalStatusArray, latched
     cmd_vel: str = "/cmd_vel"
     status: str = "/epihome/status"
     pose: str = "/epihome/pose"
@@ -135,6 +156,9 @@ class NodeConfig:
     # the first image (or the next after Empty) is the target
     capture_target: bool = checked(False, flag())
     debug_image: bool = checked(False, flag())
+    # turn in place to find the target when it is not in view, and retry a failed attempt
+    # (epihome.pipeline.recovery, its default settings)
+    search: bool = checked(False, flag())
     watchdog_s: float = checked(0.5, number("s", positive=True, example="0.5"))
     # the camera's mount on the robot (deg): the rotation of base_link -> camera optical frame
     # beyond the axis swap (camera_info has none); pitch > 0 down, roll > 0 right side down
@@ -234,10 +258,15 @@ class HomingNode:
             camera = camera.with_mount(cfg.mount)
         self._camera = camera
         self._camera_from_topic = camera is None
-        self._ctl: ImageHomingController | None = None
+        self._ctl: ImageHomingController | RecoveringHoming | None = None
         self._initialized = False
         self._last_init_try = -math.inf
         self._capture_next = cfg.capture_target and target is None
+        self._goal_msg: Any = None  # a goal image not taken yet
+        self._cancel_next = False
+        self._goal_id: list[int] | None = None  # the current goal's uuid (16 bytes)
+        self._goal_stamp = msgs.Time()
+        self._goal_state = msgs.GoalStatus.STATUS_UNKNOWN
         self._lock = threading.Lock()
         # commands and telemetry have their own locks: a stalled status write must never hold
         # back a zero command (the watchdog's, or stop's)
@@ -276,6 +305,7 @@ class HomingNode:
         twist_type = msgs.TwistStamped if cfg.stamped else msgs.Twist
         self._cmd_writer = peer.publisher(t.cmd_vel, twist_type)
         self._status_writer = peer.publisher(t.status, msgs.DiagnosticArray)
+        self._goal_writer = peer.publisher(t.goal_status, msgs.GoalStatusArray, latched=True)
         self._pose_writer = peer.publisher(t.pose, msgs.PoseStamped)
         self._debug_writer = (
             peer.publisher(t.debug_image, msgs.Image, sensor=True) if cfg.debug_image else None
@@ -286,6 +316,10 @@ class HomingNode:
             peer.subscribe(t.image, msgs.Image, self._on_image, sensor=True)
         peer.subscribe(t.camera_info, msgs.CameraInfo, self._on_camera_info, sensor=True)
         peer.subscribe(t.capture, msgs.Empty, self._on_capture)
+        peer.subscribe(t.goal, msgs.Image, self._on_goal)
+        peer.subscribe(t.cancel, msgs.Empty, self._on_cancel)
+        if self._target is not None:  # the target given at the start is the first goal
+            self._new_goal()
         peer.announce(NODE_NAME)  # ros_discovery_info: `ros2 node list` shows /epihome
 
     # ------------------------------------------------------------------ lifecycle
@@ -381,6 +415,65 @@ class HomingNode:
         with self._lock:
             self._capture_next = True
 
+    def _on_goal(self, msg: Any) -> None:
+        with self._lock:
+            self._goal_msg = msg  # taken by the worker with the next frame
+
+    def _on_cancel(self, msg: Any) -> None:
+        with self._lock:
+            self._cancel_next = True
+
+    # ------------------------------------------------------------------ goals
+    def _new_goal(self) -> None:
+        """A goal for the current target: a new id, executing."""
+        self._goal_id = list(uuid.uuid4().bytes)
+        self._goal_stamp = msgs.time_from_s(time.time())
+        self._set_goal(msgs.GoalStatus.STATUS_EXECUTING)
+
+    def _set_goal(self, state: int) -> None:
+        """Publish the goal's state on the goal-status topic (latched) when it changes."""
+        if self._goal_id is None or state == self._goal_state:
+            return
+        self._goal_state = state
+        info = msgs.GoalInfo(goal_id=msgs.UUID(uuid=self._goal_id), stamp=self._goal_stamp)
+        arr = msgs.GoalStatusArray(status_list=[msgs.GoalStatus(goal_info=info, status=state)])
+        with self._status_lock:
+            if not self._stopping:
+                self._goal_writer.write(arr)
+
+    def _goal_events(self) -> bool:
+        """A new goal or a cancel that came since the last frame; True: this frame is
+        consumed (the robot was stopped and told why)."""
+        with self._lock:
+            goal, self._goal_msg = self._goal_msg, None
+            cancel, self._cancel_next = self._cancel_next, False
+        if cancel and goal is None:
+            active = self._goal_state == msgs.GoalStatus.STATUS_EXECUTING
+            self._set_goal(msgs.GoalStatus.STATUS_CANCELED)
+            self._target, self._initialized = None, False
+            self._zero(CANCELED, f"the goal was {'canceled' if active else 'already over'}: "
+                       f"publish a target image on {self.config.topics.goal} for a new "
+                       "one", LEVEL_WARN)  # fmt: skip
+            return True
+        if goal is not None:
+            try:
+                target = np.array(image_to_array(goal), copy=True)
+            except InvalidParameterError as exc:
+                self._zero(BAD_INPUT, f"goal image refused: {exc}", LEVEL_ERROR)
+                return True
+            if self._goal_state == msgs.GoalStatus.STATUS_EXECUTING:
+                self._set_goal(msgs.GoalStatus.STATUS_ABORTED)  # replaced by the new one
+            self._target, self._initialized = target, False
+            self._last_init_try = -math.inf
+            if self._ctl is not None:  # a fresh controller for the new target
+                self._ctl.close()
+                self._ctl = None
+            self._new_goal()
+            self._zero(GOAL_ACCEPTED, f"new goal: a {target.shape[1]} x {target.shape[0]} "
+                       "target image", LEVEL_OK)  # fmt: skip
+            return True
+        return False
+
     # ------------------------------------------------------------------ threads
     def _work(self) -> None:
         while not self._stop.is_set():
@@ -465,6 +558,8 @@ class HomingNode:
         t, source = msgs.stamp_to_s(msg.header.stamp), "header"
         if t == 0.0:
             t, source = wall, "receive time"
+        if self._goal_events():
+            return
         with self._lock:
             capture = self._capture_next
             self._capture_next = False
@@ -472,15 +567,19 @@ class HomingNode:
             self._target = np.array(img, copy=True)
             self._initialized = False
             self._last_init_try = -math.inf
+            self._new_goal()
             self._zero(TARGET_CAPTURED, f"target captured at t = {t:.3f} s ({source})", LEVEL_OK)
             return
         if self._target is None:
-            self._zero(NO_TARGET, f"no target: publish std_msgs/Empty on "
+            self._zero(NO_TARGET, f"no target: publish a target image on "
+                       f"{self.config.topics.goal}, or std_msgs/Empty on "
                        f"{self.config.topics.capture} to capture one", LEVEL_ERROR)  # fmt: skip
             return
         if self._ctl is None:
             try:
                 self._ctl = ImageHomingController(camera, self.config.homing, self.config.image)
+                if self.config.search:  # a first view without the target starts a search
+                    self._ctl = RecoveringHoming(self._ctl)
             except EpihomeError as exc:
                 self._zero(NO_CAMERA, f"camera model refused: {exc}", LEVEL_ERROR)
                 return
@@ -517,6 +616,10 @@ class HomingNode:
             return
         self._write_cmd(v, w, stamp=msg.header.stamp)
         self._step_mono = time.monotonic()
+        if cmd.status == ARRIVED:
+            self._set_goal(msgs.GoalStatus.STATUS_SUCCEEDED)
+        elif cmd.status in ABORTING:
+            self._set_goal(msgs.GoalStatus.STATUS_ABORTED)
         level = LEVEL_OK if cmd.ok else (LEVEL_ERROR if cmd.status == BAD_INPUT else LEVEL_WARN)
         self._publish_status(
             cmd.status, cmd.message, level, cmd=cmd, t=t, source=source, frame_ms=frame_ms,
@@ -579,6 +682,10 @@ class HomingNode:
                        f"{INIT_RETRY_S:g} s)", LEVEL_ERROR)  # fmt: skip
             return
         self._initialized = True
+        if isinstance(init, SearchStart):
+            self._zero(OK, f"the target is not in view ({init.n_matches} matches): searching",
+                       LEVEL_OK)  # fmt: skip
+            return
         self._zero(OK, f"initialized: {init.n_matches} target matches, {init.n_tracks} tracks",
                    LEVEL_OK)  # fmt: skip
 

@@ -15,6 +15,7 @@ or ``/**`` at the top, then ``ros__parameters``; nested mappings are dotted name
         compressed: false
         capture_target: false
         debug_image: false
+        search: false          # turn to find the target, retry (pipeline.recovery)
         watchdog_s: 0.5
         camera_pitch_deg: 6.0  # camera mount (deg): base_link -> optical frame rotation
         camera_roll_deg: 0.0   # beyond the axis swap; pitch > 0 down, roll > 0 right down
@@ -43,7 +44,7 @@ from epihome.pipeline.image_homing import ImageConfig
 
 NODE_KEYS = (
     "stamped", "compressed", "capture_target", "debug_image", "watchdog_s", "camera_pitch_deg",
-    "camera_roll_deg",
+    "camera_roll_deg", "search",
 )  # fmt: skip
 GAIN_KEYS = ("k_rho", "k_phi", "k_alpha")
 _SCALAR = (bool, int, float, str)
