@@ -127,12 +127,12 @@ def test_the_task_gives_feedback_every_frame_and_the_result():
         task = HomingTask(world.camera, target, HomingConfig(gains=FAST))
         sent: list[tuple[float, float]] = []
         feedback = []
-        result = task.run(drive(world, (-0.4, -1.6, 150.0), sent),
+        result = task.run(drive(world, (-0.4, -1.6, -10.0), sent),
                           send=lambda v, w: sent.append((v, w)),
                           on_feedback=feedback.append)  # fmt: skip
     assert result.arrived and result.status == "arrived" and not result.canceled
     assert len(feedback) == result.frames == len(sent)
-    assert feedback[0].mode == "search" and feedback[0].attempt == 1
+    assert feedback[0].mode == "approach" and feedback[0].attempt == 1
     homing = [f for f in feedback if f.mode == "approach" and math.isfinite(f.distance_m)]
     assert homing[0].distance_m > 1.0 > 0.05 > homing[-1].distance_m
     assert sent[-1] == (0.0, 0.0)

@@ -242,23 +242,24 @@ def test_a_late_camera_and_a_deadband_base_over_the_wire(tmp_path, domain, targe
     assert not np.any((v > 1e-9) & (v < 0.05 - 1e-9)), sorted(set(v[(v > 0) & (v < 0.05)]))
 
 
-def test_a_robot_facing_away_searches_then_homes_over_the_wire(tmp_path, domain, target_png):
-    """sim-robot starts facing away from the scene (150 deg); the node, with --search, turns
-    it in place until the target is in view, then homes."""
+def drive_with_search(tmp_path, domain, target_png, robot_args: list[str]):
+    """sim-robot (``robot_args``) and the node with --search, until the node arrives or gives
+    up (a retry's stops are not the end), or the robot's run ends; then both are stopped.
+    Returns the robot's summary and the node's status messages."""
     watcher = Watcher(domain)
-    robot = start(["sim-robot", "--start=-0.4,-1.6,150", "--duration", "100", "--out",
+    robot = start(["sim-robot", *robot_args, "--duration", "130", "--out",
                    str(tmp_path / "robot")], domain)  # fmt: skip
-    node = start(["node", "--target", str(target_png), *FAST, "--search", "--duration", "110"],
+    node = start(["node", "--target", str(target_png), *FAST, "--search", "--duration", "140"],
                  domain)  # fmt: skip
 
-    def ended() -> bool:  # a retry's stops are not the end: the arrival or the give-up is
+    def ended() -> bool:
         return robot.poll() is not None or any(
             s.status[0].message.startswith(("arrived", "failed", "target not found"))
             for s in watcher.status
         )  # fmt: skip
 
     try:
-        watcher.wait_for(ended, 95.0)
+        watcher.wait_for(ended, 125.0)
         time.sleep(2.0)
         if robot.poll() is None:
             robot.send_signal(signal.SIGTERM)
@@ -270,12 +271,33 @@ def test_a_robot_facing_away_searches_then_homes_over_the_wire(tmp_path, domain,
         watcher.close()
     summary = json.loads((tmp_path / "robot" / "summary.json").read_text())
     messages = [s.status[0].message for s in watcher.status]
-    print("\n".join(dict.fromkeys(m[:110] for m in messages)), summary)
-    assert summary["final_position_error_m"] < 0.02, (summary, node_err)
+    print("\n".join(dict.fromkeys(m[:110] for m in messages)), summary, node_err[-300:])
+    return summary, messages
+
+
+def test_a_robot_facing_away_searches_then_homes_over_the_wire(tmp_path, domain, target_png):
+    """sim-robot starts facing away from the scene (150 deg); the node, with --search, turns
+    it in place until the target is in view, then homes."""
+    summary, messages = drive_with_search(tmp_path, domain, target_png, ["--start=-0.4,-1.6,150"])
+    assert summary["final_position_error_m"] < 0.02, summary
     assert abs(summary["final_heading_error_deg"]) < 1.0, summary
     assert any("not in view" in m for m in messages), messages[:5]
     assert any("searching for the target" in m for m in messages), messages[:5]
     assert any(m.startswith("arrived") for m in messages), messages[-5:]
+
+
+def test_an_occluder_sweeping_every_track_away_is_retried_over_the_wire(
+    tmp_path, domain, target_png
+):
+    """A dark band as wide as the image sweeps it for 4 s from 6 s after the start: every
+    track is lost. The node (--search) stops, gives the attempt up, backs off, finds the
+    target again and homes."""
+    summary, messages = drive_with_search(tmp_path, domain, target_png,
+                                          [START, "--occluder", "6,4,640"])  # fmt: skip
+    assert any("attempt 1 failed" in m for m in messages), messages[-10:]
+    assert any("backing off" in m for m in messages)
+    assert any(m.startswith("arrived") for m in messages), messages[-5:]
+    assert summary["final_position_error_m"] < 0.02, summary
 
 
 def test_goals_by_topic_cancel_then_a_new_goal(tmp_path, domain, target_png):

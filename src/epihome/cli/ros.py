@@ -235,11 +235,14 @@ def node(
 @click.option("--image-delay", type=FiniteFloat(min=0, max=2), default=0.0, show_default=True,
               help="The camera's latency (s): images are published this long after they are "
               "taken, stamped when taken (rounded up to the frame period).")  # fmt: skip
+@click.option("--occluder", default=None, metavar="T0,SWEEP_S,WIDTH_PX",
+              help="A dark band WIDTH_PX wide sweeps the images from left to right in SWEEP_S "
+              "seconds, from T0 s after the start.")  # fmt: skip
 def sim_robot(
     start: str, rate: float, resolution: tuple[int, int], lens_mm: float,
     distortion: str | None, camera_pitch_deg: float, camera_roll_deg: float,
     domain_id: int | None, duration: float, out: Path | None, loopback: bool,
-    record: Path | None, deadband: str | None, image_delay: float,
+    record: Path | None, deadband: str | None, image_delay: float, occluder: str | None,
 ) -> None:  # fmt: skip
     """The rendered room as a ROS 2 robot: camera out, cmd_vel in, in real time.
 
@@ -266,9 +269,18 @@ def sim_robot(
         base = BaseModel(*parse_deadband(deadband)) if deadband is not None else BaseModel()
     except EpihomeError as exc:
         fail(f"--deadband: {exc}")
+    faults = None
+    if occluder is not None:
+        from epihome.sim.faults import Faults
+
+        t0, sweep, width = parse_triple(occluder, "--occluder", "T0,SWEEP_S,WIDTH_PX")
+        try:
+            faults = Faults(occluder=(t0, sweep, int(width)))
+        except EpihomeError as exc:
+            fail(f"--occluder {occluder!r}: {exc}")
     try:
         config = SimRobotConfig(start=(x, z, math.radians(phi_deg)), rate_hz=rate, base=base,
-                                image_delay_s=image_delay)  # fmt: skip
+                                image_delay_s=image_delay, faults=faults)  # fmt: skip
     except EpihomeError as exc:  # first: it is a ValueError too
         fail(str(exc) if distortion is None else f"--distortion {distortion!r}: {exc}")
     except ValueError:

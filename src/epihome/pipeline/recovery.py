@@ -5,7 +5,8 @@ in a small state machine. Every command still goes through the controller's supe
 limits, the ramps and the command log apply to it as well.
 
 - **search** (at the start, or after a back-off): the robot turns in place at
-  ``SearchConfig.omega_rad_s`` in the direction given. Every ``try_every_s`` it stops for
+  ``SearchConfig.omega_rad_s`` in the direction given. Every ``look_every_rad`` of turn (15
+  deg: a third of the camera's field of view, so no view of the target is skipped) it stops for
   ``pause_s`` and matches the frame, taken at rest, against the target image (the controller's
   ``initialize``). On a robot the match takes about a second, and a view that kept turning
   meanwhile is not the view the tracks start from: over DDS the first homing attempt then
@@ -76,7 +77,9 @@ class SearchConfig:
 
     omega_rad_s: float = 0.3
     max_turn_rad: float = 2.0 * math.pi
-    try_every_s: float = 0.5  # a match against the target takes 30-100 ms (0.9 s on a robot)
+    #: turn between two looks (rad); a look is a match against the target: 30-100 ms here,
+    #: about a second on a loaded robot, where looks by time kept it standing most of the turn
+    look_every_rad: float = math.radians(15.0)
     pause_s: float = 0.25  # stopped this long before each look, so that it looks at rest
     min_matches: int = 30  # of the first view's E_ct0 consensus (inliers), not raw matches
     min_inlier_fraction: float = 0.35  # ... and this fraction of the matches
@@ -86,7 +89,7 @@ class SearchConfig:
     direction: int = 1  # +1: to the left (omega > 0), -1: to the right
 
     def __post_init__(self) -> None:
-        _positive(self, "omega_rad_s", "max_turn_rad", "try_every_s", "pause_s", "min_matches",
+        _positive(self, "omega_rad_s", "max_turn_rad", "look_every_rad", "pause_s", "min_matches",
                   "min_inlier_fraction", "good_fraction")  # fmt: skip
         if self.direction not in (-1, 1):
             raise InvalidParameterError(
@@ -149,13 +152,13 @@ class RecoveringHoming:
     attempts: list[Attempt] = field(default_factory=list, init=False)
     _target: Any = field(default=None, init=False)
     _motion: _Motion = field(default_factory=_Motion, init=False)
-    _last_try: float = field(default=-math.inf, init=False)
     _best: int = field(default=0, init=False)
     _stopped_since: float | None = field(default=None, init=False)
     _final: str = field(default=FAILED, init=False)  # the failure's status
     _why: str = field(default="", init=False)  # why the last match against the target failed
     _pause_since: float | None = field(default=None, init=False)  # stopped to look since (s)
     _coming: int = field(default=0, init=False)  # the consensus of the last look, growing
+    _turned_at_look: float = field(default=-1.0, init=False)
 
     # the controller's per-frame details and counters, as the simulators read them
     def __getattr__(self, name: str) -> Any:
@@ -181,15 +184,14 @@ class RecoveringHoming:
     def _begin(self, state: str, t: float) -> None:
         self.state = state
         self._motion = _Motion(t=t)
-        self._last_try = -math.inf
         self._stopped_since = None
         self._pause_since = None
         self._coming = 0
+        self._turned_at_look = -1.0  # turned (rad) at the last look; < 0: none yet
 
     def _try(self, image: ArrayLike, t: float, centre: bool = True) -> Any:
         """The controller initialized on this view, or None (too few matches, no geometry;
         ``centre``: the target still coming into view)."""
-        self._last_try = t
         try:
             init = self.controller.initialize(self._target, image, t)
         except EpihomeError as exc:
@@ -259,7 +261,10 @@ class RecoveringHoming:
         # search: turn in place; now and then stop, and match a view taken at rest (on a
         # robot the match takes a second, and a view that turned meanwhile is not the one
         # the tracks start from)
-        if self._pause_since is None and t - self._last_try >= self.search.try_every_s:
+        if self._pause_since is None and (
+            self._motion.turned - self._turned_at_look >= self.search.look_every_rad
+            or self._turned_at_look < 0  # the first look of a search: at once
+        ):
             self._pause_since = t
         if self._pause_since is not None:
             if t - self._pause_since < self.search.pause_s:
@@ -267,6 +272,7 @@ class RecoveringHoming:
                                   f"look (turned {math.degrees(self._motion.turned):.0f} "
                                   "deg)")  # fmt: skip
             self._pause_since = None
+            self._turned_at_look = self._motion.turned
             if self._try(image, t) is not None:
                 return self.controller.step(image, t, motion, gap_s, now)
         if self._motion.turned >= self.search.max_turn_rad:

@@ -62,6 +62,9 @@ class SimRobotConfig:
     #: the camera's latency (s): an image is published this long after it was taken (at the
     #: first frame time after that), stamped when it was taken
     image_delay_s: float = 0.0
+    #: faults on the published images (sim.faults: a blackout, an occluder band), by the
+    #: time since the start (s)
+    faults: Any = None
 
     def __post_init__(self) -> None:
         if not (isinstance(self.rate_hz, int | float) and 0 < self.rate_hz <= 200):
@@ -251,6 +254,8 @@ class SimRobot:
                 break  # left the room: the run is over
             if self._maps is not None:
                 rgb = cv2.remap(rgb, self._maps[0], self._maps[1], cv2.INTER_LINEAR)
+            if cfg.faults is not None:  # what the camera delivers: blacked out, occluded
+                rgb = cfg.faults.image(now - t_start, rgb)
             stamp = msgs.time_from_s(time.time())
             pending.append((now + cfg.image_delay_s, stamp, rgb))  # taken now, stamped now
             while pending and pending[0][0] <= now + 1e-6:  # delivered: its latency is over
