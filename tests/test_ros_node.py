@@ -289,11 +289,13 @@ def test_a_robot_facing_away_searches_then_homes_over_the_wire(tmp_path, domain,
 def test_an_occluder_sweeping_every_track_away_is_retried_over_the_wire(
     tmp_path, domain, target_png
 ):
-    """A dark band as wide as the image sweeps it for 4 s from 6 s after the start: every
-    track is lost. The node (--search) stops, gives the attempt up, backs off, finds the
-    target again and homes."""
+    """A dark band three images wide sweeps the image in 8 s from 6 s after the start: every
+    track is lost, and the image is wholly dark for 4 s (8-12 s). The node (--search) stops,
+    gives the attempt up, backs off, finds the target again and homes. (A band one image wide
+    over 4 s left the image wholly dark for an instant only: the controller's stops lasted
+    under the 2 s that end an attempt, and it recovered by itself.)"""
     summary, messages = drive_with_search(tmp_path, domain, target_png,
-                                          [START, "--occluder", "6,4,640"])  # fmt: skip
+                                          [START, "--occluder", "6,8,1920"])  # fmt: skip
     assert any("attempt 1 failed" in m for m in messages), messages[-10:]
     assert any("backing off" in m for m in messages)
     assert any(m.startswith("arrived") for m in messages), messages[-5:]
