@@ -77,6 +77,13 @@ def test_a_target_never_in_view_fails_after_the_turn_and_says_so(small_world):
     assert sum(c.omega == 0.3 for c in turning) > 30  # turning, with stops to look
     last = cmds[-1]
     assert (last.v, last.omega, last.status) == (0.0, 0.0, NOT_FOUND)
+    # a search frame whose time does not increase is refused: no turn on a broken clock
+    ctl2 = RecoveringHoming(ImageHomingController(small_world.camera, HomingConfig(gains=FAST)))
+    ctl2.initialize(noise_target, first, 0.0)
+    assert ctl2.step(first, 0.5).mode == "search"
+    back = ctl2.step(first, 0.4)
+    assert (back.v, back.omega, back.status) == (0.0, 0.0, "bad input")
+    assert "not after the previous frame" in back.message
     assert "after turning 9" in last.message and "best" in last.message
     assert ctl.state == "failed"
 

@@ -250,6 +250,10 @@ class RecoveringHoming:
             return self._stop(ARRIVED, "holding at the goal", t)
         if self.state == FAILED:
             return self._stop(self._final, self._failure(), t)
+        refused = self.controller.core.supervisor.admit(t, gap_s)  # the frame's time, as homing
+        if refused is not None:  # a broken or jumping clock: no turn, no reverse on it
+            self.controller.history.append(t, refused)
+            return refused
         self._motion.advance(t)
         if self.state == BACK_OFF:
             if self._motion.driven >= self.retry.backoff_m:
