@@ -183,20 +183,21 @@ def run_points(run: Run, settings: Settings) -> dict[str, Any]:
     a = run.axes
     cam = PinholeCamera.reference()
     scene = planar_scene(0) if a["scene"] == "plane" else reference_scene(0)
+    homing = _homing(a)
     controller: Any = None
     if a["controller"] == "pbvs":  # the baseline without a virtual target
         from epihome.pipeline.pbvs import EctServoController
 
-        controller = EctServoController(_homing(a), rho0_m=math.hypot(run.start_x_m, run.start_z_m))
+        controller = EctServoController(homing, rho0_m=math.hypot(run.start_x_m, run.start_z_m))
     elif a["controller"] == "homography":  # the plane's true distance, as pbvs's true rho0
         from epihome.pipeline.homography import HomographyServoController
 
-        controller = HomographyServoController(_homing(a), plane_distance_m=PLANE_DISTANCE_M)
+        controller = HomographyServoController(homing, plane_distance_m=PLANE_DISTANCE_M)
     vision = VisionConfig(camera=cam, ctrl_camera=_ctrl_camera(cam, a), noise_px=a["noise_px"],
                           outliers=a["outliers"], fov=a["fov"], seed=int(a["seed"]))  # fmt: skip
     try:
         tr = simulate_vision(
-            _start_rad(run), scene.points, _homing(a), vision,
+            _start_rad(run), scene.points, homing, vision,
             SimConfig(duration=settings.horizon_s, stop_at_tolerance=True), controller=controller,
         ).trajectory  # fmt: skip
     except UndefinedControllerError as exc:

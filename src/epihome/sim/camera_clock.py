@@ -48,12 +48,15 @@ class CameraClock:
 class PoseHistory:
     """The robot's pose at any past time, from its command ticks."""
 
-    def __init__(self, dt: float) -> None:
+    def __init__(self, dt: float, keep: bool = True) -> None:
         self.dt = float(dt)
+        self.keep = keep  # False: no delayed image will ask, nothing is kept
         self._ticks: list[tuple[NDArray, float, float]] = []  # (pose, v, omega) from k dt on
 
     def record(self, pose: NDArray, v: float, omega: float) -> None:
         """Tick ``len(self)``: the robot at ``pose`` moves with ``(v, omega)`` until the next."""
+        if not self.keep:
+            return
         self._ticks.append((np.array(pose, dtype=float), float(v), float(omega)))
 
     def __len__(self) -> int:

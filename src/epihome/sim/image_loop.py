@@ -160,7 +160,7 @@ def _run(
     fault_rng = faults.rng() if faults is not None else None
     base = SimulatedBase(sim.base)  # what the base executes of each command
     clock = sim.camera_clock  # None: each tick's image is taken then and delivered at once
-    history = PoseHistory(sim.dt)  # where the robot was when a delayed image was taken
+    history = PoseHistory(sim.dt, keep=clock is not None)  # where a delayed image was taken
     cmd = None
     v = w = 0.0
     for k in range(sim.n_steps + 1):

@@ -190,7 +190,7 @@ def simulate_vision(
     patience = Patience(patience_s)
     base = SimulatedBase(sim.base)  # what the base executes of each command
     clock = sim.camera_clock  # None: each tick's image is taken then and delivered at once
-    history = PoseHistory(dt)  # where the robot was when a delayed image was taken
+    history = PoseHistory(dt, keep=clock is not None)  # where a delayed image was taken
     cmd = None
     v = w = 0.0
     for k in range(steps + 1):
